@@ -1,0 +1,214 @@
+//! HTTP front-end (axum). Handlers only translate between JSON/multipart and engine calls; all behaviour lives
+//! in [`crate::engine`]. Every failure leaves as `{"error": {"code", "message"}}` with a fitting status.
+
+use std::time::Instant;
+
+use axum::extract::rejection::JsonRejection;
+use axum::extract::{DefaultBodyLimit, FromRequest, MatchedPath, Request, State};
+use axum::http::{header, StatusCode};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use axum::{Json, Router};
+use serde::Serialize;
+
+use super::metrics::metrics;
+use super::{blocking, openapi};
+use crate::engine::Engine;
+use crate::error::Error;
+
+/// An engine error on its way to the wire.
+pub struct ApiError(pub Error);
+
+impl From<Error> for ApiError {
+    fn from(e: Error) -> Self {
+        ApiError(e)
+    }
+}
+
+pub fn status_of(error: &Error) -> StatusCode {
+    match error {
+        Error::InvalidImage(_)
+        | Error::InvalidRequest(_)
+        | Error::InvalidLabel(_)
+        | Error::InvalidVector(_) => StatusCode::BAD_REQUEST,
+        Error::NotFound(_) => StatusCode::NOT_FOUND,
+        Error::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
+        Error::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+        Error::Overloaded(_) => StatusCode::TOO_MANY_REQUESTS,
+        Error::Conflict(_) | Error::ModelMismatch { .. } => StatusCode::CONFLICT,
+        Error::NotReady(_) | Error::ShuttingDown => StatusCode::SERVICE_UNAVAILABLE,
+        Error::Model(_)
+        | Error::Storage(_)
+        | Error::StoreTooNew { .. }
+        | Error::Config(_)
+        | Error::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
+    }
+}
+
+#[derive(Serialize)]
+struct ErrorBody<'a> {
+    error: ErrorDetail<'a>,
+}
+
+#[derive(Serialize)]
+struct ErrorDetail<'a> {
+    code: &'a str,
+    message: String,
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let status = status_of(&self.0);
+        if status.is_server_error() {
+            tracing::error!(code = self.0.code(), error = %self.0, "request failed");
+        }
+        let body = ErrorBody {
+            error: ErrorDetail {
+                code: self.0.code(),
+                message: self.0.to_string(),
+            },
+        };
+        (status, Json(body)).into_response()
+    }
+}
+
+impl From<JsonRejection> for ApiError {
+    fn from(rejection: JsonRejection) -> Self {
+        let message = rejection.body_text();
+        ApiError(match rejection.status() {
+            StatusCode::PAYLOAD_TOO_LARGE => Error::PayloadTooLarge(message),
+            StatusCode::UNSUPPORTED_MEDIA_TYPE => Error::UnsupportedMediaType(message),
+            _ => Error::InvalidRequest(message),
+        })
+    }
+}
+
+/// `axum::Json` whose rejections speak our error format.
+#[derive(FromRequest)]
+#[from_request(via(axum::Json), rejection(ApiError))]
+pub struct ApiJson<T>(pub T);
+
+impl<T: Serialize> IntoResponse for ApiJson<T> {
+    fn into_response(self) -> Response {
+        Json(self.0).into_response()
+    }
+}
+
+pub type ApiResult<T> = Result<ApiJson<T>, ApiError>;
+
+pub fn router(engine: Engine) -> Router {
+    let body_limit = engine.config().max_body_bytes;
+    Router::new()
+        .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
+        .route("/metrics", get(metrics_text))
+        .route("/openapi.json", get(openapi_document))
+        .route("/v1/stats", get(stats))
+        .route("/v1/classes", get(list_classes))
+        .fallback(unknown_route)
+        .method_not_allowed_fallback(method_not_allowed)
+        .layer(DefaultBodyLimit::max(body_limit))
+        .layer(middleware::from_fn(record_metrics))
+        .with_state(engine)
+}
+
+async fn record_metrics(request: Request, next: Next) -> Response {
+    let route = request
+        .extensions()
+        .get::<MatchedPath>()
+        .map(|p| p.as_str().to_owned())
+        .unwrap_or_else(|| "unmatched".to_owned());
+    let method = request.method().as_str().to_owned();
+    let started = Instant::now();
+    let response = next.run(request).await;
+    metrics().observe_http(
+        &route,
+        &method,
+        response.status().as_u16(),
+        started.elapsed(),
+    );
+    response
+}
+
+async fn unknown_route(request: Request) -> ApiError {
+    ApiError(Error::NotFound(format!(
+        "no route for {} {}",
+        request.method(),
+        request.uri().path()
+    )))
+}
+
+async fn method_not_allowed(request: Request) -> Response {
+    let body = ErrorBody {
+        error: ErrorDetail {
+            code: "method_not_allowed",
+            message: format!(
+                "{} is not allowed on {}",
+                request.method(),
+                request.uri().path()
+            ),
+        },
+    };
+    (StatusCode::METHOD_NOT_ALLOWED, Json(body)).into_response()
+}
+
+#[derive(Serialize)]
+struct Health {
+    status: &'static str,
+}
+
+async fn healthz() -> ApiJson<Health> {
+    ApiJson(Health { status: "ok" })
+}
+
+#[derive(Serialize)]
+struct Readiness {
+    status: &'static str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    reason: Option<String>,
+}
+
+async fn readyz(State(engine): State<Engine>) -> Response {
+    match engine.readiness() {
+        Ok(()) => ApiJson(Readiness {
+            status: "ready",
+            reason: None,
+        })
+        .into_response(),
+        Err(reason) => (
+            StatusCode::SERVICE_UNAVAILABLE,
+            Json(Readiness {
+                status: "not_ready",
+                reason: Some(reason),
+            }),
+        )
+            .into_response(),
+    }
+}
+
+async fn metrics_text(State(engine): State<Engine>) -> Response {
+    (
+        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
+        metrics().render(&engine),
+    )
+        .into_response()
+}
+
+async fn openapi_document() -> Json<serde_json::Value> {
+    Json(openapi::document())
+}
+
+async fn stats(State(engine): State<Engine>) -> ApiResult<crate::engine::StatsReport> {
+    Ok(ApiJson(blocking(move || engine.stats()).await?))
+}
+
+#[derive(Serialize)]
+struct ClassList {
+    classes: Vec<crate::engine::ClassInfo>,
+}
+
+async fn list_classes(State(engine): State<Engine>) -> ApiResult<ClassList> {
+    let classes = blocking(move || engine.classes()).await?;
+    Ok(ApiJson(ClassList { classes }))
+}

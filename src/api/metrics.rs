@@ -1,0 +1,157 @@
+//! Prometheus metrics shared by both front-ends.
+
+use std::sync::OnceLock;
+use std::time::Duration;
+
+use prometheus::{
+    Encoder, HistogramOpts, HistogramVec, IntCounterVec, IntGauge, IntGaugeVec, Opts, Registry,
+    TextEncoder,
+};
+
+use crate::engine::Engine;
+
+pub struct Metrics {
+    registry: Registry,
+    http_requests: IntCounterVec,
+    http_latency: HistogramVec,
+    grpc_requests: IntCounterVec,
+    grpc_latency: HistogramVec,
+    store_bytes: IntGauge,
+    nodes: IntGauge,
+    stored_views: IntGauge,
+    model_info: IntGaugeVec,
+}
+
+const LATENCY_BUCKETS: &[f64] = &[
+    0.0005, 0.001, 0.0025, 0.005, 0.01, 0.02, 0.04, 0.08, 0.16, 0.32, 0.64, 1.28, 2.56, 5.12,
+];
+
+impl Metrics {
+    fn new() -> Self {
+        let registry = Registry::new_custom(Some("lore".into()), None)
+            .expect("a static prefix is a valid registry prefix");
+        let http_requests = IntCounterVec::new(
+            Opts::new(
+                "http_requests_total",
+                "HTTP requests by route, method and status",
+            ),
+            &["route", "method", "status"],
+        )
+        .expect("static metric definition");
+        let http_latency = HistogramVec::new(
+            HistogramOpts::new(
+                "http_request_duration_seconds",
+                "HTTP request latency by route",
+            )
+            .buckets(LATENCY_BUCKETS.to_vec()),
+            &["route", "method"],
+        )
+        .expect("static metric definition");
+        let grpc_requests = IntCounterVec::new(
+            Opts::new(
+                "grpc_requests_total",
+                "gRPC calls by method and status code",
+            ),
+            &["rpc", "code"],
+        )
+        .expect("static metric definition");
+        let grpc_latency = HistogramVec::new(
+            HistogramOpts::new(
+                "grpc_request_duration_seconds",
+                "gRPC call latency by method",
+            )
+            .buckets(LATENCY_BUCKETS.to_vec()),
+            &["rpc"],
+        )
+        .expect("static metric definition");
+        let store_bytes = IntGauge::new("store_bytes_on_disk", "Bytes the sled store occupies")
+            .expect("static metric definition");
+        let nodes = IntGauge::new("learner_nodes", "Nodes in the learner's topology")
+            .expect("static metric definition");
+        let stored_views = IntGauge::new("stored_views", "Representative views kept")
+            .expect("static metric definition");
+        let build_info =
+            IntGaugeVec::new(Opts::new("build_info", "Build information"), &["version"])
+                .expect("static metric definition");
+        build_info
+            .with_label_values(&[env!("CARGO_PKG_VERSION")])
+            .set(1);
+        let model_info = IntGaugeVec::new(
+            Opts::new("model_info", "The feature model in use"),
+            &["model_id", "backend"],
+        )
+        .expect("static metric definition");
+        for collector in [
+            Box::new(http_requests.clone()) as Box<dyn prometheus::core::Collector>,
+            Box::new(http_latency.clone()),
+            Box::new(grpc_requests.clone()),
+            Box::new(grpc_latency.clone()),
+            Box::new(store_bytes.clone()),
+            Box::new(nodes.clone()),
+            Box::new(stored_views.clone()),
+            Box::new(build_info),
+            Box::new(model_info.clone()),
+        ] {
+            registry
+                .register(collector)
+                .expect("each metric is registered once");
+        }
+        Self {
+            registry,
+            http_requests,
+            http_latency,
+            grpc_requests,
+            grpc_latency,
+            store_bytes,
+            nodes,
+            stored_views,
+            model_info,
+        }
+    }
+
+    pub fn observe_http(&self, route: &str, method: &str, status: u16, elapsed: Duration) {
+        self.http_requests
+            .with_label_values(&[route, method, &status.to_string()])
+            .inc();
+        self.http_latency
+            .with_label_values(&[route, method])
+            .observe(elapsed.as_secs_f64());
+    }
+
+    pub fn observe_grpc(&self, rpc: &str, code: tonic::Code, elapsed: Duration) {
+        self.grpc_requests
+            .with_label_values(&[rpc, &format!("{code:?}")])
+            .inc();
+        self.grpc_latency
+            .with_label_values(&[rpc])
+            .observe(elapsed.as_secs_f64());
+    }
+
+    pub fn set_model(&self, model_id: &str, backend: &str) {
+        self.model_info.reset();
+        self.model_info
+            .with_label_values(&[model_id, backend])
+            .set(1);
+    }
+
+    /// Prometheus text exposition, with gauges refreshed from the engine at scrape time.
+    pub fn render(&self, engine: &Engine) -> String {
+        if let Ok(stats) = engine.stats() {
+            self.store_bytes.set(stats.bytes_on_disk as i64);
+            self.nodes.set(stats.nodes as i64);
+            self.stored_views.set(stats.stored_views as i64);
+        }
+        let mut out = Vec::new();
+        let encoder = TextEncoder::new();
+        if let Err(e) = encoder.encode(&self.registry.gather(), &mut out) {
+            tracing::warn!(error = %e, "metrics encoding failed");
+        }
+        String::from_utf8(out).unwrap_or_default()
+    }
+}
+
+/// One registry per process: both front-ends and every engine instance report into it.
+pub fn metrics() -> &'static Metrics {
+    static METRICS: OnceLock<Metrics> = OnceLock::new();
+    METRICS.get_or_init(Metrics::new)
+}

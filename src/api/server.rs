@@ -1,0 +1,138 @@
+//! Runs both front-ends over one engine, with graceful shutdown: stop accepting, let in-flight requests
+//! finish (bounded by the grace period), then flush the store.
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use tokio::net::TcpListener;
+use tokio::sync::watch;
+use tokio_stream::wrappers::TcpListenerStream;
+use tower_http::timeout::TimeoutLayer;
+
+use super::grpc::{RecognitionServer, RecognitionService};
+use super::http;
+use crate::engine::Engine;
+use crate::error::{Error, Result};
+
+/// Addresses actually bound (useful when the configured port was 0).
+#[derive(Debug, Clone, Copy)]
+pub struct BoundAddrs {
+    pub http: SocketAddr,
+    pub grpc: SocketAddr,
+}
+
+/// Serves until `shutdown` resolves, then drains and flushes.
+pub async fn serve(
+    engine: Engine,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+    on_bound: impl FnOnce(BoundAddrs) + Send,
+) -> Result<()> {
+    let config = engine.config().clone();
+    let http_listener = TcpListener::bind(config.http_addr)
+        .await
+        .map_err(|e| Error::Config(format!("cannot bind HTTP on {}: {e}", config.http_addr)))?;
+    let grpc_listener = TcpListener::bind(config.grpc_addr)
+        .await
+        .map_err(|e| Error::Config(format!("cannot bind gRPC on {}: {e}", config.grpc_addr)))?;
+    let bound = BoundAddrs {
+        http: http_listener.local_addr()?,
+        grpc: grpc_listener.local_addr()?,
+    };
+    tracing::info!(addr = %bound.http, "lore http listening on {}", bound.http);
+    tracing::info!(addr = %bound.grpc, "lore grpc listening on {}", bound.grpc);
+    on_bound(bound);
+
+    let (stop_tx, stop_rx) = watch::channel(false);
+    tokio::spawn(async move {
+        shutdown.await;
+        tracing::info!("shutdown requested: no new connections, draining in-flight requests");
+        let _ = stop_tx.send(true);
+    });
+
+    let timeout = Duration::from_secs(config.request_timeout_secs);
+    let app = http::router(engine.clone()).layer(TimeoutLayer::with_status_code(
+        axum::http::StatusCode::REQUEST_TIMEOUT,
+        timeout,
+    ));
+    let mut http_stop = stop_rx.clone();
+    let http_task = tokio::spawn(async move {
+        axum::serve(http_listener, app)
+            .with_graceful_shutdown(async move {
+                let _ = http_stop.wait_for(|stop| *stop).await;
+            })
+            .await
+    });
+
+    let (health_reporter, health_service) = tonic_health::server::health_reporter();
+    health_reporter
+        .set_serving::<RecognitionServer<RecognitionService>>()
+        .await;
+    let recognition = RecognitionServer::new(RecognitionService::new(engine.clone()))
+        .max_decoding_message_size(config.max_body_bytes)
+        .max_encoding_message_size(config.max_body_bytes);
+    let mut grpc_stop = stop_rx.clone();
+    let grpc_task = tokio::spawn(async move {
+        tonic::transport::Server::builder()
+            .timeout(timeout)
+            .add_service(health_service)
+            .add_service(recognition)
+            .serve_with_incoming_shutdown(TcpListenerStream::new(grpc_listener), async move {
+                let _ = grpc_stop.wait_for(|stop| *stop).await;
+            })
+            .await
+    });
+
+    let mut grace_rx = stop_rx;
+    let grace = Duration::from_secs(config.shutdown_grace_secs);
+    let drained = async {
+        let http = http_task.await;
+        let grpc = grpc_task.await;
+        (http, grpc)
+    };
+    tokio::pin!(drained);
+    let (http_result, grpc_result) = tokio::select! {
+        results = &mut drained => results,
+        _ = async {
+            let _ = grace_rx.wait_for(|stop| *stop).await;
+            tokio::time::sleep(grace).await;
+        } => {
+            tracing::warn!(grace_secs = config.shutdown_grace_secs, "grace period over; abandoning unfinished requests");
+            engine.shutdown()?;
+            return Ok(());
+        }
+    };
+    engine.shutdown()?;
+    http_result
+        .map_err(|e| Error::Internal(format!("HTTP server task failed: {e}")))?
+        .map_err(|e| Error::Internal(format!("HTTP server failed: {e}")))?;
+    grpc_result
+        .map_err(|e| Error::Internal(format!("gRPC server task failed: {e}")))?
+        .map_err(|e| Error::Internal(format!("gRPC server failed: {e}")))?;
+    Ok(())
+}
+
+/// Resolves on Ctrl-C or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut sigterm) => {
+                sigterm.recv().await;
+            }
+            Err(e) => {
+                tracing::warn!(error = %e, "cannot listen for SIGTERM");
+                std::future::pending::<()>().await;
+            }
+        }
+    };
+    #[cfg(not(unix))]
+    let terminate = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = terminate => {},
+    }
+}

@@ -1,0 +1,182 @@
+//! Service configuration: one clap struct. Every flag can also be set by its `LORE_*` environment variable and
+//! by a key of the same name (snake_case) in an optional `lore.toml`. Precedence: flag > environment > file >
+//! built-in default.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+use clap::{Args, ValueEnum};
+use serde::Serialize;
+
+use crate::error::{Error, Result};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LogFormat {
+    Text,
+    Json,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Backend {
+    /// ONNX Runtime (the default; needs the library that `lore setup-model` installs).
+    Onnx,
+    /// Pure-Rust candle backend, for machines without the ONNX Runtime library.
+    Candle,
+}
+
+#[derive(Debug, Clone, Args, Serialize)]
+pub struct Config {
+    /// Directory holding the sled store.
+    #[arg(long, env = "LORE_DATA_DIR", default_value = "./lore-data")]
+    pub data_dir: PathBuf,
+
+    /// HTTP listen address; port 0 picks a free port (the chosen one is logged).
+    #[arg(long, env = "LORE_HTTP_ADDR", default_value = "127.0.0.1:8080")]
+    pub http_addr: SocketAddr,
+
+    /// gRPC listen address; port 0 picks a free port (the chosen one is logged).
+    #[arg(long, env = "LORE_GRPC_ADDR", default_value = "127.0.0.1:50051")]
+    pub grpc_addr: SocketAddr,
+
+    /// Directory with the feature model, its manifest and the ONNX Runtime library (`lore setup-model` fills it).
+    #[arg(long, env = "LORE_MODEL_DIR", default_value = "./models")]
+    pub model_dir: PathBuf,
+
+    /// Manifest of the feature model inside the model dir.
+    #[arg(
+        long,
+        env = "LORE_MODEL_MANIFEST",
+        default_value = "efficientnet-lite0.json"
+    )]
+    pub model_manifest: String,
+
+    /// Inference backend.
+    #[arg(long, env = "LORE_BACKEND", value_enum, default_value = "onnx")]
+    pub backend: Backend,
+
+    /// Intra-op threads of one inference run.
+    #[arg(long, env = "LORE_INFERENCE_THREADS", default_value_t = 2)]
+    pub inference_threads: usize,
+
+    /// Requests waiting for inference before new ones are refused with `overloaded`.
+    #[arg(long, env = "LORE_INFERENCE_QUEUE", default_value_t = 64)]
+    pub inference_queue: usize,
+
+    /// Most images run through the network in one batch.
+    #[arg(long, env = "LORE_MAX_BATCH", default_value_t = 8)]
+    pub max_batch: usize,
+
+    /// Largest accepted request body in bytes.
+    #[arg(long, env = "LORE_MAX_BODY_BYTES", default_value_t = 32 * 1024 * 1024)]
+    pub max_body_bytes: usize,
+
+    /// Largest accepted image side in pixels.
+    #[arg(long, env = "LORE_MAX_IMAGE_SIDE", default_value_t = 4096)]
+    pub max_image_side: u32,
+
+    /// Largest accepted image area in pixels, checked before decoding (guards against decompression bombs).
+    #[arg(long, env = "LORE_MAX_IMAGE_PIXELS", default_value_t = 4096 * 4096)]
+    pub max_image_pixels: u64,
+
+    /// Log line format.
+    #[arg(long, env = "LORE_LOG_FORMAT", value_enum, default_value = "text")]
+    pub log_format: LogFormat,
+
+    /// Log filter in `RUST_LOG` syntax (RUST_LOG itself wins when set).
+    #[arg(long, env = "LORE_LOG", default_value = "info")]
+    pub log: String,
+
+    /// Seconds a request may take before it is answered with a timeout.
+    #[arg(long, env = "LORE_REQUEST_TIMEOUT_SECS", default_value_t = 60)]
+    pub request_timeout_secs: u64,
+
+    /// Seconds in-flight requests get to finish after a shutdown signal.
+    #[arg(long, env = "LORE_SHUTDOWN_GRACE_SECS", default_value_t = 20)]
+    pub shutdown_grace_secs: u64,
+
+    /// Seed for every randomised step (hole-filling order, learner), so runs are reproducible.
+    #[arg(long, env = "LORE_SEED", default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// Path of the optional configuration file, taken before clap parses so its values can sit below env and flags.
+pub const CONFIG_FILE_ENV: &str = "LORE_CONFIG";
+pub const DEFAULT_CONFIG_FILE: &str = "lore.toml";
+
+/// Loads `lore.toml` (or `$LORE_CONFIG`) and exports each key as its `LORE_*` variable unless that variable is
+/// already set, so clap's own env handling gives the file a precedence between the environment and defaults.
+/// Must run before any thread starts (it writes the process environment).
+pub fn apply_config_file(env_names: &[(String, String)]) -> Result<Option<PathBuf>> {
+    let explicit = std::env::var_os(CONFIG_FILE_ENV).map(PathBuf::from);
+    let path = explicit
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(DEFAULT_CONFIG_FILE));
+    if !path.exists() {
+        return match explicit {
+            Some(p) => Err(Error::Config(format!(
+                "config file {} does not exist",
+                p.display()
+            ))),
+            None => Ok(None),
+        };
+    }
+    let table = read_table(&path)?;
+    for (key, value) in table {
+        let Some((_, env)) = env_names.iter().find(|(k, _)| *k == key) else {
+            let known: Vec<&str> = env_names.iter().map(|(k, _)| k.as_str()).collect();
+            return Err(Error::Config(format!(
+                "{}: unknown key `{key}`; known keys: {}",
+                path.display(),
+                known.join(", ")
+            )));
+        };
+        let text = match value {
+            toml::Value::String(s) => s,
+            toml::Value::Integer(i) => i.to_string(),
+            toml::Value::Float(f) => f.to_string(),
+            toml::Value::Boolean(b) => b.to_string(),
+            other => {
+                return Err(Error::Config(format!(
+                    "{}: key `{key}` must be a string, number or boolean, not {}",
+                    path.display(),
+                    other.type_str()
+                )))
+            }
+        };
+        if std::env::var_os(env).is_none() {
+            // SAFETY-free in edition 2021, but only sound while single-threaded: the caller guarantees that.
+            std::env::set_var(env, text);
+        }
+    }
+    Ok(Some(path))
+}
+
+fn read_table(path: &Path) -> Result<toml::Table> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| Error::Config(format!("cannot read {}: {e}", path.display())))?;
+    toml::from_str(&text).map_err(|e| Error::Config(format!("{}: {e}", path.display())))
+}
+
+/// (toml key, env var) for every flag of a clap command that has an env var.
+pub fn env_names(command: &clap::Command) -> Vec<(String, String)> {
+    let mut names = Vec::new();
+    collect_env_names(command, &mut names);
+    names
+}
+
+fn collect_env_names(command: &clap::Command, out: &mut Vec<(String, String)>) {
+    for arg in command.get_arguments() {
+        if let Some(env) = arg.get_env() {
+            let key = arg.get_id().as_str().to_string();
+            let env = env.to_string_lossy().into_owned();
+            if !out.iter().any(|(k, _)| *k == key) {
+                out.push((key, env));
+            }
+        }
+    }
+    for sub in command.get_subcommands() {
+        collect_env_names(sub, out);
+    }
+}

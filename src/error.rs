@@ -1,0 +1,85 @@
+//! The one error type the engine returns. Each variant has a stable string code that clients can match on;
+//! the HTTP and gRPC front-ends map it to their wire forms in exactly one place each (`api::http`, `api::grpc`).
+
+use std::path::PathBuf;
+
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error("{0}")]
+    InvalidImage(String),
+    #[error("{0}")]
+    InvalidRequest(String),
+    #[error("{0}")]
+    InvalidLabel(String),
+    #[error("{0}")]
+    InvalidVector(String),
+    #[error("{0}")]
+    NotFound(String),
+    #[error("{0}")]
+    PayloadTooLarge(String),
+    #[error("{0}")]
+    UnsupportedMediaType(String),
+    #[error("server is overloaded: {0}")]
+    Overloaded(String),
+    #[error("{0}")]
+    Conflict(String),
+    #[error("not ready: {0}")]
+    NotReady(String),
+    #[error("model error: {0}")]
+    Model(String),
+    #[error("storage error: {0}")]
+    Storage(String),
+    #[error("the store at {path} has schema version {found}, newer than this lore understands ({supported}); upgrade lore")]
+    StoreTooNew {
+        path: PathBuf,
+        found: u32,
+        supported: u32,
+    },
+    #[error("the store was built with feature model {stored}, but {configured} is configured; run `lore rebuild`")]
+    ModelMismatch { stored: String, configured: String },
+    #[error("configuration error: {0}")]
+    Config(String),
+    #[error("shutting down")]
+    ShuttingDown,
+    #[error("internal error: {0}")]
+    Internal(String),
+}
+
+impl Error {
+    /// The stable machine-readable code, part of the wire contract.
+    pub fn code(&self) -> &'static str {
+        match self {
+            Error::InvalidImage(_) => "invalid_image",
+            Error::InvalidRequest(_) => "invalid_request",
+            Error::InvalidLabel(_) => "invalid_label",
+            Error::InvalidVector(_) => "invalid_vector",
+            Error::NotFound(_) => "not_found",
+            Error::PayloadTooLarge(_) => "payload_too_large",
+            Error::UnsupportedMediaType(_) => "unsupported_media_type",
+            Error::Overloaded(_) => "overloaded",
+            Error::Conflict(_) => "conflict",
+            Error::NotReady(_) => "not_ready",
+            Error::Model(_) => "model_error",
+            Error::Storage(_) => "storage_error",
+            Error::StoreTooNew { .. } => "store_too_new",
+            Error::ModelMismatch { .. } => "model_mismatch",
+            Error::Config(_) => "config_error",
+            Error::ShuttingDown => "shutting_down",
+            Error::Internal(_) => "internal",
+        }
+    }
+}
+
+impl From<sled::Error> for Error {
+    fn from(e: sled::Error) -> Self {
+        Error::Storage(e.to_string())
+    }
+}
+
+impl From<std::io::Error> for Error {
+    fn from(e: std::io::Error) -> Self {
+        Error::Storage(e.to_string())
+    }
+}

@@ -1,0 +1,435 @@
+//! CNN features for object crops.
+//!
+//! A [`FeatureBackend`] turns square RGB images into an [`Embedding`] (pooled features plus ImageNet
+//! logits). Inference is CPU-bound and not reentrant, so a [`FeatureService`] owns the backend on one
+//! dedicated thread: callers queue requests on a bounded channel, the thread batches whatever is waiting
+//! and answers each request on its own oneshot channel. A full queue is reported at once as
+//! [`FeatureError::Overloaded`] instead of letting latency grow without bound.
+
+pub mod manifest;
+pub mod onnx;
+pub mod setup;
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+
+use crossbeam_channel::{Receiver, Sender, TrySendError};
+use image::RgbImage;
+use parking_lot::{Mutex, RwLock};
+use serde::{Deserialize, Serialize};
+use tokio::sync::oneshot;
+
+pub use manifest::{ManifestError, ModelManifest, Normalisation, MANIFEST_FILE};
+pub use onnx::OrtBackend;
+pub use setup::{find_onnxruntime_library, setup_model};
+
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum FeatureError {
+    #[error("feature extraction is overloaded: the request queue is full")]
+    Overloaded,
+    #[error("feature model missing ({}): run `lore setup-model` (in a checkout: `cargo run --release -- setup-model`)", path.display())]
+    ModelMissing { path: PathBuf },
+    #[error("invalid model manifest {}: {source}", path.display())]
+    Manifest {
+        path: PathBuf,
+        #[source]
+        source: ManifestError,
+    },
+    #[error("model file {} does not match its manifest (sha256 {actual}, expected {expected}): run `lore setup-model` again", path.display())]
+    Corrupt {
+        path: PathBuf,
+        expected: String,
+        actual: String,
+    },
+    #[error("invalid input: {0}")]
+    InvalidInput(String),
+    #[error("{}: {message}", path.display())]
+    Io { path: PathBuf, message: String },
+    #[error("inference runtime: {0}")]
+    Runtime(String),
+    #[error("model setup failed: {0}")]
+    Setup(String),
+    #[error("feature service is shut down")]
+    Shutdown,
+}
+
+impl FeatureError {
+    pub(crate) fn io(path: &Path, err: &std::io::Error) -> Self {
+        Self::Io {
+            path: path.to_owned(),
+            message: err.to_string(),
+        }
+    }
+}
+
+/// One image's network outputs, as the model produced them (not normalised).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Embedding {
+    /// Global-average-pooled head activations, `feature_dim` long.
+    pub features: Vec<f32>,
+    /// Pre-softmax ImageNet class scores.
+    pub logits: Vec<f32>,
+}
+
+/// A feature extractor. Images arrive already resized to `input_size × input_size`; the backend applies
+/// the manifest's normalisation itself so every backend sees the same pixels.
+pub trait FeatureBackend: Send + 'static {
+    fn embed(&mut self, batch: &[RgbImage]) -> Result<Vec<Embedding>, FeatureError>;
+    fn manifest(&self) -> &ModelManifest;
+}
+
+pub(crate) fn check_input_sizes(
+    batch: &[RgbImage],
+    manifest: &ModelManifest,
+) -> Result<(), FeatureError> {
+    let size = manifest.input_size;
+    match batch
+        .iter()
+        .position(|img| img.width() != size || img.height() != size)
+    {
+        None => Ok(()),
+        Some(i) => Err(FeatureError::InvalidInput(format!(
+            "image {i} is {}x{}, the model takes {size}x{size}",
+            batch[i].width(),
+            batch[i].height()
+        ))),
+    }
+}
+
+/// Packs a batch into one NCHW float tensor with the manifest's normalisation.
+pub fn normalise_batch(
+    batch: &[RgbImage],
+    manifest: &ModelManifest,
+) -> Result<Vec<f32>, FeatureError> {
+    check_input_sizes(batch, manifest)?;
+    let plane = (manifest.input_size as usize).pow(2);
+    let norm = manifest.normalisation;
+    let mut out = vec![0f32; batch.len() * 3 * plane];
+    for (img, chw) in batch.iter().zip(out.chunks_exact_mut(3 * plane)) {
+        let (r, rest) = chw.split_at_mut(plane);
+        let (g, b) = rest.split_at_mut(plane);
+        for (i, px) in img.pixels().enumerate() {
+            r[i] = norm.apply(px[0]);
+            g[i] = norm.apply(px[1]);
+            b[i] = norm.apply(px[2]);
+        }
+    }
+    Ok(out)
+}
+
+/// Queue and batching limits of a [`FeatureService`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ServiceConfig {
+    /// Requests (not images) that may wait; one more is refused with [`FeatureError::Overloaded`].
+    pub queue_capacity: usize,
+    /// Most images handed to the backend in one call.
+    pub max_batch: usize,
+}
+
+impl Default for ServiceConfig {
+    fn default() -> Self {
+        Self {
+            queue_capacity: 64,
+            max_batch: 8,
+        }
+    }
+}
+
+type Reply = oneshot::Sender<Result<Vec<Embedding>, FeatureError>>;
+
+struct Request {
+    images: Vec<RgbImage>,
+    reply: Reply,
+}
+
+struct Inner {
+    sender: RwLock<Option<Sender<Request>>>,
+    worker: Mutex<Option<JoinHandle<()>>>,
+    manifest: ModelManifest,
+    config: ServiceConfig,
+}
+
+impl Drop for Inner {
+    fn drop(&mut self) {
+        // Dropping the sender lets the worker drain what is queued and exit; it is not joined here
+        // because the last handle may be dropped on an async runtime thread.
+        self.sender.get_mut().take();
+    }
+}
+
+/// Runs a [`FeatureBackend`] on a dedicated thread behind a bounded queue. Cheap to clone.
+#[derive(Clone)]
+pub struct FeatureService {
+    inner: Arc<Inner>,
+}
+
+impl FeatureService {
+    pub fn start<B: FeatureBackend>(
+        backend: B,
+        config: ServiceConfig,
+    ) -> Result<Self, FeatureError> {
+        if config.queue_capacity == 0 || config.max_batch == 0 {
+            return Err(FeatureError::InvalidInput(format!(
+                "queue capacity and max batch must be positive (got {} and {})",
+                config.queue_capacity, config.max_batch
+            )));
+        }
+        let manifest = backend.manifest().clone();
+        let (tx, rx) = crossbeam_channel::bounded(config.queue_capacity);
+        let worker = std::thread::Builder::new()
+            .name("lore-features".to_owned())
+            .spawn(move || worker_loop(backend, rx, config.max_batch))
+            .map_err(|e| FeatureError::Runtime(format!("cannot start feature thread: {e}")))?;
+        Ok(Self {
+            inner: Arc::new(Inner {
+                sender: RwLock::new(Some(tx)),
+                worker: Mutex::new(Some(worker)),
+                manifest,
+                config,
+            }),
+        })
+    }
+
+    pub fn manifest(&self) -> &ModelManifest {
+        &self.inner.manifest
+    }
+
+    pub fn config(&self) -> ServiceConfig {
+        self.inner.config
+    }
+
+    /// Requests waiting for the worker (for metrics).
+    pub fn queue_len(&self) -> usize {
+        self.inner.sender.read().as_ref().map_or(0, Sender::len)
+    }
+
+    fn submit(
+        &self,
+        images: Vec<RgbImage>,
+    ) -> Result<oneshot::Receiver<Result<Vec<Embedding>, FeatureError>>, FeatureError> {
+        check_input_sizes(&images, &self.inner.manifest)?;
+        let (reply, rx) = oneshot::channel();
+        let guard = self.inner.sender.read();
+        let sender = guard.as_ref().ok_or(FeatureError::Shutdown)?;
+        match sender.try_send(Request { images, reply }) {
+            Ok(()) => Ok(rx),
+            Err(TrySendError::Full(_)) => Err(FeatureError::Overloaded),
+            Err(TrySendError::Disconnected(_)) => Err(FeatureError::Shutdown),
+        }
+    }
+
+    /// Embeds `images` (each `input_size × input_size`), in order.
+    pub async fn embed(&self, images: Vec<RgbImage>) -> Result<Vec<Embedding>, FeatureError> {
+        if images.is_empty() {
+            return Ok(Vec::new());
+        }
+        let rx = self.submit(images)?;
+        rx.await.unwrap_or(Err(FeatureError::Shutdown))
+    }
+
+    /// Blocking form of [`embed`](Self::embed) for the CLI and tests; must not be called from
+    /// inside an async runtime.
+    pub fn embed_blocking(&self, images: Vec<RgbImage>) -> Result<Vec<Embedding>, FeatureError> {
+        if images.is_empty() {
+            return Ok(Vec::new());
+        }
+        let rx = self.submit(images)?;
+        rx.blocking_recv().unwrap_or(Err(FeatureError::Shutdown))
+    }
+
+    /// Refuses new requests, lets the worker finish those already queued, and waits for it. Blocks, so
+    /// call it from a blocking context.
+    pub fn shutdown(&self) {
+        self.inner.sender.write().take();
+        if let Some(worker) = self.inner.worker.lock().take() {
+            if worker.join().is_err() {
+                tracing::error!("feature worker thread panicked");
+            }
+        }
+    }
+}
+
+fn worker_loop<B: FeatureBackend>(mut backend: B, rx: Receiver<Request>, max_batch: usize) {
+    // `recv` keeps returning queued requests after the last sender is gone, so accepted work is
+    // always answered before the thread exits.
+    while let Ok(first) = rx.recv() {
+        let mut group = vec![first];
+        let mut images: usize = group[0].images.len();
+        while images < max_batch {
+            match rx.try_recv() {
+                Ok(req) => {
+                    images += req.images.len();
+                    group.push(req);
+                }
+                Err(_) => break,
+            }
+        }
+        run_group(&mut backend, group, max_batch);
+    }
+}
+
+fn run_group<B: FeatureBackend>(backend: &mut B, group: Vec<Request>, max_batch: usize) {
+    let mut counts = Vec::with_capacity(group.len());
+    let mut replies = Vec::with_capacity(group.len());
+    let mut images = Vec::new();
+    for req in group {
+        counts.push(req.images.len());
+        replies.push(req.reply);
+        images.extend(req.images);
+    }
+    let mut outputs = Vec::with_capacity(images.len());
+    let mut failure = None;
+    for chunk in images.chunks(max_batch) {
+        // A panicking backend would otherwise take the thread down and turn every later request
+        // into `Shutdown`; answering this group with an error keeps the service available.
+        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| backend.embed(chunk)))
+            .unwrap_or_else(|_| Err(FeatureError::Runtime("feature backend panicked".to_owned())));
+        match result {
+            Ok(out) if out.len() == chunk.len() => outputs.extend(out),
+            Ok(out) => {
+                failure = Some(FeatureError::Runtime(format!(
+                    "backend returned {} embeddings for {} images",
+                    out.len(),
+                    chunk.len()
+                )));
+                break;
+            }
+            Err(e) => {
+                failure = Some(e);
+                break;
+            }
+        }
+    }
+    let mut outputs = outputs.into_iter();
+    for (reply, n) in replies.into_iter().zip(counts) {
+        let answer = match &failure {
+            Some(e) => Err(e.clone()),
+            None => Ok(outputs.by_ref().take(n).collect()),
+        };
+        // The caller may have given up waiting; nothing to do then.
+        let _ = reply.send(answer);
+    }
+}
+
+/// How the RGB and surface-normal feature vectors of one crop become one vector.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum Fusion {
+    /// Element-wise mean: keeps the dimension, mixes the modalities.
+    #[default]
+    Average,
+    /// Side by side: twice the dimension, keeps the modalities apart.
+    Concat,
+}
+
+/// Length of a fused vector built from `feature_dim`-long modality vectors.
+pub fn fused_dim(feature_dim: usize, fusion: Fusion) -> usize {
+    match fusion {
+        Fusion::Average => feature_dim,
+        Fusion::Concat => 2 * feature_dim,
+    }
+}
+
+/// Scales `v` to unit L2 norm; an all-zero vector stays zero rather than becoming NaN.
+pub fn l2_normalise(v: &mut [f32]) {
+    let norm = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+    if norm > 0.0 && norm.is_finite() {
+        v.iter_mut().for_each(|x| *x /= norm);
+    }
+}
+
+/// Fuses an RGB feature vector with an optional normals feature vector into one unit vector.
+///
+/// Each modality is normalised first: raw CNN activations of a normals image and of a photo have
+/// different magnitudes, and without this the larger one would dominate the fused vector. Without
+/// normals, `Average` gives the normalised RGB vector and `Concat` leaves the normals half zero, so the
+/// length is always [`fused_dim`] and RGB-only vectors can share an index with RGB-D ones.
+///
+/// # Panics
+/// If `normals` is given with a different length than `rgb`.
+pub fn fuse(rgb: &[f32], normals: Option<&[f32]>, fusion: Fusion) -> Vec<f32> {
+    let mut a = rgb.to_vec();
+    l2_normalise(&mut a);
+    let b = normals.map(|n| {
+        assert_eq!(
+            n.len(),
+            rgb.len(),
+            "normals and RGB feature vectors differ in length"
+        );
+        let mut b = n.to_vec();
+        l2_normalise(&mut b);
+        b
+    });
+    let mut out = match (fusion, b) {
+        (Fusion::Average, None) => a,
+        (Fusion::Average, Some(b)) => a.iter().zip(&b).map(|(x, y)| 0.5 * (x + y)).collect(),
+        (Fusion::Concat, b) => {
+            let dim = a.len();
+            let mut v = a;
+            match b {
+                Some(b) => v.extend(b),
+                None => v.resize(2 * dim, 0.0),
+            }
+            v
+        }
+    };
+    l2_normalise(&mut out);
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn norm(v: &[f32]) -> f32 {
+        v.iter().map(|x| x * x).sum::<f32>().sqrt()
+    }
+
+    #[test]
+    fn rgb_only_is_normalised() {
+        let v = fuse(&[3.0, 4.0], None, Fusion::Average);
+        assert_eq!(v, vec![0.6, 0.8]);
+        let c = fuse(&[3.0, 4.0], None, Fusion::Concat);
+        assert_eq!(c, vec![0.6, 0.8, 0.0, 0.0]);
+        assert_eq!(c.len(), fused_dim(2, Fusion::Concat));
+    }
+
+    #[test]
+    fn modalities_weigh_equally_whatever_their_scale() {
+        let v = fuse(&[100.0, 0.0], Some(&[0.0, 0.01]), Fusion::Average);
+        assert!((v[0] - v[1]).abs() < 1e-6);
+        assert!((norm(&v) - 1.0).abs() < 1e-6);
+        let c = fuse(&[100.0, 0.0], Some(&[0.0, 0.01]), Fusion::Concat);
+        assert_eq!(c.len(), 4);
+        assert!((c[0] - c[3]).abs() < 1e-6);
+        assert!((norm(&c) - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn zero_vector_stays_finite() {
+        let v = fuse(&[0.0; 4], Some(&[0.0; 4]), Fusion::Average);
+        assert!(v.iter().all(|x| *x == 0.0));
+    }
+
+    #[test]
+    #[should_panic(expected = "differ in length")]
+    fn mismatched_lengths_are_a_bug() {
+        fuse(&[1.0; 3], Some(&[1.0; 2]), Fusion::Average);
+    }
+
+    #[test]
+    fn fusion_names_match_config_spelling() {
+        assert_eq!(
+            serde_json::to_string(&Fusion::Concat).unwrap(),
+            "\"concat\""
+        );
+        use clap::ValueEnum;
+        assert_eq!(
+            Fusion::from_str("average", true).unwrap(),
+            Fusion::Average
+        );
+    }
+}

@@ -1,0 +1,15 @@
+//! lore: lifelong object recognition engine.
+//!
+//! A long-running service that learns objects incrementally from a robot's RGB-D camera: crops are turned into
+//! an RGB and a surface-normals image (`vision`), described by CNN features (`features`), and learned one at a
+//! time by a supervised LB-SOINN (`soinn`). One [`engine::Engine`] serves both front-ends in [`api`].
+
+pub mod api;
+pub mod config;
+pub mod engine;
+pub mod error;
+pub mod logging;
+pub mod store;
+
+pub use engine::Engine;
+pub use error::{Error, Result};

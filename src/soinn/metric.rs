@@ -1,0 +1,302 @@
+//! Distance spaces for the learner.
+//!
+//! Node weights always live in the raw feature space. What the search scans is a
+//! "row" per node in metric space: the unit vector for cosine distance, or the
+//! vector whitened by a streaming shared within-class covariance for the
+//! Mahalanobis metric. The whitened map `z = C⁻¹ x` (with `Σ + sI = C Cᵀ`) is
+//! linear, so the learning rule applied to raw weights applies unchanged to rows.
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// Which distance the learner uses for winner search, thresholds, density and
+/// classification.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Metric {
+    /// `1 − cos(x, w)` on raw vectors.
+    Cosine,
+    /// Mahalanobis distance under `P = (Σ + shrinkage·I)⁻¹`, Σ the streaming
+    /// within-class covariance. With one node per class this is streaming LDA.
+    #[default]
+    Whitened,
+}
+
+/// Which label level defines the "class" whose running mean the covariance
+/// deviations are taken from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum CovarianceLevel {
+    /// Deviations from the category mean: the covariance then includes the spread
+    /// between instances, which is what recognising unseen instances must ignore.
+    #[default]
+    Category,
+    /// Deviations from the mean of the finest label given.
+    Finest,
+}
+
+/// Settings of the whitened metric.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct WhitenConfig {
+    /// Ridge added to the covariance before inversion.
+    pub shrinkage: f64,
+    /// First refresh of the factor after this many inputs; later refreshes at
+    /// doubling counts, which keeps the amortised cost of refreshing low.
+    pub refresh_base: u64,
+    /// No scheduled refresh once this many inputs were seen (the estimate is
+    /// stable by then); `refresh_metric` still works on demand.
+    pub freeze_after: u64,
+    /// Label level of the running means.
+    pub level: CovarianceLevel,
+}
+
+impl Default for WhitenConfig {
+    fn default() -> Self {
+        Self {
+            shrinkage: 1e-4,
+            refresh_base: 32,
+            freeze_after: 1 << 16,
+            level: CovarianceLevel::Category,
+        }
+    }
+}
+
+/// Index into a packed lower triangle, `j ≤ i`.
+#[inline]
+pub(crate) fn tri(i: usize, j: usize) -> usize {
+    i * (i + 1) / 2 + j
+}
+
+/// Streaming covariance statistics plus the Cholesky factor currently used to
+/// whiten. Serialisable on its own because it is large (two packed d×d
+/// triangles) and the store may want to write it less often than nodes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WhitenState {
+    pub dim: usize,
+    /// Inputs folded into the covariance.
+    pub count: u64,
+    /// Packed lower triangle of the shared covariance.
+    pub sigma: Vec<f64>,
+    /// Running mean and count per class key.
+    pub means: BTreeMap<String, (Vec<f64>, u64)>,
+    /// Packed lower Cholesky factor of `Σ + sI` at the last refresh; `None`
+    /// before the first one (the metric is then Euclidean scaled by `1/√s`).
+    pub factor: Option<Vec<f64>>,
+    /// Input count at which the next scheduled refresh happens.
+    pub next_refresh: u64,
+    /// Number of refreshes so far.
+    pub refreshes: u64,
+}
+
+impl WhitenState {
+    pub fn new(dim: usize, cfg: &WhitenConfig) -> Self {
+        Self {
+            dim,
+            count: 0,
+            sigma: vec![0.0; dim * (dim + 1) / 2],
+            means: BTreeMap::new(),
+            factor: None,
+            next_refresh: cfg.refresh_base.max(1),
+            refreshes: 0,
+        }
+    }
+
+    /// Hayes & Kanan's streaming update: the deviation from the class running
+    /// mean (taken before the mean moves) updates the shared covariance.
+    pub fn observe(&mut self, x: &[f32], key: &str) {
+        let d = self.dim;
+        let entry = self
+            .means
+            .entry(key.to_string())
+            .or_insert_with(|| (vec![0.0; d], 0));
+        let (mean, n_c) = entry;
+        let dev: Vec<f64> = x
+            .iter()
+            .zip(mean.iter())
+            .map(|(&xi, &mi)| f64::from(xi) - mi)
+            .collect();
+        let n = self.count as f64;
+        let a = n / (n + 1.0);
+        let b = n / ((n + 1.0) * (n + 1.0));
+        for i in 0..d {
+            let row = &mut self.sigma[tri(i, 0)..=tri(i, i)];
+            let bi = b * dev[i];
+            for (s, &dj) in row.iter_mut().zip(&dev[..=i]) {
+                *s = a * *s + bi * dj;
+            }
+        }
+        let nc = *n_c as f64;
+        for (m, &xi) in mean.iter_mut().zip(x) {
+            *m = (*m * nc + f64::from(xi)) / (nc + 1.0);
+        }
+        *n_c += 1;
+        self.count += 1;
+    }
+
+    /// Drops a class's running mean (its past contribution to Σ stays: it is a
+    /// statistic of the feature distribution, not of the class).
+    pub fn forget_key(&mut self, key: &str) {
+        self.means.remove(key);
+    }
+
+    /// Whether the schedule asks for a refresh now.
+    pub fn refresh_due(&self, cfg: &WhitenConfig) -> bool {
+        self.count >= self.next_refresh && self.next_refresh <= cfg.freeze_after
+    }
+
+    /// Recomputes the factor from the current statistics. Returns false (and
+    /// keeps the old factor) if the matrix is not numerically positive definite.
+    pub fn refresh(&mut self, cfg: &WhitenConfig) -> bool {
+        let mut a = self.sigma.clone();
+        for i in 0..self.dim {
+            a[tri(i, i)] += cfg.shrinkage;
+        }
+        while self.next_refresh <= self.count {
+            self.next_refresh = self.next_refresh.saturating_mul(2);
+        }
+        match cholesky_packed(&mut a, self.dim) {
+            true => {
+                self.factor = Some(a);
+                self.refreshes += 1;
+                true
+            }
+            false => false,
+        }
+    }
+
+    /// `z = C⁻¹ x` by forward substitution (or `x/√s` before the first refresh).
+    pub fn whiten(&self, x: &[f32], shrinkage: f64, out: &mut [f32]) {
+        match &self.factor {
+            None => {
+                let s = (1.0 / shrinkage.sqrt()) as f32;
+                for (o, &xi) in out.iter_mut().zip(x) {
+                    *o = xi * s;
+                }
+            }
+            Some(c) => {
+                let mut z = vec![0.0f64; self.dim];
+                for i in 0..self.dim {
+                    let row = &c[tri(i, 0)..tri(i, i)];
+                    let acc = dot_f64(row, &z[..i]);
+                    z[i] = (f64::from(x[i]) - acc) / c[tri(i, i)];
+                }
+                for (o, zi) in out.iter_mut().zip(z) {
+                    *o = zi as f32;
+                }
+            }
+        }
+    }
+}
+
+#[inline]
+fn dot_f64(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let ca = a.chunks_exact(4);
+    let cb = b.chunks_exact(4);
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..4 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let mut s = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    for (x, y) in ra.iter().zip(rb) {
+        s += x * y;
+    }
+    s
+}
+
+/// In-place Cholesky of a packed lower triangle (row-major rows, so every inner
+/// product runs over contiguous memory). Returns false if not positive definite.
+pub(crate) fn cholesky_packed(a: &mut [f64], n: usize) -> bool {
+    for i in 0..n {
+        for j in 0..=i {
+            let (head, tail) = a.split_at_mut(tri(i, 0));
+            let row_i = &tail[..=i];
+            let s = if j == i {
+                row_i[i] - dot_f64(&row_i[..i], &row_i[..i])
+            } else {
+                let row_j = &head[tri(j, 0)..=tri(j, j)];
+                (row_i[j] - dot_f64(&row_i[..j], &row_j[..j])) / row_j[j]
+            };
+            if j == i {
+                if !(s > 0.0 && s.is_finite()) {
+                    return false;
+                }
+                tail[i] = s.sqrt();
+            } else {
+                tail[j] = s;
+            }
+        }
+    }
+    true
+}
+
+/// Solves `(C Cᵀ) y = b` given the packed lower factor.
+pub(crate) fn cholesky_solve(c: &[f64], n: usize, b: &[f64]) -> Vec<f64> {
+    let mut y = vec![0.0; n];
+    for i in 0..n {
+        let acc = dot_f64(&c[tri(i, 0)..tri(i, i)], &y[..i]);
+        y[i] = (b[i] - acc) / c[tri(i, i)];
+    }
+    for i in (0..n).rev() {
+        let mut acc = 0.0;
+        for (k, yk) in y.iter().enumerate().skip(i + 1) {
+            acc += c[tri(k, i)] * yk;
+        }
+        y[i] = (y[i] - acc) / c[tri(i, i)];
+    }
+    y
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cholesky_solves_spd_system() {
+        let n = 5;
+        let mut a = vec![0.0; n * (n + 1) / 2];
+        for i in 0..n {
+            for j in 0..=i {
+                a[tri(i, j)] = if i == j { 4.0 + i as f64 } else { 0.3 / (1 + i + j) as f64 };
+            }
+        }
+        let orig = a.clone();
+        assert!(cholesky_packed(&mut a, n));
+        let b: Vec<f64> = (0..n).map(|i| i as f64 - 1.5).collect();
+        let y = cholesky_solve(&a, n, &b);
+        for i in 0..n {
+            let mut s = 0.0;
+            for (j, yj) in y.iter().enumerate() {
+                let (p, q) = if j <= i { (i, j) } else { (j, i) };
+                s += orig[tri(p, q)] * yj;
+            }
+            assert!((s - b[i]).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn whitening_gives_mahalanobis_distance() {
+        let cfg = WhitenConfig {
+            shrinkage: 1e-3,
+            ..WhitenConfig::default()
+        };
+        let mut st = WhitenState::new(3, &cfg);
+        let pts = [[1.0f32, 0.0, 0.2], [0.0, 1.0, -0.1], [0.5, 0.5, 0.3], [0.9, 0.1, 0.0]];
+        for p in &pts {
+            st.observe(p, "a");
+        }
+        assert!(st.refresh(&cfg));
+        let (x, w) = ([0.3f32, 0.1, 0.5], [0.0f32, 0.4, 0.1]);
+        let (mut zx, mut zw) = ([0.0f32; 3], [0.0f32; 3]);
+        st.whiten(&x, cfg.shrinkage, &mut zx);
+        st.whiten(&w, cfg.shrinkage, &mut zw);
+        let d2: f64 = zx.iter().zip(&zw).map(|(a, b)| f64::from(a - b).powi(2)).sum();
+        let diff: Vec<f64> = x.iter().zip(&w).map(|(a, b)| f64::from(a - b)).collect();
+        let py = cholesky_solve(st.factor.as_ref().unwrap(), 3, &diff);
+        let m: f64 = diff.iter().zip(&py).map(|(a, b)| a * b).sum();
+        assert!((d2 - m).abs() / m < 1e-4, "{d2} vs {m}");
+    }
+}

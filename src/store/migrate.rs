@@ -1,0 +1,205 @@
+//! Schema migrations. `migrations/NNNN_*.toml` (embedded at build time) each describe one schema version as a
+//! list of idempotent steps. Opening a store applies every version above the stored one, in order, bumping the
+//! version key after each so a crash mid-upgrade resumes where it stopped.
+
+use serde::Deserialize;
+use std::path::Path;
+
+use crate::error::{Error, Result};
+
+/// Key in the `meta` tree holding the schema version as a big-endian u32.
+pub const SCHEMA_VERSION_KEY: &[u8] = b"schema_version";
+pub const META_TREE: &str = "meta";
+
+const MIGRATION_FILES: &[(&str, &str)] = &[
+    (
+        "0001_initial.toml",
+        include_str!("../../migrations/0001_initial.toml"),
+    ),
+    (
+        "0002_learner.toml",
+        include_str!("../../migrations/0002_learner.toml"),
+    ),
+];
+
+#[derive(Debug, Deserialize)]
+pub struct Migration {
+    pub version: u32,
+    pub description: String,
+    #[serde(default, rename = "step")]
+    pub steps: Vec<Step>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(tag = "op", rename_all = "snake_case")]
+pub enum Step {
+    CreateTree { tree: String },
+    DropTree { tree: String },
+    RenameTree { from: String, to: String },
+    SetMetaIfAbsent { key: String, value: String },
+}
+
+/// All migrations, sorted and checked for a gapless 1..=N sequence.
+pub fn migrations() -> Result<Vec<Migration>> {
+    let mut parsed = MIGRATION_FILES
+        .iter()
+        .map(|(name, text)| {
+            toml::from_str::<Migration>(text)
+                .map_err(|e| Error::Internal(format!("migration {name} is malformed: {e}")))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    parsed.sort_by_key(|m| m.version);
+    for (i, m) in parsed.iter().enumerate() {
+        if m.version as usize != i + 1 {
+            return Err(Error::Internal(format!(
+                "migrations must number 1..=N without gaps; found version {} at position {}",
+                m.version,
+                i + 1
+            )));
+        }
+    }
+    Ok(parsed)
+}
+
+/// The schema version this build writes.
+pub fn latest_version() -> u32 {
+    MIGRATION_FILES.len() as u32
+}
+
+pub fn stored_version(db: &sled::Db) -> Result<u32> {
+    let meta = db.open_tree(META_TREE)?;
+    match meta.get(SCHEMA_VERSION_KEY)? {
+        None => Ok(0),
+        Some(raw) => {
+            let bytes: [u8; 4] = raw.as_ref().try_into().map_err(|_| {
+                Error::Storage("schema version key is corrupt (expected 4 bytes)".into())
+            })?;
+            Ok(u32::from_be_bytes(bytes))
+        }
+    }
+}
+
+/// Brings the store up to `target` (normally [`latest_version`]). Refuses stores written by a newer lore.
+pub fn migrate_to(db: &sled::Db, path: &Path, target: u32) -> Result<u32> {
+    let found = stored_version(db)?;
+    let supported = latest_version();
+    if found > supported {
+        return Err(Error::StoreTooNew {
+            path: path.to_path_buf(),
+            found,
+            supported,
+        });
+    }
+    for migration in migrations()?
+        .into_iter()
+        .filter(|m| m.version > found && m.version <= target)
+    {
+        tracing::info!(
+            version = migration.version,
+            description = %migration.description,
+            "applying storage migration"
+        );
+        apply(db, &migration)?;
+        db.open_tree(META_TREE)?
+            .insert(SCHEMA_VERSION_KEY, &migration.version.to_be_bytes())?;
+        db.flush()?;
+    }
+    stored_version(db)
+}
+
+fn apply(db: &sled::Db, migration: &Migration) -> Result<()> {
+    for step in &migration.steps {
+        match step {
+            Step::CreateTree { tree } => {
+                db.open_tree(tree)?;
+            }
+            Step::DropTree { tree } => {
+                db.drop_tree(tree)?;
+            }
+            Step::RenameTree { from, to } => {
+                // sled cannot rename; copy then drop. Both halves are idempotent, so a rerun after a crash is safe.
+                let source = db.open_tree(from)?;
+                let dest = db.open_tree(to)?;
+                for entry in source.iter() {
+                    let (k, v) = entry?;
+                    dest.insert(k, v)?;
+                }
+                db.drop_tree(from)?;
+            }
+            Step::SetMetaIfAbsent { key, value } => {
+                let meta = db.open_tree(META_TREE)?;
+                let value = if value == "$now" {
+                    unix_seconds().to_string()
+                } else {
+                    value.clone()
+                };
+                let _ =
+                    meta.compare_and_swap(key.as_bytes(), None::<&[u8]>, Some(value.as_bytes()))?;
+            }
+        }
+    }
+    Ok(())
+}
+
+fn unix_seconds() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn migrations_are_gapless_and_parse() {
+        let all = migrations().unwrap();
+        assert_eq!(all.len() as u32, latest_version());
+        assert!(all.iter().all(|m| !m.steps.is_empty()));
+    }
+
+    #[test]
+    fn upgrades_a_first_version_store_in_place() {
+        let dir = tempfile::tempdir().unwrap();
+        {
+            let db = sled::open(dir.path()).unwrap();
+            assert_eq!(migrate_to(&db, dir.path(), 1).unwrap(), 1);
+            db.open_tree(META_TREE)
+                .unwrap()
+                .insert("probe", "kept")
+                .unwrap();
+            db.flush().unwrap();
+            assert!(!db
+                .tree_names()
+                .iter()
+                .any(|n| n.as_ref() == b"learner_nodes"));
+        }
+        let db = sled::open(dir.path()).unwrap();
+        assert_eq!(stored_version(&db).unwrap(), 1);
+        assert_eq!(
+            migrate_to(&db, dir.path(), latest_version()).unwrap(),
+            latest_version()
+        );
+        assert!(db
+            .tree_names()
+            .iter()
+            .any(|n| n.as_ref() == b"learner_nodes"));
+        let meta = db.open_tree(META_TREE).unwrap();
+        assert_eq!(meta.get("probe").unwrap().unwrap().as_ref(), b"kept");
+        assert!(meta.get("created_at").unwrap().is_some());
+    }
+
+    #[test]
+    fn refuses_a_store_from_a_newer_lore() {
+        let dir = tempfile::tempdir().unwrap();
+        let db = sled::open(dir.path()).unwrap();
+        db.open_tree(META_TREE)
+            .unwrap()
+            .insert(SCHEMA_VERSION_KEY, &(latest_version() + 1).to_be_bytes())
+            .unwrap();
+        let err = migrate_to(&db, dir.path(), latest_version()).unwrap_err();
+        assert_eq!(err.code(), "store_too_new");
+        assert!(err.to_string().contains("upgrade lore"));
+    }
+}
