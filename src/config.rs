@@ -96,9 +96,58 @@ pub struct Config {
     #[arg(long, env = "LORE_SHUTDOWN_GRACE_SECS", default_value_t = 20)]
     pub shutdown_grace_secs: u64,
 
+    /// How the RGB and surface-normals feature vectors of a crop are combined.
+    #[arg(long, env = "LORE_FUSION", value_enum, default_value = "average")]
+    pub fusion: crate::features::Fusion,
+
+    /// Temperature of the softmax that turns the learner's distances into class probabilities.
+    #[arg(long, env = "LORE_TEMPERATURE", default_value_t = DEFAULT_TEMPERATURE)]
+    pub temperature: f32,
+
+    /// Optional TOML file with learner (LB-SOINN) parameters; used when a new network is created.
+    #[arg(long, env = "LORE_LEARNER_CONFIG")]
+    pub learner_config: Option<PathBuf>,
+
+    /// Journal entries between two learner checkpoints (bounds the replay on restart).
+    #[arg(long, env = "LORE_CHECKPOINT_EVERY", default_value_t = 256)]
+    pub checkpoint_every: usize,
+
+    /// Most labelled crops accepted in one learning request.
+    #[arg(long, env = "LORE_MAX_EXAMPLES_PER_REQUEST", default_value_t = 64)]
+    pub max_examples_per_request: usize,
+
     /// Seed for every randomised step (hole-filling order, learner), so runs are reproducible.
     #[arg(long, env = "LORE_SEED", default_value_t = 0)]
     pub seed: u64,
+}
+
+/// Softmax temperature over the learner's distances; see docs/evaluation.md for how it was chosen.
+pub const DEFAULT_TEMPERATURE: f32 = 1.0;
+
+impl Config {
+    /// Learner parameters: the file named by `learner_config`, or the defaults.
+    pub fn soinn_config(&self) -> Result<crate::soinn::SoinnConfig> {
+        match &self.learner_config {
+            None => Ok(crate::soinn::SoinnConfig::default()),
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .map_err(|e| Error::Config(format!("cannot read {}: {e}", path.display())))?;
+                toml::from_str(&text).map_err(|e| Error::Config(format!("{}: {e}", path.display())))
+            }
+        }
+    }
+
+    /// A configuration with every default, rooted at `data_dir`; for tools and tests.
+    pub fn with_data_dir(data_dir: &Path) -> Self {
+        #[derive(clap::Parser)]
+        struct Wrapper {
+            #[command(flatten)]
+            config: Config,
+        }
+        let mut config = <Wrapper as clap::Parser>::parse_from(["lore"]).config;
+        config.data_dir = data_dir.to_path_buf();
+        config
+    }
 }
 
 /// Path of the optional configuration file, taken before clap parses so its values can sit below env and flags.

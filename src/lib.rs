@@ -5,11 +5,16 @@
 //! time by a supervised LB-SOINN (`soinn`). One [`engine::Engine`] serves both front-ends in [`api`].
 
 pub mod api;
+pub mod client;
+pub mod baselines;
 pub mod config;
 pub mod engine;
 pub mod error;
+pub mod features;
 pub mod logging;
+pub mod soinn;
 pub mod store;
+pub mod vision;
 
 pub use engine::Engine;
 pub use error::{Error, Result};

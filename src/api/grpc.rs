@@ -8,7 +8,12 @@ use tonic::{Request, Response, Status};
 
 use super::blocking;
 use super::metrics::metrics;
-use crate::engine::{ClassInfo, Engine, StatsReport};
+use crate::engine::{
+    make_label, ClassInfo, Classification, CropInput, Engine, LearnResult, StatsReport,
+};
+use crate::soinn::Label;
+use crate::store::views::ViewSource;
+use crate::vision::ImageInput;
 use crate::error::Error;
 
 pub mod pb {
@@ -95,19 +100,196 @@ impl Recognition for RecognitionService {
         })
         .await
     }
+
+    async fn classify(
+        &self,
+        request: Request<pb::ClassifyRequest>,
+    ) -> Result<Response<pb::ClassifyResponse>, Status> {
+        let engine = self.engine.clone();
+        observed("Classify", async move {
+            let request = request.into_inner();
+            let crop = crop_from_pb(request.crop)?;
+            let top_k = (request.top_k > 0).then_some(request.top_k as usize);
+            Ok(classification_to_pb(engine.classify(&crop, top_k).await?))
+        })
+        .await
+    }
+
+    async fn learn_examples(
+        &self,
+        request: Request<pb::LearnExamplesRequest>,
+    ) -> Result<Response<pb::LearnExamplesResponse>, Status> {
+        let engine = self.engine.clone();
+        observed("LearnExamples", async move {
+            let examples = request
+                .into_inner()
+                .examples
+                .into_iter()
+                .map(|e| Ok((crop_from_pb(e.crop)?, label_from_pb(e.label, "label")?)))
+                .collect::<Result<Vec<_>, Error>>()?;
+            let results = engine.learn_examples(examples, ViewSource::Example).await?;
+            Ok(pb::LearnExamplesResponse {
+                results: results.into_iter().map(learn_to_pb).collect(),
+            })
+        })
+        .await
+    }
+
+    async fn correct(
+        &self,
+        request: Request<pb::CorrectRequest>,
+    ) -> Result<Response<pb::LearnResponse>, Status> {
+        let engine = self.engine.clone();
+        observed("Correct", async move {
+            let request = request.into_inner();
+            let crop = crop_from_pb(request.crop)?;
+            let label = label_from_pb(request.label, "label")?;
+            let predicted = match request.predicted {
+                Some(p) if !p.category.is_empty() => Some(label_from_pb(Some(p), "predicted")?),
+                _ => None,
+            };
+            Ok(learn_to_pb(engine.correct(crop, label, predicted).await?))
+        })
+        .await
+    }
+
+    async fn forget(
+        &self,
+        request: Request<pb::ForgetRequest>,
+    ) -> Result<Response<pb::ForgetResponse>, Status> {
+        let engine = self.engine.clone();
+        observed("Forget", async move {
+            let request = request.into_inner();
+            let instance = (!request.instance.is_empty()).then_some(request.instance.as_str());
+            let done = engine.forget(&request.category, instance).await?;
+            Ok(pb::ForgetResponse {
+                nodes_removed: done.nodes_removed as u64,
+                views_removed: done.views_removed as u64,
+            })
+        })
+        .await
+    }
+}
+
+fn image_from_pb(image: Option<pb::Image>, field: &str) -> Result<Option<ImageInput>, Error> {
+    let Some(image) = image else {
+        return Ok(None);
+    };
+    match image.data {
+        None => Err(Error::InvalidRequest(format!(
+            "`{field}` has neither `encoded` nor `raw` data"
+        ))),
+        Some(pb::image::Data::Encoded(bytes)) => Ok(Some(ImageInput::encoded(bytes))),
+        Some(pb::image::Data::Raw(raw)) => {
+            let channels = u8::try_from(raw.channels).map_err(|_| {
+                Error::InvalidImage(format!("`{field}` has {} channels", raw.channels))
+            })?;
+            Ok(Some(ImageInput::Raw {
+                width: raw.width,
+                height: raw.height,
+                channels,
+                data: raw.data.to_vec(),
+            }))
+        }
+    }
+}
+
+fn crop_from_pb(crop: Option<pb::Crop>) -> Result<CropInput, Error> {
+    let crop = crop.ok_or_else(|| Error::InvalidRequest("`crop` is required".into()))?;
+    Ok(CropInput {
+        rgb: image_from_pb(crop.rgb, "crop.rgb")?
+            .ok_or_else(|| Error::InvalidRequest("`crop.rgb` is required".into()))?,
+        depth: image_from_pb(crop.depth, "crop.depth")?,
+        mask: image_from_pb(crop.mask, "crop.mask")?,
+    })
+}
+
+fn label_from_pb(label: Option<pb::Label>, field: &str) -> Result<Label, Error> {
+    let label = label.ok_or_else(|| Error::InvalidLabel(format!("`{field}` is required")))?;
+    let instance = (!label.instance.is_empty()).then_some(label.instance.as_str());
+    make_label(&label.category, instance)
+}
+
+fn scored_to_pb(c: crate::engine::ScoredClass) -> pb::ScoredClass {
+    pb::ScoredClass {
+        category: c.category,
+        instance: c.instance.unwrap_or_default(),
+        confidence: c.confidence,
+    }
+}
+
+fn classification_to_pb(c: Classification) -> pb::ClassifyResponse {
+    pb::ClassifyResponse {
+        category: c.category,
+        instance: c.instance.unwrap_or_default(),
+        confidence: c.confidence,
+        instance_confidence: c.instance_confidence,
+        unknown: c.unknown,
+        top_k: c.top_k.into_iter().map(scored_to_pb).collect(),
+        top_k_instances: c.top_k_instances.into_iter().map(scored_to_pb).collect(),
+        steps: c.steps,
+        timings: Some(pb::Timings {
+            decode_ms: c.timings.decode_ms,
+            preprocess_ms: c.timings.preprocess_ms,
+            features_ms: c.timings.features_ms,
+            search_ms: c.timings.search_ms,
+            total_ms: c.timings.total_ms,
+        }),
+        novelty: c.novelty.unwrap_or(0.0),
+    }
+}
+
+fn learn_to_pb(r: LearnResult) -> pb::LearnResponse {
+    pb::LearnResponse {
+        outcome: r.outcome.to_string(),
+        node_id: r.node_id,
+        nodes: r.nodes,
+        view_id: r.view_id.unwrap_or(0),
+        new_class: r.new_class,
+    }
 }
 
 fn stats_to_pb(s: StatsReport) -> pb::Stats {
+    let l = s.learner;
     pb::Stats {
         classes: s.classes,
+        labels: s.labels,
         nodes: s.nodes,
         edges: s.edges,
         stored_views: s.stored_views,
+        view_bytes: s.view_bytes,
         bytes_on_disk: s.bytes_on_disk,
         schema_version: s.schema_version,
         uptime_seconds: s.uptime_seconds,
         model_id: s.model_id,
-        ..Default::default()
+        inputs_learned: s.inputs_learned,
+        learner: Some(pb::LearnerCounters {
+            inserted: l.inserted,
+            updated: l.updated,
+            conflicts: l.conflicts,
+            splits: l.splits,
+            noise_removed: l.noise_removed,
+            metric_refreshes: l.metric_refreshes,
+            index_active: l.index_active,
+        }),
+        per_class: s
+            .per_class
+            .into_iter()
+            .map(|c| pb::ClassStats {
+                category: c.category,
+                instance: c.instance.unwrap_or_default(),
+                nodes: c.nodes,
+                inputs: c.inputs,
+                views: c.views,
+                view_bytes: c.view_bytes,
+            })
+            .collect(),
+        accuracy: Some(pb::Accuracy {
+            classifications: s.accuracy.classifications,
+            corrections: s.accuracy.corrections,
+            corrected_to: s.accuracy.corrected_to.into_iter().collect(),
+            mistaken_for: s.accuracy.mistaken_for.into_iter().collect(),
+        }),
     }
 }
 

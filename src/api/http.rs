@@ -8,13 +8,16 @@ use axum::extract::{DefaultBodyLimit, FromRequest, MatchedPath, Request, State};
 use axum::http::{header, StatusCode};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
-use axum::routing::get;
+use axum::extract::Path;
+use axum::routing::{delete, get, post};
 use axum::{Json, Router};
 use serde::Serialize;
 
 use super::metrics::metrics;
+use super::wire::{self, JsonOrForm};
 use super::{blocking, openapi};
-use crate::engine::Engine;
+use crate::engine::{Classification, Engine, LearnResult};
+use crate::store::views::ViewSource;
 use crate::error::Error;
 
 /// An engine error on its way to the wire.
@@ -106,6 +109,11 @@ pub fn router(engine: Engine) -> Router {
         .route("/openapi.json", get(openapi_document))
         .route("/v1/stats", get(stats))
         .route("/v1/classes", get(list_classes))
+        .route("/v1/classes/{category}", delete(forget_category))
+        .route("/v1/classes/{category}/{instance}", delete(forget_instance))
+        .route("/v1/classify", post(classify))
+        .route("/v1/examples", post(learn_examples))
+        .route("/v1/corrections", post(correct))
         .fallback(unknown_route)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(body_limit))
@@ -211,4 +219,95 @@ struct ClassList {
 async fn list_classes(State(engine): State<Engine>) -> ApiResult<ClassList> {
     let classes = blocking(move || engine.classes()).await?;
     Ok(ApiJson(ClassList { classes }))
+}
+
+async fn classify(
+    State(engine): State<Engine>,
+    body: JsonOrForm<wire::ClassifyJson>,
+) -> ApiResult<Classification> {
+    let (crop, top_k) = match body {
+        JsonOrForm::Json(json) => (json.crop.to_input()?, json.top_k),
+        JsonOrForm::Form(form) => {
+            let top_k = wire::form_usize(&form, "top_k")?;
+            (form.single_crop()?.0, top_k)
+        }
+    };
+    Ok(ApiJson(engine.classify(&crop, top_k).await?))
+}
+
+#[derive(Serialize)]
+struct LearnResults {
+    results: Vec<LearnResult>,
+}
+
+async fn learn_examples(
+    State(engine): State<Engine>,
+    body: JsonOrForm<wire::ExamplesJson>,
+) -> ApiResult<LearnResults> {
+    let examples = match body {
+        JsonOrForm::Json(json) => json
+            .examples
+            .iter()
+            .map(|e| Ok((e.crop.to_input()?, e.label.to_label()?)))
+            .collect::<Result<Vec<_>, Error>>()?,
+        JsonOrForm::Form(form) => {
+            // A form carries one label for all of its crops.
+            let label = wire::form_label(&form, "")?
+                .ok_or_else(|| Error::InvalidLabel("the form has no `category` field".into()))?;
+            form.crops
+                .into_iter()
+                .map(|crop| (crop, label.clone()))
+                .collect()
+        }
+    };
+    let results = engine.learn_examples(examples, ViewSource::Example).await?;
+    Ok(ApiJson(LearnResults { results }))
+}
+
+async fn correct(
+    State(engine): State<Engine>,
+    body: JsonOrForm<wire::CorrectionJson>,
+) -> ApiResult<LearnResult> {
+    let (crop, label, predicted) = match body {
+        JsonOrForm::Json(json) => (
+            json.crop.to_input()?,
+            json.label.to_label()?,
+            json.predicted.as_ref().map(|p| p.to_label()).transpose()?,
+        ),
+        JsonOrForm::Form(form) => {
+            let label = wire::form_label(&form, "")?
+                .ok_or_else(|| Error::InvalidLabel("the form has no `category` field".into()))?;
+            let predicted = wire::form_label(&form, "predicted_")?;
+            (form.single_crop()?.0, label, predicted)
+        }
+    };
+    Ok(ApiJson(engine.correct(crop, label, predicted).await?))
+}
+
+#[derive(Serialize)]
+struct ForgetResult {
+    nodes_removed: usize,
+    views_removed: usize,
+}
+
+async fn forget_category(
+    State(engine): State<Engine>,
+    Path(category): Path<String>,
+) -> ApiResult<ForgetResult> {
+    let done = engine.forget(&category, None).await?;
+    Ok(ApiJson(ForgetResult {
+        nodes_removed: done.nodes_removed,
+        views_removed: done.views_removed,
+    }))
+}
+
+async fn forget_instance(
+    State(engine): State<Engine>,
+    Path((category, instance)): Path<(String, String)>,
+) -> ApiResult<ForgetResult> {
+    let done = engine.forget(&category, Some(&instance)).await?;
+    Ok(ApiJson(ForgetResult {
+        nodes_removed: done.nodes_removed,
+        views_removed: done.views_removed,
+    }))
 }

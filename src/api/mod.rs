@@ -5,6 +5,7 @@ pub mod http;
 pub mod metrics;
 pub mod openapi;
 pub mod server;
+pub mod wire;
 
 /// Runs store-touching engine work off the async workers.
 pub async fn blocking<T: Send + 'static>(

@@ -1,15 +1,25 @@
 //! The core every front-end shares. `Engine` knows nothing about HTTP or gRPC: the front-ends translate wire
 //! types into these calls and [`crate::error::Error`] back into wire errors.
 
+pub mod learner;
+pub mod perceive;
+pub mod recognition;
 pub mod stats;
 
 use std::sync::Arc;
 use std::time::Instant;
 
-use crate::config::Config;
-use crate::error::Result;
+use crate::config::{Backend, Config};
+use crate::error::{Error, Result};
+use crate::features::{fused_dim, FeatureService, ModelManifest, OrtBackend, ServiceConfig};
+use crate::store::counters::Counters;
+use crate::store::learner::LearnerStore;
 use crate::store::Store;
+use crate::vision::Limits;
 
+pub use learner::{Forgotten, Learner};
+pub use perceive::{CropInput, Perceived, Perceiver, Timings};
+pub use recognition::{make_label, Classification, LearnResult, ScoredClass};
 pub use stats::{ClassInfo, InstanceInfo, StatsReport};
 
 /// Cheap to clone; all state lives behind one `Arc`.
@@ -22,22 +32,83 @@ struct Inner {
     config: Config,
     store: Store,
     started: Instant,
+    perceiver: Perceiver,
+    model_id: String,
+    learner: Learner,
+    counters: Counters,
+}
+
+/// Starts the configured inference backend on its own thread.
+pub fn start_features(config: &Config) -> Result<FeatureService> {
+    let manifest_path = config.model_dir.join(&config.model_manifest);
+    let text = std::fs::read_to_string(&manifest_path).map_err(|_| {
+        perceive::feature_error(crate::features::FeatureError::ModelMissing {
+            path: manifest_path.clone(),
+        })
+    })?;
+    let manifest = ModelManifest::from_json(&text).map_err(|source| {
+        perceive::feature_error(crate::features::FeatureError::Manifest {
+            path: manifest_path.clone(),
+            source,
+        })
+    })?;
+    let service_config = ServiceConfig {
+        queue_capacity: config.inference_queue.max(1),
+        max_batch: config.max_batch.max(1),
+    };
+    let service = match config.backend {
+        Backend::Onnx => {
+            let backend = OrtBackend::load(manifest, &config.model_dir, config.inference_threads)
+                .map_err(perceive::feature_error)?;
+            FeatureService::start(backend, service_config)
+        }
+        Backend::Candle => {
+            return Err(Error::Config("the candle backend is not available yet".into()));
+        }
+    }
+    .map_err(perceive::feature_error)?;
+    Ok(service)
 }
 
 impl Engine {
-    /// Opens the store (running migrations) and brings up every part the service needs.
+    /// Opens the store (running migrations), loads the feature model and recovers the learner.
     pub fn open(config: Config) -> Result<Self> {
+        let features = start_features(&config)?;
+        Self::open_with_features(config, features)
+    }
+
+    /// As [`Engine::open`], with an already running feature service (shared by tools that open several engines).
+    pub fn open_with_features(config: Config, features: FeatureService) -> Result<Self> {
         let store = Store::open(&config.data_dir)?;
         tracing::info!(
             data_dir = %config.data_dir.display(),
             schema_version = store.schema_version(),
             "store open"
         );
+        let manifest = features.manifest().clone();
+        // The fusion rule is part of what the stored vectors mean, so it is bound with the model.
+        let model_id = format!("{}/{}", manifest.id, fusion_name(config.fusion));
+        store.bind_model(&model_id)?;
+        let dim = fused_dim(manifest.feature_dim, config.fusion);
+        let learner = Learner::open(
+            LearnerStore::open(&store)?,
+            dim,
+            config.soinn_config()?,
+            config.checkpoint_every,
+        )?;
+        let counters = Counters::open(&store)?;
+        let perceiver = Perceiver::new(features, config.fusion, config.seed, limits(&config))?;
+        crate::api::metrics::metrics().set_model(&model_id, backend_name(config.backend));
+        tracing::info!(model = %model_id, backend = backend_name(config.backend), "feature model loaded");
         Ok(Self {
             inner: Arc::new(Inner {
                 config,
                 store,
                 started: Instant::now(),
+                perceiver,
+                model_id,
+                learner,
+                counters,
             }),
         })
     }
@@ -48,6 +119,30 @@ impl Engine {
 
     pub fn store(&self) -> &Store {
         &self.inner.store
+    }
+
+    pub fn perceiver(&self) -> &Perceiver {
+        &self.inner.perceiver
+    }
+
+    pub async fn perceive(&self, crop: &CropInput) -> Result<Perceived> {
+        self.inner.perceiver.perceive(crop).await
+    }
+
+    pub fn model_id(&self) -> &str {
+        &self.inner.model_id
+    }
+
+    pub fn learner(&self) -> &Learner {
+        &self.inner.learner
+    }
+
+    pub fn counters(&self) -> &Counters {
+        &self.inner.counters
+    }
+
+    pub fn temperature(&self) -> f32 {
+        self.inner.config.temperature
     }
 
     pub fn uptime_seconds(&self) -> f64 {
@@ -67,10 +162,52 @@ impl Engine {
         stats::classes(self)
     }
 
-    /// Flushes everything to disk; called once the front-ends have stopped.
+    /// Finishes queued learning, writes a final checkpoint and flushes; called once the front-ends stopped.
     pub fn shutdown(&self) -> Result<()> {
+        self.inner.learner.shutdown();
+        self.inner.perceiver.features.shutdown();
         self.inner.store.flush()?;
         tracing::info!("store flushed");
         Ok(())
+    }
+}
+
+/// Image limits from the configuration.
+pub fn limits(config: &Config) -> Limits {
+    Limits {
+        max_width: config.max_image_side,
+        max_height: config.max_image_side,
+        max_pixels: config.max_image_pixels,
+        ..Limits::default()
+    }
+}
+
+/// The fused vector of one crop without a store or server (`lore embed`).
+pub fn embed_offline(
+    model_dir: &std::path::Path,
+    fusion: crate::features::Fusion,
+    crop: &CropInput,
+) -> Result<Vec<f32>> {
+    let mut config = Config::with_data_dir(std::path::Path::new("."));
+    config.model_dir = model_dir.to_path_buf();
+    config.fusion = fusion;
+    let features = start_features(&config)?;
+    let perceiver = Perceiver::new(features.clone(), fusion, config.seed, limits(&config))?;
+    let vector = perceiver.perceive_blocking(crop)?.vector;
+    features.shutdown();
+    Ok(vector)
+}
+
+pub fn fusion_name(fusion: crate::features::Fusion) -> &'static str {
+    match fusion {
+        crate::features::Fusion::Average => "average",
+        crate::features::Fusion::Concat => "concat",
+    }
+}
+
+pub fn backend_name(backend: Backend) -> &'static str {
+    match backend {
+        Backend::Onnx => "onnx",
+        Backend::Candle => "candle",
     }
 }

@@ -1,20 +1,54 @@
 //! Storage and learner statistics for operators.
 
+use std::collections::BTreeMap;
+
 use serde::Serialize;
 
 use super::Engine;
 use crate::error::Result;
+use crate::store::counters::CounterReport;
 
 #[derive(Debug, Clone, Serialize, Default)]
 pub struct StatsReport {
+    /// Categories known to the learner.
     pub classes: u64,
+    /// Finest labels (instances where given, otherwise categories).
+    pub labels: u64,
     pub nodes: u64,
     pub edges: u64,
     pub stored_views: u64,
+    /// Bytes of the stored crops and their features.
+    pub view_bytes: u64,
     pub bytes_on_disk: u64,
     pub schema_version: u32,
     pub uptime_seconds: f64,
     pub model_id: String,
+    pub inputs_learned: u64,
+    pub learner: LearnerCounters,
+    pub per_class: Vec<ClassStats>,
+    pub accuracy: CounterReport,
+}
+
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct LearnerCounters {
+    pub inserted: u64,
+    pub updated: u64,
+    pub conflicts: u64,
+    pub splits: u64,
+    pub noise_removed: u64,
+    pub metric_refreshes: u64,
+    pub index_active: bool,
+}
+
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct ClassStats {
+    pub category: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub instance: Option<String>,
+    pub nodes: u64,
+    pub inputs: u64,
+    pub views: u64,
+    pub view_bytes: u64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -30,20 +64,92 @@ pub struct InstanceInfo {
     pub nodes: u64,
 }
 
+type LabelKey = (String, Option<String>);
+
 pub(super) fn collect(engine: &Engine) -> Result<StatsReport> {
     let store = engine.store();
+    let learner_stats = engine.learner().read().stats();
+    let mut per_class: BTreeMap<LabelKey, ClassStats> = learner_stats
+        .classes
+        .iter()
+        .map(|c| {
+            (
+                (c.label.category.clone(), c.label.instance.clone()),
+                ClassStats {
+                    category: c.label.category.clone(),
+                    instance: c.label.instance.clone(),
+                    nodes: c.nodes as u64,
+                    inputs: c.inputs,
+                    ..ClassStats::default()
+                },
+            )
+        })
+        .collect();
+    let mut stored_views = 0;
+    let mut view_bytes = 0;
+    for (_, meta) in engine.learner().store().view_metas()? {
+        stored_views += 1;
+        view_bytes += meta.bytes;
+        let entry = per_class
+            .entry((meta.label.category.clone(), meta.label.instance.clone()))
+            .or_insert_with(|| ClassStats {
+                category: meta.label.category.clone(),
+                instance: meta.label.instance.clone(),
+                ..ClassStats::default()
+            });
+        entry.views += 1;
+        entry.view_bytes += meta.bytes;
+    }
+    let categories: std::collections::BTreeSet<&str> = learner_stats
+        .classes
+        .iter()
+        .map(|c| c.label.category.as_str())
+        .collect();
+    let c = &learner_stats.counters;
     Ok(StatsReport {
-        classes: 0,
-        nodes: 0,
-        edges: 0,
-        stored_views: store.tree("views")?.len() as u64,
+        classes: categories.len() as u64,
+        labels: learner_stats.classes.len() as u64,
+        nodes: learner_stats.nodes as u64,
+        edges: learner_stats.edges as u64,
+        stored_views,
+        view_bytes,
         bytes_on_disk: store.bytes_on_disk(),
         schema_version: store.schema_version(),
         uptime_seconds: engine.uptime_seconds(),
-        model_id: store.model_id()?.unwrap_or_default(),
+        model_id: engine.model_id().to_string(),
+        inputs_learned: learner_stats.inputs,
+        learner: LearnerCounters {
+            inserted: c.inserted,
+            updated: c.updated,
+            conflicts: c.conflicts,
+            splits: c.splits,
+            noise_removed: c.noise_removed,
+            metric_refreshes: learner_stats.metric_refreshes,
+            index_active: learner_stats.index_active,
+        },
+        per_class: per_class.into_values().collect(),
+        accuracy: engine.counters().report()?,
     })
 }
 
-pub(super) fn classes(_engine: &Engine) -> Result<Vec<ClassInfo>> {
-    Ok(Vec::new())
+pub(super) fn classes(engine: &Engine) -> Result<Vec<ClassInfo>> {
+    let stats = engine.learner().read().stats();
+    let mut by_category: BTreeMap<String, ClassInfo> = BTreeMap::new();
+    for class in stats.classes {
+        let info = by_category
+            .entry(class.label.category.clone())
+            .or_insert_with(|| ClassInfo {
+                category: class.label.category.clone(),
+                nodes: 0,
+                instances: Vec::new(),
+            });
+        info.nodes += class.nodes as u64;
+        if let Some(instance) = class.label.instance {
+            info.instances.push(InstanceInfo {
+                instance,
+                nodes: class.nodes as u64,
+            });
+        }
+    }
+    Ok(by_category.into_values().collect())
 }

@@ -80,7 +80,10 @@ fn check_sha256(field: &'static str, value: &str) -> Result<(), ManifestError> {
     if value.len() == 64 && value.bytes().all(|b| b.is_ascii_hexdigit()) {
         Ok(())
     } else {
-        Err(invalid(field, format!("`{value}` is not a sha256 hex digest")))
+        Err(invalid(
+            field,
+            format!("`{value}` is not a sha256 hex digest"),
+        ))
     }
 }
 
@@ -294,7 +297,10 @@ mod tests {
             ("feature_dim", serde_json::json!(0)),
             ("channels", serde_json::json!("bgr")),
             ("layout", serde_json::json!("nhwc")),
-            ("normalisation", serde_json::json!({"scale": 0.0, "offset": 0.0})),
+            (
+                "normalisation",
+                serde_json::json!({"scale": 0.0, "offset": 0.0}),
+            ),
         ] {
             let mut v = sample();
             v[field] = value;

@@ -283,8 +283,11 @@ fn run_group<B: FeatureBackend>(backend: &mut B, group: Vec<Request>, max_batch:
     for chunk in images.chunks(max_batch) {
         // A panicking backend would otherwise take the thread down and turn every later request
         // into `Shutdown`; answering this group with an error keeps the service available.
-        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| backend.embed(chunk)))
-            .unwrap_or_else(|_| Err(FeatureError::Runtime("feature backend panicked".to_owned())));
+        let result =
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| backend.embed(chunk)))
+                .unwrap_or_else(|_| {
+                    Err(FeatureError::Runtime("feature backend panicked".to_owned()))
+                });
         match result {
             Ok(out) if out.len() == chunk.len() => outputs.extend(out),
             Ok(out) => {
@@ -427,9 +430,6 @@ mod tests {
             "\"concat\""
         );
         use clap::ValueEnum;
-        assert_eq!(
-            Fusion::from_str("average", true).unwrap(),
-            Fusion::Average
-        );
+        assert_eq!(Fusion::from_str("average", true).unwrap(), Fusion::Average);
     }
 }

@@ -78,7 +78,10 @@ impl Graph {
     }
 
     pub fn neighbours(&self, id: NodeId) -> impl Iterator<Item = NodeId> + '_ {
-        self.adj.get(&id).into_iter().flat_map(|m| m.keys().copied())
+        self.adj
+            .get(&id)
+            .into_iter()
+            .flat_map(|m| m.keys().copied())
     }
 
     pub fn degree(&self, id: NodeId) -> usize {

@@ -260,20 +260,24 @@ mod tests {
         let mut a = vec![0.0; n * (n + 1) / 2];
         for i in 0..n {
             for j in 0..=i {
-                a[tri(i, j)] = if i == j { 4.0 + i as f64 } else { 0.3 / (1 + i + j) as f64 };
+                a[tri(i, j)] = if i == j {
+                    4.0 + i as f64
+                } else {
+                    0.3 / (1 + i + j) as f64
+                };
             }
         }
         let orig = a.clone();
         assert!(cholesky_packed(&mut a, n));
         let b: Vec<f64> = (0..n).map(|i| i as f64 - 1.5).collect();
         let y = cholesky_solve(&a, n, &b);
-        for i in 0..n {
+        for (i, bi) in b.iter().enumerate() {
             let mut s = 0.0;
             for (j, yj) in y.iter().enumerate() {
                 let (p, q) = if j <= i { (i, j) } else { (j, i) };
                 s += orig[tri(p, q)] * yj;
             }
-            assert!((s - b[i]).abs() < 1e-9);
+            assert!((s - bi).abs() < 1e-9);
         }
     }
 
@@ -284,7 +288,12 @@ mod tests {
             ..WhitenConfig::default()
         };
         let mut st = WhitenState::new(3, &cfg);
-        let pts = [[1.0f32, 0.0, 0.2], [0.0, 1.0, -0.1], [0.5, 0.5, 0.3], [0.9, 0.1, 0.0]];
+        let pts = [
+            [1.0f32, 0.0, 0.2],
+            [0.0, 1.0, -0.1],
+            [0.5, 0.5, 0.3],
+            [0.9, 0.1, 0.0],
+        ];
         for p in &pts {
             st.observe(p, "a");
         }
@@ -293,7 +302,11 @@ mod tests {
         let (mut zx, mut zw) = ([0.0f32; 3], [0.0f32; 3]);
         st.whiten(&x, cfg.shrinkage, &mut zx);
         st.whiten(&w, cfg.shrinkage, &mut zw);
-        let d2: f64 = zx.iter().zip(&zw).map(|(a, b)| f64::from(a - b).powi(2)).sum();
+        let d2: f64 = zx
+            .iter()
+            .zip(&zw)
+            .map(|(a, b)| f64::from(a - b).powi(2))
+            .sum();
         let diff: Vec<f64> = x.iter().zip(&w).map(|(a, b)| f64::from(a - b)).collect();
         let py = cholesky_solve(st.factor.as_ref().unwrap(), 3, &diff);
         let m: f64 = diff.iter().zip(&py).map(|(a, b)| a * b).sum();

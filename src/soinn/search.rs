@@ -384,10 +384,7 @@ impl AnnIndex {
             Graph::L2(h) => h.search_filter(q, k, ef.max(k), Some(&filter)),
             Graph::Dot(h) => h.search_filter(q, k, ef.max(k), Some(&filter)),
         };
-        let mut out: Vec<NodeId> = found
-            .iter()
-            .map(|n| n.get_origin_id() as NodeId)
-            .collect();
+        let mut out: Vec<NodeId> = found.iter().map(|n| n.get_origin_id() as NodeId).collect();
         out.extend(self.dirty.iter().copied().filter(|&id| keep(id)));
         out.sort_unstable();
         out.dedup();

@@ -1,7 +1,10 @@
 //! Durable state in sled. Every write a client is told succeeded has been flushed to disk first
 //! (sled on its own only fsyncs every 500 ms).
 
+pub mod counters;
+pub mod learner;
 pub mod migrate;
+pub mod views;
 
 use std::path::{Path, PathBuf};
 

@@ -50,18 +50,51 @@ pub fn write_intermediates(
         Ok(())
     };
     save("00_rgb_input.png", Some(crop.rgb()))?;
-    save("01_depth_raw.png", inter.depth_raw.as_ref().map(|i| i as &dyn Savable))?;
-    save("02_depth_filled.png", inter.depth_filled.as_ref().map(|i| i as &dyn Savable))?;
-    save("03_normals.png", inter.normals.as_ref().map(|i| i as &dyn Savable))?;
-    save("04_mask.png", inter.mask.as_ref().map(|i| i as &dyn Savable))?;
-    save("05_rgb_squared.png", inter.rgb_squared.as_ref().map(|i| i as &dyn Savable))?;
-    save("06_normals_squared.png", inter.normals_squared.as_ref().map(|i| i as &dyn Savable))?;
-    save("07_mask_squared.png", inter.mask_squared.as_ref().map(|i| i as &dyn Savable))?;
-    save("08_rgb_resized.png", inter.rgb_resized.as_ref().map(|i| i as &dyn Savable))?;
-    save("09_normals_resized.png", inter.normals_resized.as_ref().map(|i| i as &dyn Savable))?;
-    save("10_mask_resized.png", inter.mask_resized.as_ref().map(|i| i as &dyn Savable))?;
+    save(
+        "01_depth_raw.png",
+        inter.depth_raw.as_ref().map(|i| i as &dyn Savable),
+    )?;
+    save(
+        "02_depth_filled.png",
+        inter.depth_filled.as_ref().map(|i| i as &dyn Savable),
+    )?;
+    save(
+        "03_normals.png",
+        inter.normals.as_ref().map(|i| i as &dyn Savable),
+    )?;
+    save(
+        "04_mask.png",
+        inter.mask.as_ref().map(|i| i as &dyn Savable),
+    )?;
+    save(
+        "05_rgb_squared.png",
+        inter.rgb_squared.as_ref().map(|i| i as &dyn Savable),
+    )?;
+    save(
+        "06_normals_squared.png",
+        inter.normals_squared.as_ref().map(|i| i as &dyn Savable),
+    )?;
+    save(
+        "07_mask_squared.png",
+        inter.mask_squared.as_ref().map(|i| i as &dyn Savable),
+    )?;
+    save(
+        "08_rgb_resized.png",
+        inter.rgb_resized.as_ref().map(|i| i as &dyn Savable),
+    )?;
+    save(
+        "09_normals_resized.png",
+        inter.normals_resized.as_ref().map(|i| i as &dyn Savable),
+    )?;
+    save(
+        "10_mask_resized.png",
+        inter.mask_resized.as_ref().map(|i| i as &dyn Savable),
+    )?;
     save("11_rgb_final.png", Some(&prepared.rgb))?;
-    save("12_normals_final.png", prepared.normals.as_ref().map(|i| i as &dyn Savable))?;
+    save(
+        "12_normals_final.png",
+        prepared.normals.as_ref().map(|i| i as &dyn Savable),
+    )?;
     Ok((written, prepared.report))
 }
 

@@ -1,7 +1,7 @@
 //! Depth processing: hole filling, surface normals, and foreground derivation when no mask is
 //! given.
 
-use ::image::{GrayImage, Luma, RgbImage};
+use ::image::{GrayImage, RgbImage};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -30,41 +30,53 @@ pub fn fill_holes(depth: &mut DepthImage, seed: u64) -> usize {
     let mut queued = vec![false; w * h];
     let mut current: Vec<u32> = Vec::new();
     for y in 0..h {
-        for x in 0..w {
-            let i = y * w + x;
-            if data[i] == 0 && has_valid_neighbour(data, w, h, x, y) {
-                queued[i] = true;
-                current.push(i as u32);
+        let row = &data[y * w..(y + 1) * w];
+        // Most rows of a real depth map have few holes; a vectorised search skips them quickly.
+        if !row.contains(&0) {
+            continue;
+        }
+        for (x, _) in row.iter().enumerate().filter(|(_, &v)| v == 0) {
+            if has_valid_neighbour(data, w, h, x, y) {
+                queued[y * w + x] = true;
+                current.push((y * w + x) as u32);
             }
         }
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut next: Vec<u32> = Vec::new();
     let mut filled = 0;
-    let mut window = [0u16; 25];
+    let mut window = [u16::MAX; 32];
     while !current.is_empty() {
         current.shuffle(&mut rng);
         for &i in &current {
             let i = i as usize;
             let (x, y) = ((i % w) as i64, (i / w) as i64);
-            let (x0, x1) = ((x - HALF).max(0) as usize, (x + HALF).min(w as i64 - 1) as usize);
-            let (y0, y1) = ((y - HALF).max(0) as usize, (y + HALF).min(h as i64 - 1) as usize);
+            let (x0, x1) = (
+                (x - HALF).max(0) as usize,
+                (x + HALF).min(w as i64 - 1) as usize,
+            );
+            let (y0, y1) = (
+                (y - HALF).max(0) as usize,
+                (y + HALF).min(h as i64 - 1) as usize,
+            );
+            // Branch-free gather: every value is written, only valid ones advance the cursor;
+            // the tail stays u16::MAX so it ranks above every valid value.
+            window.fill(u16::MAX);
             let mut n = 0;
             for yy in y0..=y1 {
                 let row = &data[yy * w..yy * w + w];
                 for &v in &row[x0..=x1] {
-                    if v != 0 {
-                        window[n] = v;
-                        n += 1;
-                    }
+                    window[n] = v;
+                    n += usize::from(v != 0);
                 }
             }
+            window[n] = u16::MAX;
             // A queued pixel had a valid neighbour when queued and values are never removed, so
             // n ≥ 1 always holds; the guard only keeps a logic error from writing garbage.
             if n == 0 {
                 continue;
             }
-            data[i] = median(&mut window[..n]);
+            data[i] = median_of_first(&window, n);
             filled += 1;
             for yy in y0..=y1 {
                 for xx in x0..=x1 {
@@ -88,25 +100,35 @@ fn has_valid_neighbour(data: &[u16], w: usize, h: usize, x: usize, y: usize) -> 
     (y0..=y1).any(|yy| data[yy * w + x0..=yy * w + x1].iter().any(|&v| v != 0))
 }
 
-/// Median of a short slice; for an even count, the mean of the two middle values (rounded
-/// down), which still lies within the range of the inputs.
-fn median(v: &mut [u16]) -> u16 {
-    // Insertion sort: at most 24 values, faster than a general sort or selection here.
-    for i in 1..v.len() {
-        let x = v[i];
-        let mut j = i;
-        while j > 0 && v[j - 1] > x {
-            v[j] = v[j - 1];
-            j -= 1;
+/// Median of `window[..n]` (1 ≤ n ≤ 25), the rest of the window being u16::MAX; for an even
+/// count, the mean of the two middle values (rounded down), which lies within the inputs' range.
+///
+/// Each value's rank is counted against all 32 entries: comparisons without a branch in u16
+/// lanes, which the compiler vectorises, instead of a sort whose branches mispredict on every
+/// fill. The window is padded to 32 so the count is whole vectors.
+fn median_of_first(window: &[u16; 32], n: usize) -> u16 {
+    if n == 0 {
+        return 0;
+    }
+    let (k_lo, k_hi) = ((n - 1) / 2, n / 2);
+    let (mut lo, mut hi) = (window[0], window[0]);
+    for &x in &window[..n] {
+        let mut lt = 0u16;
+        let mut le = 0u16;
+        for &y in window {
+            lt += u16::from(y < x);
+            le += u16::from(y <= x);
         }
-        v[j] = x;
+        let (lt, le) = (usize::from(lt), usize::from(le));
+        // x occupies the sorted positions lt..le (padding never sorts below a valid value).
+        if lt <= k_lo && k_lo < le {
+            lo = x;
+        }
+        if lt <= k_hi && k_hi < le {
+            hi = x;
+        }
     }
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        ((u32::from(v[n / 2 - 1]) + u32::from(v[n / 2])) / 2) as u16
-    }
+    ((u32::from(lo) + u32::from(hi)) / 2) as u16
 }
 
 /// Colour-coded surface normals of a depth map.
@@ -123,43 +145,64 @@ fn median(v: &mut [u16]) -> u16 {
 pub fn normals(depth: &DepthImage) -> RgbImage {
     let (w, h) = (depth.width() as usize, depth.height() as usize);
     let d: &[u16] = depth;
-    let mut out = vec![0u8; w * h * 3];
     if w == 0 || h == 0 {
-        return RgbImage::from_raw(0, 0, Vec::new()).unwrap_or_default();
+        return RgbImage::default();
     }
+    let holes = d.contains(&0);
     let flat = encode_normal(0.0, 0.0);
+    let mut out = vec![0u8; w * h * 3];
+    // Per row: column sums, Sobel responses and the encoding each run as separate loops over
+    // plain arrays, which the compiler vectorises; only the final interleaving is scalar.
+    let mut vs = vec![0i32; w];
+    let mut vd = vec![0i32; w];
+    let mut gx = vec![0f32; w];
+    let mut gy = vec![0f32; w];
+    let mut enc = vec![[0f32; 3]; w];
+    let mut bad = vec![false; w];
     for y in 0..h {
-        let ym = y.saturating_sub(1) * w;
-        let y0 = y * w;
-        let yp = (y + 1).min(h - 1) * w;
-        let o = &mut out[y0 * 3..(y0 + w) * 3];
+        let up = &d[y.saturating_sub(1) * w..][..w];
+        let mid = &d[y * w..][..w];
+        let down = &d[(y + 1).min(h - 1) * w..][..w];
         for x in 0..w {
-            let xm = x.saturating_sub(1);
-            let xp = (x + 1).min(w - 1);
-            let a = d[ym + xm];
-            let b = d[ym + x];
-            let c = d[ym + xp];
-            let dd = d[y0 + xm];
-            let f = d[y0 + xp];
-            let g = d[yp + xm];
-            let hh = d[yp + x];
-            let k = d[yp + xp];
-            let px = if a == 0 || b == 0 || c == 0 || dd == 0 || f == 0 || g == 0 || hh == 0 || k == 0
-            {
-                // The centre value does not enter the Sobel sums but a missing centre means
-                // the normal is undefined, so it is handled the same way.
-                flat
-            } else if d[y0 + x] == 0 {
-                flat
+            let (u, m, dn) = (i32::from(up[x]), i32::from(mid[x]), i32::from(down[x]));
+            vs[x] = u + 2 * m + dn;
+            vd[x] = dn - u;
+        }
+        for x in 0..w {
+            let (xm, xp) = (x.saturating_sub(1), (x + 1).min(w - 1));
+            gx[x] = (vs[xp] - vs[xm]) as f32 * 0.125;
+            gy[x] = (vd[xm] + 2 * vd[x] + vd[xp]) as f32 * 0.125;
+        }
+        for ((e, &a), &b) in enc.iter_mut().zip(&gx).zip(&gy) {
+            let inv = 1.0 / (a * a + b * b + 1.0).sqrt();
+            // Components lie in [−1, 1], so (c + 1)·127.5 + 0.5 is in [0.5, 255.5]: truncating
+            // it rounds to nearest.
+            *e = [
+                (1.0 - a * inv) * 127.5 + 0.5,
+                (1.0 - b * inv) * 127.5 + 0.5,
+                (1.0 + inv) * 127.5 + 0.5,
+            ];
+        }
+        if holes {
+            for x in 0..w {
+                let xm = x.saturating_sub(1);
+                let xp = (x + 1).min(w - 1);
+                // A missing value anywhere in the window (the centre included, whose normal is
+                // undefined) would produce a meaningless slope of hundreds of mm per pixel.
+                bad[x] = [up, mid, down]
+                    .iter()
+                    .any(|r| r[xm] == 0 || r[x] == 0 || r[xp] == 0);
+            }
+        }
+        let o = &mut out[y * w * 3..(y + 1) * w * 3];
+        for ((px, e), &b) in o.chunks_exact_mut(3).zip(&enc).zip(&bad) {
+            if holes && b {
+                px.copy_from_slice(&flat);
             } else {
-                let (a, b, c) = (i32::from(a), i32::from(b), i32::from(c));
-                let (dd, f) = (i32::from(dd), i32::from(f));
-                let (g, hh, k) = (i32::from(g), i32::from(hh), i32::from(k));
-                let gx = ((c + 2 * f + k) - (a + 2 * dd + g)) as f32 / 8.0;
-                let gy = ((g + 2 * hh + k) - (a + 2 * b + c)) as f32 / 8.0;
-                encode_normal(gx, gy)
-            };
-            o[x * 3..x * 3 + 3].copy_from_slice(&px);
+                px[0] = e[0].min(255.0) as u8;
+                px[1] = e[1].min(255.0) as u8;
+                px[2] = e[2].min(255.0) as u8;
+            }
         }
     }
     RgbImage::from_raw(w as u32, h as u32, out).unwrap_or_default()
@@ -168,14 +211,17 @@ pub fn normals(depth: &DepthImage) -> RgbImage {
 /// The normal (−gx, −gy, 1)/‖·‖ colour-coded.
 fn encode_normal(gx: f32, gy: f32) -> [u8; 3] {
     let inv = 1.0 / (gx * gx + gy * gy + 1.0).sqrt();
-    let q = |c: f32| ((c + 1.0) * 127.5).round().clamp(0.0, 255.0) as u8;
+    // Components lie in [−1, 1], so (c + 1)·127.5 + 0.5 is in [0.5, 255.5]: truncation rounds.
+    let q = |c: f32| ((c + 1.0) * 127.5 + 0.5).min(255.0) as u8;
     [q(-gx * inv), q(-gy * inv), q(inv)]
 }
 
 /// Parameters of the depth-based foreground rule used when no mask is supplied.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ForegroundRule {
-    /// Largest depth step, in millimetres, between 4-connected pixels of one surface.
+    /// Largest depth step, in millimetres at 1 m from the camera, between 4-connected pixels of
+    /// one surface. It scales with the square of the depth, as the depth quantisation of
+    /// disparity-based sensors (Kinect, stereo) does, so one setting serves near and far crops.
     pub step_mm: u16,
     /// Largest distance, in millimetres, behind the seed depth that still counts as object;
     /// stops the fill from running along a supporting table into the background.
@@ -187,9 +233,9 @@ pub struct ForegroundRule {
 ///
 /// The seed depth is the 10th percentile of the valid depths in the central window (the middle
 /// third of the crop in each direction, at least 3×3): the nearest surface there, robust to a few
-/// noisy pixels. Every valid pixel of the window within `step_mm` of it is a seed. From the seeds
-/// the fill spreads to 4-neighbours that are valid, differ from the current pixel by at most
-/// `step_mm`, and lie within `depth_range_mm` of the seed depth on either side; the last bound
+/// noisy pixels. Every valid pixel of the window within the step tolerance of it is a seed. From
+/// the seeds the fill spreads to 4-neighbours that are valid, differ from the current pixel by at
+/// most the step tolerance (see [`ForegroundRule::step_mm`]), and lie within `depth_range_mm` of the seed depth on either side; the last bound
 /// keeps the fill from running along a supporting table into the background. Missing pixels are
 /// never foreground. If the central window has no valid depth, the valid pixel nearest the centre
 /// is the seed, so the mask is never empty for a map with at least one valid value.
@@ -223,7 +269,7 @@ pub fn derive_foreground(depth: &DepthImage, rule: ForegroundRule) -> GrayImage 
         for y in cy0..cy1 {
             for x in cx0..cx1 {
                 let i = y * w + x;
-                if d[i] != 0 && d[i].abs_diff(v) <= rule.step_mm {
+                if d[i] != 0 && u32::from(d[i].abs_diff(v)) <= step_at(rule.step_mm, v) {
                     mask[i] = 255;
                     stack.push(i as u32);
                 }
@@ -237,9 +283,10 @@ pub fn derive_foreground(depth: &DepthImage, rule: ForegroundRule) -> GrayImage 
         let i = i as usize;
         let (x, y) = (i % w, i / w);
         let v = d[i];
+        let tol = step_at(rule.step_mm, v);
         let mut visit = |j: usize| {
             let u = d[j];
-            if mask[j] == 0 && u != 0 && u.abs_diff(v) <= rule.step_mm && u >= lo && u <= hi {
+            if mask[j] == 0 && u != 0 && u32::from(u.abs_diff(v)) <= tol && u >= lo && u <= hi {
                 mask[j] = 255;
                 stack.push(j as u32);
             }
@@ -260,6 +307,12 @@ pub fn derive_foreground(depth: &DepthImage, rule: ForegroundRule) -> GrayImage 
     GrayImage::from_raw(w as u32, h as u32, mask).unwrap_or_default()
 }
 
+/// The step tolerance at depth `z`: `step_mm` × (z / 1 m)², at least 1 mm.
+fn step_at(step_mm: u16, z: u16) -> u32 {
+    let z = u64::from(z);
+    ((u64::from(step_mm) * z * z / 1_000_000) as u32).max(1)
+}
+
 fn central_span(n: usize) -> (usize, usize) {
     let len = (n / 3).max(3).min(n);
     let start = (n - len) / 2;
@@ -278,27 +331,43 @@ fn nearest_valid_to_centre(d: &[u16], w: usize, h: usize) -> Option<usize> {
         .map(|(i, _)| i)
 }
 
+/// The 1st and 99th percentile of the valid depths: a display range that a few far outliers
+/// cannot stretch. `(0, 1)` for a map without valid values.
+pub fn display_range(depth: &DepthImage) -> (u16, u16) {
+    let mut valid: Vec<u16> = depth.as_raw().iter().copied().filter(|&v| v != 0).collect();
+    if valid.is_empty() {
+        return (0, 1);
+    }
+    let n = valid.len();
+    let lo = *valid.select_nth_unstable(n / 100).1;
+    let hi = *valid.select_nth_unstable(n - 1 - n / 100).1;
+    (lo, hi)
+}
+
 /// Depth as an 8-bit picture for inspection: near is bright, far is dark, missing is black. The
-/// valid range of the map is stretched to 32..=255 so that the farthest surface stays
-/// distinguishable from a hole.
-pub fn visualise(depth: &DepthImage) -> GrayImage {
-    let valid = depth.as_raw().iter().copied().filter(|&v| v != 0);
-    let (lo, hi) = valid.fold((u16::MAX, 0u16), |(lo, hi), v| (lo.min(v), hi.max(v)));
+/// range `lo..=hi` maps to 255..=32 (values beyond are clamped), so the farthest surface stays
+/// distinguishable from a hole; pass the same range for maps that should be compared.
+pub fn visualise(depth: &DepthImage, (lo, hi): (u16, u16)) -> GrayImage {
     let span = f32::from(hi.saturating_sub(lo).max(1));
-    GrayImage::from_fn(depth.width(), depth.height(), |x, y| {
-        let v = depth.get_pixel(x, y)[0];
-        if v == 0 {
-            Luma([0])
-        } else {
-            let t = f32::from(v - lo) / span;
-            Luma([(255.0 - t * 223.0).round() as u8])
-        }
-    })
+    let data = depth
+        .as_raw()
+        .iter()
+        .map(|&v| {
+            if v == 0 {
+                0
+            } else {
+                let t = (f32::from(v.clamp(lo, hi.max(lo)) - lo) / span).clamp(0.0, 1.0);
+                (255.0 - t * 223.0 + 0.5) as u8
+            }
+        })
+        .collect();
+    GrayImage::from_raw(depth.width(), depth.height(), data).unwrap_or_default()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ::image::Luma;
 
     fn depth_from_fn(w: u32, h: u32, f: impl Fn(u32, u32) -> u16) -> DepthImage {
         DepthImage::from_fn(w, h, |x, y| Luma([f(x, y)]))
@@ -308,11 +377,40 @@ mod tests {
         f32::from(c) / 127.5 - 1.0
     }
 
+    fn median(v: &[u16]) -> u16 {
+        let mut w = [u16::MAX; 32];
+        w[..v.len()].copy_from_slice(v);
+        median_of_first(&w, v.len())
+    }
+
     #[test]
     fn median_of_odd_and_even_counts() {
-        assert_eq!(median(&mut [5, 1, 3]), 3);
-        assert_eq!(median(&mut [4, 1, 3, 10]), 3);
-        assert_eq!(median(&mut [7]), 7);
+        assert_eq!(median(&[5, 1, 3]), 3);
+        assert_eq!(median(&[4, 1, 3, 10]), 3);
+        assert_eq!(median(&[7]), 7);
+        assert_eq!(median(&[2, 2, 2, 9]), 2);
+        assert_eq!(median(&[9, 2, 9, 2, 9]), 9);
+        assert_eq!(median(&[u16::MAX, 1]), 32768);
+        // Against a sort, on all lengths and many value patterns including ties.
+        let mut state = 7u32;
+        for n in 1..=25 {
+            for _ in 0..200 {
+                let v: Vec<u16> = (0..n)
+                    .map(|_| {
+                        state = state.wrapping_mul(1_103_515_245).wrapping_add(12345);
+                        1 + ((state >> 16) % 40) as u16
+                    })
+                    .collect();
+                let mut s = v.clone();
+                s.sort_unstable();
+                let expected = if n % 2 == 1 {
+                    s[n / 2]
+                } else {
+                    ((u32::from(s[n / 2 - 1]) + u32::from(s[n / 2])) / 2) as u16
+                };
+                assert_eq!(median(&v), expected, "{v:?}");
+            }
+        }
     }
 
     #[test]
@@ -365,7 +463,10 @@ mod tests {
                             }
                         }
                     }
-                    assert!((wlo..=whi).contains(&v), "({x},{y}) {v} not in {wlo}..={whi}");
+                    assert!(
+                        (wlo..=whi).contains(&v),
+                        "({x},{y}) {v} not in {wlo}..={whi}"
+                    );
                 }
             }
         }
@@ -385,14 +486,20 @@ mod tests {
                 }
             }
         }
-        let expected = median(&mut neighbours);
+        let expected = median(&neighbours);
         fill_holes(&mut d, 1);
         assert_eq!(d.get_pixel(4, 4)[0], expected);
     }
 
     #[test]
     fn fill_is_deterministic_for_a_seed() {
-        let mut base = depth_from_fn(50, 50, |x, y| if (x + y) % 3 == 0 { 0 } else { 900 + x as u16 * 5 });
+        let mut base = depth_from_fn(50, 50, |x, y| {
+            if (x + y) % 3 == 0 {
+                0
+            } else {
+                900 + x as u16 * 5
+            }
+        });
         for y in 5..45 {
             for x in 20..30 {
                 base.put_pixel(x, y, Luma([0]));
@@ -450,33 +557,39 @@ mod tests {
 
     #[test]
     fn sphere_gives_radial_normals() {
-        // A sphere of radius 800 (in pixel units; depth in mm at 1 mm per pixel so the geometry
-        // is isotropic) seen from the front: n = (−x, −y, √(R²−x²−y²))/R in our convention.
-        let (size, r) = (161i64, 800.0f64);
+        // A sphere of radius 100 pixels facing the camera, at 10 mm per pixel laterally (depth
+        // is integer millimetres, so a finer scale would drown the slope in rounding). In the
+        // pixel/millimetre units of the gradients this is the surface z = c − 10·√(R² − ρ²),
+        // whose normal (−∂z/∂x, −∂z/∂y, 1) points towards the centre with |∂z/∂ρ| =
+        // 10ρ/√(R² − ρ²).
+        let (size, r) = (201i64, 100.0f32);
         let c = size / 2;
         let d = depth_from_fn(size as u32, size as u32, |x, y| {
-            let (dx, dy) = ((x as i64 - c) as f64, (y as i64 - c) as f64);
-            (5000.0 - (r * r - dx * dx - dy * dy).sqrt()).round() as u16
+            let (dx, dy) = ((x as i64 - c) as f32, (y as i64 - c) as f32);
+            (5000.0 - 10.0 * (r * r - dx * dx - dy * dy).max(0.0).sqrt()).round() as u16
         });
         let n = normals(&d);
-        for y in 1..size - 1 {
-            for x in 1..size - 1 {
+        let mut checked = 0;
+        for y in 0..size {
+            for x in 0..size {
                 let (dx, dy) = ((x - c) as f32, (y - c) as f32);
                 let rho = (dx * dx + dy * dy).sqrt();
-                if rho < 20.0 {
+                if !(25.0..=90.0).contains(&rho) {
                     continue;
                 }
                 let p = n.get_pixel(x as u32, y as u32).0;
                 let (nx, ny, nz) = (decode(p[0]), decode(p[1]), decode(p[2]));
-                // Direction: (nx, ny) points towards the centre, i.e. against the radius.
-                let cos = -(nx * dx + ny * dy) / ((nx * nx + ny * ny).sqrt() * rho);
-                assert!(cos > 0.98, "({x},{y}) cos {cos}");
-                // Magnitude: |n_xy| = ρ/R.
                 let m = (nx * nx + ny * ny).sqrt();
-                assert!((m - rho / r as f32).abs() < 0.02, "({x},{y}) {m} vs {}", rho / r as f32);
+                let cos = -(nx * dx + ny * dy) / (m * rho);
+                assert!(cos > 0.98, "({x},{y}) cos {cos}");
+                let g = 10.0 * rho / (r * r - rho * rho).sqrt();
+                let expected = g / (g * g + 1.0).sqrt();
+                assert!((m - expected).abs() < 0.03, "({x},{y}) {m} vs {expected}");
                 assert!(nz > 0.0);
+                checked += 1;
             }
         }
+        assert!(checked > 20_000);
     }
 
     #[test]
@@ -526,6 +639,8 @@ mod tests {
             },
         );
         assert!(m.pixels().any(|p| p[0] == 255));
-        assert!(m.enumerate_pixels().all(|(x, _, p)| (p[0] == 255) == (x >= 25)));
+        assert!(m
+            .enumerate_pixels()
+            .all(|(x, _, p)| (p[0] == 255) == (x >= 25)));
     }
 }

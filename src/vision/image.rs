@@ -469,7 +469,7 @@ fn decode_encoded(
     accept: impl Fn(ColorType) -> bool,
     expected: &str,
 ) -> Result<DynamicImage, ImageError> {
-    let mut reader = ImageReader::new(Cursor::new(bytes))
+    let reader = ImageReader::new(Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| ImageError::invalid(role, e.to_string()))?;
     let format = reader.format().filter(|f| formats.contains(f));
@@ -480,10 +480,14 @@ fn decode_encoded(
             format!("not a recognised {} file", names.join(" or ")),
         ));
     };
-    reader.limits(limits.decoder_limits());
-    let decoder = reader.into_decoder().map_err(|e| map_decode(role, e))?;
+    let mut decoder = reader
+        .into_decoder()
+        .map_err(|e| map_decode(role, e, limits, None))?;
     let (w, h) = decoder.dimensions();
     limits.check(role, w, h)?;
+    decoder
+        .set_limits(limits.decoder_limits())
+        .map_err(|e| map_decode(role, e, limits, Some((w, h))))?;
     let color = decoder.color_type();
     if !accept(color) {
         return Err(ImageError::invalid(
@@ -494,9 +498,12 @@ fn decode_encoded(
     if format == ImageFormat::Jpeg && !jpeg_complete(bytes) {
         // The JPEG decoder fills a truncated scan with grey instead of failing, which would let a
         // cut-off upload through as a plausible but wrong image.
-        return Err(ImageError::invalid(role, "truncated JPEG (no end-of-image marker)"));
+        return Err(ImageError::invalid(
+            role,
+            "truncated JPEG (no end-of-image marker)",
+        ));
     }
-    DynamicImage::from_decoder(decoder).map_err(|e| map_decode(role, e))
+    DynamicImage::from_decoder(decoder).map_err(|e| map_decode(role, e, limits, Some((w, h))))
 }
 
 /// True when the JPEG ends with an end-of-image marker, allowing a little trailing padding that
@@ -506,13 +513,24 @@ fn jpeg_complete(bytes: &[u8]) -> bool {
     tail.windows(2).any(|w| w == [0xFF, 0xD9])
 }
 
-fn map_decode(role: ImageRole, e: ::image::ImageError) -> ImageError {
-    match e {
-        ::image::ImageError::Limits(l) => ImageError::invalid(
+/// Decoder failures are malformed input, except when the decoder hit its allocation limit, which
+/// means the image would need more memory than the limits allow.
+fn map_decode(
+    role: ImageRole,
+    e: ::image::ImageError,
+    limits: &Limits,
+    dims: Option<(u32, u32)>,
+) -> ImageError {
+    match (e, dims) {
+        (::image::ImageError::Limits(_), Some((width, height))) => ImageError::TooLarge {
             role,
-            format!("decoder limit exceeded ({l}); the header declares an oversized image"),
-        ),
-        other => ImageError::invalid(role, other.to_string()),
+            width,
+            height,
+            max_width: limits.max_width,
+            max_height: limits.max_height,
+            max_pixels: limits.max_pixels,
+        },
+        (other, _) => ImageError::invalid(role, other.to_string()),
     }
 }
 
@@ -532,7 +550,7 @@ mod tests {
 
     fn png_gray16(w: u32, h: u32, f: impl Fn(u32, u32) -> u16) -> Vec<u8> {
         let img = DepthImage::from_fn(w, h, |x, y| Luma([f(x, y)]));
-        let bytes: Vec<u8> = img.as_raw().iter().flat_map(|v| v.to_be_bytes()).collect();
+        let bytes: Vec<u8> = img.as_raw().iter().flat_map(|v| v.to_ne_bytes()).collect();
         let mut out = Vec::new();
         ::image::codecs::png::PngEncoder::new(&mut out)
             .write_image(&bytes, w, h, ::image::ExtendedColorType::L16)
@@ -576,10 +594,16 @@ mod tests {
     #[test]
     fn rejects_garbage_and_truncated_files() {
         let l = Limits::default();
-        assert_eq!(code(decode_crop(&enc(vec![1, 2, 3]), None, None, &l)), "invalid_image");
+        assert_eq!(
+            code(decode_crop(&enc(vec![1, 2, 3]), None, None, &l)),
+            "invalid_image"
+        );
         let png = png_rgb(40, 40);
         let cut = png[..png.len() / 2].to_vec();
-        assert_eq!(code(decode_crop(&enc(cut), None, None, &l)), "invalid_image");
+        assert_eq!(
+            code(decode_crop(&enc(cut), None, None, &l)),
+            "invalid_image"
+        );
         let mut jpg = Vec::new();
         ::image::codecs::jpeg::JpegEncoder::new(&mut jpg)
             .write_image(
@@ -591,8 +615,14 @@ mod tests {
             .unwrap();
         assert!(decode_crop(&enc(jpg.clone()), None, None, &l).is_ok());
         let cut = jpg[..jpg.len() * 2 / 3].to_vec();
-        assert_eq!(code(decode_crop(&enc(cut), None, None, &l)), "invalid_image");
-        assert_eq!(code(decode_crop(&enc(Vec::new()), None, None, &l)), "invalid_image");
+        assert_eq!(
+            code(decode_crop(&enc(cut), None, None, &l)),
+            "invalid_image"
+        );
+        assert_eq!(
+            code(decode_crop(&enc(Vec::new()), None, None, &l)),
+            "invalid_image"
+        );
     }
 
     #[test]
@@ -602,11 +632,19 @@ mod tests {
         let rgb16 = {
             let mut out = Vec::new();
             ::image::codecs::png::PngEncoder::new(&mut out)
-                .write_image(&[0u8; 10 * 10 * 6], 10, 10, ::image::ExtendedColorType::Rgb16)
+                .write_image(
+                    &[0u8; 10 * 10 * 6],
+                    10,
+                    10,
+                    ::image::ExtendedColorType::Rgb16,
+                )
                 .unwrap();
             out
         };
-        assert_eq!(code(decode_crop(&enc(rgb16), None, None, &l)), "invalid_image");
+        assert_eq!(
+            code(decode_crop(&enc(rgb16), None, None, &l)),
+            "invalid_image"
+        );
         // 8-bit depth is refused: millimetres do not fit in 8 bits.
         let d8 = enc(png_gray8(10, 10, |_, _| 9));
         assert_eq!(
@@ -659,14 +697,20 @@ mod tests {
     #[test]
     fn rejects_too_small_and_too_large() {
         let l = Limits::default();
-        assert_eq!(code(decode_crop(&enc(png_rgb(7, 30)), None, None, &l)), "image_too_small");
+        assert_eq!(
+            code(decode_crop(&enc(png_rgb(7, 30)), None, None, &l)),
+            "image_too_small"
+        );
         let small = Limits {
             max_width: 64,
             max_height: 64,
             max_pixels: 64 * 64,
             min_side: 8,
         };
-        assert_eq!(code(decode_crop(&enc(png_rgb(65, 10)), None, None, &small)), "image_too_large");
+        assert_eq!(
+            code(decode_crop(&enc(png_rgb(65, 10)), None, None, &small)),
+            "image_too_large"
+        );
         let budget = Limits {
             max_pixels: 1000,
             ..small.clone()
@@ -696,7 +740,10 @@ mod tests {
         let crc = crc32(&png[12..29]);
         png[29..33].copy_from_slice(&crc.to_be_bytes());
         let err = decode_crop(&enc(png), None, None, &Limits::default()).unwrap_err();
-        assert!(matches!(err.code(), "image_too_large" | "invalid_image"), "{err}");
+        assert!(
+            matches!(err.code(), "image_too_large" | "invalid_image"),
+            "{err}"
+        );
     }
 
     fn crc32(data: &[u8]) -> u32 {
@@ -718,9 +765,15 @@ mod tests {
     fn rejects_empty_depth_and_empty_mask() {
         let l = Limits::default();
         let d = enc(png_gray16(10, 10, |_, _| 0));
-        assert_eq!(code(decode_crop(&enc(png_rgb(10, 10)), Some(&d), None, &l)), "empty_depth");
+        assert_eq!(
+            code(decode_crop(&enc(png_rgb(10, 10)), Some(&d), None, &l)),
+            "empty_depth"
+        );
         let m = enc(png_gray8(10, 10, |_, _| 0));
-        assert_eq!(code(decode_crop(&enc(png_rgb(10, 10)), None, Some(&m), &l)), "empty_mask");
+        assert_eq!(
+            code(decode_crop(&enc(png_rgb(10, 10)), None, Some(&m), &l)),
+            "empty_mask"
+        );
     }
 
     #[test]
@@ -754,6 +807,52 @@ mod tests {
         };
         let crop = decode_crop(&rgb, Some(&depth), None, &l).unwrap();
         assert_eq!(crop.depth().unwrap().get_pixel(3, 1)[0], 1013);
+    }
+
+    #[test]
+    fn corrupted_files_never_panic() {
+        // Seeded byte flips and truncations of valid PNG and JPEG files: any outcome but a panic
+        // is acceptable, and a successful decode must still respect the limits.
+        let l = Limits::default();
+        let mut jpg = Vec::new();
+        ::image::codecs::jpeg::JpegEncoder::new(&mut jpg)
+            .write_image(
+                RgbImage::from_fn(24, 24, |x, y| Rgb([x as u8 * 9, y as u8 * 9, 1])).as_raw(),
+                24,
+                24,
+                ::image::ExtendedColorType::Rgb8,
+            )
+            .unwrap();
+        let files = [
+            png_rgb(24, 24),
+            jpg,
+            png_gray16(24, 24, |x, y| (x * y) as u16),
+        ];
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for file in &files {
+            for _ in 0..300 {
+                let mut f = file.clone();
+                for _ in 0..1 + next() % 4 {
+                    let i = (next() % f.len() as u64) as usize;
+                    f[i] = next() as u8;
+                }
+                if next() % 3 == 0 {
+                    f.truncate((next() % f.len() as u64) as usize);
+                }
+                let input = enc(f);
+                if let Ok(c) = decode_crop(&input, None, None, &l) {
+                    assert!(c.width() <= l.max_width && c.height() <= l.max_height);
+                }
+                let rgb = enc(png_rgb(24, 24));
+                let _ = decode_crop(&rgb, Some(&input), Some(&input), &l);
+            }
+        }
     }
 
     #[test]

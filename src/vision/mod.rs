@@ -9,6 +9,7 @@ pub mod debug;
 pub mod depth;
 pub mod image;
 pub mod prepare;
+pub mod resample;
 
 pub use self::debug::{write_intermediates, IntermediatesError};
 pub use self::image::{
@@ -16,6 +17,6 @@ pub use self::image::{
     ImageRole, Limits,
 };
 pub use self::prepare::{
-    prepare, prepare_with_intermediates, Intermediates, MaskSource, PrepareOptions,
-    PrepareReport, Prepared, Steps, IMAGENET_MEAN_RGB,
+    prepare, prepare_with_intermediates, Intermediates, MaskSource, PrepareOptions, PrepareReport,
+    Prepared, Steps, IMAGENET_MEAN_RGB,
 };

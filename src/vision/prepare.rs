@@ -4,12 +4,12 @@
 //! Steps, each switchable through [`PrepareOptions`]: depth hole filling, surface normals,
 //! squaring by border replication, resizing, and background fading towards the ImageNet mean.
 
-use ::image::imageops::{self, FilterType};
 use ::image::{GrayImage, RgbImage};
 use serde::{Deserialize, Serialize};
 
 use super::depth::{self, ForegroundRule};
 use super::image::{Crop, DepthImage, ImageError, Limits};
+use super::resample::{square_resize, Pad};
 
 /// ImageNet per-channel mean (0.485, 0.456, 0.406) × 255, rounded. The paper fades into the
 /// ILSVRC12 mean *image*; that image is essentially this constant colour with faint structure, and
@@ -59,8 +59,8 @@ impl Default for PrepareOptions {
             fade_radius_normals: 20.0,
             fade_beta: 0.75,
             fade_colour: IMAGENET_MEAN_RGB,
-            mask_step_mm: 10,
-            mask_depth_range_mm: 150,
+            mask_step_mm: 6,
+            mask_depth_range_mm: 80,
             limits: Limits::default(),
         }
     }
@@ -184,15 +184,17 @@ fn run(
     // inside the object do not punch holes in a derived mask.
     let mut depth_map: Option<DepthImage> = None;
     if let Some(d) = crop.depth() {
-        if let Some(k) = keep.as_deref_mut() {
-            k.depth_raw = Some(depth::visualise(d));
+        // Both depth pictures share the raw map's range so they can be compared.
+        let range = keep.as_ref().map(|_| depth::display_range(d));
+        if let (Some(k), Some(range)) = (keep.as_deref_mut(), range) {
+            k.depth_raw = Some(depth::visualise(d, range));
         }
         let mut d = d.clone();
         if opts.fill_holes {
             filled_pixels = depth::fill_holes(&mut d, opts.seed);
             steps.fill_holes = true;
-            if let Some(k) = keep.as_deref_mut() {
-                k.depth_filled = Some(depth::visualise(&d));
+            if let (Some(k), Some(range)) = (keep.as_deref_mut(), range) {
+                k.depth_filled = Some(depth::visualise(&d, range));
             }
         }
         depth_map = Some(d);
@@ -226,28 +228,24 @@ fn run(
         k.mask = mask.clone();
     }
 
-    let mut rgb = crop.rgb().clone();
-    let mut normals = normals;
-    let mut mask = mask;
-    if opts.square && rgb.width() != rgb.height() {
-        steps.square = true;
-        rgb = square_replicate(&rgb);
-        normals = normals.map(|n| square_replicate(&n));
-        mask = mask.map(|m| square_zero(&m));
-        if let Some(k) = keep.as_deref_mut() {
-            k.rgb_squared = Some(rgb.clone());
-            k.normals_squared = normals.clone();
-            k.mask_squared = mask.clone();
+    let (w, h) = crop.rgb().dimensions();
+    let n = opts.input_size;
+    let square = opts.square && w != h;
+    steps.square = square;
+    let side = if square { (w.max(h), w.max(h)) } else { (w, h) };
+    steps.resize = side != (n, n);
+    if let Some(k) = keep.as_deref_mut() {
+        if square {
+            k.rgb_squared = Some(square_replicate(crop.rgb()));
+            k.normals_squared = normals.as_ref().map(square_replicate);
+            k.mask_squared = mask.as_ref().map(square_zero);
         }
     }
-
-    let n = opts.input_size;
-    if rgb.dimensions() != (n, n) {
-        steps.resize = true;
-        rgb = imageops::resize(&rgb, n, n, FilterType::Triangle);
-        normals = normals.map(|img| imageops::resize(&img, n, n, FilterType::Triangle));
-        mask = mask.map(|m| binarise(imageops::resize(&m, n, n, FilterType::Triangle)));
-        if let Some(k) = keep.as_deref_mut() {
+    let mut rgb = resize_rgb(crop.rgb(), square, n);
+    let mut normals = normals.as_ref().map(|img| resize_rgb(img, square, n));
+    let mask = mask.as_ref().map(|m| resize_mask(m, square, n));
+    if let Some(k) = keep {
+        if steps.resize {
             k.rgb_resized = Some(rgb.clone());
             k.normals_resized = normals.clone();
             k.mask_resized = mask.clone();
@@ -259,7 +257,13 @@ fn run(
             if m.as_raw().iter().any(|&v| v != 0) {
                 steps.fade = true;
                 let d2 = squared_distance_to_foreground(m);
-                fade(&mut rgb, &d2, opts.fade_radius_rgb, opts.fade_beta, opts.fade_colour);
+                fade(
+                    &mut rgb,
+                    &d2,
+                    opts.fade_radius_rgb,
+                    opts.fade_beta,
+                    opts.fade_colour,
+                );
                 if let Some(nimg) = normals.as_mut() {
                     let r = opts.fade_radius_normals;
                     fade(nimg, &d2, r, opts.fade_beta, opts.fade_colour);
@@ -305,13 +309,7 @@ pub fn square_padding(width: u32, height: u32) -> (u32, u32) {
     (diff / 2, diff - diff / 2)
 }
 
-fn square_with(
-    src: &[u8],
-    w: u32,
-    h: u32,
-    c: usize,
-    fill: Option<u8>,
-) -> Option<(u32, Vec<u8>)> {
+fn square_with(src: &[u8], w: u32, h: u32, c: usize, fill: Option<u8>) -> Option<(u32, Vec<u8>)> {
     let s = w.max(h);
     let (before, _) = square_padding(w, h);
     let (wu, hu, su, b) = (w as usize, h as usize, s as usize, before as usize);
@@ -355,12 +353,20 @@ fn square_with(
     Some((s, out))
 }
 
-/// A resized mask is a coverage map; half coverage is the boundary.
-fn binarise(mut m: GrayImage) -> GrayImage {
-    for v in m.iter_mut() {
+fn resize_rgb(img: &RgbImage, square: bool, n: u32) -> RgbImage {
+    let (w, h) = img.dimensions();
+    let out = square_resize(img.as_raw(), w, h, 3, square, Pad::Replicate, n);
+    RgbImage::from_raw(n, n, out).unwrap_or_else(|| RgbImage::new(n, n))
+}
+
+/// The resampled mask is a coverage map; half coverage is the boundary.
+fn resize_mask(m: &GrayImage, square: bool, n: u32) -> GrayImage {
+    let (w, h) = m.dimensions();
+    let mut out = square_resize(m.as_raw(), w, h, 1, square, Pad::Zero, n);
+    for v in &mut out {
         *v = if *v >= 128 { 255 } else { 0 };
     }
-    m
+    GrayImage::from_raw(n, n, out).unwrap_or_else(|| GrayImage::new(n, n))
 }
 
 /// f(r) of the fading: 1 at r = 0, 0 beyond R, ((R − r)/R)^β in between.
@@ -378,88 +384,125 @@ pub fn fade_weight(r: f32, radius: f32, beta: f32) -> f32 {
 /// Blends background pixels towards `colour` by the weight f(r), r being the exact Euclidean
 /// distance to the nearest foreground pixel (squared distances in `d2`, one per pixel).
 fn fade(img: &mut RgbImage, d2: &[u32], radius: f32, beta: f32, colour: [u8; 3]) {
-    // Squared distances are integers, so f is tabulated over them once per image; beyond R² the
-    // weight is 0 and no table entry is needed.
-    let max_d2 = (radius * radius).floor() as u64;
-    let table_len = max_d2.min(1 << 16) as usize + 1;
-    let table: Vec<f32> = (0..table_len)
-        .map(|k| fade_weight((k as f32).sqrt(), radius, beta))
+    // Squared distances are integers, so f is tabulated over them, in 1/4096 steps (far below
+    // the 1/255 an 8-bit output resolves); beyond R² the weight is 0 and needs no entry.
+    const ONE: u32 = 1 << 12;
+    let max_d2 = (radius * radius).floor().min(f32::from(u16::MAX)) as u32;
+    let table: Vec<u32> = (0..=max_d2)
+        .map(|k| (fade_weight((k as f32).sqrt(), radius, beta) * ONE as f32 + 0.5) as u32)
         .collect();
-    let mean = colour.map(f32::from);
+    let mean = colour.map(|c| u32::from(c) * ONE);
     for (p, &k) in img.as_mut().chunks_exact_mut(3).zip(d2) {
         if k == 0 {
             continue;
         }
         let w = match table.get(k as usize) {
             Some(&w) => w,
-            None if u64::from(k) <= max_d2 => fade_weight((k as f32).sqrt(), radius, beta),
-            None => 0.0,
+            None if (k as f32) < radius * radius => {
+                (fade_weight((k as f32).sqrt(), radius, beta) * ONE as f32 + 0.5) as u32
+            }
+            None => 0,
         };
         for (c, m) in p.iter_mut().zip(mean) {
-            *c = (w * f32::from(*c) + (1.0 - w) * m).round().clamp(0.0, 255.0) as u8;
+            let v = w * u32::from(*c) + m - w * (m / ONE);
+            *c = ((v + ONE / 2) / ONE).min(255) as u8;
         }
     }
 }
 
 /// Exact squared Euclidean distance from every pixel to the nearest non-zero pixel of `mask`
-/// (0 on the foreground), by the separable algorithm of Felzenszwalb and Huttenlocher: a 1-D
-/// lower envelope of parabolas per column, then per row. O(pixels). Pixels with no foreground
-/// at all get `u32::MAX`.
+/// (0 on the foreground), by the separable algorithm of Felzenszwalb and Huttenlocher. For a
+/// binary mask the column pass reduces to the distance to the nearest foreground pixel in the
+/// same column (a downward and an upward scan); the row pass takes the lower envelope of the
+/// parabolas (x − p)² + g(p)². O(pixels). Pixels of a mask without foreground get `u32::MAX`.
 pub fn squared_distance_to_foreground(mask: &GrayImage) -> Vec<u32> {
     let (w, h) = (mask.width() as usize, mask.height() as usize);
-    let inf = 1.0e20f64;
-    let mut grid: Vec<f64> = mask
-        .as_raw()
-        .iter()
-        .map(|&v| if v != 0 { 0.0 } else { inf })
-        .collect();
-    let n = w.max(h);
-    let mut f = vec![0.0f64; n];
-    let mut d = vec![0.0f64; n];
-    let mut v = vec![0usize; n];
-    let mut z = vec![0.0f64; n + 1];
-    for x in 0..w {
-        for y in 0..h {
-            f[y] = grid[y * w + x];
-        }
-        edt_1d(&f[..h], &mut d[..h], &mut v, &mut z);
-        for y in 0..h {
-            grid[y * w + x] = d[y];
-        }
-    }
+    let m = mask.as_raw();
+    const FAR: u32 = u32::MAX;
+    let mut g = vec![FAR; w * h];
+    // The scans run row by row over all columns at once, which keeps memory access sequential.
     for y in 0..h {
-        let row = &mut grid[y * w..(y + 1) * w];
-        f[..w].copy_from_slice(row);
-        edt_1d(&f[..w], &mut d[..w], &mut v, &mut z);
-        row.copy_from_slice(&d[..w]);
-    }
-    grid.iter()
-        .map(|&g| {
-            if g >= inf * 0.5 {
-                u32::MAX
+        let (done, rest) = g.split_at_mut(y * w);
+        let row = &mut rest[..w];
+        let prev = if y > 0 {
+            Some(&done[(y - 1) * w..])
+        } else {
+            None
+        };
+        for x in 0..w {
+            row[x] = if m[y * w + x] != 0 {
+                0
             } else {
-                g.round() as u32
+                match prev {
+                    Some(p) if p[x] != FAR => p[x] + 1,
+                    _ => FAR,
+                }
+            };
+        }
+    }
+    for y in (0..h.saturating_sub(1)).rev() {
+        let (head, tail) = g.split_at_mut((y + 1) * w);
+        for (a, &b) in head[y * w..].iter_mut().zip(&tail[..w]) {
+            if b != FAR && b + 1 < *a {
+                *a = b + 1;
             }
-        })
-        .collect()
+        }
+    }
+    let mut f = vec![0.0f32; w];
+    let mut v = vec![0usize; w];
+    let mut z = vec![0.0f32; w + 1];
+    let mut out = vec![FAR; w * h];
+    for y in 0..h {
+        let row = &g[y * w..(y + 1) * w];
+        for (fx, &gx) in f.iter_mut().zip(row) {
+            *fx = if gx == FAR {
+                INF
+            } else {
+                (gx as f32) * (gx as f32)
+            };
+        }
+        lower_envelope(&f, &mut v, &mut z);
+        let o = &mut out[y * w..(y + 1) * w];
+        let mut k = 0;
+        for (q, d) in o.iter_mut().enumerate() {
+            while z[k + 1] < q as f32 {
+                k += 1;
+            }
+            let p = v[k];
+            let gp = row[p];
+            *d = if gp == FAR {
+                FAR
+            } else {
+                let dq = q.abs_diff(p) as u64;
+                (dq * dq + u64::from(gp) * u64::from(gp)).min(u64::from(FAR - 1)) as u32
+            };
+        }
+    }
+    out
 }
 
-/// Lower envelope of the parabolas (q − p)² + f(p), evaluated at every q.
-fn edt_1d(f: &[f64], d: &mut [f64], v: &mut [usize], z: &mut [f64]) {
+/// Stands for "no foreground in this column"; large enough never to win against a real parabola,
+/// small enough to keep the intersection arithmetic finite.
+const INF: f32 = 1.0e30;
+
+/// Lower envelope of the parabolas (q − p)² + f(p): `v` gets the parabolas in order, `z` the
+/// boundaries between them. Values up to 2²⁴ are exact in f32, and intersections are accurate
+/// enough to pick the right parabola at every integer q for sides up to 2048.
+fn lower_envelope(f: &[f32], v: &mut [usize], z: &mut [f32]) {
     let n = f.len();
     if n == 0 {
         return;
     }
     let mut k = 0usize;
     v[0] = 0;
-    z[0] = f64::NEG_INFINITY;
-    z[1] = f64::INFINITY;
+    z[0] = f32::NEG_INFINITY;
+    z[1] = f32::INFINITY;
     for q in 1..n {
-        let fq = f[q] + (q * q) as f64;
+        let fq = f[q] + (q * q) as f32;
         let mut s;
         loop {
             let p = v[k];
-            s = (fq - (f[p] + (p * p) as f64)) / (2.0 * (q - p) as f64);
+            s = (fq - (f[p] + (p * p) as f32)) / (2.0 * (q - p) as f32);
             // z[0] is −∞, so the envelope never loses its first parabola.
             if s > z[k] || k == 0 {
                 break;
@@ -469,16 +512,7 @@ fn edt_1d(f: &[f64], d: &mut [f64], v: &mut [usize], z: &mut [f64]) {
         k += 1;
         v[k] = q;
         z[k] = s;
-        z[k + 1] = f64::INFINITY;
-    }
-    k = 0;
-    for (q, out) in d.iter_mut().enumerate() {
-        while z[k + 1] < q as f64 {
-            k += 1;
-        }
-        let p = v[k];
-        let dq = q as f64 - p as f64;
-        *out = dq * dq + f[p];
+        z[k + 1] = f32::INFINITY;
     }
 }
 
@@ -508,7 +542,9 @@ mod tests {
         mask.enumerate_pixels()
             .map(|(x, y, _)| {
                 fg.iter()
-                    .map(|&(fx, fy)| ((fx - i64::from(x)).pow(2) + (fy - i64::from(y)).pow(2)) as u32)
+                    .map(|&(fx, fy)| {
+                        ((fx - i64::from(x)).pow(2) + (fy - i64::from(y)).pow(2)) as u32
+                    })
                     .min()
                     .unwrap_or(u32::MAX)
             })
@@ -520,15 +556,27 @@ mod tests {
         let mut state = 12345u64;
         for (w, h, density) in [(31, 17, 50u64), (40, 40, 3), (9, 25, 1), (1, 12, 20)] {
             let m = GrayImage::from_fn(w, h, |_, _| {
-                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                Luma([if (state >> 33) % 100 < density { 255 } else { 0 }])
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                Luma([if (state >> 33) % 100 < density {
+                    255
+                } else {
+                    0
+                }])
             });
             let mut m = m;
             m.put_pixel(w / 2, h / 2, Luma([255]));
-            assert_eq!(squared_distance_to_foreground(&m), brute_force_d2(&m), "{w}x{h}");
+            assert_eq!(
+                squared_distance_to_foreground(&m),
+                brute_force_d2(&m),
+                "{w}x{h}"
+            );
         }
         let empty = GrayImage::new(5, 5);
-        assert!(squared_distance_to_foreground(&empty).iter().all(|&d| d == u32::MAX));
+        assert!(squared_distance_to_foreground(&empty)
+            .iter()
+            .all(|&d| d == u32::MAX));
     }
 
     #[test]
@@ -569,7 +617,9 @@ mod tests {
         let (sx, sy, n) = sm
             .enumerate_pixels()
             .filter(|(_, _, p)| p[0] != 0)
-            .fold((0.0, 0.0, 0.0), |(a, b, n), (x, y, _)| (a + x as f64, b + y as f64, n + 1.0));
+            .fold((0.0, 0.0, 0.0), |(a, b, n), (x, y, _)| {
+                (a + x as f64, b + y as f64, n + 1.0)
+            });
         assert!((sx / n - 6.5).abs() < 1.0 && (sy / n - 7.0).abs() < 1e-9);
     }
 
@@ -620,7 +670,10 @@ mod tests {
         assert!(f > 0.1 && f < 0.3, "{f}");
         // Corners are far from the object: faded fully into the mean colour.
         assert_eq!(p.rgb.get_pixel(0, 0).0, IMAGENET_MEAN_RGB);
-        assert_eq!(p.normals.as_ref().unwrap().get_pixel(223, 223).0, IMAGENET_MEAN_RGB);
+        assert_eq!(
+            p.normals.as_ref().unwrap().get_pixel(223, 223).0,
+            IMAGENET_MEAN_RGB
+        );
     }
 
     #[test]
@@ -666,8 +719,7 @@ mod tests {
         assert!(p.normals.is_none());
         assert_eq!(p.rgb.dimensions(), (32, 32));
         // Without squaring or fading, the result is a plain resize of the input.
-        let plain = imageops::resize(c.rgb(), 32, 32, FilterType::Triangle);
-        assert_eq!(p.rgb, plain);
+        assert_eq!(p.rgb, resize_rgb(c.rgb(), false, 32));
     }
 
     #[test]
@@ -702,8 +754,9 @@ mod tests {
 
     #[test]
     fn intermediates_cover_every_step() {
-        let (p, i) = prepare_with_intermediates(&crop(90, 60, true, false), &PrepareOptions::default())
-            .unwrap();
+        let (p, i) =
+            prepare_with_intermediates(&crop(90, 60, true, false), &PrepareOptions::default())
+                .unwrap();
         assert!(i.depth_raw.is_some() && i.depth_filled.is_some() && i.normals.is_some());
         assert!(i.mask.is_some() && i.rgb_squared.is_some() && i.mask_squared.is_some());
         assert!(i.rgb_resized.is_some() && i.normals_resized.is_some() && i.mask_resized.is_some());

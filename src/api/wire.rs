@@ -1,0 +1,271 @@
+//! Request bodies of the HTTP API: JSON (images base64-encoded) or multipart form data (images as file parts).
+//! Both arrive here and leave as engine types, so handlers never see the difference.
+
+use axum::extract::{FromRequest, Multipart, Request};
+use axum::http::header::CONTENT_TYPE;
+use base64::Engine as _;
+use serde::Deserialize;
+
+use super::http::ApiError;
+use crate::engine::{make_label, CropInput};
+use crate::error::Error;
+use crate::soinn::Label;
+use crate::vision::ImageInput;
+
+/// An image in JSON: a base64 string of a PNG/JPEG file, `{"encoded": base64}`, or raw pixels.
+#[derive(Debug, Deserialize)]
+#[serde(untagged)]
+pub enum ImageJson {
+    Base64(String),
+    Encoded { encoded: String },
+    Raw { raw: RawJson },
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawJson {
+    pub width: u32,
+    pub height: u32,
+    pub channels: u8,
+    /// Base64 of the row-major pixel bytes (depth: little-endian u16).
+    pub data: String,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CropJson {
+    pub rgb: ImageJson,
+    #[serde(default)]
+    pub depth: Option<ImageJson>,
+    #[serde(default)]
+    pub mask: Option<ImageJson>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LabelJson {
+    pub category: String,
+    #[serde(default)]
+    pub instance: Option<String>,
+}
+
+impl LabelJson {
+    pub fn to_label(&self) -> Result<Label, Error> {
+        make_label(&self.category, self.instance.as_deref())
+    }
+}
+
+fn base64_bytes(field: &str, text: &str) -> Result<Vec<u8>, Error> {
+    base64::engine::general_purpose::STANDARD
+        .decode(text.trim())
+        .map_err(|e| Error::InvalidImage(format!("{field} is not valid base64: {e}")))
+}
+
+impl ImageJson {
+    pub fn to_input(&self, field: &str) -> Result<ImageInput, Error> {
+        Ok(match self {
+            ImageJson::Base64(text) | ImageJson::Encoded { encoded: text } => {
+                ImageInput::encoded(base64_bytes(field, text)?)
+            }
+            ImageJson::Raw { raw } => ImageInput::Raw {
+                width: raw.width,
+                height: raw.height,
+                channels: raw.channels,
+                data: base64_bytes(field, &raw.data)?,
+            },
+        })
+    }
+}
+
+impl CropJson {
+    pub fn to_input(&self) -> Result<CropInput, Error> {
+        Ok(CropInput {
+            rgb: self.rgb.to_input("rgb")?,
+            depth: self.depth.as_ref().map(|d| d.to_input("depth")).transpose()?,
+            mask: self.mask.as_ref().map(|m| m.to_input("mask")).transpose()?,
+        })
+    }
+}
+
+/// The fields of a multipart body: crops in order (each `rgb` part starts a new one; `depth` and `mask` parts
+/// belong to the crop before them) and every text field.
+#[derive(Debug, Default)]
+pub struct MultipartBody {
+    pub crops: Vec<CropInput>,
+    pub fields: Vec<(String, String)>,
+}
+
+impl MultipartBody {
+    pub fn field(&self, name: &str) -> Option<&str> {
+        self.fields
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| v.as_str())
+    }
+
+    pub fn single_crop(mut self) -> Result<(CropInput, Self), Error> {
+        match self.crops.len() {
+            1 => {
+                let crop = self.crops.remove(0);
+                Ok((crop, self))
+            }
+            0 => Err(Error::InvalidRequest("the form has no `rgb` file part".into())),
+            n => Err(Error::InvalidRequest(format!(
+                "the form has {n} `rgb` parts; this endpoint takes one crop"
+            ))),
+        }
+    }
+}
+
+fn multipart_error(e: axum::extract::multipart::MultipartError) -> Error {
+    let message = e.body_text();
+    if e.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE {
+        Error::PayloadTooLarge(message)
+    } else {
+        Error::InvalidRequest(format!("malformed multipart body: {message}"))
+    }
+}
+
+pub async fn read_multipart(mut multipart: Multipart) -> Result<MultipartBody, Error> {
+    let mut body = MultipartBody::default();
+    while let Some(field) = multipart.next_field().await.map_err(multipart_error)? {
+        let name = field.name().unwrap_or_default().to_string();
+        match name.as_str() {
+            "rgb" | "depth" | "mask" => {
+                let bytes = field.bytes().await.map_err(multipart_error)?;
+                let image = ImageInput::encoded(bytes);
+                match name.as_str() {
+                    "rgb" => body.crops.push(CropInput {
+                        rgb: image,
+                        depth: None,
+                        mask: None,
+                    }),
+                    other => {
+                        let crop = body.crops.last_mut().ok_or_else(|| {
+                            Error::InvalidRequest(format!(
+                                "a `{other}` part must follow the `rgb` part of its crop"
+                            ))
+                        })?;
+                        let slot = if other == "depth" {
+                            &mut crop.depth
+                        } else {
+                            &mut crop.mask
+                        };
+                        if slot.is_some() {
+                            return Err(Error::InvalidRequest(format!(
+                                "two `{other}` parts for one crop"
+                            )));
+                        }
+                        *slot = Some(image);
+                    }
+                }
+            }
+            "" => {
+                return Err(Error::InvalidRequest(
+                    "a multipart part has no name".into(),
+                ))
+            }
+            _ => {
+                let text = field.text().await.map_err(multipart_error)?;
+                body.fields.push((name, text));
+            }
+        }
+    }
+    Ok(body)
+}
+
+/// A body that is either JSON (`T`) or multipart form data; anything else is `unsupported_media_type`.
+pub enum JsonOrForm<T> {
+    Json(T),
+    Form(MultipartBody),
+}
+
+impl<S, T> FromRequest<S> for JsonOrForm<T>
+where
+    S: Send + Sync,
+    T: serde::de::DeserializeOwned,
+{
+    type Rejection = ApiError;
+
+    async fn from_request(request: Request, state: &S) -> Result<Self, Self::Rejection> {
+        let content_type = request
+            .headers()
+            .get(CONTENT_TYPE)
+            .and_then(|v| v.to_str().ok())
+            .unwrap_or_default()
+            .to_ascii_lowercase();
+        if content_type.starts_with("multipart/form-data") {
+            let multipart = Multipart::from_request(request, state)
+                .await
+                .map_err(|e| ApiError(Error::InvalidRequest(e.body_text())))?;
+            Ok(JsonOrForm::Form(read_multipart(multipart).await?))
+        } else if content_type.starts_with("application/json") {
+            let super::http::ApiJson(value) =
+                super::http::ApiJson::<T>::from_request(request, state).await?;
+            Ok(JsonOrForm::Json(value))
+        } else {
+            Err(ApiError(Error::UnsupportedMediaType(format!(
+                "expected application/json or multipart/form-data, got `{}`",
+                if content_type.is_empty() {
+                    "nothing"
+                } else {
+                    &content_type
+                }
+            ))))
+        }
+    }
+}
+
+// Request bodies of each endpoint, JSON form.
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClassifyJson {
+    pub crop: CropJson,
+    #[serde(default)]
+    pub top_k: Option<usize>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExampleJson {
+    pub crop: CropJson,
+    pub label: LabelJson,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExamplesJson {
+    pub examples: Vec<ExampleJson>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CorrectionJson {
+    pub crop: CropJson,
+    pub label: LabelJson,
+    #[serde(default)]
+    pub predicted: Option<LabelJson>,
+}
+
+pub fn form_label(form: &MultipartBody, prefix: &str) -> Result<Option<Label>, Error> {
+    let category = form.field(&format!("{prefix}category"));
+    let instance = form.field(&format!("{prefix}instance"));
+    match category {
+        None if instance.is_none() => Ok(None),
+        None => Err(Error::InvalidLabel(format!(
+            "`{prefix}instance` given without `{prefix}category`"
+        ))),
+        Some(category) => Ok(Some(make_label(category, instance)?)),
+    }
+}
+
+pub fn form_usize(form: &MultipartBody, name: &str) -> Result<Option<usize>, Error> {
+    form.field(name)
+        .map(|v| {
+            v.trim()
+                .parse()
+                .map_err(|_| Error::InvalidRequest(format!("`{name}` must be a non-negative integer")))
+        })
+        .transpose()
+}

@@ -1,0 +1,150 @@
+//! The command-line client: talks to a running lore over HTTP, as a robot or tutor would.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{bail, Context};
+use reqwest::blocking::{multipart, Client};
+use serde_json::Value;
+
+pub fn client() -> anyhow::Result<Client> {
+    Ok(Client::builder()
+        .timeout(Duration::from_secs(300))
+        .build()?)
+}
+
+fn file_part(path: &Path) -> anyhow::Result<multipart::Part> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    Ok(multipart::Part::bytes(bytes).file_name(name))
+}
+
+/// Adds one crop's parts in the order the server pairs them.
+fn add_crop(
+    mut form: multipart::Form,
+    rgb: &Path,
+    depth: Option<&Path>,
+    mask: Option<&Path>,
+) -> anyhow::Result<multipart::Form> {
+    form = form.part("rgb", file_part(rgb)?);
+    if let Some(depth) = depth {
+        form = form.part("depth", file_part(depth)?);
+    }
+    if let Some(mask) = mask {
+        form = form.part("mask", file_part(mask)?);
+    }
+    Ok(form)
+}
+
+/// Sends the request and returns the JSON body, turning an API error into a readable failure.
+fn send(request: reqwest::blocking::RequestBuilder) -> anyhow::Result<Value> {
+    let response = request.send().context("the server did not answer")?;
+    let status = response.status();
+    let body: Value = response
+        .json()
+        .with_context(|| format!("the server answered {status} without JSON"))?;
+    if !status.is_success() {
+        let code = body["error"]["code"].as_str().unwrap_or("unknown");
+        let message = body["error"]["message"].as_str().unwrap_or("");
+        bail!("{status}: {code}: {message}");
+    }
+    Ok(body)
+}
+
+fn url(server: &str, path: &str) -> String {
+    format!("{}{}", server.trim_end_matches('/'), path)
+}
+
+pub fn classify(
+    server: &str,
+    rgb: &Path,
+    depth: Option<&Path>,
+    mask: Option<&Path>,
+    top_k: usize,
+) -> anyhow::Result<Value> {
+    let form = add_crop(multipart::Form::new(), rgb, depth, mask)?.text("top_k", top_k.to_string());
+    send(client()?.post(url(server, "/v1/classify")).multipart(form))
+}
+
+/// The crops of a list of files: RGB files, each with its depth and mask found beside it by name
+/// (`*_crop.png` → `*_depthcrop.png`, `*_maskcrop.png`; `x.jpg` → `x-mask.png`).
+pub fn crops_from_files(files: &[PathBuf]) -> Vec<(PathBuf, Option<PathBuf>, Option<PathBuf>)> {
+    files
+        .iter()
+        .filter(|f| !is_companion(f))
+        .map(|rgb| {
+            let (depth, mask) = companions(rgb);
+            (rgb.clone(), depth, mask)
+        })
+        .collect()
+}
+
+fn is_companion(path: &Path) -> bool {
+    let name = path.file_name().map(|n| n.to_string_lossy()).unwrap_or_default();
+    name.ends_with("_depthcrop.png")
+        || name.ends_with("_maskcrop.png")
+        || name.ends_with("-mask.png")
+        || name.ends_with("_loc.txt")
+}
+
+pub fn companions(rgb: &Path) -> (Option<PathBuf>, Option<PathBuf>) {
+    let name = rgb.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let sibling = |n: String| {
+        let p = rgb.with_file_name(n);
+        p.is_file().then_some(p)
+    };
+    if let Some(stem) = name.strip_suffix("_crop.png") {
+        return (
+            sibling(format!("{stem}_depthcrop.png")),
+            sibling(format!("{stem}_maskcrop.png")),
+        );
+    }
+    let stem = rgb.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    (None, sibling(format!("{stem}-mask.png")))
+}
+
+pub fn learn(
+    server: &str,
+    category: &str,
+    instance: Option<&str>,
+    files: &[PathBuf],
+    batch: usize,
+) -> anyhow::Result<Vec<Value>> {
+    let crops = crops_from_files(files);
+    if crops.is_empty() {
+        bail!("no RGB files among the {} given", files.len());
+    }
+    let client = client()?;
+    let mut results = Vec::new();
+    for chunk in crops.chunks(batch.max(1)) {
+        let mut form = multipart::Form::new().text("category", category.to_string());
+        if let Some(instance) = instance {
+            form = form.text("instance", instance.to_string());
+        }
+        for (rgb, depth, mask) in chunk {
+            form = add_crop(form, rgb, depth.as_deref(), mask.as_deref())?;
+        }
+        let body = send(client.post(url(server, "/v1/examples")).multipart(form))?;
+        if let Some(r) = body["results"].as_array() {
+            results.extend(r.iter().cloned());
+        }
+    }
+    Ok(results)
+}
+
+pub fn stats(server: &str) -> anyhow::Result<Value> {
+    send(client()?.get(url(server, "/v1/stats")))
+}
+
+/// True when the server answers `/readyz` with 200.
+pub fn probe(server: &str) -> bool {
+    Client::builder()
+        .timeout(Duration::from_secs(3))
+        .build()
+        .ok()
+        .and_then(|c| c.get(url(server, "/readyz")).send().ok())
+        .is_some_and(|r| r.status().is_success())
+}

@@ -1,0 +1,400 @@
+//! The single writer. One thread owns every change to the LB-SOINN network: it makes each change durable
+//! (journal entry plus the learned views, flushed) before applying it and answering. Readers classify under a
+//! short read lock that is only contended for the duration of one in-memory learning step.
+
+use std::sync::Arc;
+use std::thread::JoinHandle;
+
+use crossbeam_channel::{Receiver, Sender};
+use parking_lot::{Mutex, RwLock};
+use tokio::sync::oneshot;
+
+use crate::error::{Error, Result};
+use crate::soinn::{LearnOutcome, Soinn, SoinnConfig, SoinnError};
+use crate::store::learner::{JournalEntry, LearnerStore, NewView};
+use crate::store::views::StoredView;
+use crate::soinn::Label;
+
+/// Commands queued for the writer beyond this are refused with `overloaded`.
+const QUEUE_DEPTH: usize = 256;
+
+/// One labelled vector to learn, with the view it came from (kept in the view store).
+pub struct LearnItem {
+    pub vector: Vec<f32>,
+    pub label: Label,
+    pub view: Option<StoredView>,
+}
+
+#[derive(Debug, Clone)]
+pub struct Learned {
+    pub outcome: LearnOutcome,
+    pub view_id: Option<u64>,
+    pub nodes: usize,
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct Forgotten {
+    pub nodes_removed: usize,
+    pub views_removed: usize,
+}
+
+enum Command {
+    Learn {
+        items: Vec<LearnItem>,
+        reply: oneshot::Sender<Result<Vec<Learned>>>,
+    },
+    Forget {
+        category: String,
+        instance: Option<String>,
+        reply: oneshot::Sender<Result<Forgotten>>,
+    },
+    Checkpoint {
+        reply: oneshot::Sender<Result<()>>,
+    },
+}
+
+pub struct Learner {
+    network: Arc<RwLock<Soinn>>,
+    sender: Mutex<Option<Sender<Command>>>,
+    worker: Mutex<Option<JoinHandle<()>>>,
+    store: LearnerStore,
+}
+
+pub fn soinn_error(e: SoinnError) -> Error {
+    match e.code() {
+        "invalid_vector" => Error::InvalidVector(e.to_string()),
+        "invalid_label" => Error::InvalidLabel(e.to_string()),
+        "not_found" => Error::NotFound(e.to_string()),
+        "empty_network" => Error::NotFound(e.to_string()),
+        "invalid_config" => Error::Config(e.to_string()),
+        _ => Error::Storage(e.to_string()),
+    }
+}
+
+/// Checks an item the way the learner would, without touching it, so nothing invalid reaches the journal.
+fn validate(network: &Soinn, vector: &[f32], label: &Label) -> Result<()> {
+    if vector.len() != network.dim() {
+        return Err(Error::InvalidVector(format!(
+            "vector has {} dimensions, expected {}",
+            vector.len(),
+            network.dim()
+        )));
+    }
+    if let Some(index) = vector.iter().position(|v| !v.is_finite()) {
+        return Err(Error::InvalidVector(format!(
+            "vector component {index} is not finite"
+        )));
+    }
+    if vector.iter().all(|v| *v == 0.0) {
+        return Err(Error::InvalidVector("vector has zero norm".into()));
+    }
+    validate_label(label)
+}
+
+pub fn validate_label(label: &Label) -> Result<()> {
+    if label.category.trim().is_empty() {
+        return Err(Error::InvalidLabel("category must not be empty".into()));
+    }
+    if label.instance.as_deref().is_some_and(|i| i.trim().is_empty()) {
+        return Err(Error::InvalidLabel(
+            "instance, when given, must not be empty".into(),
+        ));
+    }
+    Ok(())
+}
+
+impl Learner {
+    /// Recovers the network from the store (checkpoint plus journal replay) and starts the writer thread.
+    pub fn open(
+        store: LearnerStore,
+        dim: usize,
+        config: SoinnConfig,
+        checkpoint_every: usize,
+    ) -> Result<Self> {
+        let recovered = store.recover()?;
+        let mut network = match recovered.checkpoint {
+            Some(snapshot) => Soinn::from_snapshot(snapshot).map_err(soinn_error)?,
+            None => Soinn::new(dim, config).map_err(soinn_error)?,
+        };
+        if network.dim() != dim {
+            return Err(Error::ModelMismatch {
+                stored: format!("a {}-dimensional feature model", network.dim()),
+                configured: format!("a {dim}-dimensional one"),
+            });
+        }
+        let replayed = recovered.journal.len();
+        let mut last_seq = 0;
+        for (seq, entry) in recovered.journal {
+            // Replay repeats exactly what was applied before, including calls that failed then.
+            let _ = apply(&mut network, &entry);
+            last_seq = seq;
+        }
+        tracing::info!(
+            nodes = network.node_count(),
+            replayed,
+            "learner recovered"
+        );
+        let network = Arc::new(RwLock::new(network));
+        let (sender, receiver) = crossbeam_channel::bounded(QUEUE_DEPTH);
+        let mut writer = Writer {
+            network: network.clone(),
+            store: store.clone(),
+            last_seq,
+            since_checkpoint: replayed,
+            checkpoint_every: checkpoint_every.max(1),
+            rewrite_all: false,
+        };
+        let worker = std::thread::Builder::new()
+            .name("lore-learner".into())
+            .spawn(move || writer.run(receiver))
+            .map_err(|e| Error::Internal(format!("cannot start learner thread: {e}")))?;
+        Ok(Self {
+            network,
+            sender: Mutex::new(Some(sender)),
+            worker: Mutex::new(Some(worker)),
+            store,
+        })
+    }
+
+    /// Read access for classification; hold it only for one query.
+    pub fn read(&self) -> parking_lot::RwLockReadGuard<'_, Soinn> {
+        self.network.read()
+    }
+
+    pub fn store(&self) -> &LearnerStore {
+        &self.store
+    }
+
+    fn send(&self, command: Command) -> Result<()> {
+        let guard = self.sender.lock();
+        let sender = guard.as_ref().ok_or(Error::ShuttingDown)?;
+        sender.try_send(command).map_err(|e| match e {
+            crossbeam_channel::TrySendError::Full(_) => {
+                Error::Overloaded("the learner queue is full".into())
+            }
+            crossbeam_channel::TrySendError::Disconnected(_) => Error::ShuttingDown,
+        })
+    }
+
+    pub async fn learn(&self, items: Vec<LearnItem>) -> Result<Vec<Learned>> {
+        let (reply, rx) = oneshot::channel();
+        self.send(Command::Learn { items, reply })?;
+        rx.await.map_err(|_| Error::ShuttingDown)?
+    }
+
+    pub async fn forget(&self, category: String, instance: Option<String>) -> Result<Forgotten> {
+        let (reply, rx) = oneshot::channel();
+        self.send(Command::Forget {
+            category,
+            instance,
+            reply,
+        })?;
+        rx.await.map_err(|_| Error::ShuttingDown)?
+    }
+
+    pub fn checkpoint_blocking(&self) -> Result<()> {
+        let (reply, rx) = oneshot::channel();
+        self.send(Command::Checkpoint { reply })?;
+        rx.blocking_recv().map_err(|_| Error::ShuttingDown)?
+    }
+
+    /// Stops taking commands, lets the queued ones finish, writes a final checkpoint.
+    pub fn shutdown(&self) {
+        self.sender.lock().take();
+        if let Some(worker) = self.worker.lock().take() {
+            let _ = worker.join();
+        }
+    }
+}
+
+fn apply(network: &mut Soinn, entry: &JournalEntry) -> std::result::Result<Applied, SoinnError> {
+    match entry {
+        JournalEntry::Learn { vector, label } => network.learn(vector, label).map(Applied::Learn),
+        JournalEntry::Forget { category, instance } => network
+            .forget(category, instance.as_deref())
+            .map(Applied::Forget),
+    }
+}
+
+enum Applied {
+    Learn(LearnOutcome),
+    Forget(usize),
+}
+
+struct Writer {
+    network: Arc<RwLock<Soinn>>,
+    store: LearnerStore,
+    last_seq: u64,
+    since_checkpoint: usize,
+    checkpoint_every: usize,
+    /// Set when a checkpoint failed, so the next one rewrites every node record.
+    rewrite_all: bool,
+}
+
+impl Writer {
+    fn run(&mut self, commands: Receiver<Command>) {
+        for command in commands.iter() {
+            match command {
+                Command::Learn { items, reply } => {
+                    let _ = reply.send(self.learn(items));
+                }
+                Command::Forget {
+                    category,
+                    instance,
+                    reply,
+                } => {
+                    let _ = reply.send(self.forget(category, instance));
+                }
+                Command::Checkpoint { reply } => {
+                    let _ = reply.send(self.checkpoint());
+                }
+            }
+            if self.since_checkpoint >= self.checkpoint_every {
+                if let Err(e) = self.checkpoint() {
+                    tracing::error!(error = %e, "learner checkpoint failed; the journal keeps growing");
+                }
+            }
+        }
+        if self.since_checkpoint > 0 {
+            if let Err(e) = self.checkpoint() {
+                tracing::error!(error = %e, "final learner checkpoint failed; the journal will be replayed");
+            }
+        }
+    }
+
+    fn learn(&mut self, items: Vec<LearnItem>) -> Result<Vec<Learned>> {
+        if items.is_empty() {
+            return Err(Error::InvalidRequest("nothing to learn".into()));
+        }
+        {
+            let network = self.network.read();
+            for (i, item) in items.iter().enumerate() {
+                validate(&network, &item.vector, &item.label).map_err(|e| match e {
+                    Error::InvalidVector(m) => Error::InvalidVector(format!("example {i}: {m}")),
+                    Error::InvalidLabel(m) => Error::InvalidLabel(format!("example {i}: {m}")),
+                    other => other,
+                })?;
+            }
+        }
+        let mut entries = Vec::with_capacity(items.len());
+        let mut views = Vec::new();
+        let mut view_ids = Vec::with_capacity(items.len());
+        for item in items {
+            let view_id = match item.view {
+                Some(view) => {
+                    let id = self.store.new_view_id()?;
+                    views.push(NewView { id, view });
+                    Some(id)
+                }
+                None => None,
+            };
+            view_ids.push(view_id);
+            entries.push(JournalEntry::Learn {
+                vector: item.vector,
+                label: item.label,
+            });
+        }
+        let seqs = self.store.append(&entries, &views, &[])?;
+        let mut learned = Vec::with_capacity(entries.len());
+        let mut first_error = None;
+        let mut network = self.network.write();
+        // Every journaled entry is applied, even after a failure, so memory matches what replay will rebuild.
+        for ((entry, seq), view_id) in entries.iter().zip(&seqs).zip(view_ids) {
+            self.last_seq = *seq;
+            self.since_checkpoint += 1;
+            match apply(&mut network, entry) {
+                Ok(Applied::Learn(outcome)) => learned.push(Learned {
+                    outcome,
+                    view_id,
+                    nodes: network.node_count(),
+                }),
+                Ok(Applied::Forget(_)) => {}
+                Err(e) => {
+                    first_error.get_or_insert(soinn_error(e));
+                }
+            }
+        }
+        match first_error {
+            Some(e) => Err(e),
+            None => Ok(learned),
+        }
+    }
+
+    fn forget(&mut self, category: String, instance: Option<String>) -> Result<Forgotten> {
+        let known = self.network.read().classes().iter().any(|label| {
+            label.category == category
+                && instance.as_ref().is_none_or(|i| label.instance.as_ref() == Some(i))
+        });
+        if !known {
+            return Err(Error::NotFound(match &instance {
+                Some(i) => format!("no class {category}/{i}"),
+                None => format!("no class {category}"),
+            }));
+        }
+        let removed_views: Vec<u64> = self
+            .store
+            .view_metas()?
+            .into_iter()
+            .filter(|(_, meta)| {
+                meta.label.category == category
+                    && instance
+                        .as_ref()
+                        .is_none_or(|i| meta.label.instance.as_ref() == Some(i))
+            })
+            .map(|(id, _)| id)
+            .collect();
+        let entry = JournalEntry::Forget { category, instance };
+        let seqs = self.store.append(std::slice::from_ref(&entry), &[], &removed_views)?;
+        let applied = apply(&mut self.network.write(), &entry).map_err(soinn_error)?;
+        self.last_seq = seqs[0];
+        self.since_checkpoint += 1;
+        let nodes_removed = match applied {
+            Applied::Forget(n) => n,
+            Applied::Learn(_) => 0,
+        };
+        Ok(Forgotten {
+            nodes_removed,
+            views_removed: removed_views.len(),
+        })
+    }
+
+    fn checkpoint(&mut self) -> Result<()> {
+        let stored_ids = if self.rewrite_all {
+            Some(self.store.stored_node_ids()?)
+        } else {
+            None
+        };
+        let (global, metric, upserts, removed) = {
+            let mut network = self.network.write();
+            let changes = network.take_changes();
+            let (upserted, removed) = match stored_ids {
+                // After a failed checkpoint the delta since the last good one is unknown: write everything.
+                Some(stored) => {
+                    let live: std::collections::BTreeSet<_> =
+                        network.node_ids().into_iter().collect();
+                    let gone = stored.into_iter().filter(|id| !live.contains(id)).collect();
+                    (live.into_iter().collect::<Vec<_>>(), gone)
+                }
+                None => (changes.upserted_nodes, changes.removed_nodes),
+            };
+            let upserts: Vec<_> = upserted
+                .iter()
+                .filter_map(|id| network.node_record(*id))
+                .collect();
+            (
+                network.global_state(),
+                network.metric_state().cloned(),
+                upserts,
+                removed,
+            )
+        };
+        let written =
+            self.store
+                .checkpoint(&global, metric.as_ref(), &upserts, &removed, self.last_seq);
+        self.rewrite_all = written.is_err();
+        written?;
+        self.since_checkpoint = 0;
+        tracing::debug!(nodes = upserts.len(), "learner checkpoint written");
+        Ok(())
+    }
+}

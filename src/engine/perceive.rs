@@ -1,0 +1,194 @@
+//! From a crop as it arrived to one fused feature vector: decode and validate, preprocess (depth filling,
+//! normals, squaring, resizing, fading), two CNN passes batched on the inference thread, fusion.
+
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::error::{Error, Result};
+use crate::features::{fuse, FeatureError, FeatureService, Fusion};
+use crate::store::views::StoredImage;
+use crate::vision::{self, ImageError, ImageInput, Limits, PrepareOptions, PrepareReport, Prepared};
+
+/// One RGB-D crop as a client sent it.
+#[derive(Debug, Clone)]
+pub struct CropInput {
+    pub rgb: ImageInput,
+    pub depth: Option<ImageInput>,
+    pub mask: Option<ImageInput>,
+}
+
+impl CropInput {
+    pub fn stored(&self) -> (StoredImage, Option<StoredImage>, Option<StoredImage>) {
+        (
+            StoredImage::from(&self.rgb),
+            self.depth.as_ref().map(StoredImage::from),
+            self.mask.as_ref().map(StoredImage::from),
+        )
+    }
+}
+
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Timings {
+    pub decode_ms: f64,
+    pub preprocess_ms: f64,
+    pub features_ms: f64,
+    pub search_ms: f64,
+    pub total_ms: f64,
+}
+
+pub struct Perceived {
+    pub vector: Vec<f32>,
+    pub report: PrepareReport,
+    pub timings: Timings,
+}
+
+pub fn image_error(e: ImageError) -> Error {
+    let message = e.to_string();
+    match e.code() {
+        "image_too_large" => Error::PayloadTooLarge(message),
+        _ => Error::InvalidImage(message),
+    }
+}
+
+pub fn feature_error(e: FeatureError) -> Error {
+    match e {
+        FeatureError::Overloaded => Error::Overloaded(e.to_string()),
+        FeatureError::Shutdown => Error::ShuttingDown,
+        FeatureError::InvalidInput(m) => Error::InvalidImage(m),
+        other => Error::Model(other.to_string()),
+    }
+}
+
+/// Names of the preprocessing steps that ran, for responses.
+pub fn step_names(report: &PrepareReport) -> Vec<String> {
+    let s = report.steps;
+    let mut names: Vec<String> = [
+        ("fill_holes", s.fill_holes),
+        ("normals", s.normals),
+        ("derive_mask", s.derive_mask),
+        ("square", s.square),
+        ("resize", s.resize),
+        ("fade", s.fade),
+    ]
+    .into_iter()
+    .filter(|(_, ran)| *ran)
+    .map(|(name, _)| name.to_string())
+    .collect();
+    if !report.depth_used {
+        names.push("rgb_only".into());
+    }
+    names
+}
+
+/// Everything needed to turn crops into vectors: preprocessing options, the feature service, the fusion rule.
+#[derive(Clone)]
+pub struct Perceiver {
+    pub features: FeatureService,
+    pub options: PrepareOptions,
+    pub fusion: Fusion,
+}
+
+impl Perceiver {
+    /// Preprocessing options matching the model's input size, with the given limits and seed.
+    pub fn new(features: FeatureService, fusion: Fusion, seed: u64, limits: Limits) -> Result<Self> {
+        let options = PrepareOptions {
+            input_size: features.manifest().input_size,
+            seed,
+            limits,
+            ..PrepareOptions::default()
+        };
+        options
+            .validate()
+            .map_err(|e| Error::Config(format!("preprocessing options: {e}")))?;
+        Ok(Self {
+            features,
+            options,
+            fusion,
+        })
+    }
+
+    /// Decoding and preprocessing, the CPU-bound half (call off the async workers).
+    pub fn prepare(&self, crop: &CropInput) -> Result<(Prepared, f64, f64)> {
+        let t0 = Instant::now();
+        let decoded = vision::decode_crop(
+            &crop.rgb,
+            crop.depth.as_ref(),
+            crop.mask.as_ref(),
+            &self.options.limits,
+        )
+        .map_err(image_error)?;
+        let decode_ms = ms(t0);
+        let t1 = Instant::now();
+        let prepared = vision::prepare(&decoded, &self.options).map_err(image_error)?;
+        Ok((prepared, decode_ms, ms(t1)))
+    }
+
+    fn fuse(&self, embeddings: &[crate::features::Embedding]) -> Result<Vec<f32>> {
+        let rgb = embeddings
+            .first()
+            .ok_or_else(|| Error::Model("the model returned no output".into()))?;
+        let normals = embeddings.get(1).map(|e| e.features.as_slice());
+        Ok(fuse(&rgb.features, normals, self.fusion))
+    }
+
+    /// Turns a crop into the fused, L2-normalised feature vector the learner works on.
+    pub async fn perceive(&self, crop: &CropInput) -> Result<Perceived> {
+        let started = Instant::now();
+        let this = self.clone();
+        let crop = crop.clone();
+        let (prepared, decode_ms, preprocess_ms) =
+            tokio::task::spawn_blocking(move || this.prepare(&crop))
+                .await
+                .map_err(|e| Error::Internal(format!("preprocessing task failed: {e}")))??;
+        let t2 = Instant::now();
+        let mut images = vec![prepared.rgb];
+        if let Some(normals) = prepared.normals {
+            images.push(normals);
+        }
+        let embeddings = self.features.embed(images).await.map_err(feature_error)?;
+        let vector = self.fuse(&embeddings)?;
+        Ok(Perceived {
+            vector,
+            report: prepared.report,
+            timings: Timings {
+                decode_ms,
+                preprocess_ms,
+                features_ms: ms(t2),
+                search_ms: 0.0,
+                total_ms: ms(started),
+            },
+        })
+    }
+
+    /// The same, for callers without an async runtime (CLI tools, evaluation).
+    pub fn perceive_blocking(&self, crop: &CropInput) -> Result<Perceived> {
+        let started = Instant::now();
+        let (prepared, decode_ms, preprocess_ms) = self.prepare(crop)?;
+        let t2 = Instant::now();
+        let mut images = vec![prepared.rgb];
+        if let Some(normals) = prepared.normals {
+            images.push(normals);
+        }
+        let embeddings = self
+            .features
+            .embed_blocking(images)
+            .map_err(feature_error)?;
+        let vector = self.fuse(&embeddings)?;
+        Ok(Perceived {
+            vector,
+            report: prepared.report,
+            timings: Timings {
+                decode_ms,
+                preprocess_ms,
+                features_ms: ms(t2),
+                search_ms: 0.0,
+                total_ms: ms(started),
+            },
+        })
+    }
+}
+
+pub fn ms(since: Instant) -> f64 {
+    since.elapsed().as_secs_f64() * 1000.0
+}

@@ -1,0 +1,86 @@
+//! Operator-facing counters: classifications served and corrections received, per category.
+
+use std::collections::BTreeMap;
+
+use super::Store;
+use crate::error::Result;
+
+pub const COUNTERS_TREE: &str = "counters";
+const CLASSIFICATIONS: &str = "classifications";
+const CORRECTIONS: &str = "corrections";
+const PREFIX_CORRECTED: &str = "corrected_to/";
+const PREFIX_MISTAKEN: &str = "mistaken_for/";
+
+#[derive(Clone)]
+pub struct Counters {
+    tree: sled::Tree,
+    store: Store,
+}
+
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct CounterReport {
+    pub classifications: u64,
+    pub corrections: u64,
+    /// Corrections whose right answer was this category (it was missed).
+    pub corrected_to: BTreeMap<String, u64>,
+    /// Corrections where the robot had answered this category (a false positive).
+    pub mistaken_for: BTreeMap<String, u64>,
+}
+
+fn bump(tree: &sled::Tree, key: &str) -> Result<()> {
+    tree.update_and_fetch(key.as_bytes(), |old| {
+        let n = old
+            .and_then(|b| <[u8; 8]>::try_from(b).ok())
+            .map_or(0, u64::from_be_bytes);
+        Some((n + 1).to_be_bytes().to_vec())
+    })?;
+    Ok(())
+}
+
+fn read(value: &[u8]) -> u64 {
+    <[u8; 8]>::try_from(value).map_or(0, u64::from_be_bytes)
+}
+
+impl Counters {
+    pub fn open(store: &Store) -> Result<Self> {
+        Ok(Self {
+            tree: store.tree(COUNTERS_TREE)?,
+            store: store.clone(),
+        })
+    }
+
+    /// Best effort: a classification count lost in a crash is not a lost acknowledged write.
+    pub fn add_classification(&self) {
+        if let Err(e) = bump(&self.tree, CLASSIFICATIONS) {
+            tracing::warn!(error = %e, "cannot count a classification");
+        }
+    }
+
+    pub fn add_correction(&self, right: &str, predicted: Option<&str>) -> Result<()> {
+        bump(&self.tree, CORRECTIONS)?;
+        bump(&self.tree, &format!("{PREFIX_CORRECTED}{right}"))?;
+        if let Some(predicted) = predicted.filter(|p| !p.is_empty()) {
+            bump(&self.tree, &format!("{PREFIX_MISTAKEN}{predicted}"))?;
+        }
+        self.store.flush()
+    }
+
+    pub fn report(&self) -> Result<CounterReport> {
+        let mut report = CounterReport::default();
+        for entry in self.tree.iter() {
+            let (key, value) = entry?;
+            let key = String::from_utf8_lossy(&key);
+            let n = read(&value);
+            if key == CLASSIFICATIONS {
+                report.classifications = n;
+            } else if key == CORRECTIONS {
+                report.corrections = n;
+            } else if let Some(c) = key.strip_prefix(PREFIX_CORRECTED) {
+                report.corrected_to.insert(c.to_string(), n);
+            } else if let Some(c) = key.strip_prefix(PREFIX_MISTAKEN) {
+                report.mistaken_for.insert(c.to_string(), n);
+            }
+        }
+        Ok(report)
+    }
+}

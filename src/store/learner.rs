@@ -1,0 +1,228 @@
+//! Durable learner state: a checkpoint (global state, metric statistics, one record per node) plus a journal
+//! of every mutation since. A learning call is acknowledged once its journal entry (and the views it learned)
+//! are flushed; checkpoints are taken every so many entries and on shutdown, so opening a store replays at most
+//! that many steps. The learner is deterministic, so replay reproduces the network exactly.
+
+use serde::{Deserialize, Serialize};
+use sled::transaction::{ConflictableTransactionError, TransactionError, Transactional};
+
+use super::views::{decode, encode, key_id, view_key, StoredView, VIEWS_TREE, VIEW_META_TREE};
+use super::Store;
+use crate::error::{Error, Result};
+use crate::soinn::{GlobalState, Label, NodeId, NodeRecord, Snapshot, WhitenState};
+
+const GLOBAL_TREE: &str = "learner_global";
+const NODES_TREE: &str = "learner_nodes";
+const JOURNAL_TREE: &str = "learner_journal";
+
+const GLOBAL_KEY: &[u8] = b"global";
+const METRIC_KEY: &[u8] = b"metric";
+/// Highest journal sequence number the checkpoint includes.
+const CHECKPOINT_SEQ_KEY: &[u8] = b"checkpoint_seq";
+
+/// One learner mutation, in the order it was applied.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum JournalEntry {
+    Learn { vector: Vec<f32>, label: Label },
+    Forget { category: String, instance: Option<String> },
+}
+
+/// A view to keep alongside the journal entry that learned it.
+pub struct NewView {
+    pub id: u64,
+    pub view: StoredView,
+}
+
+#[derive(Clone)]
+pub struct LearnerStore {
+    store: Store,
+    global: sled::Tree,
+    nodes: sled::Tree,
+    journal: sled::Tree,
+    views: sled::Tree,
+    view_meta: sled::Tree,
+}
+
+/// What opening finds: the last checkpoint (if any) and the journal entries after it.
+pub struct Recovered {
+    pub checkpoint: Option<Snapshot>,
+    pub journal: Vec<(u64, JournalEntry)>,
+}
+
+fn unwrap_tx(e: TransactionError<Error>) -> Error {
+    match e {
+        TransactionError::Abort(e) => e,
+        TransactionError::Storage(e) => Error::Storage(e.to_string()),
+    }
+}
+
+impl LearnerStore {
+    pub fn open(store: &Store) -> Result<Self> {
+        Ok(Self {
+            store: store.clone(),
+            global: store.tree(GLOBAL_TREE)?,
+            nodes: store.tree(NODES_TREE)?,
+            journal: store.tree(JOURNAL_TREE)?,
+            views: store.tree(VIEWS_TREE)?,
+            view_meta: store.tree(VIEW_META_TREE)?,
+        })
+    }
+
+    /// A fresh id for a view; unique across restarts.
+    pub fn new_view_id(&self) -> Result<u64> {
+        Ok(self.store.db().generate_id()?)
+    }
+
+    /// Writes journal entries, new views and view deletions atomically, then flushes. Returns the sequence
+    /// numbers given to the entries.
+    pub fn append(
+        &self,
+        entries: &[JournalEntry],
+        new_views: &[NewView],
+        removed_views: &[u64],
+    ) -> Result<Vec<u64>> {
+        let mut seqs = Vec::with_capacity(entries.len());
+        let mut encoded = Vec::with_capacity(entries.len());
+        for entry in entries {
+            seqs.push(self.store.db().generate_id()?);
+            encoded.push(encode(entry)?);
+        }
+        let views = new_views
+            .iter()
+            .map(|v| Ok((v.id, encode(&v.view)?, encode(&v.view.meta())?)))
+            .collect::<Result<Vec<_>>>()?;
+        (&self.journal, &self.views, &self.view_meta)
+            .transaction(|(journal, views_tx, meta_tx)| {
+                for (seq, bytes) in seqs.iter().zip(&encoded) {
+                    journal.insert(&seq.to_be_bytes(), bytes.as_slice())?;
+                }
+                for (id, view, meta) in &views {
+                    views_tx.insert(&view_key(*id), view.as_slice())?;
+                    meta_tx.insert(&view_key(*id), meta.as_slice())?;
+                }
+                for id in removed_views {
+                    views_tx.remove(&view_key(*id))?;
+                    meta_tx.remove(&view_key(*id))?;
+                }
+                Ok::<_, ConflictableTransactionError<Error>>(())
+            })
+            .map_err(unwrap_tx)?;
+        self.store.flush()?;
+        Ok(seqs)
+    }
+
+    pub fn recover(&self) -> Result<Recovered> {
+        let checkpoint_seq = match self.global.get(CHECKPOINT_SEQ_KEY)? {
+            Some(raw) => Some(key_id(&raw)?),
+            None => None,
+        };
+        let checkpoint = match self.global.get(GLOBAL_KEY)? {
+            None => None,
+            Some(global) => {
+                let global: GlobalState = decode(&global)?;
+                let metric: Option<WhitenState> = match self.global.get(METRIC_KEY)? {
+                    Some(raw) => decode(&raw)?,
+                    None => None,
+                };
+                let mut nodes = Vec::with_capacity(self.nodes.len());
+                for entry in self.nodes.iter() {
+                    let (_, raw) = entry?;
+                    nodes.push(decode::<NodeRecord>(&raw)?);
+                }
+                Some(Snapshot {
+                    global,
+                    metric,
+                    nodes,
+                })
+            }
+        };
+        let mut journal = Vec::new();
+        for entry in self.journal.iter() {
+            let (key, raw) = entry?;
+            let seq = key_id(&key)?;
+            // Entries the checkpoint already includes may survive a crash between checkpoint and truncation.
+            if checkpoint_seq.is_some_and(|done| seq <= done) {
+                continue;
+            }
+            journal.push((seq, decode::<JournalEntry>(&raw)?));
+        }
+        Ok(Recovered {
+            checkpoint,
+            journal,
+        })
+    }
+
+    /// Writes a checkpoint covering the journal up to `upto_seq`, then drops those entries.
+    pub fn checkpoint(
+        &self,
+        global: &GlobalState,
+        metric: Option<&WhitenState>,
+        upserts: &[NodeRecord],
+        removed: &[NodeId],
+        upto_seq: u64,
+    ) -> Result<()> {
+        let global = encode(global)?;
+        let metric = encode(&metric)?;
+        let upserts = upserts
+            .iter()
+            .map(|r| Ok((r.node.id, encode(r)?)))
+            .collect::<Result<Vec<_>>>()?;
+        (&self.global, &self.nodes)
+            .transaction(|(global_tx, nodes_tx)| {
+                for (id, bytes) in &upserts {
+                    nodes_tx.insert(&id.to_be_bytes(), bytes.as_slice())?;
+                }
+                for id in removed {
+                    nodes_tx.remove(&id.to_be_bytes())?;
+                }
+                global_tx.insert(GLOBAL_KEY, global.as_slice())?;
+                global_tx.insert(METRIC_KEY, metric.as_slice())?;
+                global_tx.insert(CHECKPOINT_SEQ_KEY, &upto_seq.to_be_bytes())?;
+                Ok::<_, ConflictableTransactionError<Error>>(())
+            })
+            .map_err(unwrap_tx)?;
+        self.store.flush()?;
+        let mut batch = sled::Batch::default();
+        for entry in self.journal.range(..=upto_seq.to_be_bytes()) {
+            let (key, _) = entry?;
+            batch.remove(key);
+        }
+        self.journal.apply_batch(batch)?;
+        self.store.flush()?;
+        Ok(())
+    }
+
+    /// Ids of the node records in the last checkpoint.
+    pub fn stored_node_ids(&self) -> Result<Vec<NodeId>> {
+        self.nodes
+            .iter()
+            .keys()
+            .map(|k| key_id(&k?))
+            .collect()
+    }
+
+    pub fn journal_len(&self) -> usize {
+        self.journal.len()
+    }
+
+    pub fn view(&self, id: u64) -> Result<Option<StoredView>> {
+        match self.views.get(view_key(id))? {
+            Some(raw) => Ok(Some(decode(&raw)?)),
+            None => Ok(None),
+        }
+    }
+
+    /// Every view's id and metadata, in id order.
+    pub fn view_metas(&self) -> Result<Vec<(u64, super::views::ViewMeta)>> {
+        let mut out = Vec::with_capacity(self.view_meta.len());
+        for entry in self.view_meta.iter() {
+            let (key, raw) = entry?;
+            out.push((key_id(&key)?, decode(&raw)?));
+        }
+        Ok(out)
+    }
+
+    pub fn view_count(&self) -> usize {
+        self.view_meta.len()
+    }
+}

@@ -1,0 +1,140 @@
+//! The representative view store: every view the learner was trained on, kept as the crop that came in plus
+//! its features, so a new feature model can rebuild the whole network (`lore rebuild`).
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::soinn::Label;
+use crate::vision::ImageInput;
+
+pub const VIEWS_TREE: &str = "views";
+pub const VIEW_META_TREE: &str = "view_meta";
+
+/// An image exactly as the client sent it: encoded files stay compressed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum StoredImage {
+    Encoded(Vec<u8>),
+    Raw {
+        width: u32,
+        height: u32,
+        channels: u8,
+        data: Vec<u8>,
+    },
+}
+
+impl StoredImage {
+    pub fn len(&self) -> usize {
+        match self {
+            StoredImage::Encoded(b) => b.len(),
+            StoredImage::Raw { data, .. } => data.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn to_input(&self) -> ImageInput {
+        match self {
+            StoredImage::Encoded(b) => ImageInput::encoded(b.clone()),
+            StoredImage::Raw {
+                width,
+                height,
+                channels,
+                data,
+            } => ImageInput::Raw {
+                width: *width,
+                height: *height,
+                channels: *channels,
+                data: data.clone(),
+            },
+        }
+    }
+}
+
+impl From<&ImageInput> for StoredImage {
+    fn from(input: &ImageInput) -> Self {
+        match input {
+            ImageInput::Encoded(b) => StoredImage::Encoded(b.to_vec()),
+            ImageInput::Raw {
+                width,
+                height,
+                channels,
+                data,
+            } => StoredImage::Raw {
+                width: *width,
+                height: *height,
+                channels: *channels,
+                data: data.clone(),
+            },
+        }
+    }
+}
+
+/// How a view came to be learned.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ViewSource {
+    Example,
+    Correction,
+    /// Selected by a teaching session; `order` is its position in the selection.
+    Teach { session: String, order: u32 },
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StoredView {
+    pub label: Label,
+    pub source: ViewSource,
+    pub rgb: StoredImage,
+    pub depth: Option<StoredImage>,
+    pub mask: Option<StoredImage>,
+    pub features: Vec<f32>,
+    pub model_id: String,
+    pub created_at: u64,
+}
+
+impl StoredView {
+    pub fn crop_bytes(&self) -> u64 {
+        (self.rgb.len()
+            + self.depth.as_ref().map_or(0, StoredImage::len)
+            + self.mask.as_ref().map_or(0, StoredImage::len)) as u64
+    }
+
+    pub fn meta(&self) -> ViewMeta {
+        ViewMeta {
+            label: self.label.clone(),
+            source: self.source.clone(),
+            bytes: self.crop_bytes() + (self.features.len() * 4) as u64,
+            created_at: self.created_at,
+        }
+    }
+}
+
+/// What statistics and listings need, without the pixels.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ViewMeta {
+    pub label: Label,
+    pub source: ViewSource,
+    /// Crop plus feature bytes.
+    pub bytes: u64,
+    pub created_at: u64,
+}
+
+pub fn encode<T: Serialize>(value: &T) -> Result<Vec<u8>> {
+    bincode::serialize(value).map_err(|e| Error::Internal(format!("encoding failed: {e}")))
+}
+
+pub fn decode<T: for<'de> Deserialize<'de>>(bytes: &[u8]) -> Result<T> {
+    bincode::deserialize(bytes).map_err(|e| Error::Storage(format!("stored record is corrupt: {e}")))
+}
+
+pub fn view_key(id: u64) -> [u8; 8] {
+    id.to_be_bytes()
+}
+
+pub fn key_id(key: &[u8]) -> Result<u64> {
+    let bytes: [u8; 8] = key
+        .try_into()
+        .map_err(|_| Error::Storage("stored key is not a u64".into()))?;
+    Ok(u64::from_be_bytes(bytes))
+}

@@ -1,0 +1,79 @@
+//! ETH-80 held-out-instance protocol on cached CNN features.
+//!
+//! Set `LORE_FEATURE_CACHE` to a row-major float32 feature file (N × 1280,
+//! L2-normalised); its row metadata is read from the same path with a `.json`
+//! extension (`[{category, instance, file}]`). Without it the test is skipped.
+//! Run in release mode: 10 runs learn ~3,000 views each, with a 1280² covariance.
+//! `LORE_ETH80_RUNS` lowers the number of runs for a quick check.
+
+use lore::baselines::{
+    evaluate, load_feature_cache, LabelLevel, Learner, SoinnLearner, StreamingLda,
+};
+use lore::soinn::{Metric, SoinnConfig};
+use std::path::PathBuf;
+
+const DIM: usize = 1280;
+
+/// Floors measured minus a margin (see the measurement in the report).
+const WHITENED_FLOOR: f64 = 0.97;
+const COSINE_FLOOR: f64 = 0.90;
+const MAX_NODE_FRACTION: f64 = 0.10;
+
+#[test]
+fn eth80_held_out_instance_protocol() {
+    let Some(path) = std::env::var_os("LORE_FEATURE_CACHE").map(PathBuf::from) else {
+        eprintln!("skipping eth80 protocol: LORE_FEATURE_CACHE is not set");
+        return;
+    };
+    let (features, meta) = match load_feature_cache(&path, &path.with_extension("json")) {
+        Ok(v) => v,
+        Err(e) => panic!("cannot read feature cache {}: {e}", path.display()),
+    };
+    let runs: u64 = std::env::var("LORE_ETH80_RUNS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(10);
+
+    let slda = evaluate(&features, &meta, DIM, 0..runs, &|| {
+        Ok(Box::new(StreamingLda::new(DIM, 1e-4)) as Box<dyn Learner>)
+    })
+    .expect("streaming lda protocol");
+    let run_soinn = |metric: Metric| {
+        let config = SoinnConfig {
+            metric,
+            ..SoinnConfig::default()
+        };
+        evaluate(&features, &meta, DIM, 0..runs, &|| {
+            Ok(Box::new(SoinnLearner::new(
+                DIM,
+                config.clone(),
+                LabelLevel::Category,
+                1,
+            )?) as Box<dyn Learner>)
+        })
+        .expect("soinn protocol")
+    };
+    let whitened = run_soinn(Metric::Whitened);
+    let cosine = run_soinn(Metric::Cosine);
+    for s in [&slda, &whitened, &cosine] {
+        eprintln!(
+            "{}: {:.2} ± {:.2} %, stored {:.2} % of training views",
+            s.name,
+            100.0 * s.mean,
+            100.0 * s.std,
+            100.0 * s.stored_fraction
+        );
+    }
+    assert!(
+        whitened.mean >= WHITENED_FLOOR,
+        "whitened accuracy {:.4}",
+        whitened.mean
+    );
+    assert!(
+        cosine.mean >= COSINE_FLOOR,
+        "cosine accuracy {:.4}",
+        cosine.mean
+    );
+    assert!(whitened.stored_fraction <= MAX_NODE_FRACTION);
+    assert!(cosine.stored_fraction <= MAX_NODE_FRACTION);
+}
