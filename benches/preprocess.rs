@@ -10,6 +10,7 @@
 //! files; the frame has a no-mask variant, where the foreground is derived from depth.
 
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use image::{GrayImage, ImageBuffer, Pixel, RgbImage};
@@ -77,6 +78,18 @@ fn mirror_tile<P: Pixel>(
     ImageBuffer::from_fn(w, h, |x, y| *src.get_pixel(reflect(x, sw), reflect(y, sh)))
 }
 
+/// Fastest of `n` runs, printed beside criterion's estimate: on a shared machine the mean
+/// includes time the thread spent descheduled, the minimum approximates the cost on an idle core.
+fn best_of<R>(label: &str, n: usize, mut f: impl FnMut() -> R) {
+    let mut best = f64::MAX;
+    for _ in 0..n {
+        let t = Instant::now();
+        std::hint::black_box(f());
+        best = best.min(t.elapsed().as_secs_f64());
+    }
+    eprintln!("{label}: best of {n} runs {:.3} ms", best * 1e3);
+}
+
 fn benches(c: &mut Criterion) {
     let mut paths = Vec::new();
     walk(&data_root(), &mut paths);
@@ -115,6 +128,12 @@ fn benches(c: &mut Criterion) {
             crop.width(),
             crop.height()
         );
+        best_of(&format!("{label}/prepare"), 200, || {
+            prepare(&crop, &opts).unwrap()
+        });
+        best_of(&format!("{label}/decode_prepare"), 200, || {
+            prepare(&decode(files), &opts).unwrap()
+        });
         g.bench_function(format!("{label}/prepare"), |b| {
             b.iter(|| prepare(&crop, &opts).unwrap())
         });
@@ -135,6 +154,12 @@ fn benches(c: &mut Criterion) {
     let limits = Limits::default();
     let frame = Crop::new(rgb.clone(), Some(dep.clone()), Some(mask), &limits).expect("frame");
     let frame_nomask = Crop::new(rgb, Some(dep.clone()), None, &limits).expect("frame");
+    best_of("frame_640x480/prepare", 50, || {
+        prepare(&frame, &opts).unwrap()
+    });
+    best_of("frame_640x480/prepare_derived_mask", 50, || {
+        prepare(&frame_nomask, &opts).unwrap()
+    });
     g.bench_function("frame_640x480/prepare", |b| {
         b.iter(|| prepare(&frame, &opts).unwrap())
     });

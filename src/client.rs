@@ -83,7 +83,10 @@ pub fn crops_from_files(files: &[PathBuf]) -> Vec<(PathBuf, Option<PathBuf>, Opt
 }
 
 fn is_companion(path: &Path) -> bool {
-    let name = path.file_name().map(|n| n.to_string_lossy()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy())
+        .unwrap_or_default();
     name.ends_with("_depthcrop.png")
         || name.ends_with("_maskcrop.png")
         || name.ends_with("-mask.png")
@@ -91,7 +94,10 @@ fn is_companion(path: &Path) -> bool {
 }
 
 pub fn companions(rgb: &Path) -> (Option<PathBuf>, Option<PathBuf>) {
-    let name = rgb.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = rgb
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let sibling = |n: String| {
         let p = rgb.with_file_name(n);
         p.is_file().then_some(p)
@@ -102,7 +108,10 @@ pub fn companions(rgb: &Path) -> (Option<PathBuf>, Option<PathBuf>) {
             sibling(format!("{stem}_maskcrop.png")),
         );
     }
-    let stem = rgb.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let stem = rgb
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
     (None, sibling(format!("{stem}-mask.png")))
 }
 

@@ -5,8 +5,8 @@
 //! time by a supervised LB-SOINN (`soinn`). One [`engine::Engine`] serves both front-ends in [`api`].
 
 pub mod api;
-pub mod client;
 pub mod baselines;
+pub mod client;
 pub mod config;
 pub mod engine;
 pub mod error;

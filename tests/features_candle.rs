@@ -177,7 +177,11 @@ fn features_agree_with_onnx_runtime() {
     for ((name, _), (a, b)) in images.iter().zip(ours.iter().zip(&theirs)) {
         let features = cosine(&a.features, &b.features);
         let logits = cosine(&a.logits, &b.logits);
-        eprintln!("{name}: cosine features {features:.6}, logits {logits:.6}");
+        eprintln!(
+            "{name}: 1 - cosine: features {:.1e}, logits {:.1e}",
+            1.0 - features,
+            1.0 - logits
+        );
         assert!(
             features >= 0.9999,
             "{name}: features differ from ONNX Runtime's (cosine {features})"

@@ -26,7 +26,10 @@ fn serves_health_metrics_and_stats_over_http_and_grpc_and_survives_restart() {
     let (status, stats) = get_json(&http, &server.url("/v1/stats"));
     assert_eq!(status, 200);
     let schema_version = stats["schema_version"].as_u64().unwrap();
-    assert_eq!(schema_version, lore::store::migrate::latest_version() as u64);
+    assert_eq!(
+        schema_version,
+        lore::store::migrate::latest_version() as u64
+    );
     assert!(stats["bytes_on_disk"].as_u64().unwrap() > 0);
     let (status, classes) = get_json(&http, &server.url("/v1/classes"));
     assert_eq!(status, 200);
@@ -38,7 +41,8 @@ fn serves_health_metrics_and_stats_over_http_and_grpc_and_survives_restart() {
         .unwrap()
         .text()
         .unwrap();
-    assert!(metrics.contains("lore_http_requests_total{method=\"GET\",route=\"/v1/stats\",status=\"200\"} 1"));
+    assert!(metrics
+        .contains("lore_http_requests_total{method=\"GET\",route=\"/v1/stats\",status=\"200\"} 1"));
     assert!(metrics.contains("lore_store_bytes_on_disk"));
     assert!(metrics.contains("lore_build_info"));
 
@@ -80,7 +84,12 @@ fn serves_health_metrics_and_stats_over_http_and_grpc_and_survives_restart() {
     });
     assert_eq!(grpc_stats.schema_version as u64, schema_version);
     assert_eq!(grpc_stats.classes, stats["classes"].as_u64().unwrap());
-    let grpc_metrics = http.get(server.url("/metrics")).send().unwrap().text().unwrap();
+    let grpc_metrics = http
+        .get(server.url("/metrics"))
+        .send()
+        .unwrap()
+        .text()
+        .unwrap();
     assert!(grpc_metrics.contains("lore_grpc_requests_total{code=\"Ok\",rpc=\"GetStats\"} 1"));
 
     assert!(server.terminate(), "graceful shutdown exits cleanly");

@@ -14,9 +14,12 @@ use std::path::PathBuf;
 
 const DIM: usize = 1280;
 
-/// Floors measured minus a margin (see the measurement in the report).
+/// Floors are the measured means (whitened 98.9 %, cosine 94.7 %, streaming
+/// LDA 98.7 % over seeds 0..10) minus a margin for feature-extraction drift.
 const WHITENED_FLOOR: f64 = 0.97;
 const COSINE_FLOOR: f64 = 0.90;
+/// The whitened network may trail streaming LDA by at most this much.
+const LDA_MARGIN: f64 = 0.005;
 const MAX_NODE_FRACTION: f64 = 0.10;
 
 #[test]
@@ -73,6 +76,12 @@ fn eth80_held_out_instance_protocol() {
         cosine.mean >= COSINE_FLOOR,
         "cosine accuracy {:.4}",
         cosine.mean
+    );
+    assert!(
+        whitened.mean + LDA_MARGIN >= slda.mean,
+        "whitened {:.4} vs streaming lda {:.4}",
+        whitened.mean,
+        slda.mean
     );
     assert!(whitened.stored_fraction <= MAX_NODE_FRACTION);
     assert!(cosine.stored_fraction <= MAX_NODE_FRACTION);

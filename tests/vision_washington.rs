@@ -146,7 +146,7 @@ fn every_washington_frame_goes_through_the_pipeline() {
 /// Regenerates the example figures of `docs/pipeline.md`:
 /// `cargo test --release --test vision_washington -- --ignored regenerate_doc_images`.
 /// Each figure has one row per foreground source (dataset mask, then mask derived from depth)
-/// and one 96×96 tile per step: input RGB, raw depth, filled depth, normals, foreground, squared
+/// and one 80×80 tile per step: input RGB, raw depth, filled depth, normals, foreground, squared
 /// and resized RGB, squared and resized normals, faded RGB, faded normals.
 #[test]
 #[ignore]
@@ -155,7 +155,7 @@ fn regenerate_doc_images() {
     use image::{DynamicImage, RgbImage};
     use lore::vision::prepare_with_intermediates;
 
-    const TILE: u32 = 96;
+    const TILE: u32 = 80;
     let root = data_root();
     let out = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/images"));
     std::fs::create_dir_all(&out).unwrap();

@@ -11,10 +11,10 @@ use super::metrics::metrics;
 use crate::engine::{
     make_label, ClassInfo, Classification, CropInput, Engine, LearnResult, StatsReport,
 };
+use crate::error::Error;
 use crate::soinn::Label;
 use crate::store::views::ViewSource;
 use crate::vision::ImageInput;
-use crate::error::Error;
 
 pub mod pb {
     tonic::include_proto!("lore.v1");

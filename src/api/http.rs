@@ -4,11 +4,11 @@
 use std::time::Instant;
 
 use axum::extract::rejection::JsonRejection;
+use axum::extract::Path;
 use axum::extract::{DefaultBodyLimit, FromRequest, MatchedPath, Request, State};
 use axum::http::{header, StatusCode};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
-use axum::extract::Path;
 use axum::routing::{delete, get, post};
 use axum::{Json, Router};
 use serde::Serialize;
@@ -17,8 +17,8 @@ use super::metrics::metrics;
 use super::wire::{self, JsonOrForm};
 use super::{blocking, openapi};
 use crate::engine::{Classification, Engine, LearnResult};
-use crate::store::views::ViewSource;
 use crate::error::Error;
+use crate::store::views::ViewSource;
 
 /// An engine error on its way to the wire.
 pub struct ApiError(pub Error);

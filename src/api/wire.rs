@@ -81,7 +81,11 @@ impl CropJson {
     pub fn to_input(&self) -> Result<CropInput, Error> {
         Ok(CropInput {
             rgb: self.rgb.to_input("rgb")?,
-            depth: self.depth.as_ref().map(|d| d.to_input("depth")).transpose()?,
+            depth: self
+                .depth
+                .as_ref()
+                .map(|d| d.to_input("depth"))
+                .transpose()?,
             mask: self.mask.as_ref().map(|m| m.to_input("mask")).transpose()?,
         })
     }
@@ -109,7 +113,9 @@ impl MultipartBody {
                 let crop = self.crops.remove(0);
                 Ok((crop, self))
             }
-            0 => Err(Error::InvalidRequest("the form has no `rgb` file part".into())),
+            0 => Err(Error::InvalidRequest(
+                "the form has no `rgb` file part".into(),
+            )),
             n => Err(Error::InvalidRequest(format!(
                 "the form has {n} `rgb` parts; this endpoint takes one crop"
             ))),
@@ -160,11 +166,7 @@ pub async fn read_multipart(mut multipart: Multipart) -> Result<MultipartBody, E
                     }
                 }
             }
-            "" => {
-                return Err(Error::InvalidRequest(
-                    "a multipart part has no name".into(),
-                ))
-            }
+            "" => return Err(Error::InvalidRequest("a multipart part has no name".into())),
             _ => {
                 let text = field.text().await.map_err(multipart_error)?;
                 body.fields.push((name, text));
@@ -263,9 +265,9 @@ pub fn form_label(form: &MultipartBody, prefix: &str) -> Result<Option<Label>, E
 pub fn form_usize(form: &MultipartBody, name: &str) -> Result<Option<usize>, Error> {
     form.field(name)
         .map(|v| {
-            v.trim()
-                .parse()
-                .map_err(|_| Error::InvalidRequest(format!("`{name}` must be a non-negative integer")))
+            v.trim().parse().map_err(|_| {
+                Error::InvalidRequest(format!("`{name}` must be a non-negative integer"))
+            })
         })
         .transpose()
 }

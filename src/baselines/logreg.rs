@@ -23,7 +23,7 @@ impl LogisticRegression {
     pub fn new(dim: usize) -> Self {
         Self {
             dim,
-            l2: 0.0,
+            l2: 1e-4,
             epochs: 300,
             learning_rate: 2.0,
             xs: Vec::new(),

@@ -92,6 +92,14 @@ impl Learner for SoinnLearner {
         self.net.learn(x, &l).map(|_| ())
     }
 
+    /// Brings the whitening up to date with all statistics seen, as streaming
+    /// LDA's prediction does (the learning schedule refreshes only at doubling
+    /// counts).
+    fn finish(&mut self) -> Result<(), SoinnError> {
+        self.net.refresh_metric();
+        Ok(())
+    }
+
     fn predict(&self, x: &[f32]) -> Result<String, SoinnError> {
         self.net.classify(x, self.k).map(|p| p.category)
     }

@@ -10,10 +10,10 @@ use parking_lot::{Mutex, RwLock};
 use tokio::sync::oneshot;
 
 use crate::error::{Error, Result};
+use crate::soinn::Label;
 use crate::soinn::{LearnOutcome, Soinn, SoinnConfig, SoinnError};
 use crate::store::learner::{JournalEntry, LearnerStore, NewView};
 use crate::store::views::StoredView;
-use crate::soinn::Label;
 
 /// Commands queued for the writer beyond this are refused with `overloaded`.
 const QUEUE_DEPTH: usize = 256;
@@ -95,7 +95,11 @@ pub fn validate_label(label: &Label) -> Result<()> {
     if label.category.trim().is_empty() {
         return Err(Error::InvalidLabel("category must not be empty".into()));
     }
-    if label.instance.as_deref().is_some_and(|i| i.trim().is_empty()) {
+    if label
+        .instance
+        .as_deref()
+        .is_some_and(|i| i.trim().is_empty())
+    {
         return Err(Error::InvalidLabel(
             "instance, when given, must not be empty".into(),
         ));
@@ -129,11 +133,7 @@ impl Learner {
             let _ = apply(&mut network, &entry);
             last_seq = seq;
         }
-        tracing::info!(
-            nodes = network.node_count(),
-            replayed,
-            "learner recovered"
-        );
+        tracing::info!(nodes = network.node_count(), replayed, "learner recovered");
         let network = Arc::new(RwLock::new(network));
         let (sender, receiver) = crossbeam_channel::bounded(QUEUE_DEPTH);
         let mut writer = Writer {
@@ -323,7 +323,9 @@ impl Writer {
     fn forget(&mut self, category: String, instance: Option<String>) -> Result<Forgotten> {
         let known = self.network.read().classes().iter().any(|label| {
             label.category == category
-                && instance.as_ref().is_none_or(|i| label.instance.as_ref() == Some(i))
+                && instance
+                    .as_ref()
+                    .is_none_or(|i| label.instance.as_ref() == Some(i))
         });
         if !known {
             return Err(Error::NotFound(match &instance {
@@ -344,7 +346,9 @@ impl Writer {
             .map(|(id, _)| id)
             .collect();
         let entry = JournalEntry::Forget { category, instance };
-        let seqs = self.store.append(std::slice::from_ref(&entry), &[], &removed_views)?;
+        let seqs = self
+            .store
+            .append(std::slice::from_ref(&entry), &[], &removed_views)?;
         let applied = apply(&mut self.network.write(), &entry).map_err(soinn_error)?;
         self.last_seq = seqs[0];
         self.since_checkpoint += 1;

@@ -10,7 +10,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use crate::config::{Backend, Config};
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::features::{fused_dim, FeatureService, ModelManifest, OrtBackend, ServiceConfig};
 use crate::store::counters::Counters;
 use crate::store::learner::LearnerStore;
@@ -63,7 +63,9 @@ pub fn start_features(config: &Config) -> Result<FeatureService> {
             FeatureService::start(backend, service_config)
         }
         Backend::Candle => {
-            return Err(Error::Config("the candle backend is not available yet".into()));
+            let backend = crate::features::candle::CandleBackend::load(manifest, &config.model_dir)
+                .map_err(perceive::feature_error)?;
+            FeatureService::start(backend, service_config)
         }
     }
     .map_err(perceive::feature_error)?;

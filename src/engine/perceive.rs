@@ -8,7 +8,9 @@ use serde::Serialize;
 use crate::error::{Error, Result};
 use crate::features::{fuse, FeatureError, FeatureService, Fusion};
 use crate::store::views::StoredImage;
-use crate::vision::{self, ImageError, ImageInput, Limits, PrepareOptions, PrepareReport, Prepared};
+use crate::vision::{
+    self, ImageError, ImageInput, Limits, PrepareOptions, PrepareReport, Prepared,
+};
 
 /// One RGB-D crop as a client sent it.
 #[derive(Debug, Clone)]
@@ -91,7 +93,12 @@ pub struct Perceiver {
 
 impl Perceiver {
     /// Preprocessing options matching the model's input size, with the given limits and seed.
-    pub fn new(features: FeatureService, fusion: Fusion, seed: u64, limits: Limits) -> Result<Self> {
+    pub fn new(
+        features: FeatureService,
+        fusion: Fusion,
+        seed: u64,
+        limits: Limits,
+    ) -> Result<Self> {
         let options = PrepareOptions {
             input_size: features.manifest().input_size,
             seed,

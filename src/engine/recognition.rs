@@ -165,7 +165,9 @@ impl Engine {
         let instance = prediction.label.instance.clone();
         let instance_confidence = labels
             .iter()
-            .find(|l| l.category == prediction.category && l.instance == instance && instance.is_some())
+            .find(|l| {
+                l.category == prediction.category && l.instance == instance && instance.is_some()
+            })
             .map_or(0.0, |l| l.confidence);
         categories.truncate(top_k);
         labels.truncate(top_k);
@@ -238,8 +240,10 @@ impl Engine {
         let mut results = self
             .learn_examples(vec![(crop, label.clone())], ViewSource::Correction)
             .await?;
-        self.counters()
-            .add_correction(&label.category, predicted.as_ref().map(|p| p.category.as_str()))?;
+        self.counters().add_correction(
+            &label.category,
+            predicted.as_ref().map(|p| p.category.as_str()),
+        )?;
         results
             .pop()
             .ok_or_else(|| Error::Internal("the learner returned no result".into()))

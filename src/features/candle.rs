@@ -5,22 +5,27 @@
 //! describes the block list, so nothing about the architecture is hard-coded here beyond the layer kinds
 //! (stem, inverted-residual blocks, head, classifier) and TF "SAME" padding.
 //!
-//! Pointwise convolutions are matrix products and go through candle's GEMM. Depthwise convolutions do
-//! not: candle runs a grouped convolution as one small convolution per group, which makes them more than
-//! ten times slower than the rest of the network together, so they have a dedicated kernel below.
+//! Activations are kept channels-last (`[H, W, C]` per image). Pointwise convolutions, and the stem
+//! over image patches, are then plain matrix products and go through candle's GEMM. Depthwise
+//! convolutions do not: candle runs a grouped convolution one group at a time, which is far slower
+//! than the rest of the network together, so they have a dedicated kernel here.
 
 use std::collections::HashMap;
 use std::fs;
 use std::ops::Range;
 use std::path::Path;
 
-use candle_core::{CpuStorage, CustomOp1, DType, Device, InplaceOp1, InplaceOp2, Layout, Shape, Tensor};
+use candle_core::{
+    CpuStorage, CustomOp1, DType, Device, InplaceOp1, InplaceOp2, Layout, Shape, Tensor,
+};
 use image::RgbImage;
 use serde::Deserialize;
 use sha2::{Digest, Sha256};
 
 use super::manifest::ManifestError;
-use super::{normalise_batch, Embedding, FeatureBackend, FeatureError, ModelManifest, MANIFEST_FILE};
+use super::{
+    normalise_batch, Embedding, FeatureBackend, FeatureError, ModelManifest, MANIFEST_FILE,
+};
 
 /// The converter documents the stem as a stride-2 convolution; the block strides come from the metadata.
 const STEM_STRIDE: usize = 2;
@@ -153,7 +158,11 @@ impl InplaceOp1 for BiasAct<'_> {
     fn cpu_fwd(&self, storage: &mut CpuStorage, layout: &Layout) -> candle_core::Result<()> {
         let data = contiguous_f32_mut(storage, layout)?;
         if self.bias.is_empty() || data.len() % self.bias.len() != 0 {
-            candle_core::bail!("bias of {} does not fit {} values", self.bias.len(), data.len());
+            candle_core::bail!(
+                "bias of {} does not fit {} values",
+                self.bias.len(),
+                data.len()
+            );
         }
         for px in data.chunks_exact_mut(self.bias.len()) {
             if self.relu6 {
@@ -326,8 +335,8 @@ fn depthwise_rows(
     rows: Range<usize>,
     out: &mut [f32],
 ) {
-    // The default x86-64 target only promises SSE2; most machines lore runs on have AVX2, which doubles
-    // the vector width of the inner loop.
+    // The default x86-64 target only promises SSE2; where the CPU has AVX2 and FMA, a copy compiled for
+    // them runs the inner loop twice as wide.
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
         // SAFETY: the CPU has just been checked for the features the function is compiled with.
@@ -368,11 +377,17 @@ impl CustomOp1 for Depthwise {
             depthwise_rows(input, &self.weight, &self.bias, &g, 0..g.out_h, &mut out);
         } else {
             let per = g.out_h.div_ceil(threads);
+            let (weight, bias, g) = (&self.weight, &self.bias, &g);
             std::thread::scope(|scope| {
-                for (i, chunk) in out.chunks_mut(per * row_len).enumerate() {
+                let mut chunks = out.chunks_mut(per * row_len).enumerate();
+                let first = chunks.next();
+                for (i, chunk) in chunks {
                     let rows = i * per..(i * per + per).min(g.out_h);
-                    let (weight, bias, g) = (&self.weight, &self.bias, &g);
                     scope.spawn(move || depthwise_rows(input, weight, bias, g, rows, chunk));
+                }
+                // The calling thread takes a share instead of idling until the others finish.
+                if let Some((_, chunk)) = first {
+                    depthwise_rows(input, weight, bias, g, 0..per.min(g.out_h), chunk);
                 }
             });
         }
@@ -436,7 +451,9 @@ fn read_architecture(bytes: &[u8], path: &Path) -> Result<Vec<BlockSpec>, Featur
     for (key, wanted) in [("padding", "tf_same"), ("activation", "relu6")] {
         let value = meta(key)?;
         if value != wanted {
-            return Err(bad(format!("{key} `{value}` is not supported (only `{wanted}`)")));
+            return Err(bad(format!(
+                "{key} `{value}` is not supported (only `{wanted}`)"
+            )));
         }
     }
     let blocks: Vec<BlockSpec> = serde_json::from_str(meta("architecture")?)
@@ -452,7 +469,12 @@ fn read_architecture(bytes: &[u8], path: &Path) -> Result<Vec<BlockSpec>, Featur
             return Err(bad(format!("block {i} skips across a shape change: {b:?}")));
         }
         if i > 0 && blocks[i - 1].out != b.input {
-            return Err(bad(format!("block {i} takes {} channels, block {} gives {}", b.input, i - 1, blocks[i - 1].out)));
+            return Err(bad(format!(
+                "block {i} takes {} channels, block {} gives {}",
+                b.input,
+                i - 1,
+                blocks[i - 1].out
+            )));
         }
     }
     Ok(blocks)
@@ -485,7 +507,12 @@ impl Weights {
             .map_err(runtime("cannot read weights"))
     }
 
-    fn pointwise(&mut self, prefix: &str, out: usize, input: usize) -> Result<Pointwise, FeatureError> {
+    fn pointwise(
+        &mut self,
+        prefix: &str,
+        out: usize,
+        input: usize,
+    ) -> Result<Pointwise, FeatureError> {
         let weight = self
             .take(&format!("{prefix}.weight"), &[out, input, 1, 1])?
             .reshape((out, input))
@@ -522,7 +549,10 @@ impl CandleBackend {
         };
         // Hashing the bytes that are parsed, rather than the file before reading it, leaves no window
         // for the file to change in between.
-        let actual: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
+        let actual: String = Sha256::digest(&bytes)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
         if !actual.eq_ignore_ascii_case(&expected) {
             return Err(FeatureError::Corrupt {
                 path,
@@ -611,6 +641,17 @@ impl CandleBackend {
             .and_then(|t| t.contiguous())
             .map_err(runtime("cannot transpose weights"))?;
         let classifier_bias = weights.take_vec("classifier.bias", classes)?;
+        // A tensor nothing asked for means the file describes a different network than the metadata,
+        // for instance an expansion layer in a block that is said to have none.
+        if !weights.tensors.is_empty() {
+            let mut extra: Vec<&str> = weights.tensors.keys().map(String::as_str).collect();
+            extra.sort_unstable();
+            return Err(FeatureError::Runtime(format!(
+                "{} has tensors the architecture does not use: {}",
+                weights.path.display(),
+                extra.join(", ")
+            )));
+        }
 
         Ok(Self {
             manifest,
@@ -642,7 +683,10 @@ impl CandleBackend {
             let (y0, ys) = g.rows(oy);
             for (ox, patch) in rows.chunks_exact_mut(width).enumerate() {
                 let (x0, xs) = g.cols(ox);
-                for (plane, taps) in chw.chunks_exact(size * size).zip(patch.chunks_exact_mut(k * k)) {
+                for (plane, taps) in chw
+                    .chunks_exact(size * size)
+                    .zip(patch.chunks_exact_mut(k * k))
+                {
                     for ky in ys.clone() {
                         let row = &plane[(y0 + ky as isize) as usize * size..][..size];
                         for kx in xs.clone() {
@@ -658,8 +702,7 @@ impl CandleBackend {
     /// Pooled features of one normalised `[3, H, W]` image.
     fn features(&self, chw: &[f32], size: usize) -> candle_core::Result<Tensor> {
         let (g, patches) = self.stem_patches(chw, size);
-        let rows = patches.len() / self.stem_weight.dims()[0];
-        let x = Tensor::from_vec(patches, (rows, self.stem_weight.dims()[0]), &self.device)?
+        let x = Tensor::from_vec(patches, (g.out_h * g.out_w, ()), &self.device)?
             .matmul(&self.stem_weight)?;
         x.inplace_op1(&BiasAct {
             bias: &self.stem_bias,
@@ -674,7 +717,7 @@ impl CandleBackend {
     }
 
     /// Features and logits of a normalised NCHW batch.
-    fn forward(&self, data: &[f32], n: usize) -> candle_core::Result<Vec<Embedding>> {
+    fn forward(&self, data: &[f32]) -> candle_core::Result<Vec<Embedding>> {
         let size = self.manifest.input_size as usize;
         let per_image = 3 * size * size;
         let pooled = data
@@ -685,7 +728,6 @@ impl CandleBackend {
         let logits = features.matmul(&self.classifier_weight)?;
         let features = features.to_vec2::<f32>()?;
         let logits = logits.to_vec2::<f32>()?;
-        debug_assert_eq!(features.len(), n);
         Ok(features
             .into_iter()
             .zip(logits)
@@ -706,8 +748,7 @@ impl FeatureBackend for CandleBackend {
             return Ok(Vec::new());
         }
         let data = normalise_batch(batch, &self.manifest)?;
-        self.forward(&data, batch.len())
-            .map_err(runtime("inference failed"))
+        self.forward(&data).map_err(runtime("inference failed"))
     }
 
     fn manifest(&self) -> &ModelManifest {
@@ -721,10 +762,14 @@ mod tests {
 
     /// Deterministic values in [-1, 1) so failures reproduce.
     fn values(n: usize, seed: u64) -> Vec<f32> {
-        let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        let mut state = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (0..n)
             .map(|_| {
-                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 ((state >> 40) as f32 / (1u64 << 23) as f32) - 1.0
             })
             .collect()
@@ -781,7 +826,14 @@ mod tests {
         let mut seed = 1;
         // Channel counts below, at and beyond the register block, images smaller than the kernel, and
         // one layer large enough to be split over threads.
-        for (h, w, c) in [(7, 7, 3), (8, 8, 16), (9, 5, 37), (1, 1, 16), (2, 3, 2), (64, 64, 64)] {
+        for (h, w, c) in [
+            (7, 7, 3),
+            (8, 8, 16),
+            (9, 5, 37),
+            (1, 1, 16),
+            (2, 3, 2),
+            (64, 64, 64),
+        ] {
             for k in [3, 5] {
                 for s in [1, 2] {
                     for threads in [1, 3] {
@@ -805,15 +857,28 @@ mod tests {
                         let (_, _, ow) = same_padding(w, k, s);
                         assert_eq!(got.dims(), &[oh, ow, c]);
                         let got = got.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-                        let worst = got
-                            .iter()
-                            .zip(&want)
-                            .map(|(a, b)| (a - b).abs())
-                            .fold(0.0f32, f32::max);
-                        assert!(
-                            worst < 1e-5,
-                            "{h}x{w}x{c} k{k} s{s} t{threads}: off by {worst}"
+                        // The portable path too, which the dispatch skips on CPUs with AVX2.
+                        let g = Geometry::new(h, w, k, s);
+                        let mut portable = vec![0f32; want.len()];
+                        depthwise_rows_impl::<false>(
+                            &input,
+                            &weight,
+                            &bias,
+                            &g,
+                            0..g.out_h,
+                            &mut portable,
                         );
+                        for (path, got) in [("dispatched", &got), ("portable", &portable)] {
+                            let worst = got
+                                .iter()
+                                .zip(&want)
+                                .map(|(a, b)| (a - b).abs())
+                                .fold(0.0f32, f32::max);
+                            assert!(
+                                worst < 1e-5,
+                                "{path} {h}x{w}x{c} k{k} s{s} t{threads}: off by {worst}"
+                            );
+                        }
                     }
                 }
             }
@@ -859,7 +924,10 @@ mod tests {
             serde_json::json!({"padding": "tf_same", "activation": "relu6", "architecture":
                 r#"[{"expand":1,"kernel":3,"stride":2,"in":16,"out":16,"skip":true}]"#}),
         ] {
-            assert!(read_architecture(&safetensors_with(metadata.clone()), path).is_err(), "{metadata}");
+            assert!(
+                read_architecture(&safetensors_with(metadata.clone()), path).is_err(),
+                "{metadata}"
+            );
         }
         assert!(read_architecture(&[1, 2, 3], path).is_err());
         assert!(read_architecture(&u64::MAX.to_le_bytes(), path).is_err());

@@ -6,6 +6,7 @@
 //! and answers each request on its own oneshot channel. A full queue is reported at once as
 //! [`FeatureError::Overloaded`] instead of letting latency grow without bound.
 
+pub mod candle;
 pub mod manifest;
 pub mod onnx;
 pub mod setup;

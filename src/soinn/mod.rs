@@ -3,10 +3,19 @@
 //!
 //! The learning rule is the hybrid variant of the design notes: winner and
 //! thresholds come from the nodes of the input's own (finest) label, and a
-//! global check inserts a new node whenever another label's node lies closer
-//! than the own-label winner. Edges join only nodes of one label; every `lambda`
-//! inputs of a label that label is load-balanced, its density period closed and
-//! its noise nodes removed, with protections so that no label ever vanishes.
+//! global check compares against the nearest node of another category. By
+//! default a node is created when the input is both novel (outside the own
+//! winners' similarity thresholds) and misclassified (another category's node
+//! is closer); otherwise the own winner and its neighbours move towards it.
+//! Edges join only nodes of one label; every `lambda` inputs of a label that
+//! label is load-balanced, its density period closed and its noise nodes
+//! removed, with protections so that no label ever vanishes.
+//!
+//! Distances are measured in the space chosen by [`Metric`]; with
+//! [`Metric::Whitened`] a label with one node is exactly streaming LDA's class
+//! mean, and further nodes appear only where the means fail. Call
+//! [`Soinn::refresh_metric`] when the caller has idle time (or before an
+//! evaluation): learning refreshes the whitening only at doubling input counts.
 
 pub mod graph;
 pub mod metric;
@@ -107,8 +116,11 @@ impl SoinnError {
     }
 }
 
-/// Learner parameters (defaults from the design notes, section 3, with the
-/// supervised protections of section 2.6).
+/// Learner parameters. Edge age, noise factors and load balancing follow the
+/// design notes (section 3) with the supervised protections of section 2.6;
+/// the insertion rule, bootstrap count and the per-label period were tuned on
+/// ETH-80 features (a per-label `lambda` of 20 over ~8 labels is close to a
+/// network-wide period of 200).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct SoinnConfig {
@@ -169,6 +181,8 @@ pub struct SoinnConfig {
     /// whitened metric (the posterior of Gaussians with the shared covariance)
     /// and 0.02 for cosine.
     pub vote_temperature: Option<f32>,
+    /// Weight of the win-count prior in classification (0 = pure distance).
+    pub win_prior: f32,
     /// `unknown` when the winner distance exceeds its threshold × (1 + slack).
     pub unknown_slack: f32,
     pub whiten: WhitenConfig,
@@ -179,18 +193,18 @@ impl Default for SoinnConfig {
     fn default() -> Self {
         Self {
             metric: Metric::Whitened,
-            bootstrap_nodes: 2,
+            bootstrap_nodes: 1,
             threshold_scale: 1.0,
             mismatch_level: MismatchLevel::Category,
-            insertion: InsertionRule::NoveltyOrMismatch,
-            lambda: 200,
+            insertion: InsertionRule::NoveltyAndMismatch,
+            lambda: 20,
             age_max: 50,
             c1: 0.001,
             c2: 1.0,
             noise_removal: true,
             delete_isolated: true,
             protect_min_nodes: 1,
-            protect_young: 200,
+            protect_young: 20,
             protect_border: true,
             load_balancing: true,
             load_factor: 3.0,
@@ -202,6 +216,7 @@ impl Default for SoinnConfig {
             conflict_fraction: 0.0,
             unknown_slack: 0.0,
             vote_temperature: None,
+            win_prior: 0.0,
             whiten: WhitenConfig::default(),
             index: IndexConfig::default(),
         }
@@ -257,9 +272,12 @@ impl SoinnConfig {
 pub enum InsertionRule {
     /// LB-SOINN's supervised rule: outside a winner's threshold, or closer to
     /// another label's node than to the own-label winner.
-    #[default]
     NoveltyOrMismatch,
-    /// Only when both hold (the "creation constraint" of A-SOINN+).
+    /// Only when both hold (the "creation constraint" of A-SOINN+). Own-label
+    /// nodes then stay running means of what they win, as streaming LDA's
+    /// class means are, and extra nodes appear only where those means
+    /// misclassify a novel input.
+    #[default]
     NoveltyAndMismatch,
     /// Only on mismatch: the own-label nodes stay running means of what they
     /// win, and a node is added exactly where they misclassify the input.
@@ -1192,6 +1210,15 @@ impl Soinn {
                 }
             })
             .collect();
+        // Least useful first, so the protection floor keeps the best nodes.
+        let mut victims = victims;
+        victims.sort_by(|a, b| {
+            let (na, nb) = (&self.graph.nodes[a], &self.graph.nodes[b]);
+            na.density()
+                .total_cmp(&nb.density())
+                .then(na.wins.total_cmp(&nb.wins))
+                .then(a.cmp(b))
+        });
         for id in victims {
             if self.members[c as usize].len() <= self.config.protect_min_nodes {
                 break;
@@ -1301,20 +1328,55 @@ impl Soinn {
         }
         let metric = self.config.metric;
         let q = self.to_row(x);
-        let raw_hits = self.nearest(&q, k.max(1), None, None, None);
-        let Some(&(r1, winner)) = raw_hits.first() else {
-            return Err(SoinnError::EmptyNetwork);
-        };
-        let d1 = true_distance(metric, r1);
         let temp = self.config.vote_temperature.unwrap_or(match metric {
             Metric::Whitened => 2.0,
             Metric::Cosine => 0.02,
         });
+        // Exact mode scans once and answers both the k-NN and the margin query.
+        let scan = self.index.is_none().then(|| self.space.scan(&q));
+        let kk = k.max(1);
+        let mut raw_hits = match &scan {
+            Some(d) if self.config.win_prior > 0.0 => {
+                let bias = self.win_prior_bias(temp);
+                let biased: Vec<f32> = d
+                    .iter()
+                    .zip(&self.space.ids)
+                    .map(|(r, id)| r + bias.get(id).copied().unwrap_or(0.0))
+                    .collect();
+                self.space.nearest_filtered(&biased, kk, |_| true)
+            }
+            Some(d) => self.space.nearest_filtered(d, kk, |_| true),
+            None if self.config.win_prior > 0.0 => {
+                let bias = self.win_prior_bias(temp);
+                let wide = self.config.index.candidates.max(kk);
+                let mut v: Vec<(f32, NodeId)> = self
+                    .nearest(&q, wide, None, None, None)
+                    .into_iter()
+                    .map(|(r, id)| (r + bias.get(&id).copied().unwrap_or(0.0), id))
+                    .collect();
+                v.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                v.truncate(kk);
+                v
+            }
+            None => self.nearest(&q, kk, None, None, None),
+        };
+        if raw_hits.is_empty() {
+            return Err(SoinnError::EmptyNetwork);
+        }
+        // Votes use the (possibly biased) ranking values; distances reported
+        // and used for thresholds are the unbiased ones.
+        let ranking: Vec<f32> = raw_hits.iter().map(|h| h.0).collect();
+        for h in raw_hits.iter_mut() {
+            h.0 = self.space.distance_to(&q, h.1).unwrap_or(f32::INFINITY);
+        }
+        let (r1, winner) = raw_hits[0];
+        let rank1 = ranking[0];
+        let d1 = true_distance(metric, r1);
         let mut by_class: BTreeMap<u32, (f32, f32)> = BTreeMap::new();
-        for &(r, id) in &raw_hits {
+        for (&(r, id), &rank) in raw_hits.iter().zip(&ranking) {
             let c = self.graph.nodes[&id].class;
             let e = by_class.entry(c).or_insert((0.0, f32::INFINITY));
-            e.0 += (-(r - r1) / temp).exp();
+            e.0 += (-(rank - rank1) / temp).exp();
             e.1 = e.1.min(true_distance(metric, r));
         }
         let total: f32 = by_class.values().map(|v| v.0).sum();
@@ -1353,7 +1415,7 @@ impl Soinn {
                 .then(a.distance.total_cmp(&b.distance))
         });
         let best = categories[0].clone();
-        let d_other = self.nearest_other_category(&q, &best.category);
+        let d_other = self.nearest_other_category(&q, scan.as_deref(), &best.category);
         let confidence = match d_other {
             None => 1.0,
             Some(d_o) if d_o + best.distance > 0.0 => {
@@ -1382,9 +1444,41 @@ impl Soinn {
         })
     }
 
-    fn nearest_other_category(&self, q: &[f32], category: &str) -> Option<f32> {
+    /// Ranking penalty `−temperature · win_prior · ln(M_i / ΣM_class)`: with
+    /// the whitened metric and temperature 2 this is the log mixing weight of a
+    /// Gaussian mixture with the shared covariance, so prototypes that rarely
+    /// win count less than a label's main prototypes.
+    fn win_prior_bias(&self, temp: f32) -> BTreeMap<NodeId, f32> {
+        let mut totals = vec![0.0f64; self.classes.len()];
+        for n in self.graph.nodes.values() {
+            totals[n.class as usize] += n.wins;
+        }
+        let beta = f64::from(self.config.win_prior) * f64::from(temp);
+        self.graph
+            .nodes
+            .values()
+            .map(|n| {
+                let share = (n.wins / totals[n.class as usize].max(f64::MIN_POSITIVE)).max(1e-12);
+                (n.id, (-beta * share.ln()) as f32)
+            })
+            .collect()
+    }
+
+    fn nearest_other_category(
+        &self,
+        q: &[f32],
+        scan: Option<&[f32]>,
+        category: &str,
+    ) -> Option<f32> {
         let metric = self.config.metric;
         let other = |c: u32| self.classes[c as usize].label.category != category;
+        if let Some(dists) = scan {
+            return self
+                .space
+                .nearest_filtered(dists, 1, |s| other(self.space.classes[s]))
+                .first()
+                .map(|&(d, _)| true_distance(metric, d));
+        }
         match &self.index {
             Some(ix) => {
                 let keep = |id: NodeId| self.graph.nodes.get(&id).is_some_and(|n| other(n.class));
@@ -1636,10 +1730,9 @@ impl Soinn {
             if n.id >= global.next_id || s.graph.nodes.contains_key(&n.id) {
                 return corrupt(format!("node id {} duplicated or beyond next_id", n.id));
             }
-            let Some(entry) = s.classes.get(n.class as usize).filter(|e| e.active) else {
+            if !s.classes.get(n.class as usize).is_some_and(|e| e.active) {
                 return corrupt(format!("node {} has unknown class {}", n.id, n.class));
-            };
-            let _ = entry;
+            }
             s.members[n.class as usize].insert(n.id);
             s.space.push(n.id, n.class, &rec.row);
             edges.extend(rec.edges.iter().map(|&(b, age)| (n.id, b, age)));

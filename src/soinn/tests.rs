@@ -33,9 +33,13 @@ fn dataset(seed: u64, cats: usize, insts: usize, views: usize) -> Vec<(Vec<f32>,
     out
 }
 
+/// Small periods, and the permissive LB-SOINN insertion rule so that the
+/// graph machinery (edges, splits, noise removal) is exercised.
 fn small_config(metric: Metric) -> SoinnConfig {
     SoinnConfig {
         metric,
+        insertion: InsertionRule::NoveltyOrMismatch,
+        bootstrap_nodes: 2,
         lambda: 10,
         protect_young: 10,
         whiten: WhitenConfig {
@@ -57,24 +61,39 @@ fn train(metric: Metric, data: &[(Vec<f32>, Label)]) -> Soinn {
 
 #[test]
 fn learns_separable_categories_with_few_nodes() {
+    // Both metrics and both the default and the permissive insertion rule.
     let all = dataset(1, 4, 3, 70);
     let (data, test): (Vec<_>, Vec<_>) = all.into_iter().enumerate().partition(|(i, _)| i % 7 < 3);
     let data: Vec<_> = data.into_iter().map(|p| p.1).collect();
     let test: Vec<_> = test.into_iter().map(|p| p.1).collect();
-    for metric in [Metric::Cosine, Metric::Whitened] {
-        let s = train(metric, &data);
+    for (metric, rule) in [
+        (Metric::Cosine, InsertionRule::NoveltyAndMismatch),
+        (Metric::Whitened, InsertionRule::NoveltyAndMismatch),
+        (Metric::Whitened, InsertionRule::NoveltyOrMismatch),
+        (Metric::Whitened, InsertionRule::MismatchOnly),
+    ] {
+        let mut s = Soinn::new(
+            DIM,
+            SoinnConfig {
+                insertion: rule,
+                ..small_config(metric)
+            },
+        )
+        .unwrap();
+        for (x, l) in &data {
+            s.learn(x, l).unwrap();
+        }
         let correct = test
             .iter()
             .filter(|(x, l)| s.classify(x, 3).unwrap().category == l.category)
             .count();
         let acc = correct as f64 / test.len() as f64;
-        assert!(acc > 0.9, "{metric:?} accuracy {acc}");
-        assert!(
-            s.node_count() < data.len() / 2,
-            "{metric:?} nodes {}",
-            s.node_count()
-        );
-        assert!(s.stats().edges > 0);
+        assert!(acc > 0.9, "{metric:?}/{rule:?} accuracy {acc}");
+        let nodes = s.node_count();
+        assert!(nodes < data.len() / 2, "{metric:?}/{rule:?} nodes {nodes}");
+        if rule == InsertionRule::NoveltyOrMismatch {
+            assert!(s.stats().edges > 0);
+        }
     }
 }
 
@@ -338,6 +357,8 @@ fn index_answers_match_exact_scan() {
     for metric in [Metric::Cosine, Metric::Whitened] {
         let mut cfg = small_config(metric);
         cfg.index.min_nodes = 1500;
+        // The permissive rule grows the network quickly to a realistic size.
+        cfg.insertion = InsertionRule::NoveltyOrMismatch;
         cfg.lambda = 50;
         cfg.noise_removal = false;
         let mut s = Soinn::new(dim, cfg).unwrap();

@@ -23,8 +23,14 @@ const CHECKPOINT_SEQ_KEY: &[u8] = b"checkpoint_seq";
 /// One learner mutation, in the order it was applied.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum JournalEntry {
-    Learn { vector: Vec<f32>, label: Label },
-    Forget { category: String, instance: Option<String> },
+    Learn {
+        vector: Vec<f32>,
+        label: Label,
+    },
+    Forget {
+        category: String,
+        instance: Option<String>,
+    },
 }
 
 /// A view to keep alongside the journal entry that learned it.
@@ -194,11 +200,7 @@ impl LearnerStore {
 
     /// Ids of the node records in the last checkpoint.
     pub fn stored_node_ids(&self) -> Result<Vec<NodeId>> {
-        self.nodes
-            .iter()
-            .keys()
-            .map(|k| key_id(&k?))
-            .collect()
+        self.nodes.iter().keys().map(|k| key_id(&k?)).collect()
     }
 
     pub fn journal_len(&self) -> usize {

@@ -78,7 +78,10 @@ pub enum ViewSource {
     Example,
     Correction,
     /// Selected by a teaching session; `order` is its position in the selection.
-    Teach { session: String, order: u32 },
+    Teach {
+        session: String,
+        order: u32,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -125,7 +128,8 @@ pub fn encode<T: Serialize>(value: &T) -> Result<Vec<u8>> {
 }
 
 pub fn decode<T: for<'de> Deserialize<'de>>(bytes: &[u8]) -> Result<T> {
-    bincode::deserialize(bytes).map_err(|e| Error::Storage(format!("stored record is corrupt: {e}")))
+    bincode::deserialize(bytes)
+        .map_err(|e| Error::Storage(format!("stored record is corrupt: {e}")))
 }
 
 pub fn view_key(id: u64) -> [u8; 8] {

@@ -4,6 +4,8 @@
 //! Steps, each switchable through [`PrepareOptions`]: depth hole filling, surface normals,
 //! squaring by border replication, resizing, and background fading towards the ImageNet mean.
 
+use std::borrow::Cow;
+
 use ::image::{GrayImage, RgbImage};
 use serde::{Deserialize, Serialize};
 
@@ -208,14 +210,15 @@ fn run(
     };
 
     let (mask, source) = match (crop.mask(), &depth_map) {
-        (Some(m), _) => (Some(m.clone()), MaskSource::Provided),
+        (Some(m), _) => (Some(Cow::Borrowed(m)), MaskSource::Provided),
         (None, Some(d)) => {
             steps.derive_mask = true;
             let rule = ForegroundRule {
                 step_mm: opts.mask_step_mm,
                 depth_range_mm: opts.mask_depth_range_mm,
             };
-            (Some(depth::derive_foreground(d, rule)), MaskSource::Derived)
+            let derived = depth::derive_foreground(d, rule);
+            (Some(Cow::Owned(derived)), MaskSource::Derived)
         }
         (None, None) => (None, MaskSource::None),
     };
@@ -225,7 +228,7 @@ fn run(
     });
     if let Some(k) = keep.as_deref_mut() {
         k.normals = normals.clone();
-        k.mask = mask.clone();
+        k.mask = mask.as_deref().cloned();
     }
 
     let (w, h) = crop.rgb().dimensions();
@@ -238,12 +241,12 @@ fn run(
         if square {
             k.rgb_squared = Some(square_replicate(crop.rgb()));
             k.normals_squared = normals.as_ref().map(square_replicate);
-            k.mask_squared = mask.as_ref().map(square_zero);
+            k.mask_squared = mask.as_deref().map(square_zero);
         }
     }
     let mut rgb = resize_rgb(crop.rgb(), square, n);
     let mut normals = normals.as_ref().map(|img| resize_rgb(img, square, n));
-    let mask = mask.as_ref().map(|m| resize_mask(m, square, n));
+    let mask = mask.as_deref().map(|m| resize_mask(m, square, n));
     if let Some(k) = keep {
         if steps.resize {
             k.rgb_resized = Some(rgb.clone());
@@ -359,12 +362,19 @@ fn resize_rgb(img: &RgbImage, square: bool, n: u32) -> RgbImage {
     RgbImage::from_raw(n, n, out).unwrap_or_else(|| RgbImage::new(n, n))
 }
 
-/// The resampled mask is a coverage map; half coverage is the boundary.
+/// The resampled mask is a coverage map; half coverage is the boundary. An object so thin that
+/// no output pixel is half covered (a far-away object in a large frame) keeps every partly
+/// covered pixel instead of vanishing, which would fade the whole image away.
 fn resize_mask(m: &GrayImage, square: bool, n: u32) -> GrayImage {
     let (w, h) = m.dimensions();
     let mut out = square_resize(m.as_raw(), w, h, 1, square, Pad::Zero, n);
+    let threshold = if out.iter().any(|&v| v >= 128) {
+        128
+    } else {
+        1
+    };
     for v in &mut out {
-        *v = if *v >= 128 { 255 } else { 0 };
+        *v = if *v >= threshold { 255 } else { 0 };
     }
     GrayImage::from_raw(n, n, out).unwrap_or_else(|| GrayImage::new(n, n))
 }
@@ -729,6 +739,18 @@ mod tests {
         let a = prepare(&c, &opts).unwrap();
         let b = prepare(&c, &opts).unwrap();
         assert_eq!(a, b);
+    }
+
+    #[test]
+    fn a_thin_object_survives_downsampling() {
+        // One-pixel-wide object in a 1000×1000 crop: at 224 no output pixel is half covered.
+        let rgb = RgbImage::from_pixel(1000, 1000, Rgb([10, 200, 10]));
+        let mask = GrayImage::from_fn(1000, 1000, |x, _| Luma([u8::from(x == 500) * 255]));
+        let c = Crop::new(rgb, None, Some(mask), &Limits::default()).unwrap();
+        let p = prepare(&c, &PrepareOptions::default()).unwrap();
+        assert!(p.report.steps.fade);
+        assert_eq!(p.rgb.get_pixel(112, 112).0, [10, 200, 10]);
+        assert_eq!(p.rgb.get_pixel(0, 112).0, IMAGENET_MEAN_RGB);
     }
 
     #[test]

@@ -1,0 +1,281 @@
+//! Margins of captured views and probe accuracy under a session's network,
+//! cheap enough to recompute after every addition.
+//!
+//! Learning one label moves and creates nodes of that label only, so the
+//! nearest node of every other label, for every captured view and probe item,
+//! stays fixed while a session trains, until the whitening factor is
+//! refreshed. Those distances are computed once per factor (one whitening and
+//! one exact scan of the other labels' rows per vector); each step then only
+//! scans the taught label's own nodes, which are few.
+
+use crate::soinn::{Label, Metric, Soinn, SoinnError};
+
+/// Nearest-node distances of one vector to everything except the taught label.
+#[derive(Debug, Clone)]
+struct Fixed {
+    /// The vector in the network's metric space.
+    row: Vec<f32>,
+    /// Nearest node of the vector's own category.
+    same: f32,
+    /// Nearest node of any other category.
+    other: f32,
+}
+
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Measure {
+    /// Factor generation the cached rows belong to; `None` forces a rebuild.
+    generation: Option<u64>,
+    others: Others,
+    views: Vec<Fixed>,
+    probe: Vec<Fixed>,
+    /// Whether each probe item shares the taught category (the taught label
+    /// then helps it instead of competing with it).
+    probe_same: Vec<bool>,
+}
+
+fn check(net: &Soinn, x: &[f32]) -> Result<(), SoinnError> {
+    if x.len() != net.dim() {
+        return Err(SoinnError::DimensionMismatch {
+            expected: net.dim(),
+            got: x.len(),
+        });
+    }
+    Ok(())
+}
+
+/// Changes whenever the rows of existing nodes are recomputed.
+fn generation(net: &Soinn) -> u64 {
+    net.metric_state().map_or(0, |w| w.refreshes)
+}
+
+fn to_row(net: &Soinn, x: &[f32]) -> Vec<f32> {
+    match net.config().metric {
+        Metric::Cosine => {
+            let n = x.iter().map(|v| v * v).sum::<f32>().sqrt();
+            let inv = if n > 0.0 { 1.0 / n } else { 0.0 };
+            x.iter().map(|v| v * inv).collect()
+        }
+        Metric::Whitened => {
+            let mut out = vec![0.0; x.len()];
+            if let Some(w) = net.metric_state() {
+                w.whiten(x, net.config().whiten.shrinkage, &mut out);
+            }
+            out
+        }
+    }
+}
+
+/// The same distance the network's thresholds and margins use.
+fn distance(metric: Metric, q: &[f32], r: &[f32]) -> f32 {
+    match metric {
+        Metric::Cosine => (1.0 - dot(q, r)).max(0.0),
+        Metric::Whitened => sq_l2(q, r).max(0.0).sqrt(),
+    }
+}
+
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+fn sq_l2(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            let d = x[k] - y[k];
+            acc[k] += d * d;
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// `(d_other − d_own)/(d_other + d_own)`: the network's confidence formula,
+/// but signed, so a misclassified view has a negative margin.
+pub(crate) fn margin(own: f32, other: f32) -> f32 {
+    match (own.is_finite(), other.is_finite()) {
+        (false, _) => -1.0,
+        (true, false) => 1.0,
+        (true, true) if own + other > 0.0 => (other - own) / (own + other),
+        // Both zero: the view sits on nodes of both sides.
+        (true, true) => 0.0,
+    }
+}
+
+/// Rows of every node outside the taught label, with their categories.
+#[derive(Debug, Clone, Default)]
+struct Others {
+    dim: usize,
+    rows: Vec<f32>,
+    category: Vec<u32>,
+    categories: Vec<String>,
+}
+
+impl Others {
+    fn collect(net: &Soinn, taught: &Label) -> Self {
+        let mut o = Others {
+            dim: net.dim(),
+            ..Others::default()
+        };
+        for id in net.node_ids() {
+            let Some(label) = net.node_label(id) else {
+                continue;
+            };
+            if label == taught {
+                continue;
+            }
+            let Some(record) = net.node_record(id) else {
+                continue;
+            };
+            let c = match o.categories.iter().position(|c| c == &label.category) {
+                Some(c) => c,
+                None => {
+                    o.categories.push(label.category.clone());
+                    o.categories.len() - 1
+                }
+            };
+            o.rows.extend_from_slice(&record.row);
+            o.category.push(c as u32);
+        }
+        o
+    }
+
+    fn fixed(&self, net: &Soinn, x: &[f32], category: &str) -> Fixed {
+        let row = to_row(net, x);
+        let metric = net.config().metric;
+        let own = self.categories.iter().position(|c| c == category);
+        let (mut same, mut other) = (f32::INFINITY, f32::INFINITY);
+        if self.dim > 0 {
+            for (r, &c) in self.rows.chunks_exact(self.dim).zip(&self.category) {
+                let d = distance(metric, &row, r);
+                if Some(c as usize) == own {
+                    same = same.min(d);
+                } else {
+                    other = other.min(d);
+                }
+            }
+        }
+        Fixed { row, same, other }
+    }
+}
+
+impl Measure {
+    pub fn invalidate(&mut self) {
+        self.generation = None;
+    }
+
+    /// Brings the cache up to date with `net`: everything after a factor
+    /// refresh, otherwise only views and probe items not seen before.
+    pub fn sync(
+        &mut self,
+        net: &Soinn,
+        taught: &Label,
+        views: &[Vec<f32>],
+        probe: &[(Vec<f32>, Label)],
+    ) -> Result<(), SoinnError> {
+        let g = generation(net);
+        if self.generation != Some(g) {
+            self.views.clear();
+            self.probe.clear();
+            self.probe_same.clear();
+            self.others = Others::collect(net, taught);
+        }
+        for x in &views[self.views.len()..] {
+            check(net, x)?;
+            let f = self.others.fixed(net, x, &taught.category);
+            self.views.push(f);
+        }
+        if self.probe.len() > probe.len() {
+            self.probe.clear();
+            self.probe_same.clear();
+        }
+        for (x, label) in &probe[self.probe.len()..] {
+            check(net, x)?;
+            let f = self.others.fixed(net, x, &label.category);
+            self.probe.push(f);
+            self.probe_same.push(label.category == taught.category);
+        }
+        self.generation = Some(g);
+        Ok(())
+    }
+
+    /// Rows of the taught label's nodes in `net`.
+    pub fn own_rows(net: &Soinn, taught: &Label) -> Vec<Vec<f32>> {
+        net.node_ids()
+            .into_iter()
+            .filter(|&id| net.node_label(id) == Some(taught))
+            .filter_map(|id| net.node_record(id).map(|r| r.row))
+            .collect()
+    }
+
+    fn nearest_own(metric: Metric, own: &[Vec<f32>], q: &[f32]) -> f32 {
+        own.iter()
+            .map(|r| distance(metric, q, r))
+            .fold(f32::INFINITY, f32::min)
+    }
+
+    /// Signed margin of every captured view (call [`Measure::sync`] first).
+    pub fn margins(&self, metric: Metric, own: &[Vec<f32>]) -> Vec<f32> {
+        self.views
+            .iter()
+            .map(|f| {
+                let d_own = f.same.min(Self::nearest_own(metric, own, &f.row));
+                margin(d_own, f.other)
+            })
+            .collect()
+    }
+
+    /// Category accuracy over the probe items, `None` without a probe.
+    pub fn probe_accuracy(&self, metric: Metric, own: &[Vec<f32>]) -> Option<f32> {
+        if self.probe.is_empty() {
+            return None;
+        }
+        let correct = self
+            .probe
+            .iter()
+            .zip(&self.probe_same)
+            .filter(|(f, &same)| {
+                let d = Self::nearest_own(metric, own, &f.row);
+                let (right, wrong) = if same {
+                    (f.same.min(d), f.other)
+                } else {
+                    (f.same, f.other.min(d))
+                };
+                right < wrong
+            })
+            .count();
+        Some(correct as f32 / self.probe.len() as f32)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn margin_is_signed_and_bounded() {
+        assert_eq!(margin(1.0, 3.0), 0.5);
+        assert_eq!(margin(3.0, 1.0), -0.5);
+        assert_eq!(margin(f32::INFINITY, 1.0), -1.0);
+        assert_eq!(margin(1.0, f32::INFINITY), 1.0);
+        assert_eq!(margin(0.0, 0.0), 0.0);
+    }
+}

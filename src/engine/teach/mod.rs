@@ -1,0 +1,55 @@
+//! Teaching sessions: a tutor shows the robot a new object, the robot captures
+//! views, and the session learns as few of them as it needs, keeping only
+//! those.
+//!
+//! A session trains a private clone of the live network, so classification
+//! never sees a half-taught label; commit hands the engine the exact learning
+//! sequence to replay into the live network through its single writer, abort
+//! drops the clone. Views are added one at a time (hardest first by default),
+//! and training stops when the stopping criterion over the captured views
+//! plateaus. The paper's criterion, accuracy over the captured views,
+//! saturates after a view or two because a network recognises the other views
+//! of the object it is learning long before it covers unseen instances of the
+//! category; the default criterion instead requires every captured view to be
+//! recognised with a margin (see `docs/evaluation.md` for the measurements).
+
+mod measure;
+pub mod policy;
+pub mod protocol;
+pub mod session;
+
+pub use policy::{Criterion, Selection, TeachPolicy};
+pub use protocol::{
+    eth80_teach_protocol, LabelledViews, ProtocolConfig, ProtocolOutcome, RunOutcome, Teacher,
+};
+pub use session::{
+    CommitPlan, CurvePoint, SessionState, StepReport, StopReason, TeachReport, TeachSession,
+};
+
+use crate::soinn::SoinnError;
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum TeachError {
+    #[error(transparent)]
+    Network(#[from] SoinnError),
+    #[error("the session is {0:?}")]
+    Closed(SessionState),
+    #[error("no views captured yet")]
+    NoViews,
+    #[error("invalid teaching policy: {0}")]
+    InvalidPolicy(String),
+    #[error("invalid protocol: {0}")]
+    InvalidProtocol(String),
+}
+
+impl TeachError {
+    /// Stable machine-readable code.
+    pub fn code(&self) -> &'static str {
+        match self {
+            Self::Network(e) => e.code(),
+            Self::Closed(_) => "session_closed",
+            Self::NoViews => "no_views",
+            Self::InvalidPolicy(_) | Self::InvalidProtocol(_) => "invalid_config",
+        }
+    }
+}

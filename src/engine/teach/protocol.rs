@@ -1,0 +1,232 @@
+//! The held-out-instance teaching protocol on a multi-view data set such as
+//! ETH-80: per run one random instance of every category is held out, every
+//! other instance is taught through one session over all of its views, and
+//! the held-out views are classified at the end.
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::session::{SessionState, TeachSession};
+use super::{TeachError, TeachPolicy};
+use crate::soinn::{Label, Soinn, SoinnConfig};
+
+/// Feature rows with their (category, instance).
+#[derive(Debug, Clone, Copy)]
+pub struct LabelledViews<'a> {
+    pub dim: usize,
+    /// Row-major, `labels.len() × dim`.
+    pub features: &'a [f32],
+    pub labels: &'a [(String, String)],
+}
+
+impl LabelledViews<'_> {
+    fn row(&self, i: usize) -> &[f32] {
+        &self.features[i * self.dim..(i + 1) * self.dim]
+    }
+}
+
+/// How each training instance is taught.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Teacher {
+    /// Learn every view (shuffled within the instance): the reference.
+    AllViews,
+    /// Learn a random subset of this many views per instance.
+    RandomSubset(usize),
+    /// One session per instance, committed before the next one starts.
+    Session(TeachPolicy),
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ProtocolConfig {
+    pub seeds: Vec<u64>,
+    pub soinn: SoinnConfig,
+    /// Neighbours for classifying held-out views, as the engine classifies.
+    pub k: usize,
+    /// Size of each session's interference probe, drawn from the views stored
+    /// for other categories so far.
+    pub probe_size: usize,
+}
+
+impl Default for ProtocolConfig {
+    fn default() -> Self {
+        Self {
+            seeds: (0..10).collect(),
+            soinn: SoinnConfig::default(),
+            k: 3,
+            probe_size: 50,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunOutcome {
+    pub seed: u64,
+    /// Category accuracy over the held-out instances' views.
+    pub accuracy: f64,
+    /// Stored views over views shown.
+    pub stored_fraction: f64,
+    /// Mean probe accuracy lost per session (positive is damage).
+    pub interference: f64,
+    /// Mean wall time of a session from first step to stop.
+    pub session_ms: f64,
+    /// Sessions that stored no view.
+    pub empty_sessions: usize,
+    pub sessions: usize,
+    pub nodes: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ProtocolOutcome {
+    pub runs: Vec<RunOutcome>,
+    pub accuracy_mean: f64,
+    pub accuracy_std: f64,
+    pub stored_fraction: f64,
+    pub interference: f64,
+    pub session_ms: f64,
+}
+
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    if v.is_empty() {
+        return (0.0, 0.0);
+    }
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n;
+    (m, var.sqrt())
+}
+
+/// Runs the protocol for every seed of `cfg`.
+pub fn eth80_teach_protocol(
+    data: LabelledViews<'_>,
+    teacher: &Teacher,
+    cfg: &ProtocolConfig,
+) -> Result<ProtocolOutcome, TeachError> {
+    if data.dim == 0 || data.features.len() != data.labels.len() * data.dim {
+        return Err(TeachError::InvalidProtocol(
+            "features do not match labels × dim".into(),
+        ));
+    }
+    let runs = cfg
+        .seeds
+        .iter()
+        .map(|&seed| run(data, teacher, cfg, seed))
+        .collect::<Result<Vec<_>, _>>()?;
+    let pick = |f: fn(&RunOutcome) -> f64| runs.iter().map(f).collect::<Vec<f64>>();
+    let (accuracy_mean, accuracy_std) = mean_std(&pick(|r| r.accuracy));
+    Ok(ProtocolOutcome {
+        accuracy_mean,
+        accuracy_std,
+        stored_fraction: mean_std(&pick(|r| r.stored_fraction)).0,
+        interference: mean_std(&pick(|r| r.interference)).0,
+        session_ms: mean_std(&pick(|r| r.session_ms)).0,
+        runs,
+    })
+}
+
+fn run(
+    data: LabelledViews<'_>,
+    teacher: &Teacher,
+    cfg: &ProtocolConfig,
+    seed: u64,
+) -> Result<RunOutcome, TeachError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    // Category → instance → rows, ordered so a seed fixes everything.
+    let mut groups: BTreeMap<&str, BTreeMap<&str, Vec<usize>>> = BTreeMap::new();
+    for (i, (c, inst)) in data.labels.iter().enumerate() {
+        groups
+            .entry(c.as_str())
+            .or_default()
+            .entry(inst.as_str())
+            .or_default()
+            .push(i);
+    }
+    let mut held_out: Vec<(&str, Vec<usize>)> = Vec::new();
+    let mut train: Vec<(&str, &str, Vec<usize>)> = Vec::new();
+    for (c, instances) in &groups {
+        let held = rng.random_range(0..instances.len());
+        for (k, (inst, rows)) in instances.iter().enumerate() {
+            if k == held {
+                held_out.push((c, rows.clone()));
+            } else {
+                train.push((c, inst, rows.clone()));
+            }
+        }
+    }
+    train.shuffle(&mut rng);
+
+    let mut net = Soinn::new(data.dim, cfg.soinn.clone())?;
+    // Stored views so far, for interference probes.
+    let mut stored: Vec<(usize, Label)> = Vec::new();
+    let (mut shown, mut interference, mut session_ms) = (0usize, Vec::new(), Vec::new());
+    let mut empty_sessions = 0;
+    for (ordinal, (c, inst, rows)) in train.iter_mut().enumerate() {
+        rows.shuffle(&mut rng);
+        shown += rows.len();
+        let label = Label::instance(*c, *inst);
+        let keep: Vec<usize> = match teacher {
+            Teacher::AllViews => rows.clone(),
+            Teacher::RandomSubset(n) => rows.iter().copied().take(*n).collect(),
+            Teacher::Session(policy) => {
+                let session_seed = seed.wrapping_mul(1_000_003).wrapping_add(ordinal as u64);
+                let mut session = TeachSession::new(label.clone(), policy.clone(), session_seed)?;
+                let mut others: Vec<&(usize, Label)> =
+                    stored.iter().filter(|(_, l)| l.category != *c).collect();
+                others.shuffle(&mut rng);
+                let probe = others
+                    .into_iter()
+                    .take(cfg.probe_size)
+                    .map(|(i, l)| (data.row(*i).to_vec(), l.clone()))
+                    .collect();
+                let start = Instant::now();
+                session.add_views(rows.iter().map(|&i| data.row(i).to_vec()).collect())?;
+                session.set_probe(probe)?;
+                while session.state() != SessionState::Plateaued {
+                    session.step(&net)?;
+                }
+                session_ms.push(start.elapsed().as_secs_f64() * 1e3);
+                if let Some(i) = session.report().interference {
+                    interference.push(f64::from(i));
+                }
+                let selected = session.selected().to_vec();
+                let plan = session.commit()?;
+                plan.apply(&mut net)?;
+                selected.into_iter().map(|k| rows[k]).collect()
+            }
+        };
+        if !matches!(teacher, Teacher::Session(_)) {
+            for &i in &keep {
+                net.learn(data.row(i), &label)?;
+            }
+        }
+        if keep.is_empty() {
+            empty_sessions += 1;
+        }
+        stored.extend(keep.into_iter().map(|i| (i, label.clone())));
+    }
+
+    let (mut correct, mut total) = (0usize, 0usize);
+    for (c, rows) in &held_out {
+        for &i in rows {
+            total += 1;
+            if net.classify(data.row(i), cfg.k)?.category == *c {
+                correct += 1;
+            }
+        }
+    }
+    Ok(RunOutcome {
+        seed,
+        accuracy: correct as f64 / total.max(1) as f64,
+        stored_fraction: stored.len() as f64 / shown.max(1) as f64,
+        interference: mean_std(&interference).0,
+        session_ms: mean_std(&session_ms).0,
+        empty_sessions,
+        sessions: train.len(),
+        nodes: net.node_count(),
+    })
+}

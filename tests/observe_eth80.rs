@@ -1,0 +1,166 @@
+//! Multi-view observation on ETH-80 with held-out instances: view policies, calibration and the stopping
+//! rule, on cached CNN features.
+//!
+//! Set `LORE_FEATURE_CACHE` to a row-major float32 feature file (N × 1280, L2-normalised) whose `.json`
+//! sibling lists `[{category, instance, file}]` with ETH-80 file names (`<instance>-<polar>-<azimuth>.jpg`).
+//! Without it the test is skipped. Run in release mode: each run teaches two learners ~2,800 views each.
+//! `LORE_ETH80_RUNS` lowers the number of runs for a quick check.
+
+use lore::baselines::load_feature_cache;
+use lore::engine::observe::evaluation::{run_protocol, ProtocolConfig, ViewPolicy, ViewRow};
+use lore::engine::observe::{ObservePolicy, Viewpoint};
+use std::path::PathBuf;
+
+const DIM: usize = 1280;
+
+/// Floors: the 10-run measurement minus a margin that covers fewer runs.
+const ONE_VIEW_FLOOR: f64 = 0.96;
+const THREE_VIEW_FLOOR: f64 = 0.985;
+/// A later view may cost a session or two out of thousands; more is a regression.
+const STEP_SLACK: f64 = 0.001;
+/// Fitting must not make calibration worse by more than noise.
+const ECE_SLACK: f32 = 0.005;
+
+#[test]
+fn eth80_observation_sessions() {
+    let Some(path) = std::env::var_os("LORE_FEATURE_CACHE").map(PathBuf::from) else {
+        eprintln!("skipping eth80 observation protocol: LORE_FEATURE_CACHE is not set");
+        return;
+    };
+    let (features, meta) = match load_feature_cache(&path, &path.with_extension("json")) {
+        Ok(v) => v,
+        Err(e) => panic!("cannot read feature cache {}: {e}", path.display()),
+    };
+    let rows: Vec<ViewRow> = meta
+        .iter()
+        .map(|m| ViewRow {
+            category: m.category.clone(),
+            instance: m.instance.clone(),
+            viewpoint: Viewpoint::from_eth80_file(&m.file)
+                .unwrap_or_else(|| panic!("not an ETH-80 file name: {}", m.file)),
+        })
+        .collect();
+    let runs: u64 = std::env::var("LORE_ETH80_RUNS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(10);
+    let config = ProtocolConfig {
+        seeds: (0..runs).collect(),
+        ..ProtocolConfig::default()
+    };
+    let report = run_protocol(&features, &rows, DIM, &config).expect("observation protocol");
+
+    eprintln!(
+        "{} runs, {} sessions per policy, {:.1} % of held-out views unknown, temperatures {:?}",
+        report.runs,
+        report.sessions_per_policy,
+        100.0 * report.unknown_rate,
+        report.temperatures
+    );
+    for p in &report.policies {
+        let row: Vec<String> = p
+            .accuracy
+            .iter()
+            .map(|(k, a)| format!("{k}: {:.2} %", 100.0 * a))
+            .collect();
+        eprintln!("{:?}: {}", p.policy, row.join(", "));
+    }
+    eprintln!(
+        "all views fused: {:.2} %",
+        100.0 * report.all_views_accuracy
+    );
+    for w in &report.unknown_weights {
+        let row: Vec<String> = w
+            .accuracy
+            .iter()
+            .map(|(k, a)| format!("{k}: {:.2} %", 100.0 * a))
+            .collect();
+        eprintln!("unknown weight {}: {}", w.unknown_weight, row.join(", "));
+    }
+    for c in [&report.before, &report.after] {
+        eprintln!(
+            "T = {:.3}: single view ECE {:.4} MCE {:.4}; three fused views ECE {:.4} MCE {:.4}",
+            c.temperature,
+            c.single_view.ece,
+            c.single_view.mce,
+            c.fused_three_views.ece,
+            c.fused_three_views.mce
+        );
+    }
+    for s in &report.stopping {
+        eprintln!(
+            "{:?}, stop at confidence {} / entropy {} / {} views: {:.2} views, {:.2} %, {:.1} % at the limit",
+            s.policy.step_rule,
+            s.policy.confidence_threshold,
+            s.policy.entropy_threshold,
+            s.policy.max_views,
+            s.mean_views,
+            100.0 * s.accuracy,
+            100.0 * s.hit_max_views
+        );
+    }
+
+    let curve = |policy: ViewPolicy| -> Vec<f64> {
+        report
+            .policies
+            .iter()
+            .find(|p| p.policy == policy)
+            .expect("every policy is measured")
+            .accuracy
+            .iter()
+            .map(|a| a.1)
+            .collect()
+    };
+    let large = curve(ViewPolicy::LargeStep);
+    let mirrored = curve(ViewPolicy::LargeStepMirrored);
+    let random = curve(ViewPolicy::Random);
+    let small = curve(ViewPolicy::SmallStep);
+    assert!(large[0] >= ONE_VIEW_FLOOR, "one view {:.4}", large[0]);
+    for (name, c) in [("large-step", &large), ("mirrored large-step", &mirrored)] {
+        assert!(c[2] >= THREE_VIEW_FLOOR, "{name}, three views: {c:?}");
+        assert!(c[c.len() - 1] > c[0], "{name}: more views must help: {c:?}");
+        for w in c.windows(2) {
+            assert!(
+                w[1] + STEP_SLACK >= w[0],
+                "{name}: accuracy falls with views: {c:?}"
+            );
+        }
+    }
+    // Policy differences are a few sessions of a few instances; only the full measurement resolves them.
+    if runs >= 10 {
+        assert!(
+            mirrored[1] > random[1],
+            "mirrored {mirrored:?} random {random:?}"
+        );
+        assert!(
+            mirrored[2] >= random[2],
+            "mirrored {mirrored:?} random {random:?}"
+        );
+        assert!(large[2] > small[2], "large {large:?} small {small:?}");
+        assert!(
+            mirrored[2] > small[2],
+            "mirrored {mirrored:?} small {small:?}"
+        );
+    }
+
+    assert!(
+        report.after.single_view.ece <= report.before.single_view.ece + ECE_SLACK,
+        "fitted temperature worsens single-view ECE"
+    );
+    assert!(report
+        .temperatures
+        .iter()
+        .all(|t| t.is_finite() && *t > 0.0));
+
+    let default = ObservePolicy::default();
+    let stop = report
+        .stopping
+        .iter()
+        .find(|s| s.policy == default)
+        .expect("the default stopping rule is measured");
+    assert!(stop.mean_views < default.max_views as f64);
+    assert!(
+        stop.accuracy >= large[0],
+        "stopping early loses to a single view"
+    );
+}
