@@ -116,13 +116,21 @@ pub struct Config {
     #[arg(long, env = "LORE_MAX_EXAMPLES_PER_REQUEST", default_value_t = 64)]
     pub max_examples_per_request: usize,
 
+    /// Most open sessions of each kind (teaching, observation).
+    #[arg(long, env = "LORE_MAX_SESSIONS", default_value_t = 64)]
+    pub max_sessions: usize,
+
+    /// Seconds after which an untouched session is dropped.
+    #[arg(long, env = "LORE_SESSION_IDLE_SECS", default_value_t = 900)]
+    pub session_idle_secs: u64,
+
     /// Seed for every randomised step (hole-filling order, learner), so runs are reproducible.
     #[arg(long, env = "LORE_SEED", default_value_t = 0)]
     pub seed: u64,
 }
 
 /// Softmax temperature over the learner's distances; see docs/evaluation.md for how it was chosen.
-pub const DEFAULT_TEMPERATURE: f32 = 1.0;
+pub const DEFAULT_TEMPERATURE: f32 = 0.33;
 
 impl Config {
     /// Learner parameters: the file named by `learner_config`, or the defaults.

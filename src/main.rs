@@ -73,6 +73,8 @@ enum Command {
         #[arg(long, env = "LORE_SERVER", default_value = "http://127.0.0.1:8080")]
         server: String,
     },
+    /// Re-extract every stored view with the configured model and rebuild the network (server stopped).
+    Rebuild(Box<Config>),
     /// Exit 0 when a running server is ready (for container health checks).
     Probe {
         #[arg(long, env = "LORE_SERVER", default_value = "http://127.0.0.1:8080")]
@@ -196,6 +198,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let results =
                 lore::client::learn(&server, &category, instance.as_deref(), &files, batch)?;
             print_json(&results)?;
+        }
+        Command::Rebuild(config) => {
+            lore::logging::init(&config.log, config.log_format);
+            print_json(&lore::engine::rebuild::rebuild(&config)?)?;
         }
         Command::Stats { server } => print_json(&lore::client::stats(&server)?)?,
         Command::Probe { server } => {

@@ -77,3 +77,50 @@ fn sessions_keep_few_views_and_nearly_all_accuracy() {
         taught.stored_fraction
     );
 }
+
+/// The per-step cost stays low: one session over 100 views of one category
+/// (its first three instances, relabelled as one object) against a network
+/// holding every other category.
+#[test]
+fn a_hundred_view_session_is_fast() {
+    use lore::engine::teach::{SessionState, TeachSession};
+    use lore::soinn::{Label, Soinn, SoinnConfig};
+    let Some((features, labels)) = load() else {
+        return;
+    };
+    let row = |i: usize| features[i * DIM..(i + 1) * DIM].to_vec();
+    let category = labels[0].0.clone();
+    let mut net = Soinn::new(DIM, SoinnConfig::default()).expect("network");
+    for (i, (c, inst)) in labels.iter().enumerate() {
+        if *c != category {
+            net.learn(&row(i), &Label::instance(c.as_str(), inst.as_str()))
+                .expect("learn");
+        }
+    }
+    let views: Vec<Vec<f32>> = (0..labels.len())
+        .filter(|&i| labels[i].0 == category)
+        .take(100)
+        .map(row)
+        .collect();
+    assert_eq!(views.len(), 100);
+    let start = std::time::Instant::now();
+    let mut session = TeachSession::new(
+        Label::instance(category.as_str(), "taught"),
+        TeachPolicy::default(),
+        0,
+    )
+    .expect("session");
+    session.add_views(views).expect("views");
+    while session.state() != SessionState::Plateaued {
+        session.step(&net).expect("step");
+    }
+    let elapsed = start.elapsed();
+    eprintln!(
+        "100-view session: {} views selected in {:.1} ms",
+        session.selected().len(),
+        elapsed.as_secs_f64() * 1e3
+    );
+    if !cfg!(debug_assertions) {
+        assert!(elapsed.as_secs_f64() < 1.0, "took {elapsed:?}");
+    }
+}

@@ -8,6 +8,7 @@ use tonic::{Request, Response, Status};
 
 use super::blocking;
 use super::metrics::metrics;
+use crate::engine::observe::{BeliefReport, ObservePolicy, StopReason, Viewpoint};
 use crate::engine::{
     make_label, ClassInfo, Classification, CropInput, Engine, LearnResult, StatsReport,
 };
@@ -168,6 +169,160 @@ impl Recognition for RecognitionService {
             })
         })
         .await
+    }
+
+    async fn open_observation(
+        &self,
+        request: Request<pb::OpenObservationRequest>,
+    ) -> Result<Response<pb::OpenObservationResponse>, Status> {
+        let engine = self.engine.clone();
+        observed("OpenObservation", async move {
+            let policy = policy_from_pb(request.into_inner().policy);
+            let opened = engine.open_observation(policy)?;
+            Ok(pb::OpenObservationResponse { id: opened.id })
+        })
+        .await
+    }
+
+    async fn add_observation_view(
+        &self,
+        request: Request<pb::ObservationViewRequest>,
+    ) -> Result<Response<pb::Belief>, Status> {
+        let engine = self.engine.clone();
+        observed("AddObservationView", async move {
+            let request = request.into_inner();
+            let crop = crop_from_pb(request.crop)?;
+            let step = engine
+                .observe_view(&request.id, &crop, viewpoint_from_pb(request.viewpoint))
+                .await?;
+            Ok(belief_to_pb(&step.id, step.belief))
+        })
+        .await
+    }
+
+    async fn get_observation(
+        &self,
+        request: Request<pb::ObservationRef>,
+    ) -> Result<Response<pb::Belief>, Status> {
+        let engine = self.engine.clone();
+        observed("GetObservation", async move {
+            let id = request.into_inner().id;
+            Ok(belief_to_pb(&id, engine.observation(&id)?))
+        })
+        .await
+    }
+
+    async fn close_observation(
+        &self,
+        request: Request<pb::ObservationRef>,
+    ) -> Result<Response<pb::Belief>, Status> {
+        let engine = self.engine.clone();
+        observed("CloseObservation", async move {
+            let id = request.into_inner().id;
+            Ok(belief_to_pb(&id, engine.close_observation(&id)?))
+        })
+        .await
+    }
+
+    type ObserveStream =
+        std::pin::Pin<Box<dyn futures::Stream<Item = Result<pb::Belief, Status>> + Send>>;
+
+    async fn observe(
+        &self,
+        request: Request<tonic::Streaming<pb::ObservationViewRequest>>,
+    ) -> Result<Response<Self::ObserveStream>, Status> {
+        let engine = self.engine.clone();
+        let mut views = request.into_inner();
+        let started = Instant::now();
+        let stream = async_stream::try_stream! {
+            let mut session: Option<String> = None;
+            while let Some(message) = views.message().await? {
+                let id = match (&session, message.id.is_empty()) {
+                    (Some(id), _) => id.clone(),
+                    (None, true) => {
+                        let opened = engine.open_observation(None).map_err(|e| status_of(&e))?;
+                        session = Some(opened.id.clone());
+                        opened.id
+                    }
+                    (None, false) => {
+                        session = Some(message.id.clone());
+                        message.id.clone()
+                    }
+                };
+                let crop = crop_from_pb(message.crop).map_err(|e| status_of(&e))?;
+                let step = engine
+                    .observe_view(&id, &crop, viewpoint_from_pb(message.viewpoint))
+                    .await
+                    .map_err(|e| status_of(&e))?;
+                yield belief_to_pb(&step.id, step.belief);
+            }
+            if let Some(id) = session {
+                let _ = engine.close_observation(&id);
+            }
+            metrics().observe_grpc("Observe", tonic::Code::Ok, started.elapsed());
+        };
+        Ok(Response::new(Box::pin(stream)))
+    }
+}
+
+fn policy_from_pb(policy: Option<pb::ObservePolicy>) -> Option<ObservePolicy> {
+    let policy = policy?;
+    let mut out = ObservePolicy::default();
+    if policy.confidence_threshold > 0.0 {
+        out.confidence_threshold = policy.confidence_threshold as f32;
+    }
+    if policy.entropy_threshold > 0.0 {
+        out.entropy_threshold = policy.entropy_threshold as f32;
+    }
+    if policy.max_views > 0 {
+        out.max_views = policy.max_views as usize;
+    }
+    if policy.unknown_weight > 0.0 {
+        out.unknown_weight = policy.unknown_weight as f32;
+    }
+    Some(out)
+}
+
+fn viewpoint_from_pb(v: Option<pb::Viewpoint>) -> Option<Viewpoint> {
+    v.map(|v| Viewpoint::new(v.azimuth_deg as f32, v.elevation_deg as f32))
+}
+
+fn belief_to_pb(id: &str, b: BeliefReport) -> pb::Belief {
+    pb::Belief {
+        id: id.to_string(),
+        views: b.views as u32,
+        categories: b
+            .categories
+            .into_iter()
+            .map(|(category, p)| pb::CategoryProbability {
+                category,
+                probability: f64::from(p),
+            })
+            .collect(),
+        category: b.category,
+        instance: b.instance.unwrap_or_default(),
+        instance_confidence: f64::from(b.instance_confidence),
+        confidence: f64::from(b.confidence),
+        entropy: f64::from(b.entropy),
+        margin: f64::from(b.margin),
+        variation_ratio: f64::from(b.variation_ratio),
+        mutual_information: f64::from(b.mutual_information),
+        unknown: b.unknown,
+        unknown_views: b.unknown_views as u32,
+        done: b.done,
+        stop_reason: b
+            .stop_reason
+            .map(|r| match r {
+                StopReason::Confidence => "confidence",
+                StopReason::Entropy => "entropy",
+                StopReason::MaxViews => "max_views",
+            })
+            .unwrap_or_default()
+            .to_string(),
+        next_view: b.next_view.map(|v| pb::Viewpoint {
+            azimuth_deg: f64::from(v.azimuth_deg),
+            elevation_deg: f64::from(v.elevation_deg),
+        }),
     }
 }
 

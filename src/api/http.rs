@@ -114,6 +114,12 @@ pub fn router(engine: Engine) -> Router {
         .route("/v1/classify", post(classify))
         .route("/v1/examples", post(learn_examples))
         .route("/v1/corrections", post(correct))
+        .route("/v1/observe", post(open_observation))
+        .route(
+            "/v1/observe/{id}",
+            get(get_observation).delete(close_observation),
+        )
+        .route("/v1/observe/{id}/views", post(observe_view))
         .fallback(unknown_route)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(body_limit))
@@ -310,4 +316,41 @@ async fn forget_instance(
         nodes_removed: done.nodes_removed,
         views_removed: done.views_removed,
     }))
+}
+
+async fn open_observation(
+    State(engine): State<Engine>,
+    body: axum::body::Bytes,
+) -> ApiResult<crate::engine::observation::ObservationOpened> {
+    let request: wire::OpenObservationJson = wire::optional_json(&body)?;
+    Ok(ApiJson(engine.open_observation(request.policy)?))
+}
+
+async fn observe_view(
+    State(engine): State<Engine>,
+    Path(id): Path<String>,
+    body: JsonOrForm<wire::ObserveViewJson>,
+) -> ApiResult<crate::engine::observation::ObservationStep> {
+    let (crop, viewpoint) = match body {
+        JsonOrForm::Json(json) => (json.crop.to_input()?, json.viewpoint),
+        JsonOrForm::Form(form) => {
+            let viewpoint = wire::form_viewpoint(&form)?;
+            (form.single_crop()?.0, viewpoint)
+        }
+    };
+    Ok(ApiJson(engine.observe_view(&id, &crop, viewpoint).await?))
+}
+
+async fn get_observation(
+    State(engine): State<Engine>,
+    Path(id): Path<String>,
+) -> ApiResult<crate::engine::observe::BeliefReport> {
+    Ok(ApiJson(engine.observation(&id)?))
+}
+
+async fn close_observation(
+    State(engine): State<Engine>,
+    Path(id): Path<String>,
+) -> ApiResult<crate::engine::observe::BeliefReport> {
+    Ok(ApiJson(engine.close_observation(&id)?))
 }

@@ -271,3 +271,55 @@ pub fn form_usize(form: &MultipartBody, name: &str) -> Result<Option<usize>, Err
         })
         .transpose()
 }
+
+#[derive(Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct OpenObservationJson {
+    #[serde(default)]
+    pub policy: Option<crate::engine::observe::ObservePolicy>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObserveViewJson {
+    pub crop: CropJson,
+    #[serde(default)]
+    pub viewpoint: Option<crate::engine::observe::Viewpoint>,
+}
+
+fn form_f32(form: &MultipartBody, name: &str) -> Result<Option<f32>, Error> {
+    form.field(name)
+        .map(|v| {
+            v.trim()
+                .parse()
+                .map_err(|_| Error::InvalidRequest(format!("`{name}` must be a number")))
+        })
+        .transpose()
+}
+
+/// `azimuth_deg` and `elevation_deg` form fields: both or neither.
+pub fn form_viewpoint(
+    form: &MultipartBody,
+) -> Result<Option<crate::engine::observe::Viewpoint>, Error> {
+    match (
+        form_f32(form, "azimuth_deg")?,
+        form_f32(form, "elevation_deg")?,
+    ) {
+        (Some(azimuth), Some(elevation)) => Ok(Some(crate::engine::observe::Viewpoint::new(
+            azimuth, elevation,
+        ))),
+        (None, None) => Ok(None),
+        _ => Err(Error::InvalidRequest(
+            "a viewpoint needs both `azimuth_deg` and `elevation_deg`".into(),
+        )),
+    }
+}
+
+/// An optional JSON body: empty means all defaults.
+pub fn optional_json<T: serde::de::DeserializeOwned + Default>(body: &[u8]) -> Result<T, Error> {
+    if body.iter().all(u8::is_ascii_whitespace) {
+        return Ok(T::default());
+    }
+    serde_json::from_slice(body)
+        .map_err(|e| Error::InvalidRequest(format!("invalid JSON body: {e}")))
+}

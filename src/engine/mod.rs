@@ -2,8 +2,12 @@
 //! types into these calls and [`crate::error::Error`] back into wire errors.
 
 pub mod learner;
+pub mod observation;
+pub mod observe;
 pub mod perceive;
+pub mod rebuild;
 pub mod recognition;
+pub mod sessions;
 pub mod stats;
 
 use std::sync::Arc;
@@ -16,6 +20,8 @@ use crate::store::counters::Counters;
 use crate::store::learner::LearnerStore;
 use crate::store::Store;
 use crate::vision::Limits;
+use observe::ObservationSession;
+use sessions::Sessions;
 
 pub use learner::{Forgotten, Learner};
 pub use perceive::{CropInput, Perceived, Perceiver, Timings};
@@ -36,6 +42,7 @@ struct Inner {
     model_id: String,
     learner: Learner,
     counters: Counters,
+    observations: Sessions<ObservationSession>,
 }
 
 /// Starts the configured inference backend on its own thread.
@@ -99,6 +106,10 @@ impl Engine {
             config.checkpoint_every,
         )?;
         let counters = Counters::open(&store)?;
+        let config_sessions = (
+            config.max_sessions,
+            std::time::Duration::from_secs(config.session_idle_secs),
+        );
         let perceiver = Perceiver::new(features, config.fusion, config.seed, limits(&config))?;
         crate::api::metrics::metrics().set_model(&model_id, backend_name(config.backend));
         tracing::info!(model = %model_id, backend = backend_name(config.backend), "feature model loaded");
@@ -111,6 +122,7 @@ impl Engine {
                 model_id,
                 learner,
                 counters,
+                observations: Sessions::new("observation", config_sessions.0, config_sessions.1),
             }),
         })
     }
@@ -137,6 +149,10 @@ impl Engine {
 
     pub fn learner(&self) -> &Learner {
         &self.inner.learner
+    }
+
+    pub fn observations(&self) -> &Sessions<ObservationSession> {
+        &self.inner.observations
     }
 
     pub fn counters(&self) -> &Counters {

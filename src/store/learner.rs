@@ -198,6 +198,29 @@ impl LearnerStore {
         Ok(())
     }
 
+    /// Drops the network (checkpoint and journal), keeping the views; the start of a rebuild.
+    pub fn reset(&self) -> Result<()> {
+        for tree in [&self.global, &self.nodes, &self.journal] {
+            tree.clear()?;
+        }
+        self.store.flush()
+    }
+
+    /// Rewrites stored views in place (same ids), e.g. with re-extracted features.
+    pub fn replace_views(&self, views: &[(u64, StoredView)]) -> Result<()> {
+        for chunk in views.chunks(256) {
+            let mut records = sled::Batch::default();
+            let mut metas = sled::Batch::default();
+            for (id, view) in chunk {
+                records.insert(&view_key(*id), encode(view)?);
+                metas.insert(&view_key(*id), encode(&view.meta())?);
+            }
+            self.views.apply_batch(records)?;
+            self.view_meta.apply_batch(metas)?;
+        }
+        self.store.flush()
+    }
+
     /// Ids of the node records in the last checkpoint.
     pub fn stored_node_ids(&self) -> Result<Vec<NodeId>> {
         self.nodes.iter().keys().map(|k| key_id(&k?)).collect()

@@ -138,7 +138,12 @@ pub struct TeachSession {
 impl TeachSession {
     pub fn new(label: Label, policy: TeachPolicy, seed: u64) -> Result<Self, TeachError> {
         policy.validate()?;
-        if label.category.trim().is_empty() || label.instance.as_deref().is_some_and(|i| i.trim().is_empty()) {
+        if label.category.trim().is_empty()
+            || label
+                .instance
+                .as_deref()
+                .is_some_and(|i| i.trim().is_empty())
+        {
             return Err(TeachError::Network(crate::soinn::SoinnError::EmptyLabel));
         }
         Ok(Self {
@@ -210,9 +215,7 @@ impl TeachSession {
 
     fn open(&self) -> Result<(), TeachError> {
         match self.state {
-            SessionState::Committed | SessionState::Aborted => {
-                Err(TeachError::Closed(self.state))
-            }
+            SessionState::Committed | SessionState::Aborted => Err(TeachError::Closed(self.state)),
             _ => Ok(()),
         }
     }
@@ -221,11 +224,7 @@ impl TeachSession {
     /// views reopen training, since they may show sides not covered yet.
     pub fn add_views(&mut self, vectors: Vec<Vec<f32>>) -> Result<(), TeachError> {
         self.open()?;
-        let dim = self
-            .views
-            .first()
-            .or(vectors.first())
-            .map_or(0, Vec::len);
+        let dim = self.views.first().or(vectors.first()).map_or(0, Vec::len);
         for v in &vectors {
             check_vector(v, dim)?;
         }
@@ -253,7 +252,11 @@ impl TeachSession {
             return Err(TeachError::Closed(self.state));
         }
         let dim = self.views.first().map_or(0, Vec::len);
-        let dim = if dim == 0 { probe.first().map_or(0, |p| p.0.len()) } else { dim };
+        let dim = if dim == 0 {
+            probe.first().map_or(0, |p| p.0.len())
+        } else {
+            dim
+        };
         for (v, _) in &probe {
             check_vector(v, dim)?;
         }
@@ -359,7 +362,8 @@ impl TeachSession {
         let Some(net) = self.network.as_ref() else {
             return Err(TeachError::Closed(self.state));
         };
-        self.measure.sync(net, &self.label, &self.views, &self.probe)?;
+        self.measure
+            .sync(net, &self.label, &self.views, &self.probe)?;
         let metric = net.config().metric;
         let own = Measure::own_rows(net, &self.label);
         self.margins = self.measure.margins(metric, &own);
@@ -485,7 +489,11 @@ impl TeachSession {
             .collect();
         let plan = CommitPlan {
             label: self.label.clone(),
-            views: self.selected.iter().map(|&i| self.views[i].clone()).collect(),
+            views: self
+                .selected
+                .iter()
+                .map(|&i| self.views[i].clone())
+                .collect(),
             captured_indices: self.selected.clone(),
             learn_order: self.sequence.iter().map(|i| position[i]).collect(),
         };
@@ -628,8 +636,8 @@ mod tests {
     fn the_live_network_never_sees_a_half_taught_label() {
         let net = live();
         let before = net.snapshot();
-        let mut s = TeachSession::new(Label::instance("cup", "b"), TeachPolicy::default(), 1)
-            .unwrap();
+        let mut s =
+            TeachSession::new(Label::instance("cup", "b"), TeachPolicy::default(), 1).unwrap();
         s.add_views(views(10)).unwrap();
         s.step(&net).unwrap();
         assert!(s

@@ -1,0 +1,88 @@
+//! `lore rebuild`: re-extracts every stored view with the configured feature model and rebuilds the network from
+//! them, in the order they were learned. This is what keeping representative views is for: a new model (or a new
+//! fusion rule) costs a rebuild, not a re-teaching.
+
+use super::learner::{LearnItem, Learner};
+use super::perceive::{CropInput, Perceiver};
+use super::{fusion_name, limits, start_features};
+use crate::config::Config;
+use crate::error::{Error, Result};
+use crate::features::fused_dim;
+use crate::store::learner::LearnerStore;
+use crate::store::views::StoredView;
+use crate::store::Store;
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RebuildReport {
+    pub previous_model: Option<String>,
+    pub model: String,
+    pub views: usize,
+    pub nodes: usize,
+}
+
+pub fn rebuild(config: &Config) -> Result<RebuildReport> {
+    let store = Store::open(&config.data_dir)?;
+    let previous_model = store.model_id()?;
+    let features = start_features(config)?;
+    let manifest = features.manifest().clone();
+    let model = format!("{}/{}", manifest.id, fusion_name(config.fusion));
+    let perceiver = Perceiver::new(features.clone(), config.fusion, config.seed, limits(config))?;
+    let learner_store = LearnerStore::open(&store)?;
+
+    // Extract everything first: if any view fails, the old network is still intact.
+    let metas = learner_store.view_metas()?;
+    let mut views: Vec<(u64, StoredView)> = Vec::with_capacity(metas.len());
+    for (id, _) in &metas {
+        let mut view = learner_store
+            .view(*id)?
+            .ok_or_else(|| Error::Storage(format!("view {id} has metadata but no record")))?;
+        let crop = CropInput {
+            rgb: view.rgb.to_input(),
+            depth: view.depth.as_ref().map(|d| d.to_input()),
+            mask: view.mask.as_ref().map(|m| m.to_input()),
+        };
+        view.features = perceiver.perceive_blocking(&crop)?.vector;
+        view.model_id = model.clone();
+        views.push((*id, view));
+        if views.len() % 100 == 0 {
+            tracing::info!(
+                done = views.len(),
+                total = metas.len(),
+                "re-extracting views"
+            );
+        }
+    }
+    features.shutdown();
+
+    learner_store.reset()?;
+    learner_store.replace_views(&views)?;
+    store.rebind_model(&model)?;
+    let learner = Learner::open(
+        learner_store,
+        fused_dim(manifest.feature_dim, config.fusion),
+        config.soinn_config()?,
+        config.checkpoint_every,
+    )?;
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .build()
+        .map_err(|e| Error::Internal(format!("cannot start a runtime: {e}")))?;
+    for chunk in views.chunks(64) {
+        let items = chunk
+            .iter()
+            .map(|(_, view)| LearnItem {
+                vector: view.features.clone(),
+                label: view.label.clone(),
+                view: None,
+            })
+            .collect();
+        runtime.block_on(learner.learn(items))?;
+    }
+    let nodes = learner.read().node_count();
+    learner.shutdown();
+    Ok(RebuildReport {
+        previous_model,
+        model,
+        views: views.len(),
+        nodes,
+    })
+}

@@ -1,0 +1,319 @@
+//! `lore eval`: how accurate lore is next to what one could do otherwise on the same features, and
+//! what each option costs.
+//!
+//! A dataset folder is scanned ([`dataset`]), every view's RGB and surface-normals feature vectors
+//! are extracted once with the service's model and preprocessing and cached on disk ([`cache`]),
+//! and the protocols of the RGB-D Object Dataset literature ([`protocols`]) run lore's LB-SOINN and
+//! the reference learners of [`crate::baselines`] on identical splits and teaching orders. The
+//! result is a Markdown report or JSON ([`report`]) and SVG plots ([`plot`]).
+
+pub mod cache;
+pub mod dataset;
+pub mod plot;
+pub mod protocols;
+pub mod report;
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+
+pub use cache::{FeatureCache, Preprocess, ViewFeatures};
+pub use dataset::{scan, Selection, View};
+pub use protocols::{LearnerKind, LearnerParams, Modality, Protocol};
+pub use report::Report;
+
+/// Arguments of `lore eval`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct EvalArgs {
+    /// Dataset folder: `<root>/<category>/<instance>/<view files>`.
+    pub dataset: PathBuf,
+
+    /// Directory with the feature model and its manifest.
+    #[arg(long, env = "LORE_MODEL_DIR", default_value = "./models")]
+    pub model_dir: PathBuf,
+
+    /// Where extracted feature vectors are cached.
+    #[arg(long, default_value = "./lore-cache")]
+    pub cache_dir: PathBuf,
+
+    /// Preprocessing before the CNN (several: comma-separated, each evaluated).
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "full")]
+    pub preprocess: Vec<Preprocess>,
+
+    /// Protocols, `<split>[-ss][-<n>it]` with split loo, percent, lso or incremental; those
+    /// that do not apply to the dataset are skipped. Default: all of paper 002's section IV.
+    #[arg(long, value_delimiter = ',')]
+    pub protocols: Vec<Protocol>,
+
+    /// Modalities; those needing depth are skipped when views lack it. Default: all.
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub modalities: Vec<Modality>,
+
+    /// Learners. Default: all.
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub learners: Vec<LearnerKind>,
+
+    /// Runs (seeds) per protocol.
+    #[arg(long, default_value_t = 10)]
+    pub runs: u64,
+
+    /// First seed; run r uses seed + r.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+
+    /// `-ss` protocols keep every n-th view of each instance and sequence.
+    #[arg(long, default_value_t = 5)]
+    pub subsample: usize,
+
+    /// Use only the first n categories (alphabetically), for quick runs.
+    #[arg(long)]
+    pub max_categories: Option<usize>,
+
+    /// Use only the first n instances of each category, for quick runs.
+    #[arg(long)]
+    pub max_instances: Option<usize>,
+
+    /// Neighbours voting in the LB-SOINN's classification (the service's default top-k).
+    #[arg(long, default_value_t = crate::engine::recognition::DEFAULT_TOP_K)]
+    pub soinn_k: usize,
+
+    /// Optional TOML file with LB-SOINN parameters (as the service's `--learner-config`).
+    #[arg(long, env = "LORE_LEARNER_CONFIG")]
+    pub learner_config: Option<PathBuf>,
+
+    /// Shrinkage of streaming LDA's covariance.
+    #[arg(long, default_value_t = 1e-4)]
+    pub slda_shrinkage: f64,
+
+    /// Threads preparing images during feature extraction.
+    #[arg(long, default_value_t = 2)]
+    pub extract_workers: usize,
+
+    /// Threads running learners in parallel (learners of one run never share a thread's time).
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
+
+    /// Print JSON instead of Markdown on stdout.
+    #[arg(long)]
+    pub json: bool,
+
+    /// Folder for the SVG plots and copies of the report (`report.md`, `report.json`).
+    #[arg(long, default_value = "./lore-eval")]
+    pub out: PathBuf,
+}
+
+impl EvalArgs {
+    /// Defaults for `dataset`, as the command line would give them.
+    pub fn new(dataset: impl Into<PathBuf>) -> Self {
+        #[derive(clap::Parser)]
+        struct Wrapper {
+            #[command(flatten)]
+            args: EvalArgs,
+        }
+        let mut args = <Wrapper as clap::Parser>::parse_from(["lore", "."]).args;
+        args.dataset = dataset.into();
+        args
+    }
+}
+
+/// Runs the evaluation and prints the report; see [`evaluate`].
+pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
+    let report = evaluate(args, true)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let markdown = report.markdown();
+    let json = serde_json::to_string_pretty(&report)?;
+    std::fs::write(args.out.join("report.md"), &markdown)?;
+    std::fs::write(args.out.join("report.json"), &json)?;
+    let plots = plot::write_all(&report, &args.out)?;
+    let mut stdout = std::io::stdout().lock();
+    if args.json {
+        writeln!(stdout, "{json}")?;
+    } else {
+        writeln!(stdout, "{markdown}")?;
+    }
+    eprintln!(
+        "wrote {} plots and the report to {}",
+        plots.len(),
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// Extracts (or loads) features and runs every applicable protocol; progress goes to stderr when
+/// `progress` is set.
+pub fn evaluate(args: &EvalArgs, progress: bool) -> anyhow::Result<Report> {
+    let started = Instant::now();
+    let selection = Selection {
+        categories: args.max_categories,
+        instances: args.max_instances,
+    };
+    let views = scan(&args.dataset, selection)?;
+    let summary = dataset::summary(&views);
+    let mut config = crate::config::Config::with_data_dir(&args.cache_dir);
+    config.model_dir = args.model_dir.clone();
+    config.learner_config = args.learner_config.clone();
+    let manifest_path = config.model_dir.join(&config.model_manifest);
+    let manifest_text = std::fs::read_to_string(&manifest_path).with_context(|| {
+        format!(
+            "feature model manifest {} missing: run `lore setup-model` (in a checkout: `cargo run --release -- setup-model`)",
+            manifest_path.display()
+        )
+    })?;
+    let manifest = crate::features::ModelManifest::from_json(&manifest_text)
+        .with_context(|| format!("reading {}", manifest_path.display()))?;
+    let mut cache = FeatureCache::open(&args.cache_dir, &manifest.id)?;
+    let params = LearnerParams {
+        soinn: config.soinn_config()?,
+        soinn_k: args.soinn_k.max(1),
+        slda_shrinkage: args.slda_shrinkage,
+    };
+    let protocols: Vec<Protocol> = if args.protocols.is_empty() {
+        protocols::DEFAULT_PROTOCOLS
+            .iter()
+            .map(|p| p.parse().map_err(anyhow::Error::msg))
+            .collect::<anyhow::Result<_>>()?
+    } else {
+        args.protocols.clone()
+    };
+    let learners: Vec<LearnerKind> = if args.learners.is_empty() {
+        LearnerKind::ALL.to_vec()
+    } else {
+        args.learners.clone()
+    };
+    let all_depth = views.iter().all(|v| v.depth.is_some());
+    let modalities: Vec<Modality> = if args.modalities.is_empty() {
+        [
+            Modality::Rgb,
+            Modality::Depth,
+            Modality::Average,
+            Modality::Concat,
+        ]
+        .into_iter()
+        .filter(|m| all_depth || !m.needs_depth())
+        .collect()
+    } else {
+        args.modalities.clone()
+    };
+    if !all_depth {
+        if let Some(m) = modalities.iter().find(|m| m.needs_depth()) {
+            anyhow::bail!(
+                "modality {} needs depth, but {} of {} views have none",
+                m.name(),
+                views.len() - summary.with_depth,
+                views.len()
+            );
+        }
+    }
+    let seeds: Vec<u64> = (0..args.runs.max(1)).map(|r| args.seed + r).collect();
+    let all: Vec<usize> = (0..views.len()).collect();
+
+    let mut report = Report {
+        dataset: args.dataset.display().to_string(),
+        summary,
+        model: manifest.id.clone(),
+        runs: seeds.len(),
+        soinn_k: params.soinn_k,
+        slda_shrinkage: params.slda_shrinkage,
+        extraction: Vec::new(),
+        skipped: Vec::new(),
+        sections: Vec::new(),
+        seconds: 0.0,
+    };
+    let mut features_service = None;
+    for &pre in &args.preprocess {
+        // The model is loaded only when something is missing from the cache.
+        let (features, stats) =
+            match cache::features_for(&views, pre, &mut cache, None, 1, false) {
+                Ok(r) => r,
+                Err(_) => {
+                    if features_service.is_none() {
+                        let service = crate::engine::start_features(&config)?;
+                        let perceiver = crate::engine::Perceiver::new(
+                            service,
+                            config.fusion,
+                            config.seed,
+                            crate::engine::limits(&config),
+                        )?;
+                        features_service = Some(perceiver);
+                    }
+                    cache::features_for(
+                        &views,
+                        pre,
+                        &mut cache,
+                        features_service.as_ref(),
+                        args.extract_workers,
+                        progress,
+                    )?
+                }
+            };
+        if progress {
+            eprintln!(
+                "{} views ({} cached, {} extracted in {:.1} s), preprocessing {}",
+                stats.views,
+                stats.from_cache,
+                stats.extracted,
+                stats.seconds,
+                pre.name()
+            );
+        }
+        report.extraction.push(stats);
+        let vecs: Vec<(Modality, protocols::Vectors)> = modalities
+            .iter()
+            .map(|&m| protocols::vectors(&features, m).map(|v| (m, v)))
+            .collect::<anyhow::Result<_>>()?;
+        let refs: Vec<(Modality, &protocols::Vectors)> =
+            vecs.iter().map(|(m, v)| (*m, v)).collect();
+        for &protocol in &protocols {
+            let pool = if protocol.subsampled {
+                dataset::subsample(&all, &views, args.subsample)
+            } else {
+                all.clone()
+            };
+            if let Some(why) = protocols::not_applicable(protocol.split, &views, &pool) {
+                let entry = format!("{}: {why}", protocol.name());
+                if !report.skipped.contains(&entry) {
+                    report.skipped.push(entry);
+                }
+                continue;
+            }
+            let t = Instant::now();
+            let cells = protocols::run_protocol(
+                protocol,
+                &views,
+                &all,
+                args.subsample,
+                &refs,
+                &learners,
+                &params,
+                &seeds,
+                args.jobs,
+            )?;
+            if progress {
+                eprintln!(
+                    "{} / {}: {} runs in {:.1} s",
+                    pre.name(),
+                    protocol.name(),
+                    seeds.len(),
+                    t.elapsed().as_secs_f64()
+                );
+            }
+            report.sections.push(report::Section {
+                preprocess: pre,
+                protocol,
+                held_out_sequence: (protocol.split == protocols::SplitKind::Lso)
+                    .then(|| protocols::held_out_sequence(&views, &pool))
+                    .flatten(),
+                seconds: t.elapsed().as_secs_f64(),
+                cells,
+            });
+        }
+    }
+    if let Some(p) = features_service {
+        p.features.shutdown();
+    }
+    report.seconds = started.elapsed().as_secs_f64();
+    Ok(report)
+}

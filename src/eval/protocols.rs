@@ -1,0 +1,709 @@
+//! The evaluation protocols of the RGB-D Object Dataset literature, run on cached features for
+//! every learner behind [`crate::baselines::Learner`].
+//!
+//! Teaching order is always one object instance at a time, its views shuffled, instances in a
+//! random order; with several passes an instance's views are shown again (reshuffled) before the
+//! next instance arrives. Every learner of a run sees the same split and the same order.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::str::FromStr;
+use std::time::Instant;
+
+use anyhow::{bail, Context};
+use rand::seq::{IndexedRandom, SliceRandom};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use super::cache::ViewFeatures;
+use super::dataset::{subsample, View};
+use crate::baselines::{
+    LabelLevel, Learner, LogisticRegression, NearestClassMean, NearestNeighbour, SoinnLearner,
+    StreamingLda,
+};
+use crate::features::{fuse, l2_normalise, Fusion};
+use crate::soinn::{Label, SoinnConfig};
+
+/// How views are split into training and test sets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SplitKind {
+    /// Category recognition, one random instance per category held out.
+    Loo,
+    /// Category recognition, 60 % of every instance's views for training, 40 % for testing.
+    Percent,
+    /// Instance recognition, the middle camera height held out.
+    Lso,
+    /// Category recognition on a held-out-instance split, tested after each new category on every
+    /// category learned so far.
+    Incremental,
+}
+
+impl SplitKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Loo => "loo",
+            Self::Percent => "percent",
+            Self::Lso => "lso",
+            Self::Incremental => "incremental",
+        }
+    }
+}
+
+/// A split with its subsampling and number of passes, spelt `<split>[-ss][-<n>it]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+pub struct Protocol {
+    pub split: SplitKind,
+    pub subsampled: bool,
+    pub passes: usize,
+}
+
+impl Protocol {
+    pub fn name(&self) -> String {
+        let mut s = self.split.name().to_string();
+        if self.subsampled {
+            s.push_str("-ss");
+        }
+        if self.passes > 1 {
+            s.push_str(&format!("-{}it", self.passes));
+        }
+        s
+    }
+}
+
+impl FromStr for Protocol {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let mut parts = s.split('-');
+        let split = match parts.next() {
+            Some("loo") => SplitKind::Loo,
+            Some("percent") => SplitKind::Percent,
+            Some("lso") => SplitKind::Lso,
+            Some("incremental") => SplitKind::Incremental,
+            _ => return Err(format!("unknown protocol {s:?} (loo, percent, lso, incremental, with optional -ss and -<n>it)")),
+        };
+        let mut p = Protocol {
+            split,
+            subsampled: false,
+            passes: 1,
+        };
+        for part in parts {
+            if part == "ss" {
+                p.subsampled = true;
+            } else if let Some(n) = part.strip_suffix("it").and_then(|n| n.parse().ok()) {
+                if n == 0 {
+                    return Err("passes must be at least 1".into());
+                }
+                p.passes = n;
+            } else {
+                return Err(format!("unknown protocol modifier {part:?} in {s:?}"));
+            }
+        }
+        Ok(p)
+    }
+}
+
+/// The protocols of paper 002's section IV, in table order.
+pub const DEFAULT_PROTOCOLS: [&str; 9] = [
+    "loo",
+    "loo-ss",
+    "loo-ss-4it",
+    "percent",
+    "percent-ss",
+    "lso",
+    "lso-ss",
+    "lso-ss-4it",
+    "incremental",
+];
+
+/// Which vector a view is represented by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Modality {
+    Rgb,
+    /// Features of the surface-normals image.
+    Depth,
+    /// RGB-D, element-wise mean of the normalised modality vectors.
+    Average,
+    /// RGB-D, the normalised modality vectors side by side.
+    Concat,
+}
+
+impl Modality {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Rgb => "rgb",
+            Self::Depth => "depth",
+            Self::Average => "average",
+            Self::Concat => "concat",
+        }
+    }
+
+    pub fn needs_depth(self) -> bool {
+        self != Self::Rgb
+    }
+}
+
+/// Row-major unit vectors of one modality for every view.
+pub struct Vectors {
+    pub dim: usize,
+    pub data: Vec<f32>,
+}
+
+impl Vectors {
+    pub fn row(&self, i: usize) -> &[f32] {
+        &self.data[i * self.dim..(i + 1) * self.dim]
+    }
+}
+
+/// Builds the vectors of `modality`; every view must have normals for the depth modalities.
+pub fn vectors(features: &[ViewFeatures], modality: Modality) -> anyhow::Result<Vectors> {
+    let first = features.first().context("no views")?;
+    let d = first.rgb.len();
+    let dim = if modality == Modality::Concat { 2 * d } else { d };
+    let mut data = Vec::with_capacity(features.len() * dim);
+    for f in features {
+        let normals = f.normals.as_deref();
+        if modality.needs_depth() && normals.is_none() {
+            bail!("modality {} needs depth on every view", modality.name());
+        }
+        match modality {
+            Modality::Rgb => data.extend(fuse(&f.rgb, None, Fusion::Average)),
+            Modality::Depth => {
+                let mut v = normals.map(<[f32]>::to_vec).unwrap_or_default();
+                l2_normalise(&mut v);
+                data.extend(v);
+            }
+            Modality::Average => data.extend(fuse(&f.rgb, normals, Fusion::Average)),
+            Modality::Concat => data.extend(fuse(&f.rgb, normals, Fusion::Concat)),
+        }
+    }
+    Ok(Vectors { dim, data })
+}
+
+/// The learners compared.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum LearnerKind {
+    /// lore's supervised LB-SOINN with the service's configuration.
+    LbSoinn,
+    /// Streaming LDA.
+    Slda,
+    /// Nearest class mean.
+    Ncm,
+    /// 1-NN over every training view.
+    #[value(name = "1nn")]
+    #[serde(rename = "1nn")]
+    OneNn,
+    /// Offline multinomial logistic regression (the upper bound).
+    Logreg,
+}
+
+impl LearnerKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::LbSoinn => "lb-soinn",
+            Self::Slda => "slda",
+            Self::Ncm => "ncm",
+            Self::OneNn => "1nn",
+            Self::Logreg => "logreg",
+        }
+    }
+
+    pub const ALL: [LearnerKind; 5] = [
+        Self::LbSoinn,
+        Self::Slda,
+        Self::Ncm,
+        Self::OneNn,
+        Self::Logreg,
+    ];
+}
+
+/// Parameters of the learners.
+#[derive(Debug, Clone)]
+pub struct LearnerParams {
+    pub soinn: SoinnConfig,
+    /// Neighbours voting in the SOINN's classification.
+    pub soinn_k: usize,
+    pub slda_shrinkage: f64,
+}
+
+fn make_learner(
+    kind: LearnerKind,
+    dim: usize,
+    p: &LearnerParams,
+) -> anyhow::Result<Box<dyn Learner>> {
+    Ok(match kind {
+        LearnerKind::LbSoinn => Box::new(SoinnLearner::new(
+            dim,
+            p.soinn.clone(),
+            LabelLevel::Category,
+            p.soinn_k,
+        )?),
+        LearnerKind::Slda => Box::new(StreamingLda::new(dim, p.slda_shrinkage)),
+        LearnerKind::Ncm => Box::new(NearestClassMean::new(dim)),
+        LearnerKind::OneNn => Box::new(NearestNeighbour::new(dim)),
+        LearnerKind::Logreg => Box::new(LogisticRegression::new(dim)),
+    })
+}
+
+/// One run's split: the teaching stream and the test points.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// View indices in teaching order, passes included.
+    pub train: Vec<usize>,
+    /// After `train[..end]` is learned, test on these views.
+    pub checkpoints: Vec<(usize, Vec<usize>)>,
+    /// Classes the learners are taught (categories, or instances for `lso`).
+    pub instance_level: bool,
+}
+
+/// Why a protocol does not apply to a dataset, or `None` when it does.
+pub fn not_applicable(split: SplitKind, views: &[View], pool: &[usize]) -> Option<String> {
+    let mut by_cat: BTreeMap<&str, BTreeSet<&str>> = BTreeMap::new();
+    for &i in pool {
+        by_cat
+            .entry(&views[i].category)
+            .or_default()
+            .insert(&views[i].instance);
+    }
+    match split {
+        SplitKind::Loo | SplitKind::Incremental => {
+            if let Some((c, _)) = by_cat.iter().find(|(_, s)| s.len() < 2) {
+                return Some(format!("category {c} has a single instance"));
+            }
+            if split == SplitKind::Incremental && by_cat.len() < 2 {
+                return Some("fewer than two categories".into());
+            }
+            None
+        }
+        SplitKind::Percent => None,
+        SplitKind::Lso => {
+            let seqs = sequences(views, pool);
+            if seqs.len() < 3 {
+                Some("views carry fewer than three recording sequences".into())
+            } else {
+                None
+            }
+        }
+    }
+}
+
+fn sequences(views: &[View], pool: &[usize]) -> Vec<String> {
+    let mut s: Vec<String> = pool
+        .iter()
+        .filter_map(|&i| views[i].sequence.clone())
+        .collect::<BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    s.sort_by_key(|x| (x.parse::<u64>().unwrap_or(u64::MAX), x.clone()));
+    s
+}
+
+/// Held-out sequence of `lso`: the middle camera height.
+pub fn held_out_sequence(views: &[View], pool: &[usize]) -> Option<String> {
+    let s = sequences(views, pool);
+    s.get(s.len() / 2).cloned()
+}
+
+type Instances<'a> = BTreeMap<(&'a str, &'a str), Vec<usize>>;
+
+fn instances<'a>(views: &'a [View], pool: &[usize]) -> Instances<'a> {
+    let mut m: Instances = BTreeMap::new();
+    for &i in pool {
+        m.entry((&views[i].category, &views[i].instance))
+            .or_default()
+            .push(i);
+    }
+    m
+}
+
+/// Appends one instance's views, `passes` times, reshuffled each time.
+fn teach(train: &mut Vec<usize>, rows: &[usize], passes: usize, rng: &mut ChaCha8Rng) {
+    let mut rows = rows.to_vec();
+    for _ in 0..passes {
+        rows.shuffle(rng);
+        train.extend(&rows);
+    }
+}
+
+/// The split of run `seed`.
+pub fn plan(
+    protocol: Protocol,
+    views: &[View],
+    all: &[usize],
+    subsample_step: usize,
+    seed: u64,
+) -> anyhow::Result<Plan> {
+    let pool = if protocol.subsampled {
+        subsample(all, views, subsample_step)
+    } else {
+        all.to_vec()
+    };
+    if let Some(why) = not_applicable(protocol.split, views, &pool) {
+        bail!("protocol {} does not apply: {why}", protocol.name());
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let insts = instances(views, &pool);
+    let passes = protocol.passes;
+    let mut train = Vec::new();
+    match protocol.split {
+        SplitKind::Loo => {
+            let mut by_cat: BTreeMap<&str, Vec<(&str, &Vec<usize>)>> = BTreeMap::new();
+            for ((c, i), rows) in &insts {
+                by_cat.entry(c).or_default().push((i, rows));
+            }
+            let mut test = Vec::new();
+            let mut taught: Vec<&Vec<usize>> = Vec::new();
+            for list in by_cat.values() {
+                let held = list.choose(&mut rng).map(|x| x.0);
+                for (name, rows) in list {
+                    if Some(*name) == held {
+                        test.extend(rows.iter());
+                    } else {
+                        taught.push(rows);
+                    }
+                }
+            }
+            taught.shuffle(&mut rng);
+            for rows in taught {
+                teach(&mut train, rows, passes, &mut rng);
+            }
+            let end = train.len();
+            Ok(Plan {
+                train,
+                checkpoints: vec![(end, test)],
+                instance_level: false,
+            })
+        }
+        SplitKind::Incremental => {
+            let mut by_cat: BTreeMap<&str, Vec<(&str, &Vec<usize>)>> = BTreeMap::new();
+            for ((c, i), rows) in &insts {
+                by_cat.entry(c).or_default().push((i, rows));
+            }
+            let mut cats: Vec<&str> = by_cat.keys().copied().collect();
+            cats.shuffle(&mut rng);
+            let mut checkpoints = Vec::new();
+            let mut test = Vec::new();
+            for c in cats {
+                let list = &by_cat[c];
+                let held = list.choose(&mut rng).map(|x| x.0);
+                let mut taught: Vec<&Vec<usize>> = Vec::new();
+                for (name, rows) in list {
+                    if Some(*name) == held {
+                        test.extend(rows.iter());
+                    } else {
+                        taught.push(rows);
+                    }
+                }
+                taught.shuffle(&mut rng);
+                for rows in taught {
+                    teach(&mut train, rows, passes, &mut rng);
+                }
+                checkpoints.push((train.len(), test.clone()));
+            }
+            Ok(Plan {
+                train,
+                checkpoints,
+                instance_level: false,
+            })
+        }
+        SplitKind::Percent => {
+            let mut test = Vec::new();
+            let mut taught = Vec::new();
+            for rows in insts.values() {
+                let mut rows = rows.clone();
+                rows.shuffle(&mut rng);
+                let n_train = ((rows.len() as f64) * 0.6).round() as usize;
+                let n_train = n_train.clamp(1, rows.len());
+                test.extend(&rows[n_train..]);
+                taught.push(rows[..n_train].to_vec());
+            }
+            taught.shuffle(&mut rng);
+            for rows in &taught {
+                teach(&mut train, rows, passes, &mut rng);
+            }
+            let end = train.len();
+            Ok(Plan {
+                train,
+                checkpoints: vec![(end, test)],
+                instance_level: false,
+            })
+        }
+        SplitKind::Lso => {
+            let held = held_out_sequence(views, &pool).context("no sequences")?;
+            let mut test = Vec::new();
+            let mut taught = Vec::new();
+            for rows in insts.values() {
+                let (t, l): (Vec<usize>, Vec<usize>) = rows
+                    .iter()
+                    .partition(|&&i| views[i].sequence.as_deref() == Some(held.as_str()));
+                test.extend(t);
+                if !l.is_empty() {
+                    taught.push(l);
+                }
+            }
+            taught.shuffle(&mut rng);
+            for rows in &taught {
+                teach(&mut train, rows, passes, &mut rng);
+            }
+            let end = train.len();
+            Ok(Plan {
+                train,
+                checkpoints: vec![(end, test)],
+                instance_level: true,
+            })
+        }
+    }
+}
+
+/// Measurements of one learner in one run.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunMeasure {
+    pub seed: u64,
+    /// Accuracy at each checkpoint (one for every protocol but `incremental`).
+    pub accuracy: Vec<f64>,
+    pub train_views: usize,
+    pub test_views: usize,
+    pub stored_vectors: usize,
+    pub memory_bytes: usize,
+    /// Wall time of the whole teaching stream plus the final fit, in seconds.
+    pub learn_seconds: f64,
+    /// Mean wall time of one prediction, in milliseconds.
+    pub predict_ms: f64,
+}
+
+fn class_of(v: &View, instance_level: bool) -> String {
+    if instance_level {
+        format!("{}/{}", v.category, v.instance)
+    } else {
+        v.category.clone()
+    }
+}
+
+/// Runs one learner through one plan.
+pub fn run_learner(
+    kind: LearnerKind,
+    params: &LearnerParams,
+    plan: &Plan,
+    views: &[View],
+    vectors: &Vectors,
+    seed: u64,
+) -> anyhow::Result<RunMeasure> {
+    let mut learner = make_learner(kind, vectors.dim, params)?;
+    let labels: Vec<Label> = plan
+        .train
+        .iter()
+        .map(|&i| {
+            let v = &views[i];
+            if plan.instance_level {
+                Label::category(class_of(v, true))
+            } else {
+                Label::instance(v.category.clone(), v.instance.clone())
+            }
+        })
+        .collect();
+    let mut learn_seconds = 0.0;
+    let mut predict_seconds = 0.0;
+    let mut predictions = 0usize;
+    let mut accuracy = Vec::new();
+    let mut at = 0usize;
+    let mut last_test = 0usize;
+    for (end, test) in &plan.checkpoints {
+        let t = Instant::now();
+        for j in at..*end {
+            learner
+                .learn(vectors.row(plan.train[j]), &labels[j])
+                .with_context(|| format!("{} learning", kind.name()))?;
+        }
+        learner.finish()?;
+        learn_seconds += t.elapsed().as_secs_f64();
+        at = *end;
+        let t = Instant::now();
+        let mut correct = 0usize;
+        for &i in test {
+            if learner.predict(vectors.row(i))? == class_of(&views[i], plan.instance_level) {
+                correct += 1;
+            }
+        }
+        predict_seconds += t.elapsed().as_secs_f64();
+        predictions += test.len();
+        accuracy.push(correct as f64 / test.len().max(1) as f64);
+        last_test = test.len();
+    }
+    Ok(RunMeasure {
+        seed,
+        accuracy,
+        train_views: plan.train.len(),
+        test_views: last_test,
+        stored_vectors: learner.stored_vectors(),
+        memory_bytes: learner.memory_bytes(),
+        learn_seconds,
+        predict_ms: predict_seconds * 1000.0 / predictions.max(1) as f64,
+    })
+}
+
+/// Every run of one protocol × modality × learner.
+#[derive(Debug, Clone, Serialize)]
+pub struct Cell {
+    pub protocol: String,
+    pub modality: Modality,
+    pub learner: LearnerKind,
+    pub runs: Vec<RunMeasure>,
+}
+
+/// Mean and sample standard deviation.
+pub fn mean_std(xs: &[f64]) -> (f64, f64) {
+    let n = xs.len();
+    if n == 0 {
+        return (f64::NAN, f64::NAN);
+    }
+    let mean = xs.iter().sum::<f64>() / n as f64;
+    let var = if n > 1 {
+        xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n as f64 - 1.0)
+    } else {
+        0.0
+    };
+    (mean, var.sqrt())
+}
+
+/// Runs `runs` seeds of `protocol` for all modalities and learners, spreading runs over `jobs`
+/// threads (each learner is timed alone within its thread).
+#[allow(clippy::too_many_arguments)]
+pub fn run_protocol(
+    protocol: Protocol,
+    views: &[View],
+    all: &[usize],
+    subsample_step: usize,
+    modalities: &[(Modality, &Vectors)],
+    learners: &[LearnerKind],
+    params: &LearnerParams,
+    seeds: &[u64],
+    jobs: usize,
+) -> anyhow::Result<Vec<Cell>> {
+    let plans = seeds
+        .iter()
+        .map(|&s| plan(protocol, views, all, subsample_step, s))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let mut tasks = Vec::new();
+    for (mi, _) in modalities.iter().enumerate() {
+        for (li, _) in learners.iter().enumerate() {
+            for (ri, _) in seeds.iter().enumerate() {
+                tasks.push((mi, li, ri));
+            }
+        }
+    }
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results = std::sync::Mutex::new(Vec::with_capacity(tasks.len()));
+    std::thread::scope(|s| {
+        for _ in 0..jobs.max(1) {
+            s.spawn(|| loop {
+                let t = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some(&(mi, li, ri)) = tasks.get(t) else {
+                    break;
+                };
+                let r = run_learner(
+                    learners[li],
+                    params,
+                    &plans[ri],
+                    views,
+                    modalities[mi].1,
+                    seeds[ri],
+                );
+                let failed = r.is_err();
+                if let Ok(mut g) = results.lock() {
+                    g.push(((mi, li, ri), r));
+                }
+                if failed {
+                    next.store(usize::MAX / 2, std::sync::atomic::Ordering::Relaxed);
+                }
+            });
+        }
+    });
+    let mut results = results
+        .into_inner()
+        .map_err(|_| anyhow::anyhow!("an evaluation thread panicked"))?;
+    results.sort_by_key(|r| r.0);
+    let mut cells: BTreeMap<(usize, usize), Vec<RunMeasure>> = BTreeMap::new();
+    for ((mi, li, _), r) in results {
+        cells.entry((mi, li)).or_default().push(r?);
+    }
+    Ok(cells
+        .into_iter()
+        .map(|((mi, li), runs)| Cell {
+            protocol: protocol.name(),
+            modality: modalities[mi].0,
+            learner: learners[li],
+            runs,
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn toy() -> Vec<View> {
+        let mut v = Vec::new();
+        for c in ["a", "b"] {
+            for i in 0..3 {
+                for seq in ["1", "2", "4"] {
+                    for f in 0..10u64 {
+                        v.push(View {
+                            category: c.into(),
+                            instance: format!("{c}{i}"),
+                            sequence: Some(seq.into()),
+                            frame: f,
+                            rgb: format!("{c}{i}_{seq}_{f}").into(),
+                            mask: None,
+                            depth: None,
+                        });
+                    }
+                }
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn protocol_names_round_trip() {
+        for name in DEFAULT_PROTOCOLS {
+            assert_eq!(name.parse::<Protocol>().unwrap().name(), name);
+        }
+        assert!("loo-xx".parse::<Protocol>().is_err());
+    }
+
+    #[test]
+    fn splits_are_disjoint_and_ordered_by_instance() {
+        let views = toy();
+        let all: Vec<usize> = (0..views.len()).collect();
+        let p = plan("loo-ss-4it".parse().unwrap(), &views, &all, 5, 3).unwrap();
+        let test: BTreeSet<usize> = p.checkpoints[0].1.iter().copied().collect();
+        assert!(p.train.iter().all(|i| !test.contains(i)));
+        // 2 categories × 2 taught instances × 3 sequences × 2 subsampled frames × 4 passes.
+        assert_eq!(p.train.len(), 2 * 2 * 3 * 2 * 4);
+        // Instances arrive one at a time.
+        let mut seen = Vec::new();
+        for &i in &p.train {
+            if seen.last() != Some(&views[i].instance) {
+                assert!(!seen.contains(&views[i].instance));
+                seen.push(views[i].instance.clone());
+            }
+        }
+        let l = plan("lso".parse().unwrap(), &views, &all, 5, 0).unwrap();
+        assert!(l.instance_level);
+        assert!(l.checkpoints[0]
+            .1
+            .iter()
+            .all(|&i| views[i].sequence.as_deref() == Some("2")));
+        assert!(l
+            .train
+            .iter()
+            .all(|&i| views[i].sequence.as_deref() != Some("2")));
+        let inc = plan("incremental".parse().unwrap(), &views, &all, 5, 0).unwrap();
+        assert_eq!(inc.checkpoints.len(), 2);
+        assert!(inc.checkpoints[0].1.len() < inc.checkpoints[1].1.len());
+        let pc = plan("percent".parse().unwrap(), &views, &all, 5, 0).unwrap();
+        assert_eq!(pc.train.len() + pc.checkpoints[0].1.len(), views.len());
+    }
+}

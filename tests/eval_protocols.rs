@@ -1,0 +1,174 @@
+//! `lore eval` protocols on real data: a small ETH-80 subset (3 categories × 3 instances) and the
+//! RGB-D Object Dataset subset, with the real feature model. Floors are the figures measured with
+//! these settings (docs/evaluation.md) less a margin for run-to-run and platform drift.
+//!
+//! Data is read from `../shared/data` (or `$LORE_SHARED_DATA`); without it the test is skipped.
+//! The model must be installed in `./models` (or `$LORE_MODEL_DIR`). Features are cached under the
+//! test's target tmp dir, so only the first run pays for extraction (about 30 s). Run in release
+//! mode for speed: `cargo test --release --test eval_protocols`.
+
+use std::path::PathBuf;
+
+use lore::eval::protocols::{LearnerKind, Modality, SplitKind};
+use lore::eval::{evaluate, EvalArgs, Preprocess, Report};
+
+fn shared_data() -> Option<PathBuf> {
+    let dir = std::env::var_os("LORE_SHARED_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data"));
+    if dir.join("eth80").is_dir() && dir.join("rgbd-washington").is_dir() {
+        Some(dir)
+    } else {
+        eprintln!(
+            "skipping eval protocols: no eth80/ and rgbd-washington/ under {} (set LORE_SHARED_DATA)",
+            dir.display()
+        );
+        None
+    }
+}
+
+fn model_dir() -> PathBuf {
+    let dir = std::env::var_os("LORE_MODEL_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models"));
+    assert!(
+        dir.join("efficientnet-lite0.json").is_file(),
+        "feature model missing in {}: run `cargo run --release -- setup-model`",
+        dir.display()
+    );
+    dir
+}
+
+fn args(dataset: PathBuf) -> EvalArgs {
+    let mut a = EvalArgs::new(dataset);
+    a.model_dir = model_dir();
+    a.cache_dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("eval-feature-cache");
+    a.out = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("eval-out");
+    a
+}
+
+fn accuracy(r: &Report, protocol: &str, m: Modality, l: LearnerKind) -> (f64, f64) {
+    let sec = r
+        .sections
+        .iter()
+        .find(|s| s.protocol.name() == protocol)
+        .unwrap_or_else(|| panic!("no section {protocol}"));
+    let cell = sec
+        .cells
+        .iter()
+        .find(|c| c.modality == m && c.learner == l)
+        .unwrap_or_else(|| panic!("no cell {protocol}/{m:?}/{l:?}"));
+    let a = cell.aggregate();
+    eprintln!(
+        "{protocol} {} {}: {:.1} ± {:.1} %, {:.0} stored",
+        m.name(),
+        l.name(),
+        100.0 * a.accuracy_mean,
+        100.0 * a.accuracy_std,
+        a.stored_vectors
+    );
+    (a.accuracy_mean, a.stored_vectors)
+}
+
+#[test]
+fn eth80_subset_protocols() {
+    let Some(data) = shared_data() else { return };
+    let mut a = args(data.join("eth80"));
+    a.max_categories = Some(3);
+    a.max_instances = Some(3);
+    a.runs = 3;
+    a.preprocess = vec![Preprocess::Plain];
+    a.protocols = ["loo", "percent-ss", "incremental"]
+        .iter()
+        .map(|p| p.parse().unwrap())
+        .collect();
+    let r = evaluate(&a, false).expect("evaluation");
+    assert_eq!(r.summary.categories, 3);
+    assert_eq!(r.summary.views, 3 * 3 * 41);
+    // Depth modalities do not apply to RGB-only data; lso needs sequences.
+    assert_eq!(r.modalities(), vec![Modality::Rgb]);
+    assert!(
+        r.skipped.iter().any(|s| s.starts_with("lso"))
+            || !r
+                .sections
+                .iter()
+                .any(|s| s.protocol.split == SplitKind::Lso)
+    );
+
+    let rgb = Modality::Rgb;
+    let (soinn, soinn_nodes) = accuracy(&r, "loo", rgb, LearnerKind::LbSoinn);
+    let (slda, _) = accuracy(&r, "loo", rgb, LearnerKind::Slda);
+    let (ncm, _) = accuracy(&r, "loo", rgb, LearnerKind::Ncm);
+    let (nn, nn_stored) = accuracy(&r, "loo", rgb, LearnerKind::OneNn);
+    let (lr, _) = accuracy(&r, "loo", rgb, LearnerKind::Logreg);
+    for (name, got, floor) in [
+        ("lb-soinn", soinn, FLOOR_LOO_SOINN),
+        ("slda", slda, FLOOR_LOO_SLDA),
+        ("ncm", ncm, FLOOR_LOO_NCM),
+        ("1nn", nn, FLOOR_LOO_1NN),
+        ("logreg", lr, FLOOR_LOO_LOGREG),
+    ] {
+        assert!(got >= floor, "{name} loo accuracy {got:.3} below {floor}");
+    }
+    // 1-NN keeps every taught view (2 instances × 41 views × 3 categories); the network far fewer.
+    assert_eq!(nn_stored, 2.0 * 41.0 * 3.0);
+    assert!(soinn_nodes < 0.5 * nn_stored, "{soinn_nodes} nodes");
+    let (pc, _) = accuracy(&r, "percent-ss", rgb, LearnerKind::LbSoinn);
+    assert!(pc >= FLOOR_PERCENT_SOINN, "percent-ss {pc:.3}");
+
+    // The incremental curve has one point per category and starts perfect (one known class).
+    let inc = r
+        .sections
+        .iter()
+        .find(|s| s.protocol.split == SplitKind::Incremental)
+        .expect("incremental section");
+    for c in &inc.cells {
+        let curve = c.curve();
+        assert_eq!(curve.len(), 3);
+        assert!((curve[0].0 - 1.0).abs() < 1e-9, "{:?}", c.learner);
+        assert_eq!(c.runs[0].accuracy.last(), Some(&c.runs[0].accuracy[2]));
+    }
+    let plots = lore::eval::plot::write_all(&r, &a.out).expect("plots");
+    assert_eq!(plots.len(), 2);
+    assert!(std::fs::read_to_string(&plots[0])
+        .unwrap()
+        .starts_with("<svg"));
+    assert!(r.markdown().contains("| loo |"));
+}
+
+#[test]
+fn washington_instance_recognition() {
+    let Some(data) = shared_data() else { return };
+    let mut a = args(data.join("rgbd-washington"));
+    a.runs = 2;
+    a.protocols = ["lso", "percent"]
+        .iter()
+        .map(|p| p.parse().unwrap())
+        .collect();
+    a.modalities = vec![Modality::Rgb, Modality::Depth, Modality::Average];
+    a.learners = vec![LearnerKind::LbSoinn, LearnerKind::Slda, LearnerKind::OneNn];
+    let r = evaluate(&a, false).expect("evaluation");
+    assert_eq!(r.summary.categories, 4);
+    // One instance per category: no held-out-instance protocol.
+    assert!(r
+        .sections
+        .iter()
+        .all(|s| s.protocol.split != SplitKind::Loo));
+    let lso = r
+        .sections
+        .iter()
+        .find(|s| s.protocol.split == SplitKind::Lso)
+        .expect("lso section");
+    assert_eq!(lso.held_out_sequence.as_deref(), Some("2"));
+    let (rgb, _) = accuracy(&r, "lso", Modality::Rgb, LearnerKind::LbSoinn);
+    let (depth, _) = accuracy(&r, "lso", Modality::Depth, LearnerKind::LbSoinn);
+    let (avg, _) = accuracy(&r, "lso", Modality::Average, LearnerKind::LbSoinn);
+    assert!(rgb >= FLOOR_LSO_RGB, "lso rgb {rgb:.3}");
+    assert!(depth >= FLOOR_LSO_DEPTH, "lso depth {depth:.3}");
+    assert!(avg >= FLOOR_LSO_AVERAGE, "lso average {avg:.3}");
+    let (pc, _) = accuracy(&r, "percent", Modality::Average, LearnerKind::Slda);
+    assert!(
+        pc >= FLOOR_PERCENT_WASHINGTON,
+        "percent average slda {pc:.3}"
+    );
+}
