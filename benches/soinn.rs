@@ -38,6 +38,7 @@ fn network(n: usize, metric: Metric, index_from: usize) -> (Soinn, Vec<Vec<f32>>
     };
     config.index.min_nodes = index_from;
     config.index.parallel_build = true;
+    config.index.ef_construction = 48;
     // A refresh would re-whiten every node inside the measured loop; a loaded
     // network past its freeze point behaves like this.
     config.whiten.freeze_after = 0;
@@ -112,9 +113,11 @@ fn bench_classify(c: &mut Criterion) {
         (10_000, Metric::Whitened, usize::MAX, "exact-whitened-10k"),
         (100_000, Metric::Cosine, 50_000, "index-cosine-100k"),
     ] {
-        let (net, centres) = network(n, metric, index_from);
+        // Built on first use so that a filtered run skips unwanted sizes.
+        let mut built: Option<(Soinn, Vec<Vec<f32>>)> = None;
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         g.bench_function(name, |b| {
+            let (net, centres) = built.get_or_insert_with(|| network(n, metric, index_from));
             b.iter_batched(
                 || {
                     let c = rng.random_range(0..centres.len());
@@ -135,9 +138,10 @@ fn bench_learn(c: &mut Criterion) {
         (Metric::Cosine, "cosine-10k"),
         (Metric::Whitened, "whitened-10k"),
     ] {
-        let (mut net, centres) = network(10_000, metric, usize::MAX);
+        let mut built: Option<(Soinn, Vec<Vec<f32>>)> = None;
         let mut rng = ChaCha8Rng::seed_from_u64(8);
         g.bench_function(name, |b| {
+            let (net, centres) = built.get_or_insert_with(|| network(10_000, metric, usize::MAX));
             b.iter_batched(
                 || {
                     let c = rng.random_range(0..centres.len());

@@ -112,6 +112,10 @@ pub struct Config {
     #[arg(long, env = "LORE_CHECKPOINT_EVERY", default_value_t = 256)]
     pub checkpoint_every: usize,
 
+    /// Milliseconds of learner quiet after which recent inputs are folded into the whitened metric (0: never).
+    #[arg(long, env = "LORE_IDLE_REFRESH_MS", default_value_t = 500)]
+    pub idle_refresh_ms: u64,
+
     /// Most labelled crops accepted in one learning request.
     #[arg(long, env = "LORE_MAX_EXAMPLES_PER_REQUEST", default_value_t = 64)]
     pub max_examples_per_request: usize,
@@ -143,6 +147,10 @@ impl Config {
                 toml::from_str(&text).map_err(|e| Error::Config(format!("{}: {e}", path.display())))
             }
         }
+    }
+
+    pub fn idle_refresh(&self) -> Option<std::time::Duration> {
+        (self.idle_refresh_ms > 0).then(|| std::time::Duration::from_millis(self.idle_refresh_ms))
     }
 
     /// A configuration with every default, rooted at `data_dir`; for tools and tests.

@@ -39,6 +39,7 @@ fn open(dir: &std::path::Path, checkpoint_every: usize) -> Learner {
         DIM,
         SoinnConfig::default(),
         checkpoint_every,
+        None,
     )
     .unwrap()
 }

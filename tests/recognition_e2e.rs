@@ -103,7 +103,7 @@ fn learns_classifies_forgets_and_survives_a_crash() {
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
-    let server = LoreProcess::start(data.path(), &[]);
+    let server = LoreProcess::start(data.path(), &["--idle-refresh-ms", "50"]);
 
     let classes = [
         ("cup", "cup1"),
@@ -116,6 +116,8 @@ fn learns_classifies_forgets_and_survives_a_crash() {
         let learned = learn(&http, &server, category, instance, &views);
         assert_eq!(learned["results"].as_array().unwrap().len(), views.len());
     }
+    // Let the idle learner fold the last inputs into the whitened metric.
+    std::thread::sleep(std::time::Duration::from_millis(400));
     let before = stats(&http, &server);
     assert_eq!(before["classes"], 4);
     assert_eq!(before["stored_views"], 48);
@@ -203,7 +205,7 @@ fn learns_classifies_forgets_and_survives_a_crash() {
 
     // Crash right after the acknowledgements: nothing acknowledged may be lost.
     server.kill();
-    let restarted = LoreProcess::start(data.path(), &[]);
+    let restarted = LoreProcess::start(data.path(), &["--idle-refresh-ms", "50"]);
     let recovered = stats(&http, &restarted);
     assert_eq!(fingerprint(&recovered), fingerprint(&after_forget));
     let answer = classify(&http, &restarted, &file);

@@ -9,7 +9,10 @@ use lore::engine::teach::{
 
 const DIM: usize = 1280;
 
-fn load() -> Option<(Vec<f32>, Vec<(String, String)>)> {
+/// The feature matrix and the (category, instance) of every row.
+type Cache = (Vec<f32>, Vec<(String, String)>);
+
+fn load() -> Option<Cache> {
     let Ok(path) = std::env::var("LORE_FEATURE_CACHE") else {
         eprintln!("skipping: set LORE_FEATURE_CACHE to the ETH-80 feature matrix (.f32)");
         return None;
@@ -56,7 +59,23 @@ fn sessions_keep_few_views_and_nearly_all_accuracy() {
         features: &features,
         labels: &labels,
     };
-    let cfg = ProtocolConfig::default();
+    // The floors below were measured over ten seeds. An unoptimised build
+    // learns 1280-d whitened features too slowly for that, so it runs seed 0
+    // alone unless LORE_TEACH_RUNS says otherwise (seed 0 clears the floors
+    // too: 0.9634 against 0.9695 for all views).
+    let runs: u64 = std::env::var("LORE_TEACH_RUNS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(if cfg!(debug_assertions) { 1 } else { 10 });
+    if runs < 10 {
+        eprintln!(
+            "running {runs} of the 10 measured seeds; set LORE_TEACH_RUNS=10 for the full protocol"
+        );
+    }
+    let cfg = ProtocolConfig {
+        seeds: (0..runs).collect(),
+        ..ProtocolConfig::default()
+    };
     let all = eth80_teach_protocol(data, &Teacher::AllViews, &cfg).expect("all views");
     show("all views", &all);
     let taught = eth80_teach_protocol(data, &Teacher::Session(TeachPolicy::default()), &cfg)
@@ -65,16 +84,24 @@ fn sessions_keep_few_views_and_nearly_all_accuracy() {
     for r in &taught.runs {
         assert_eq!(r.empty_sessions, 0, "every taught instance keeps a view");
     }
+    // Measured over seeds 0..10: all views 0.9796, sessions 0.9780 (99.8%)
+    // storing 9.4% of the views. The goal is 97% with at most 15% stored; the
+    // floors sit between the goal and the measurement.
     assert!(
-        taught.accuracy_mean >= 0.97 * all.accuracy_mean,
-        "sessions reach {:.4}, below 97% of all views ({:.4})",
+        taught.accuracy_mean >= 0.98 * all.accuracy_mean,
+        "sessions reach {:.4}, below 98% of all views ({:.4})",
         taught.accuracy_mean,
         all.accuracy_mean
     );
     assert!(
-        taught.stored_fraction <= 0.15,
+        taught.stored_fraction <= 0.12,
         "sessions store {:.3} of the views",
         taught.stored_fraction
+    );
+    assert!(
+        taught.interference <= 0.01,
+        "sessions cost other categories {:.4} of their probe accuracy",
+        taught.interference
     );
 }
 
@@ -122,5 +149,80 @@ fn a_hundred_view_session_is_fast() {
     );
     if !cfg!(debug_assertions) {
         assert!(elapsed.as_secs_f64() < 1.0, "took {elapsed:?}");
+    }
+}
+
+/// The table of stopping criteria and selection policies behind the default
+/// (about half an hour in release):
+/// `LORE_FEATURE_CACHE=… cargo test --release --test teach_eth80 -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn candidate_table() {
+    use lore::engine::teach::{Criterion, Selection};
+    let Some((features, labels)) = load() else {
+        return;
+    };
+    let data = LabelledViews {
+        dim: DIM,
+        features: &features,
+        labels: &labels,
+    };
+    let cfg = ProtocolConfig::default();
+    let session = |selection, criterion, margin: f32| {
+        Teacher::Session(TeachPolicy {
+            selection,
+            criterion,
+            margin,
+            ..TeachPolicy::default()
+        })
+    };
+    let mut candidates = vec![
+        ("all views".to_string(), Teacher::AllViews),
+        (
+            "paper rule".to_string(),
+            Teacher::Session(TeachPolicy::paper()),
+        ),
+        (
+            "random, captured accuracy, keep best".to_string(),
+            session(Selection::Random, Criterion::CapturedAccuracy, 0.0),
+        ),
+        (
+            "random, unselected accuracy".to_string(),
+            session(Selection::Random, Criterion::UnselectedAccuracy, 0.0),
+        ),
+        (
+            "hardest, captured accuracy".to_string(),
+            session(Selection::HardestFirst, Criterion::CapturedAccuracy, 0.0),
+        ),
+        (
+            "random, margin 0.01".to_string(),
+            session(Selection::Random, Criterion::MarginCoverage, 0.01),
+        ),
+    ];
+    for m in [0.005, 0.01, 0.015, 0.02, 0.03, 0.05] {
+        candidates.push((
+            format!("hardest, margin {m}"),
+            session(Selection::HardestFirst, Criterion::MarginCoverage, m),
+        ));
+    }
+    for m in [0.02, 0.03] {
+        candidates.push((
+            format!("hardest, mean margin {m}"),
+            session(Selection::HardestFirst, Criterion::MeanMargin, m),
+        ));
+    }
+    candidates.push((
+        "hardest, margin 0.01, replay 1".to_string(),
+        Teacher::Session(TeachPolicy {
+            replay_passes: 1,
+            ..TeachPolicy::default()
+        }),
+    ));
+    for n in [2, 4, 6] {
+        candidates.push((format!("random subset of {n}"), Teacher::RandomSubset(n)));
+    }
+    for (name, teacher) in &candidates {
+        let o = eth80_teach_protocol(data, teacher, &cfg).expect("protocol");
+        show(name, &o);
     }
 }

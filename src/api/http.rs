@@ -120,6 +120,16 @@ pub fn router(engine: Engine) -> Router {
             get(get_observation).delete(close_observation),
         )
         .route("/v1/observe/{id}/views", post(observe_view))
+        .route("/v1/teach", post(open_teach))
+        .route("/v1/teach/{id}", get(teach_status).delete(abort_teach))
+        .route("/v1/teach/{id}/views", post(add_teach_views))
+        .route("/v1/teach/{id}/commit", post(commit_teach))
+        .route("/v1/classes/{category}/views", get(category_views))
+        .route(
+            "/v1/classes/{category}/{instance}/views",
+            get(instance_views),
+        )
+        .route("/v1/views/{id}/thumbnail", get(view_thumbnail))
         .fallback(unknown_route)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(body_limit))
@@ -353,4 +363,81 @@ async fn close_observation(
     Path(id): Path<String>,
 ) -> ApiResult<crate::engine::observe::BeliefReport> {
     Ok(ApiJson(engine.close_observation(&id)?))
+}
+
+use crate::engine::teaching::{TeachCommitted, TeachStatus};
+
+async fn open_teach(
+    State(engine): State<Engine>,
+    ApiJson(request): ApiJson<wire::OpenTeachJson>,
+) -> ApiResult<TeachStatus> {
+    Ok(ApiJson(
+        engine.open_teach(request.label.to_label()?, request.policy)?,
+    ))
+}
+
+async fn add_teach_views(
+    State(engine): State<Engine>,
+    Path(id): Path<String>,
+    body: JsonOrForm<wire::TeachViewsJson>,
+) -> ApiResult<TeachStatus> {
+    let crops = match body {
+        JsonOrForm::Json(json) => json
+            .crops
+            .iter()
+            .map(|c| c.to_input())
+            .collect::<Result<Vec<_>, Error>>()?,
+        JsonOrForm::Form(form) => form.crops,
+    };
+    Ok(ApiJson(engine.add_teach_views(&id, crops).await?))
+}
+
+async fn teach_status(
+    State(engine): State<Engine>,
+    Path(id): Path<String>,
+) -> ApiResult<TeachStatus> {
+    Ok(ApiJson(engine.teach_status(&id)?))
+}
+
+async fn commit_teach(
+    State(engine): State<Engine>,
+    Path(id): Path<String>,
+) -> ApiResult<TeachCommitted> {
+    Ok(ApiJson(engine.commit_teach(&id).await?))
+}
+
+async fn abort_teach(
+    State(engine): State<Engine>,
+    Path(id): Path<String>,
+) -> ApiResult<TeachStatus> {
+    Ok(ApiJson(engine.abort_teach(&id)?))
+}
+
+#[derive(Serialize)]
+struct ViewList {
+    views: Vec<crate::engine::views::ViewSummary>,
+}
+
+async fn category_views(
+    State(engine): State<Engine>,
+    Path(category): Path<String>,
+) -> ApiResult<ViewList> {
+    let views = blocking(move || engine.list_views(&category, None)).await?;
+    Ok(ApiJson(ViewList { views }))
+}
+
+async fn instance_views(
+    State(engine): State<Engine>,
+    Path((category, instance)): Path<(String, String)>,
+) -> ApiResult<ViewList> {
+    let views = blocking(move || engine.list_views(&category, Some(&instance))).await?;
+    Ok(ApiJson(ViewList { views }))
+}
+
+async fn view_thumbnail(
+    State(engine): State<Engine>,
+    Path(id): Path<u64>,
+) -> Result<Response, ApiError> {
+    let png = blocking(move || engine.view_thumbnail(id)).await?;
+    Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
 }

@@ -16,6 +16,20 @@ fn json_response(description: &str, schema: &str) -> Value {
     })
 }
 
+fn path_param(name: &str) -> Value {
+    json!({"name": name, "in": "path", "required": true, "schema": {"type": "string"}})
+}
+
+fn crop_body(schema: &str, form: &str) -> Value {
+    json!({
+        "required": true,
+        "content": {
+            "application/json": {"schema": {"$ref": format!("#/components/schemas/{schema}")}},
+            "multipart/form-data": {"schema": {"type": "object", "description": form}}
+        }
+    })
+}
+
 pub fn document() -> Value {
     json!({
         "openapi": "3.0.3",
@@ -59,7 +73,91 @@ pub fn document() -> Value {
                     "200": json_response("Known classes", "ClassList"),
                     "500": error_response("Storage failure")
                 }
-            }}
+            }},
+            "/v1/classes/{category}": {"delete": {
+                "summary": "Forget a category: its nodes and stored views",
+                "operationId": "forgetCategory",
+                "parameters": [path_param("category")],
+                "responses": {
+                    "200": json_response("What was removed", "Forgotten"),
+                    "404": error_response("No such category")
+                }
+            }},
+            "/v1/classes/{category}/{instance}": {"delete": {
+                "summary": "Forget one instance of a category",
+                "operationId": "forgetInstance",
+                "parameters": [path_param("category"), path_param("instance")],
+                "responses": {
+                    "200": json_response("What was removed", "Forgotten"),
+                    "404": error_response("No such instance")
+                }
+            }},
+            "/v1/classify": {"post": {
+                "summary": "Label one RGB-D crop, or call it unknown",
+                "operationId": "classify",
+                "requestBody": crop_body("ClassifyRequest", "rgb, depth, mask file parts; optional top_k field"),
+                "responses": {
+                    "200": json_response("The answer", "Classification"),
+                    "400": error_response("Invalid image or request"),
+                    "413": error_response("Body or image too large"),
+                    "415": error_response("Neither JSON nor multipart"),
+                    "429": error_response("Inference queue full")
+                }
+            }},
+            "/v1/examples": {"post": {
+                "summary": "Learn labelled crops immediately (bulk import); each is kept as a representative view",
+                "operationId": "learnExamples",
+                "requestBody": crop_body("ExamplesRequest", "category and optional instance fields; one rgb part per example, each followed by its optional depth and mask parts"),
+                "responses": {
+                    "200": json_response("One result per example", "LearnResults"),
+                    "400": error_response("Invalid image, label or request"),
+                    "413": error_response("Too large"),
+                    "429": error_response("Overloaded")
+                }
+            }},
+            "/v1/corrections": {"post": {
+                "summary": "A crop the robot got wrong, with the right label; learned and counted",
+                "operationId": "correct",
+                "requestBody": crop_body("CorrectionRequest", "rgb, depth, mask parts; category, instance, predicted_category, predicted_instance fields"),
+                "responses": {
+                    "200": json_response("Learned", "LearnResult"),
+                    "400": error_response("Invalid input")
+                }
+            }},
+            "/v1/observe": {"post": {
+                "summary": "Open a multi-view observation session (optional JSON body with a policy)",
+                "operationId": "openObservation",
+                "responses": {
+                    "200": {"description": "Session id and policy", "content": {"application/json": {"schema": {"type": "object"}}}},
+                    "400": error_response("Invalid policy"),
+                    "429": error_response("Too many sessions")
+                }
+            }},
+            "/v1/observe/{id}/views": {"post": {
+                "summary": "Add a view (optionally with its viewpoint) and get the fused belief",
+                "operationId": "observeView",
+                "parameters": [path_param("id")],
+                "requestBody": crop_body("ObserveViewRequest", "rgb, depth, mask parts; azimuth_deg and elevation_deg fields"),
+                "responses": {
+                    "200": json_response("Fused belief after this view", "Belief"),
+                    "400": error_response("Invalid image or viewpoint"),
+                    "404": error_response("No such session")
+                }
+            }},
+            "/v1/observe/{id}": {
+                "get": {
+                    "summary": "The session's current belief",
+                    "operationId": "getObservation",
+                    "parameters": [path_param("id")],
+                    "responses": {"200": json_response("Belief", "Belief"), "404": error_response("No such session")}
+                },
+                "delete": {
+                    "summary": "Close the session",
+                    "operationId": "closeObservation",
+                    "parameters": [path_param("id")],
+                    "responses": {"200": json_response("Final belief", "Belief"), "404": error_response("No such session")}
+                }
+            }
         },
         "components": {"schemas": schemas()}
     })
@@ -79,6 +177,79 @@ fn schemas() -> Value {
                 }
             }}
         },
+        "Image": {
+            "description": "Base64 of a PNG/JPEG file, {encoded: base64}, or raw pixels",
+            "oneOf": [
+                {"type": "string", "format": "byte"},
+                {"type": "object", "required": ["encoded"], "properties": {"encoded": {"type": "string", "format": "byte"}}},
+                {"type": "object", "required": ["raw"], "properties": {"raw": {"type": "object",
+                    "required": ["width", "height", "channels", "data"],
+                    "properties": {
+                        "width": {"type": "integer"}, "height": {"type": "integer"},
+                        "channels": {"type": "integer"},
+                        "data": {"type": "string", "format": "byte", "description": "row-major bytes; depth is little-endian u16"}
+                    }}}}
+            ]
+        },
+        "Crop": {"type": "object", "required": ["rgb"], "properties": {
+            "rgb": {"$ref": "#/components/schemas/Image"},
+            "depth": {"$ref": "#/components/schemas/Image"},
+            "mask": {"$ref": "#/components/schemas/Image"}
+        }},
+        "Label": {"type": "object", "required": ["category"], "properties": {
+            "category": {"type": "string"}, "instance": {"type": "string"}
+        }},
+        "ClassifyRequest": {"type": "object", "required": ["crop"], "properties": {
+            "crop": {"$ref": "#/components/schemas/Crop"}, "top_k": {"type": "integer", "minimum": 1, "maximum": 100}
+        }},
+        "ExamplesRequest": {"type": "object", "required": ["examples"], "properties": {"examples": {
+            "type": "array", "items": {"type": "object", "required": ["crop", "label"], "properties": {
+                "crop": {"$ref": "#/components/schemas/Crop"}, "label": {"$ref": "#/components/schemas/Label"}
+            }}
+        }}},
+        "CorrectionRequest": {"type": "object", "required": ["crop", "label"], "properties": {
+            "crop": {"$ref": "#/components/schemas/Crop"},
+            "label": {"$ref": "#/components/schemas/Label"},
+            "predicted": {"$ref": "#/components/schemas/Label"}
+        }},
+        "ObserveViewRequest": {"type": "object", "required": ["crop"], "properties": {
+            "crop": {"$ref": "#/components/schemas/Crop"},
+            "viewpoint": {"type": "object", "properties": {
+                "azimuth_deg": {"type": "number"}, "elevation_deg": {"type": "number"}
+            }}
+        }},
+        "Scored": {"type": "object", "properties": {
+            "category": {"type": "string"}, "instance": {"type": "string"}, "confidence": {"type": "number"}
+        }},
+        "Classification": {"type": "object", "properties": {
+            "category": {"type": "string"}, "instance": {"type": "string"},
+            "confidence": {"type": "number"}, "instance_confidence": {"type": "number"},
+            "unknown": {"type": "boolean"}, "novelty": {"type": "number"},
+            "top_k": {"type": "array", "items": {"$ref": "#/components/schemas/Scored"}},
+            "top_k_instances": {"type": "array", "items": {"$ref": "#/components/schemas/Scored"}},
+            "steps": {"type": "array", "items": {"type": "string"}},
+            "timings": {"type": "object"}
+        }},
+        "LearnResult": {"type": "object", "properties": {
+            "outcome": {"type": "string", "enum": ["inserted", "updated", "conflict"]},
+            "node_id": {"type": "integer"}, "nodes": {"type": "integer"},
+            "view_id": {"type": "integer"}, "new_class": {"type": "boolean"}
+        }},
+        "LearnResults": {"type": "object", "properties": {"results": {
+            "type": "array", "items": {"$ref": "#/components/schemas/LearnResult"}
+        }}},
+        "Forgotten": {"type": "object", "properties": {
+            "nodes_removed": {"type": "integer"}, "views_removed": {"type": "integer"}
+        }},
+        "Belief": {"type": "object", "properties": {
+            "views": {"type": "integer"},
+            "categories": {"type": "array", "items": {"type": "array"}},
+            "category": {"type": "string"}, "instance": {"type": "string"},
+            "confidence": {"type": "number"}, "entropy": {"type": "number"}, "margin": {"type": "number"},
+            "unknown": {"type": "boolean"}, "done": {"type": "boolean"},
+            "stop_reason": {"type": "string"},
+            "next_view": {"type": "object"}
+        }},
         "Health": {"type": "object", "properties": {"status": {"type": "string"}}},
         "Readiness": {"type": "object", "properties": {
             "status": {"type": "string", "enum": ["ready", "not_ready"]},

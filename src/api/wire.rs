@@ -323,3 +323,17 @@ pub fn optional_json<T: serde::de::DeserializeOwned + Default>(body: &[u8]) -> R
     serde_json::from_slice(body)
         .map_err(|e| Error::InvalidRequest(format!("invalid JSON body: {e}")))
 }
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OpenTeachJson {
+    pub label: LabelJson,
+    #[serde(default)]
+    pub policy: Option<crate::engine::teach::TeachPolicy>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TeachViewsJson {
+    pub crops: Vec<CropJson>,
+}

@@ -114,6 +114,7 @@ impl Learner {
         dim: usize,
         config: SoinnConfig,
         checkpoint_every: usize,
+        idle_refresh: Option<std::time::Duration>,
     ) -> Result<Self> {
         let recovered = store.recover()?;
         let mut network = match recovered.checkpoint {
@@ -143,6 +144,8 @@ impl Learner {
             since_checkpoint: replayed,
             checkpoint_every: checkpoint_every.max(1),
             rewrite_all: false,
+            inputs_at_refresh: 0,
+            idle_refresh,
         };
         let worker = std::thread::Builder::new()
             .name("lore-learner".into())
@@ -213,12 +216,17 @@ fn apply(network: &mut Soinn, entry: &JournalEntry) -> std::result::Result<Appli
         JournalEntry::Forget { category, instance } => network
             .forget(category, instance.as_deref())
             .map(Applied::Forget),
+        JournalEntry::RefreshMetric => {
+            network.refresh_metric();
+            Ok(Applied::Refresh)
+        }
     }
 }
 
 enum Applied {
     Learn(LearnOutcome),
     Forget(usize),
+    Refresh,
 }
 
 struct Writer {
@@ -229,11 +237,28 @@ struct Writer {
     checkpoint_every: usize,
     /// Set when a checkpoint failed, so the next one rewrites every node record.
     rewrite_all: bool,
+    /// Inputs the network had seen at the last idle refresh.
+    inputs_at_refresh: u64,
+    /// Quiet time after which recent inputs are folded into the whitening; `None` never.
+    idle_refresh: Option<std::time::Duration>,
 }
 
 impl Writer {
     fn run(&mut self, commands: Receiver<Command>) {
-        for command in commands.iter() {
+        loop {
+            let wait = self
+                .idle_refresh
+                .unwrap_or(std::time::Duration::from_secs(3600));
+            let command = match commands.recv_timeout(wait) {
+                Ok(command) => command,
+                Err(crossbeam_channel::RecvTimeoutError::Timeout) => {
+                    if self.idle_refresh.is_some() {
+                        self.refresh_when_idle();
+                    }
+                    continue;
+                }
+                Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
+            };
             match command {
                 Command::Learn { items, reply } => {
                     let _ = reply.send(self.learn(items));
@@ -259,6 +284,34 @@ impl Writer {
             if let Err(e) = self.checkpoint() {
                 tracing::error!(error = %e, "final learner checkpoint failed; the journal will be replayed");
             }
+        }
+    }
+
+    /// The whitening is re-estimated on a doubling schedule while learning; once the learner goes quiet, the
+    /// inputs since the last estimate are folded in too, so classification uses everything that was taught.
+    fn refresh_when_idle(&mut self) {
+        let stale = {
+            let network = self.network.read();
+            network.config().metric == crate::soinn::Metric::Whitened
+                && network.stats().inputs > self.inputs_at_refresh
+        };
+        if !stale {
+            return;
+        }
+        let entry = JournalEntry::RefreshMetric;
+        match self.store.append(std::slice::from_ref(&entry), &[], &[]) {
+            Ok(seqs) => {
+                let mut network = self.network.write();
+                let _ = apply(&mut network, &entry);
+                self.inputs_at_refresh = network.stats().inputs;
+                self.last_seq = seqs[0];
+                self.since_checkpoint += 1;
+                tracing::debug!(
+                    inputs = self.inputs_at_refresh,
+                    "metric refreshed while idle"
+                );
+            }
+            Err(e) => tracing::warn!(error = %e, "cannot journal a metric refresh"),
         }
     }
 
@@ -308,7 +361,7 @@ impl Writer {
                     view_id,
                     nodes: network.node_count(),
                 }),
-                Ok(Applied::Forget(_)) => {}
+                Ok(Applied::Forget(_) | Applied::Refresh) => {}
                 Err(e) => {
                     first_error.get_or_insert(soinn_error(e));
                 }
@@ -354,7 +407,7 @@ impl Writer {
         self.since_checkpoint += 1;
         let nodes_removed = match applied {
             Applied::Forget(n) => n,
-            Applied::Learn(_) => 0,
+            Applied::Learn(_) | Applied::Refresh => 0,
         };
         Ok(Forgotten {
             nodes_removed,

@@ -9,6 +9,9 @@ pub mod rebuild;
 pub mod recognition;
 pub mod sessions;
 pub mod stats;
+pub mod teach;
+pub mod teaching;
+pub mod views;
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -43,6 +46,7 @@ struct Inner {
     learner: Learner,
     counters: Counters,
     observations: Sessions<ObservationSession>,
+    teaching: Sessions<teaching::TeachEntry>,
 }
 
 /// Starts the configured inference backend on its own thread.
@@ -104,6 +108,7 @@ impl Engine {
             dim,
             config.soinn_config()?,
             config.checkpoint_every,
+            config.idle_refresh(),
         )?;
         let counters = Counters::open(&store)?;
         let config_sessions = (
@@ -123,6 +128,7 @@ impl Engine {
                 learner,
                 counters,
                 observations: Sessions::new("observation", config_sessions.0, config_sessions.1),
+                teaching: Sessions::new("teaching", config_sessions.0, config_sessions.1),
             }),
         })
     }
@@ -153,6 +159,10 @@ impl Engine {
 
     pub fn observations(&self) -> &Sessions<ObservationSession> {
         &self.inner.observations
+    }
+
+    pub fn teaching(&self) -> &Sessions<teaching::TeachEntry> {
+        &self.inner.teaching
     }
 
     pub fn counters(&self) -> &Counters {

@@ -62,6 +62,7 @@ pub fn rebuild(config: &Config) -> Result<RebuildReport> {
         fused_dim(manifest.feature_dim, config.fusion),
         config.soinn_config()?,
         config.checkpoint_every,
+        None,
     )?;
     let runtime = tokio::runtime::Builder::new_current_thread()
         .build()

@@ -103,7 +103,8 @@ impl FromStr for Protocol {
     }
 }
 
-/// The protocols of paper 002's section IV, in table order.
+/// The protocols of paper 002's section IV, in table order; the incremental curve on the
+/// subsampled views as in its Fig. 4.
 pub const DEFAULT_PROTOCOLS: [&str; 9] = [
     "loo",
     "loo-ss",
@@ -113,7 +114,7 @@ pub const DEFAULT_PROTOCOLS: [&str; 9] = [
     "lso",
     "lso-ss",
     "lso-ss-4it",
-    "incremental",
+    "incremental-ss",
 ];
 
 /// Which vector a view is represented by.
@@ -511,9 +512,9 @@ pub fn run_learner(
     let mut last_test = 0usize;
     for (end, test) in &plan.checkpoints {
         let t = Instant::now();
-        for j in at..*end {
+        for (&i, label) in plan.train[at..*end].iter().zip(&labels[at..*end]) {
             learner
-                .learn(vectors.row(plan.train[j]), &labels[j])
+                .learn(vectors.row(i), label)
                 .with_context(|| format!("{} learning", kind.name()))?;
         }
         learner.finish()?;

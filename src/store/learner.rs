@@ -31,6 +31,8 @@ pub enum JournalEntry {
         category: String,
         instance: Option<String>,
     },
+    /// Re-estimate the whitening from the covariance seen so far (taken when the learner is idle).
+    RefreshMetric,
 }
 
 /// A view to keep alongside the journal entry that learned it.

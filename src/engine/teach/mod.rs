@@ -20,7 +20,8 @@ pub mod session;
 
 pub use policy::{Criterion, Selection, TeachPolicy};
 pub use protocol::{
-    eth80_teach_protocol, LabelledViews, ProtocolConfig, ProtocolOutcome, RunOutcome, Teacher,
+    eth80_teach_protocol, LabelledViews, ProtocolConfig, ProtocolOutcome, RunOutcome, StopCounts,
+    Teacher,
 };
 pub use session::{
     CommitPlan, CurvePoint, SessionState, StepReport, StopReason, TeachReport, TeachSession,

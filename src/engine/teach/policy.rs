@@ -77,7 +77,7 @@ impl Default for TeachPolicy {
             patience: 3,
             min_delta: 0.0,
             target: 1.0,
-            margin: 0.1,
+            margin: 0.01,
             replay_passes: 0,
             min_views: 1,
             max_views: None,

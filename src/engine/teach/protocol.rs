@@ -11,7 +11,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::session::{SessionState, TeachSession};
+use super::session::{SessionState, StopReason, TeachSession};
 use super::{TeachError, TeachPolicy};
 use crate::soinn::{Label, Soinn, SoinnConfig};
 
@@ -77,8 +77,29 @@ pub struct RunOutcome {
     pub session_ms: f64,
     /// Sessions that stored no view.
     pub empty_sessions: usize,
+    /// Why the sessions stopped.
+    pub stops: StopCounts,
     pub sessions: usize,
     pub nodes: usize,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StopCounts {
+    pub plateau: usize,
+    pub target: usize,
+    pub max_views: usize,
+    pub exhausted: usize,
+}
+
+impl StopCounts {
+    fn count(&mut self, reason: StopReason) {
+        match reason {
+            StopReason::Plateau => self.plateau += 1,
+            StopReason::Target => self.target += 1,
+            StopReason::MaxViews => self.max_views += 1,
+            StopReason::Exhausted => self.exhausted += 1,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -165,6 +186,7 @@ fn run(
     let mut stored: Vec<(usize, Label)> = Vec::new();
     let (mut shown, mut interference, mut session_ms) = (0usize, Vec::new(), Vec::new());
     let mut empty_sessions = 0;
+    let mut stops = StopCounts::default();
     for (ordinal, (c, inst, rows)) in train.iter_mut().enumerate() {
         rows.shuffle(&mut rng);
         shown += rows.len();
@@ -190,6 +212,9 @@ fn run(
                     session.step(&net)?;
                 }
                 session_ms.push(start.elapsed().as_secs_f64() * 1e3);
+                if let Some(reason) = session.stop_reason() {
+                    stops.count(reason);
+                }
                 if let Some(i) = session.report().interference {
                     interference.push(f64::from(i));
                 }
@@ -226,6 +251,7 @@ fn run(
         interference: mean_std(&interference).0,
         session_ms: mean_std(&session_ms).0,
         empty_sessions,
+        stops,
         sessions: train.len(),
         nodes: net.node_count(),
     })

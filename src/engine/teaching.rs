@@ -1,0 +1,290 @@
+//! Teaching sessions as the service runs them. The robot posts captured views (perceived once, kept with the
+//! session); a background driver steps the session (`teach::TeachSession`: select a view, learn it into a
+//! private copy of the network, re-measure) until it plateaus, while more views may keep arriving. Commit learns
+//! the selected views into the live network through the single writer and keeps them, and only them, in the
+//! view store; abort or expiry leaves no trace.
+
+use std::sync::Arc;
+
+use parking_lot::Mutex;
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use serde::Serialize;
+use tokio::sync::watch;
+
+use super::learner::{soinn_error, LearnItem};
+use super::perceive::CropInput;
+use super::teach::{SessionState, TeachError, TeachPolicy, TeachReport, TeachSession};
+use super::Engine;
+use crate::error::{Error, Result};
+use crate::soinn::Label;
+use crate::store::views::{StoredView, ViewSource};
+
+/// Stored views of other classes sampled to measure how much a session disturbs them.
+const PROBE_SIZE: usize = 200;
+/// Captured views one session may hold.
+pub const MAX_CAPTURED_VIEWS: usize = 2000;
+
+pub struct TeachEntry {
+    session: TeachSession,
+    crops: Vec<CropInput>,
+    driving: bool,
+    progress: watch::Sender<TeachReport>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TeachStatus {
+    pub id: String,
+    #[serde(flatten)]
+    pub report: TeachReport,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TeachCommitted {
+    pub id: String,
+    pub label: Label,
+    pub captured: usize,
+    /// Views learned and kept in the view store.
+    pub stored: usize,
+    /// Captured views dropped because the session did not need them.
+    pub discarded: usize,
+    pub view_ids: Vec<u64>,
+    pub nodes: u64,
+    pub report: TeachReport,
+}
+
+pub fn teach_error(e: TeachError) -> Error {
+    match e {
+        TeachError::Network(e) => soinn_error(e),
+        TeachError::Closed(state) => Error::Conflict(format!("the session is {state:?}")),
+        TeachError::NoViews => Error::Conflict("no views captured yet".into()),
+        TeachError::InvalidPolicy(m) | TeachError::InvalidProtocol(m) => {
+            Error::InvalidRequest(format!("invalid teaching policy: {m}"))
+        }
+    }
+}
+
+impl Engine {
+    pub fn open_teach(&self, label: Label, policy: Option<TeachPolicy>) -> Result<TeachStatus> {
+        super::learner::validate_label(&label)?;
+        let policy = policy.unwrap_or_default();
+        let mut session =
+            TeachSession::new(label.clone(), policy, self.config().seed).map_err(teach_error)?;
+        session
+            .set_probe(self.interference_probe(&label)?)
+            .map_err(teach_error)?;
+        let report = session.report();
+        let (progress, _) = watch::channel(report.clone());
+        let id = self.teaching().insert(TeachEntry {
+            session,
+            crops: Vec::new(),
+            driving: false,
+            progress,
+        })?;
+        Ok(TeachStatus { id, report })
+    }
+
+    /// A random sample of stored views of other labels, with their features.
+    fn interference_probe(&self, label: &Label) -> Result<Vec<(Vec<f32>, Label)>> {
+        let store = self.learner().store();
+        let mut others: Vec<u64> = store
+            .view_metas()?
+            .into_iter()
+            .filter(|(_, meta)| meta.label.category != label.category)
+            .map(|(id, _)| id)
+            .collect();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.config().seed);
+        others.shuffle(&mut rng);
+        let mut probe = Vec::new();
+        for id in others.into_iter().take(PROBE_SIZE) {
+            if let Some(view) = store.view(id)? {
+                if view.model_id == self.model_id() {
+                    probe.push((view.features, view.label));
+                }
+            }
+        }
+        Ok(probe)
+    }
+
+    /// Perceives the views, adds them to the session and makes sure training runs.
+    pub async fn add_teach_views(&self, id: &str, crops: Vec<CropInput>) -> Result<TeachStatus> {
+        if crops.is_empty() {
+            return Err(Error::InvalidRequest("no views given".into()));
+        }
+        let entry = self.teaching().get(id)?;
+        {
+            let entry = entry.lock();
+            if matches!(
+                entry.session.state(),
+                SessionState::Committed | SessionState::Aborted
+            ) {
+                return Err(Error::Conflict(format!(
+                    "the session is {:?}",
+                    entry.session.state()
+                )));
+            }
+            if entry.crops.len() + crops.len() > MAX_CAPTURED_VIEWS {
+                return Err(Error::PayloadTooLarge(format!(
+                    "a session holds at most {MAX_CAPTURED_VIEWS} captured views"
+                )));
+            }
+        }
+        // Every crop is perceived before any is added, so a bad one leaves the session unchanged.
+        let mut vectors = Vec::with_capacity(crops.len());
+        for crop in &crops {
+            vectors.push(self.perceive(crop).await?.vector);
+        }
+        {
+            let mut guard = entry.lock();
+            guard.session.add_views(vectors).map_err(teach_error)?;
+            guard.crops.extend(crops);
+            let report = guard.session.report();
+            guard.progress.send_replace(report);
+        }
+        self.drive(id.to_string(), entry.clone());
+        let report = entry.lock().session.report();
+        Ok(TeachStatus {
+            id: id.to_string(),
+            report,
+        })
+    }
+
+    /// Steps the session on a blocking thread until it stops; one driver per session.
+    fn drive(&self, id: String, entry: Arc<Mutex<TeachEntry>>) {
+        {
+            let mut guard = entry.lock();
+            if guard.driving {
+                return;
+            }
+            guard.driving = true;
+        }
+        let engine = self.clone();
+        tokio::task::spawn_blocking(move || loop {
+            let mut guard = entry.lock();
+            let state = guard.session.state();
+            if !matches!(state, SessionState::Capturing | SessionState::Training) {
+                guard.driving = false;
+                return;
+            }
+            let step = {
+                let live = engine.learner().read();
+                guard.session.step(&live)
+            };
+            match step {
+                Ok(_) => {
+                    let report = guard.session.report();
+                    guard.progress.send_replace(report);
+                }
+                Err(e) => {
+                    tracing::warn!(session = %id, error = %e, "teaching step failed");
+                    guard.driving = false;
+                    return;
+                }
+            }
+        });
+    }
+
+    pub fn teach_status(&self, id: &str) -> Result<TeachStatus> {
+        let entry = self.teaching().get(id)?;
+        let report = entry.lock().session.report();
+        Ok(TeachStatus {
+            id: id.to_string(),
+            report,
+        })
+    }
+
+    /// Progress updates of a session, for streaming front-ends.
+    pub fn watch_teach(&self, id: &str) -> Result<watch::Receiver<TeachReport>> {
+        Ok(self.teaching().get(id)?.lock().progress.subscribe())
+    }
+
+    /// Waits for the driver to stop, then learns the selected views into the live network and keeps them.
+    pub async fn commit_teach(&self, id: &str) -> Result<TeachCommitted> {
+        let entry = self.teaching().get(id)?;
+        let mut progress = entry.lock().progress.subscribe();
+        // Commit takes what the session selected once training has stopped for the views it holds.
+        let limit = std::time::Duration::from_secs(self.config().request_timeout_secs);
+        let stopped = progress.wait_for(|r| {
+            !matches!(r.state, SessionState::Training | SessionState::Capturing) || r.captured == 0
+        });
+        if tokio::time::timeout(limit, stopped).await.is_err() {
+            return Err(Error::Conflict(
+                "the session is still training; commit again once it has stopped".into(),
+            ));
+        }
+        let (plan, crops, report) = {
+            let mut guard = entry.lock();
+            let plan = guard.session.commit().map_err(teach_error)?;
+            let report = guard.session.report();
+            guard.progress.send_replace(report.clone());
+            (plan, std::mem::take(&mut guard.crops), report)
+        };
+        self.teaching().remove(id)?;
+        let model_id = self.model_id().to_string();
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        let mut stored_once = vec![false; plan.views.len()];
+        let items: Vec<LearnItem> = plan
+            .learn_order
+            .iter()
+            .map(|&k| {
+                // Replay passes learn a view again; it is stored once, with its selection order.
+                let view = (!std::mem::replace(&mut stored_once[k], true)).then(|| {
+                    let (rgb, depth, mask) = crops[plan.captured_indices[k]].stored();
+                    StoredView {
+                        label: plan.label.clone(),
+                        source: ViewSource::Teach {
+                            session: id.to_string(),
+                            order: k as u32,
+                        },
+                        rgb,
+                        depth,
+                        mask,
+                        features: plan.views[k].clone(),
+                        model_id: model_id.clone(),
+                        created_at: now,
+                    }
+                });
+                LearnItem {
+                    vector: plan.views[k].clone(),
+                    label: plan.label.clone(),
+                    view,
+                }
+            })
+            .collect();
+        let (view_ids, nodes) = if items.is_empty() {
+            (Vec::new(), self.learner().read().node_count() as u64)
+        } else {
+            let learned = self.learner().learn(items).await?;
+            let nodes = learned.last().map_or(0, |l| l.nodes as u64);
+            (
+                learned.into_iter().filter_map(|l| l.view_id).collect(),
+                nodes,
+            )
+        };
+        Ok(TeachCommitted {
+            id: id.to_string(),
+            label: plan.label,
+            captured: crops.len(),
+            stored: view_ids.len(),
+            discarded: crops.len() - view_ids.len(),
+            view_ids,
+            nodes,
+            report,
+        })
+    }
+
+    pub fn abort_teach(&self, id: &str) -> Result<TeachStatus> {
+        let entry = self.teaching().remove(id)?;
+        let mut guard = entry.lock();
+        guard.session.abort().map_err(teach_error)?;
+        let report = guard.session.report();
+        guard.progress.send_replace(report.clone());
+        Ok(TeachStatus {
+            id: id.to_string(),
+            report,
+        })
+    }
+}
