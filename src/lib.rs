@@ -10,6 +10,7 @@ pub mod client;
 pub mod config;
 pub mod engine;
 pub mod error;
+pub mod eval;
 pub mod features;
 pub mod logging;
 pub mod soinn;

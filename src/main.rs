@@ -75,6 +75,8 @@ enum Command {
     },
     /// Re-extract every stored view with the configured model and rebuild the network (server stopped).
     Rebuild(Box<Config>),
+    /// Evaluate lore and baseline learners on a dataset folder with the papers' protocols.
+    Eval(Box<lore::eval::EvalArgs>),
     /// Exit 0 when a running server is ready (for container health checks).
     Probe {
         #[arg(long, env = "LORE_SERVER", default_value = "http://127.0.0.1:8080")]
@@ -202,6 +204,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Rebuild(config) => {
             lore::logging::init(&config.log, config.log_format);
             print_json(&lore::engine::rebuild::rebuild(&config)?)?;
+        }
+        Command::Eval(args) => {
+            lore::logging::init("warn", config::LogFormat::Text);
+            lore::eval::run(&args)?;
         }
         Command::Stats { server } => print_json(&lore::client::stats(&server)?)?,
         Command::Probe { server } => {

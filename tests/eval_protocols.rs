@@ -1,4 +1,4 @@
-//! `lore eval` protocols on real data: a small ETH-80 subset (3 categories × 3 instances) and the
+//! `lore eval` protocols on real data: a small ETH-80 subset (8 categories × 3 instances) and the
 //! RGB-D Object Dataset subset, with the real feature model. Floors are the figures measured with
 //! these settings (docs/evaluation.md) less a margin for run-to-run and platform drift.
 //!
@@ -74,7 +74,6 @@ fn accuracy(r: &Report, protocol: &str, m: Modality, l: LearnerKind) -> (f64, f6
 fn eth80_subset_protocols() {
     let Some(data) = shared_data() else { return };
     let mut a = args(data.join("eth80"));
-    a.max_categories = Some(3);
     a.max_instances = Some(3);
     a.runs = 3;
     a.preprocess = vec![Preprocess::Plain];
@@ -83,8 +82,8 @@ fn eth80_subset_protocols() {
         .map(|p| p.parse().unwrap())
         .collect();
     let r = evaluate(&a, false).expect("evaluation");
-    assert_eq!(r.summary.categories, 3);
-    assert_eq!(r.summary.views, 3 * 3 * 41);
+    assert_eq!(r.summary.categories, 8);
+    assert_eq!(r.summary.views, 8 * 3 * 41);
     // Depth modalities do not apply to RGB-only data; lso needs sequences.
     assert_eq!(r.modalities(), vec![Modality::Rgb]);
     assert!(
@@ -110,8 +109,8 @@ fn eth80_subset_protocols() {
     ] {
         assert!(got >= floor, "{name} loo accuracy {got:.3} below {floor}");
     }
-    // 1-NN keeps every taught view (2 instances × 41 views × 3 categories); the network far fewer.
-    assert_eq!(nn_stored, 2.0 * 41.0 * 3.0);
+    // 1-NN keeps every taught view (2 instances × 41 views × 8 categories); the network far fewer.
+    assert_eq!(nn_stored, 2.0 * 41.0 * 8.0);
     assert!(soinn_nodes < 0.5 * nn_stored, "{soinn_nodes} nodes");
     let (pc, _) = accuracy(&r, "percent-ss", rgb, LearnerKind::LbSoinn);
     assert!(pc >= FLOOR_PERCENT_SOINN, "percent-ss {pc:.3}");
@@ -124,9 +123,9 @@ fn eth80_subset_protocols() {
         .expect("incremental section");
     for c in &inc.cells {
         let curve = c.curve();
-        assert_eq!(curve.len(), 3);
+        assert_eq!(curve.len(), 8);
         assert!((curve[0].0 - 1.0).abs() < 1e-9, "{:?}", c.learner);
-        assert_eq!(c.runs[0].accuracy.last(), Some(&c.runs[0].accuracy[2]));
+        assert_eq!(c.runs[0].accuracy.last(), Some(&c.runs[0].accuracy[7]));
     }
     let plots = lore::eval::plot::write_all(&r, &a.out).expect("plots");
     assert_eq!(plots.len(), 2);
@@ -172,3 +171,19 @@ fn washington_instance_recognition() {
         "percent average slda {pc:.3}"
     );
 }
+
+// ETH-80, first 3 instances of each category, `plain`, seeds 0..3, measured: LB-SOINN 75.6 ± 1.1 %,
+// streaming LDA 75.8 ± 1.6, NCM 73.8 ± 2.6, 1-NN 75.6 ± 4.4, logistic regression 77.1 ± 3.7;
+// percent-ss LB-SOINN 94.4 ± 1.6. Floors sit about two standard deviations below.
+const FLOOR_LOO_SOINN: f64 = 0.72;
+const FLOOR_LOO_SLDA: f64 = 0.72;
+const FLOOR_LOO_NCM: f64 = 0.68;
+const FLOOR_LOO_1NN: f64 = 0.66;
+const FLOOR_LOO_LOGREG: f64 = 0.70;
+const FLOOR_PERCENT_SOINN: f64 = 0.90;
+// The RGB-D subset's four objects are told apart perfectly by every modality (measured 100 % for
+// 2 and for 5 runs); the floors allow a few misread views.
+const FLOOR_LSO_RGB: f64 = 0.97;
+const FLOOR_LSO_DEPTH: f64 = 0.90;
+const FLOOR_LSO_AVERAGE: f64 = 0.97;
+const FLOOR_PERCENT_WASHINGTON: f64 = 0.97;

@@ -212,7 +212,7 @@ fn fuses_views_advises_the_next_and_refuses_bad_input() {
             id: String::new(),
             crop: Some(pb::Crop {
                 rgb: Some(pb::Image {
-                    data: Some(pb::image::Data::Encoded(bytes.into())),
+                    data: Some(pb::image::Data::Encoded(bytes)),
                 }),
                 depth: None,
                 mask: None,

@@ -147,9 +147,7 @@ fn learns_classifies_forgets_and_survives_a_crash() {
             .classify(pb::ClassifyRequest {
                 crop: Some(pb::Crop {
                     rgb: Some(pb::Image {
-                        data: Some(pb::image::Data::Encoded(
-                            std::fs::read(&file).unwrap().into(),
-                        )),
+                        data: Some(pb::image::Data::Encoded(std::fs::read(&file).unwrap())),
                     }),
                     depth: None,
                     mask: None,
@@ -447,7 +445,7 @@ fn bad_input_gets_typed_errors_and_changes_nothing() {
                 examples: vec![pb::LabelledCrop {
                     crop: Some(pb::Crop {
                         rgb: Some(pb::Image {
-                            data: Some(pb::image::Data::Encoded(b"junk".to_vec().into())),
+                            data: Some(pb::image::Data::Encoded(b"junk".to_vec())),
                         }),
                         depth: None,
                         mask: None,
@@ -470,7 +468,7 @@ fn bad_input_gets_typed_errors_and_changes_nothing() {
                 examples: vec![pb::LabelledCrop {
                     crop: Some(pb::Crop {
                         rgb: Some(pb::Image {
-                            data: Some(pb::image::Data::Encoded(jpeg.clone().into())),
+                            data: Some(pb::image::Data::Encoded(jpeg.clone())),
                         }),
                         depth: None,
                         mask: None,

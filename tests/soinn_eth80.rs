@@ -6,11 +6,12 @@
 //! Run in release mode: 10 runs learn ~3,000 views each, with a 1280² covariance.
 //! `LORE_ETH80_RUNS` lowers the number of runs for a quick check.
 
+mod common;
+
 use lore::baselines::{
     evaluate, load_feature_cache, LabelLevel, Learner, SoinnLearner, StreamingLda,
 };
 use lore::soinn::{Metric, SoinnConfig};
-use std::path::PathBuf;
 
 const DIM: usize = 1280;
 
@@ -24,8 +25,7 @@ const MAX_NODE_FRACTION: f64 = 0.10;
 
 #[test]
 fn eth80_held_out_instance_protocol() {
-    let Some(path) = std::env::var_os("LORE_FEATURE_CACHE").map(PathBuf::from) else {
-        eprintln!("skipping eth80 protocol: LORE_FEATURE_CACHE is not set");
+    let Some(path) = common::eth80_feature_cache() else {
         return;
     };
     let (features, meta) = match load_feature_cache(&path, &path.with_extension("json")) {

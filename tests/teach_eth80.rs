@@ -3,6 +3,8 @@
 //! Needs the cached features (`LORE_FEATURE_CACHE`, the `.f32` matrix with its
 //! `.json` row list beside it); skipped without them.
 
+mod common;
+
 use lore::engine::teach::{
     eth80_teach_protocol, LabelledViews, ProtocolConfig, ProtocolOutcome, TeachPolicy, Teacher,
 };
@@ -13,11 +15,7 @@ const DIM: usize = 1280;
 type Cache = (Vec<f32>, Vec<(String, String)>);
 
 fn load() -> Option<Cache> {
-    let Ok(path) = std::env::var("LORE_FEATURE_CACHE") else {
-        eprintln!("skipping: set LORE_FEATURE_CACHE to the ETH-80 feature matrix (.f32)");
-        return None;
-    };
-    let path = std::path::PathBuf::from(path);
+    let path = common::eth80_feature_cache()?;
     let bytes = std::fs::read(&path).expect("read feature matrix");
     let features: Vec<f32> = bytes
         .chunks_exact(4)

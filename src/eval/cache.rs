@@ -3,8 +3,9 @@
 //! Each view is stored un-fused, as the RGB feature vector and (when the view has depth) the
 //! surface-normals feature vector, so one extraction serves every modality. Records are keyed by
 //! the SHA-256 of the preprocessing mode and the bytes of the view's RGB, depth and mask files;
-//! the file itself is named after the model id, so another model or changed files never reuse a
-//! stale vector. The file is append-only: an interrupted extraction keeps what it finished.
+//! the files are named after the model id, so another model or changed files never reuse a stale
+//! vector. Each process appends to a segment file of its own, so evaluations may run side by side,
+//! and an interrupted extraction keeps what it finished.
 
 use std::collections::HashMap;
 use std::io::{BufWriter, Read, Write};
@@ -48,14 +49,15 @@ pub struct ViewFeatures {
 
 type Key = [u8; 32];
 
-/// Vectors of one model, loaded from and appended to `<dir>/<model id>.features`.
+/// Vectors of one model, loaded from the segments `<dir>/<model id>*.features` and appended to a
+/// segment of this process's own, so concurrent evaluations never write into one file.
 pub struct FeatureCache {
     path: PathBuf,
     entries: HashMap<Key, ViewFeatures>,
 }
 
-fn file_name(model_id: &str) -> String {
-    let safe: String = model_id
+fn file_stem(model_id: &str) -> String {
+    model_id
         .chars()
         .map(|c| {
             if c.is_ascii_alphanumeric() || c == '-' || c == '.' {
@@ -64,8 +66,7 @@ fn file_name(model_id: &str) -> String {
                 '_'
             }
         })
-        .collect();
-    format!("{safe}.features")
+        .collect()
 }
 
 fn read_u32(bytes: &[u8], at: usize) -> Option<u32> {
@@ -84,52 +85,74 @@ fn read_f32s(bytes: &[u8], at: usize, n: usize) -> Option<Vec<f32>> {
     )
 }
 
+/// Largest feature vector a record may hold; anything else is a torn or foreign record.
+const MAX_DIM: usize = 1 << 16;
+
+/// Reads the records of one segment up to the first incomplete or implausible one (a segment
+/// whose writer was interrupted ends in a partial record).
+fn read_segment(bytes: &[u8], entries: &mut HashMap<Key, ViewFeatures>) {
+    let mut at = 0usize;
+    while let (Some(key), Some(n_rgb), Some(n_norm)) = (
+        bytes.get(at..at + 32),
+        read_u32(bytes, at + 32),
+        read_u32(bytes, at + 36),
+    ) {
+        let (n_rgb, n_norm) = (n_rgb as usize, n_norm as usize);
+        if n_rgb == 0 || n_rgb > MAX_DIM || (n_norm != 0 && n_norm != n_rgb) {
+            break;
+        }
+        let start = at + 40;
+        let Some(rgb) = read_f32s(bytes, start, n_rgb) else {
+            break;
+        };
+        let normals = if n_norm == 0 {
+            None
+        } else {
+            match read_f32s(bytes, start + 4 * n_rgb, n_norm) {
+                Some(v) => Some(v),
+                None => break,
+            }
+        };
+        let mut k = [0u8; 32];
+        k.copy_from_slice(key);
+        entries.insert(k, ViewFeatures { rgb, normals });
+        at = start + 4 * (n_rgb + n_norm);
+    }
+}
+
 impl FeatureCache {
-    /// Opens (or starts) the cache of `model_id` in `dir`. A truncated last record, left by an
-    /// interrupted run, is ignored and overwritten.
+    /// Opens the cache of `model_id` in `dir`, reading every segment of that model.
     pub fn open(dir: &Path, model_id: &str) -> anyhow::Result<Self> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        let path = dir.join(file_name(model_id));
+        let stem = file_stem(model_id);
         let mut entries = HashMap::new();
-        let mut valid = 0usize;
-        if path.exists() {
+        let mut segments: Vec<PathBuf> = std::fs::read_dir(dir)
+            .with_context(|| format!("reading {}", dir.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
+                    n.ends_with(".features")
+                        && n.strip_prefix(stem.as_str())
+                            .is_some_and(|r| r.starts_with('.'))
+                })
+            })
+            .collect();
+        segments.sort();
+        for seg in &segments {
             let mut bytes = Vec::new();
-            std::fs::File::open(&path)
+            std::fs::File::open(seg)
                 .and_then(|mut f| f.read_to_end(&mut bytes))
-                .with_context(|| format!("reading {}", path.display()))?;
-            let mut at = 0usize;
-            while let (Some(key), Some(n_rgb), Some(n_norm)) = (
-                bytes.get(at..at + 32),
-                read_u32(&bytes, at + 32),
-                read_u32(&bytes, at + 36),
-            ) {
-                let start = at + 40;
-                let (n_rgb, n_norm) = (n_rgb as usize, n_norm as usize);
-                let Some(rgb) = read_f32s(&bytes, start, n_rgb) else {
-                    break;
-                };
-                let normals = if n_norm == 0 {
-                    None
-                } else {
-                    match read_f32s(&bytes, start + 4 * n_rgb, n_norm) {
-                        Some(v) => Some(v),
-                        None => break,
-                    }
-                };
-                let mut k = [0u8; 32];
-                k.copy_from_slice(key);
-                entries.insert(k, ViewFeatures { rgb, normals });
-                at = start + 4 * (n_rgb + n_norm);
-                valid = at;
-            }
-            if valid < bytes.len() {
-                let f = std::fs::OpenOptions::new().write(true).open(&path)?;
-                f.set_len(valid as u64)?;
-            }
+                .with_context(|| format!("reading {}", seg.display()))?;
+            read_segment(&bytes, &mut entries);
         }
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos());
+        let path = dir.join(format!("{stem}.{}-{nanos}.features", std::process::id()));
         Ok(Self { path, entries })
     }
 
+    /// The segment this process appends to (created on the first extraction).
     pub fn path(&self) -> &Path {
         &self.path
     }
@@ -209,12 +232,13 @@ fn extract(perceiver: &Perceiver, b: ViewBytes) -> anyhow::Result<ViewFeatures> 
         .embed_blocking(images)
         .map_err(crate::engine::perceive::feature_error)?
         .into_iter();
-    let rgb = out
-        .next()
-        .context("the model returned no output")?
-        .features;
+    let rgb = out.next().context("the model returned no output")?.features;
     let normals = if has_normals {
-        Some(out.next().context("the model returned no normals output")?.features)
+        Some(
+            out.next()
+                .context("the model returned no normals output")?
+                .features,
+        )
     } else {
         None
     };
@@ -261,9 +285,8 @@ pub fn features_for(
     }
     let from_cache = views.len() - missing.len();
     if !missing.is_empty() {
-        let perceiver = perceiver.context(
-            "features are missing from the cache and no feature model is loaded",
-        )?;
+        let perceiver = perceiver
+            .context("features are missing from the cache and no feature model is loaded")?;
         if progress {
             eprintln!(
                 "extracting features of {} views ({} cached, preprocessing {})",
@@ -329,7 +352,12 @@ pub fn features_for(
     let extracted = missing.len();
     let features = keys
         .iter()
-        .map(|k| cache.get(k).cloned().context("feature vector missing after extraction"))
+        .map(|k| {
+            cache
+                .get(k)
+                .cloned()
+                .context("feature vector missing after extraction")
+        })
         .collect::<anyhow::Result<Vec<_>>>()?;
     Ok((
         features,
@@ -376,12 +404,16 @@ mod tests {
         drop(out);
         let path = c.path().to_path_buf();
         let len = std::fs::metadata(&path).unwrap().len();
-        // A torn final record is dropped, the earlier one kept.
+        // A torn final record is dropped, the earlier one kept; another process's segment is read.
         let f = std::fs::OpenOptions::new().write(true).open(&path).unwrap();
         f.set_len(len - 3).unwrap();
-        let c = FeatureCache::open(dir.path(), "m@1/avg").unwrap();
-        assert_eq!(c.len(), 1);
-        assert_eq!(c.get(&[1; 32]), Some(&a));
-        assert_eq!(c.get(&[2; 32]), None);
+        let other = FeatureCache::open(dir.path(), "m@1/avg").unwrap();
+        assert_ne!(other.path(), path);
+        assert_eq!(other.len(), 1);
+        assert_eq!(other.get(&[1; 32]), Some(&a));
+        assert_eq!(other.get(&[2; 32]), None);
+        assert!(FeatureCache::open(dir.path(), "m@2/avg")
+            .unwrap()
+            .is_empty());
     }
 }

@@ -183,7 +183,8 @@ pub struct Summary {
 }
 
 pub fn summary(views: &[View]) -> Summary {
-    let cats: std::collections::BTreeSet<&str> = views.iter().map(|v| v.category.as_str()).collect();
+    let cats: std::collections::BTreeSet<&str> =
+        views.iter().map(|v| v.category.as_str()).collect();
     let insts: std::collections::BTreeSet<(&str, &str)> = views
         .iter()
         .map(|v| (v.category.as_str(), v.instance.as_str()))
@@ -230,7 +231,11 @@ mod tests {
         }
         let g = dir.path().join("pear").join("pear1");
         std::fs::create_dir_all(&g).unwrap();
-        for f in ["pear1-000-000.jpg", "pear1-000-000-mask.png", "pear1-022-090.jpg"] {
+        for f in [
+            "pear1-000-000.jpg",
+            "pear1-000-000-mask.png",
+            "pear1-022-090.jpg",
+        ] {
             std::fs::write(g.join(f), b"x").unwrap();
         }
         let views = scan(dir.path(), Selection::default()).unwrap();

@@ -225,30 +225,29 @@ pub fn evaluate(args: &EvalArgs, progress: bool) -> anyhow::Result<Report> {
     let mut features_service = None;
     for &pre in &args.preprocess {
         // The model is loaded only when something is missing from the cache.
-        let (features, stats) =
-            match cache::features_for(&views, pre, &mut cache, None, 1, false) {
-                Ok(r) => r,
-                Err(_) => {
-                    if features_service.is_none() {
-                        let service = crate::engine::start_features(&config)?;
-                        let perceiver = crate::engine::Perceiver::new(
-                            service,
-                            config.fusion,
-                            config.seed,
-                            crate::engine::limits(&config),
-                        )?;
-                        features_service = Some(perceiver);
-                    }
-                    cache::features_for(
-                        &views,
-                        pre,
-                        &mut cache,
-                        features_service.as_ref(),
-                        args.extract_workers,
-                        progress,
-                    )?
+        let (features, stats) = match cache::features_for(&views, pre, &mut cache, None, 1, false) {
+            Ok(r) => r,
+            Err(_) => {
+                if features_service.is_none() {
+                    let service = crate::engine::start_features(&config)?;
+                    let perceiver = crate::engine::Perceiver::new(
+                        service,
+                        config.fusion,
+                        config.seed,
+                        crate::engine::limits(&config),
+                    )?;
+                    features_service = Some(perceiver);
                 }
-            };
+                cache::features_for(
+                    &views,
+                    pre,
+                    &mut cache,
+                    features_service.as_ref(),
+                    args.extract_workers,
+                    progress,
+                )?
+            }
+        };
         if progress {
             eprintln!(
                 "{} views ({} cached, {} extracted in {:.1} s), preprocessing {}",

@@ -177,7 +177,13 @@ fn incremental(report: &Report, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
             );
             let ticks: Vec<(f64, String)> =
                 (1..=steps).map(|k| (k as f64, k.to_string())).collect();
-            axes(&mut o, &f, &ticks, "categories learned", "accuracy on learned categories (%)");
+            axes(
+                &mut o,
+                &f,
+                &ticks,
+                "categories learned",
+                "accuracy on learned categories (%)",
+            );
             for c in &cells {
                 let curve = c.curve();
                 let col = colour(c.learner);
@@ -185,7 +191,11 @@ fn incremental(report: &Report, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
                     .iter()
                     .enumerate()
                     .map(|(k, (m, s))| {
-                        format!("{:.1},{:.1}", f.px(k as f64 + 1.0), f.py((100.0 * (m + s)).min(100.0)))
+                        format!(
+                            "{:.1},{:.1}",
+                            f.px(k as f64 + 1.0),
+                            f.py((100.0 * (m + s)).min(100.0))
+                        )
                     })
                     .collect();
                 let lower: Vec<String> = curve
@@ -193,7 +203,11 @@ fn incremental(report: &Report, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
                     .enumerate()
                     .rev()
                     .map(|(k, (m, s))| {
-                        format!("{:.1},{:.1}", f.px(k as f64 + 1.0), f.py((100.0 * (m - s)).max(f.y0)))
+                        format!(
+                            "{:.1},{:.1}",
+                            f.px(k as f64 + 1.0),
+                            f.py((100.0 * (m - s)).max(f.y0))
+                        )
                     })
                     .collect();
                 let _ = writeln!(
@@ -205,7 +219,9 @@ fn incremental(report: &Report, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
                 let line: Vec<String> = curve
                     .iter()
                     .enumerate()
-                    .map(|(k, (m, _))| format!("{:.1},{:.1}", f.px(k as f64 + 1.0), f.py(100.0 * m)))
+                    .map(|(k, (m, _))| {
+                        format!("{:.1},{:.1}", f.px(k as f64 + 1.0), f.py(100.0 * m))
+                    })
                     .collect();
                 let _ = writeln!(
                     o,
@@ -282,7 +298,13 @@ fn accuracy_vs_stored(report: &Report, dir: &Path) -> anyhow::Result<Vec<PathBuf
             let ticks: Vec<(f64, String)> = (0..=decades)
                 .map(|d| (10f64.powi(d), format!("{}", 10u64.pow(d as u32))))
                 .collect();
-            axes(&mut o, &f, &ticks, "stored vectors (log scale)", "accuracy (%)");
+            axes(
+                &mut o,
+                &f,
+                &ticks,
+                "stored vectors (log scale)",
+                "accuracy (%)",
+            );
             for (l, proto, x, y) in &points {
                 let (px, py) = (f.px(*x), f.py(*y));
                 let _ = writeln!(
@@ -300,7 +322,11 @@ fn accuracy_vs_stored(report: &Report, dir: &Path) -> anyhow::Result<Vec<PathBuf
             learners.dedup();
             legend(&mut o, &learners);
             o.push_str("</svg>\n");
-            let path = dir.join(format!("accuracy-vs-stored-{}-{}.svg", pre.name(), m.name()));
+            let path = dir.join(format!(
+                "accuracy-vs-stored-{}-{}.svg",
+                pre.name(),
+                m.name()
+            ));
             std::fs::write(&path, o)?;
             out.push(path);
         }

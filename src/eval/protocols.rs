@@ -161,7 +161,11 @@ impl Vectors {
 pub fn vectors(features: &[ViewFeatures], modality: Modality) -> anyhow::Result<Vectors> {
     let first = features.first().context("no views")?;
     let d = first.rgb.len();
-    let dim = if modality == Modality::Concat { 2 * d } else { d };
+    let dim = if modality == Modality::Concat {
+        2 * d
+    } else {
+        d
+    };
     let mut data = Vec::with_capacity(features.len() * dim);
     for f in features {
         let normals = f.normals.as_deref();

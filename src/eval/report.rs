@@ -72,7 +72,12 @@ impl Cell {
 
     /// Mean and std of the accuracy at each checkpoint (the incremental curve).
     pub fn curve(&self) -> Vec<(f64, f64)> {
-        let steps = self.runs.iter().map(|r| r.accuracy.len()).min().unwrap_or(0);
+        let steps = self
+            .runs
+            .iter()
+            .map(|r| r.accuracy.len())
+            .min()
+            .unwrap_or(0);
         (0..steps)
             .map(|k| {
                 let xs: Vec<f64> = self.runs.iter().map(|r| r.accuracy[k]).collect();
@@ -209,7 +214,11 @@ impl Report {
                 for sec in self.sections.iter().filter(|s| s.preprocess == pre) {
                     let _ = write!(o, "| {} |", sec.protocol.name());
                     for l in &learners {
-                        match sec.cells.iter().find(|c| c.learner == *l && c.modality == m) {
+                        match sec
+                            .cells
+                            .iter()
+                            .find(|c| c.learner == *l && c.modality == m)
+                        {
                             Some(c) => {
                                 let a = c.aggregate();
                                 let _ = write!(o, " {} |", pct(a.accuracy_mean, a.accuracy_std));
@@ -265,7 +274,12 @@ impl Report {
                 let _ = writeln!(o);
                 let _ = writeln!(o, "|---|---|{}", "---|".repeat(steps));
                 for c in &sec.cells {
-                    let _ = write!(o, "| {} | {} |", learner_label(c.learner), c.modality.name());
+                    let _ = write!(
+                        o,
+                        "| {} | {} |",
+                        learner_label(c.learner),
+                        c.modality.name()
+                    );
                     for (m, _) in c.curve() {
                         let _ = write!(o, " {:.1} |", 100.0 * m);
                     }
