@@ -1,0 +1,203 @@
+//! Teaching sessions through the real server: views captured, a plateau reached, only the selected views kept
+//! on commit; abort and bad input leave no trace.
+
+mod common;
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use common::{shared_data, LoreProcess};
+use reqwest::blocking::{multipart, Client};
+use serde_json::{json, Value};
+
+fn views(category: &str, instance: &str) -> Vec<PathBuf> {
+    let dir = shared_data().join("eth80").join(category).join(instance);
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "jpg"))
+        .collect();
+    v.sort();
+    v
+}
+
+fn form_of(files: &[PathBuf]) -> multipart::Form {
+    files.iter().fold(multipart::Form::new(), |form, f| {
+        form.part("rgb", multipart::Part::bytes(std::fs::read(f).unwrap()))
+    })
+}
+
+fn stats(http: &Client, server: &LoreProcess) -> Value {
+    http.get(server.url("/v1/stats"))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap()
+}
+
+#[test]
+fn teaches_an_object_keeping_only_the_views_it_needed() {
+    if !shared_data().join("eth80").is_dir() {
+        eprintln!(
+            "skipping: ETH-80 not found under {}",
+            shared_data().display()
+        );
+        return;
+    }
+    let data = tempfile::tempdir().unwrap();
+    let http = Client::new();
+    let server = LoreProcess::start(data.path(), &["--idle-refresh-ms", "50"]);
+    for (category, instance) in [("car", "car1"), ("pear", "pear1")] {
+        let form = form_of(&views(category, instance)[..20])
+            .text("category", category)
+            .text("instance", instance);
+        assert!(http
+            .post(server.url("/v1/examples"))
+            .multipart(form)
+            .send()
+            .unwrap()
+            .status()
+            .is_success());
+    }
+    let before = stats(&http, &server);
+
+    // Bad input to open: an empty label, an unknown policy field.
+    let response = http
+        .post(server.url("/v1/teach"))
+        .json(&json!({"label": {"category": ""}}))
+        .send()
+        .unwrap();
+    assert_eq!(response.status().as_u16(), 400);
+    let response = http
+        .post(server.url("/v1/teach"))
+        .json(&json!({"label": {"category": "cup"}, "policy": {"patience": 0}}))
+        .send()
+        .unwrap();
+    assert_eq!(response.status().as_u16(), 400);
+
+    let opened: Value = http
+        .post(server.url("/v1/teach"))
+        .json(&json!({"label": {"category": "cup", "instance": "cup1"}}))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    let id = opened["id"].as_str().unwrap().to_string();
+    assert_eq!(opened["state"], "capturing");
+    let captured = views("cup", "cup1");
+    let response = http
+        .post(server.url(&format!("/v1/teach/{id}/views")))
+        .multipart(form_of(&captured))
+        .send()
+        .unwrap();
+    assert_eq!(response.status().as_u16(), 200);
+    // A bad view is refused and not captured.
+    let bad = multipart::Form::new().part("rgb", multipart::Part::bytes(b"junk".to_vec()));
+    assert_eq!(
+        http.post(server.url(&format!("/v1/teach/{id}/views")))
+            .multipart(bad)
+            .send()
+            .unwrap()
+            .status()
+            .as_u16(),
+        400
+    );
+
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let status = loop {
+        let status: Value = http
+            .get(server.url(&format!("/v1/teach/{id}")))
+            .send()
+            .unwrap()
+            .json()
+            .unwrap();
+        if status["state"] != "training" && status["state"] != "capturing" {
+            break status;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the session never stopped: {status}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert_eq!(status["state"], "plateaued", "{status}");
+    assert_eq!(status["captured"], captured.len());
+    assert_eq!(status["capture_more"], false);
+    assert!(!status["curve"].as_array().unwrap().is_empty());
+    // Until commit the half-taught class is invisible.
+    assert_eq!(stats(&http, &server)["labels"], before["labels"]);
+
+    let committed: Value = http
+        .post(server.url(&format!("/v1/teach/{id}/commit")))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    let stored = committed["stored"].as_u64().unwrap();
+    assert!(
+        stored >= 1 && stored <= captured.len() as u64 / 4,
+        "{committed}"
+    );
+    assert_eq!(
+        committed["discarded"].as_u64().unwrap() + stored,
+        captured.len() as u64
+    );
+    let after = stats(&http, &server);
+    assert_eq!(
+        after["stored_views"].as_u64().unwrap(),
+        before["stored_views"].as_u64().unwrap() + stored
+    );
+    let listed: Value = http
+        .get(server.url("/v1/classes/cup/cup1/views"))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    assert_eq!(listed["views"].as_array().unwrap().len() as u64, stored);
+    let thumbnail = listed["views"][0]["thumbnail"].as_str().unwrap();
+    let png = http.get(server.url(thumbnail)).send().unwrap();
+    assert_eq!(png.headers()["content-type"], "image/png");
+    assert!(png.bytes().unwrap().starts_with(b"\x89PNG"));
+    assert_eq!(
+        http.get(server.url(&format!("/v1/teach/{id}")))
+            .send()
+            .unwrap()
+            .status()
+            .as_u16(),
+        404
+    );
+
+    // An aborted session leaves nothing behind.
+    let opened: Value = http
+        .post(server.url("/v1/teach"))
+        .json(&json!({"label": {"category": "horse"}}))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    let id = opened["id"].as_str().unwrap().to_string();
+    http.post(server.url(&format!("/v1/teach/{id}/views")))
+        .multipart(form_of(&views("horse", "horse1")[..10]))
+        .send()
+        .unwrap();
+    assert_eq!(
+        http.delete(server.url(&format!("/v1/teach/{id}")))
+            .send()
+            .unwrap()
+            .status()
+            .as_u16(),
+        200
+    );
+    let end = stats(&http, &server);
+    assert_eq!(end["stored_views"], after["stored_views"]);
+    assert_eq!(end["labels"], after["labels"]);
+    assert_eq!(
+        http.post(server.url("/v1/teach/nope/commit"))
+            .send()
+            .unwrap()
+            .status()
+            .as_u16(),
+        404
+    );
+    assert!(server.terminate());
+}
