@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use common::{shared_data, LoreProcess};
+use lore::api::grpc::{pb, RecognitionClient};
 use reqwest::blocking::{multipart, Client};
 use serde_json::{json, Value};
 
@@ -199,5 +200,59 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
             .as_u16(),
         404
     );
+    // The gRPC twins, with progress streamed as views are learned.
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    let grpc_url = server.grpc_url();
+    let crops: Vec<pb::Crop> = views("tomato", "tomato1")
+        .iter()
+        .map(|f| pb::Crop {
+            rgb: Some(pb::Image {
+                data: Some(pb::image::Data::Encoded(std::fs::read(f).unwrap())),
+            }),
+            depth: None,
+            mask: None,
+        })
+        .collect();
+    let (statuses, committed) = runtime.block_on(async move {
+        let mut client = RecognitionClient::connect(grpc_url).await.unwrap();
+        let opened = client
+            .open_teach(pb::OpenTeachRequest {
+                label: Some(pb::Label {
+                    category: "tomato".into(),
+                    instance: String::new(),
+                }),
+                policy_json: String::new(),
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let mut watch = client
+            .watch_teach(pb::TeachRef {
+                id: opened.id.clone(),
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        client
+            .add_teach_views(pb::TeachViewsRequest {
+                id: opened.id.clone(),
+                crops,
+            })
+            .await
+            .unwrap();
+        let mut statuses = Vec::new();
+        while let Some(status) = watch.message().await.unwrap() {
+            statuses.push(status);
+        }
+        let committed = client
+            .commit_teach(pb::TeachRef { id: opened.id })
+            .await
+            .unwrap()
+            .into_inner();
+        (statuses, committed)
+    });
+    assert_eq!(statuses.last().unwrap().state, "plateaued");
+    assert!(!statuses.last().unwrap().capture_more);
+    assert!(committed.stored >= 1 && committed.stored < committed.captured);
     assert!(server.terminate());
 }

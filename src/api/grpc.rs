@@ -9,6 +9,7 @@ use tonic::{Request, Response, Status};
 use super::blocking;
 use super::metrics::metrics;
 use crate::engine::observe::{BeliefReport, ObservePolicy, StopReason, Viewpoint};
+use crate::engine::teach::{SessionState, TeachPolicy, TeachReport};
 use crate::engine::{
     make_label, ClassInfo, Classification, CropInput, Engine, LearnResult, StatsReport,
 };
@@ -262,6 +263,146 @@ impl Recognition for RecognitionService {
             metrics().observe_grpc("Observe", tonic::Code::Ok, started.elapsed());
         };
         Ok(Response::new(Box::pin(stream)))
+    }
+
+    async fn open_teach(
+        &self,
+        request: Request<pb::OpenTeachRequest>,
+    ) -> Result<Response<pb::TeachStatus>, Status> {
+        let engine = self.engine.clone();
+        observed("OpenTeach", async move {
+            let request = request.into_inner();
+            let label = label_from_pb(request.label, "label")?;
+            let policy: Option<TeachPolicy> = if request.policy_json.trim().is_empty() {
+                None
+            } else {
+                Some(serde_json::from_str(&request.policy_json).map_err(|e| {
+                    Error::InvalidRequest(format!("policy_json is not a teaching policy: {e}"))
+                })?)
+            };
+            let status = engine.open_teach(label, policy)?;
+            Ok(teach_to_pb(&status.id, status.report))
+        })
+        .await
+    }
+
+    async fn add_teach_views(
+        &self,
+        request: Request<pb::TeachViewsRequest>,
+    ) -> Result<Response<pb::TeachStatus>, Status> {
+        let engine = self.engine.clone();
+        observed("AddTeachViews", async move {
+            let request = request.into_inner();
+            let crops = request
+                .crops
+                .into_iter()
+                .map(|c| crop_from_pb(Some(c)))
+                .collect::<Result<Vec<_>, Error>>()?;
+            let status = engine.add_teach_views(&request.id, crops).await?;
+            Ok(teach_to_pb(&status.id, status.report))
+        })
+        .await
+    }
+
+    async fn get_teach(
+        &self,
+        request: Request<pb::TeachRef>,
+    ) -> Result<Response<pb::TeachStatus>, Status> {
+        let engine = self.engine.clone();
+        observed("GetTeach", async move {
+            let status = engine.teach_status(&request.into_inner().id)?;
+            Ok(teach_to_pb(&status.id, status.report))
+        })
+        .await
+    }
+
+    async fn commit_teach(
+        &self,
+        request: Request<pb::TeachRef>,
+    ) -> Result<Response<pb::TeachCommitted>, Status> {
+        let engine = self.engine.clone();
+        observed("CommitTeach", async move {
+            let done = engine.commit_teach(&request.into_inner().id).await?;
+            Ok(pb::TeachCommitted {
+                id: done.id,
+                captured: done.captured as u32,
+                stored: done.stored as u32,
+                discarded: done.discarded as u32,
+                view_ids: done.view_ids,
+                nodes: done.nodes,
+            })
+        })
+        .await
+    }
+
+    async fn abort_teach(
+        &self,
+        request: Request<pb::TeachRef>,
+    ) -> Result<Response<pb::TeachStatus>, Status> {
+        let engine = self.engine.clone();
+        observed("AbortTeach", async move {
+            let status = engine.abort_teach(&request.into_inner().id)?;
+            Ok(teach_to_pb(&status.id, status.report))
+        })
+        .await
+    }
+
+    type WatchTeachStream =
+        std::pin::Pin<Box<dyn futures::Stream<Item = Result<pb::TeachStatus, Status>> + Send>>;
+
+    async fn watch_teach(
+        &self,
+        request: Request<pb::TeachRef>,
+    ) -> Result<Response<Self::WatchTeachStream>, Status> {
+        let id = request.into_inner().id;
+        let mut progress = self.engine.watch_teach(&id).map_err(|e| status_of(&e))?;
+        let stream = async_stream::stream! {
+            loop {
+                let report = progress.borrow_and_update().clone();
+                let finished = !matches!(report.state, SessionState::Capturing | SessionState::Training);
+                yield Ok(teach_to_pb(&id, report));
+                if finished || progress.changed().await.is_err() {
+                    break;
+                }
+            }
+        };
+        Ok(Response::new(Box::pin(stream)))
+    }
+}
+
+fn snake<T: serde::Serialize>(value: &T) -> String {
+    serde_json::to_value(value)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_default()
+}
+
+fn teach_to_pb(id: &str, r: TeachReport) -> pb::TeachStatus {
+    pb::TeachStatus {
+        id: id.to_string(),
+        label: Some(pb::Label {
+            category: r.label.category.clone(),
+            instance: r.label.instance.clone().unwrap_or_default(),
+        }),
+        state: snake(&r.state),
+        captured: r.captured as u32,
+        selected: r.selected as u32,
+        accuracy: r.accuracy.map_or(0.0, f64::from),
+        criterion: r.criterion.map_or(0.0, f64::from),
+        interference: r.interference.map_or(0.0, f64::from),
+        capture_more: r.capture_more,
+        stop: r.stop.as_ref().map(snake).unwrap_or_default(),
+        curve: r
+            .curve
+            .iter()
+            .map(|p| pb::TeachCurvePoint {
+                selected: p.selected as u32,
+                accuracy: f64::from(p.accuracy),
+                criterion: f64::from(p.criterion),
+                mean_margin: f64::from(p.mean_margin),
+                interference: p.interference.map_or(0.0, f64::from),
+            })
+            .collect(),
     }
 }
 
