@@ -157,3 +157,84 @@ pub fn probe(server: &str) -> bool {
         .and_then(|c| c.get(url(server, "/readyz")).send().ok())
         .is_some_and(|r| r.status().is_success())
 }
+
+/// Drives a teaching session from a folder of views: posts them in batches, prints each new point of the
+/// curve as training proceeds, stops posting once the server says enough was captured, then commits.
+pub fn teach(
+    server: &str,
+    category: &str,
+    instance: Option<&str>,
+    dir: &Path,
+    batch: usize,
+) -> anyhow::Result<Value> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("cannot read {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("png") || e.eq_ignore_ascii_case("jpg"))
+        })
+        .collect();
+    files.sort();
+    let crops = crops_from_files(&files);
+    if crops.is_empty() {
+        bail!("no RGB views in {}", dir.display());
+    }
+    let client = client()?;
+    let opened = send(
+        client
+            .post(url(server, "/v1/teach"))
+            .json(&serde_json::json!({
+                "label": {"category": category, "instance": instance}
+            })),
+    )?;
+    let id = opened["id"]
+        .as_str()
+        .context("the server gave no session id")?
+        .to_string();
+    println!("session {id}: {} views to offer", crops.len());
+    let mut printed = 0;
+    let mut print_curve = |status: &Value| {
+        if let Some(curve) = status["curve"].as_array() {
+            for point in &curve[printed.min(curve.len())..] {
+                println!(
+                    "  selected {:>3}  accuracy {:.3}  criterion {:+.4}",
+                    point["selected"],
+                    point["accuracy"].as_f64().unwrap_or(0.0),
+                    point["criterion"].as_f64().unwrap_or(0.0)
+                );
+            }
+            printed = curve.len();
+        }
+    };
+    let status_url = url(server, &format!("/v1/teach/{id}"));
+    for chunk in crops.chunks(batch.max(1)) {
+        let mut form = multipart::Form::new();
+        for (rgb, depth, mask) in chunk {
+            form = add_crop(form, rgb, depth.as_deref(), mask.as_deref())?;
+        }
+        let status = send(
+            client
+                .post(url(server, &format!("/v1/teach/{id}/views")))
+                .multipart(form),
+        )?;
+        print_curve(&status);
+        if status["capture_more"] == false {
+            break;
+        }
+    }
+    loop {
+        let status = send(client.get(&status_url))?;
+        print_curve(&status);
+        if status["state"] != "training" && status["state"] != "capturing" {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let committed = send(client.post(url(server, &format!("/v1/teach/{id}/commit"))))?;
+    println!(
+        "committed: {} of {} captured views stored, {} discarded",
+        committed["stored"], committed["captured"], committed["discarded"]
+    );
+    Ok(committed)
+}

@@ -68,6 +68,19 @@ enum Command {
         #[arg(required = true)]
         files: Vec<PathBuf>,
     },
+    /// Teach a running server one object from a folder of captured views through a teaching session.
+    Teach {
+        #[arg(long, env = "LORE_SERVER", default_value = "http://127.0.0.1:8080")]
+        server: String,
+        #[arg(long)]
+        category: String,
+        #[arg(long)]
+        instance: Option<String>,
+        /// Views per request.
+        #[arg(long, default_value_t = 8)]
+        batch: usize,
+        dir: PathBuf,
+    },
     /// Print a running server's statistics.
     Stats {
         #[arg(long, env = "LORE_SERVER", default_value = "http://127.0.0.1:8080")]
@@ -208,6 +221,15 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Eval(args) => {
             lore::logging::init("warn", config::LogFormat::Text);
             lore::eval::run(&args)?;
+        }
+        Command::Teach {
+            server,
+            category,
+            instance,
+            batch,
+            dir,
+        } => {
+            lore::client::teach(&server, &category, instance.as_deref(), &dir, batch)?;
         }
         Command::Stats { server } => print_json(&lore::client::stats(&server)?)?,
         Command::Probe { server } => {
