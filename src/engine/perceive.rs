@@ -149,23 +149,14 @@ impl Perceiver {
                 .await
                 .map_err(|e| Error::Internal(format!("preprocessing task failed: {e}")))??;
         let t2 = Instant::now();
-        let mut images = vec![prepared.rgb];
-        if let Some(normals) = prepared.normals {
-            images.push(normals);
-        }
+        let (images, report) = network_inputs(prepared);
         let embeddings = self.features.embed(images).await.map_err(feature_error)?;
-        let vector = self.fuse(&embeddings)?;
-        Ok(Perceived {
-            vector,
-            report: prepared.report,
-            timings: Timings {
-                decode_ms,
-                preprocess_ms,
-                features_ms: ms(t2),
-                search_ms: 0.0,
-                total_ms: ms(started),
-            },
-        })
+        self.finish(
+            &embeddings,
+            report,
+            [decode_ms, preprocess_ms, ms(t2)],
+            started,
+        )
     }
 
     /// The same, for callers without an async runtime (CLI tools, evaluation).
@@ -173,27 +164,48 @@ impl Perceiver {
         let started = Instant::now();
         let (prepared, decode_ms, preprocess_ms) = self.prepare(crop)?;
         let t2 = Instant::now();
-        let mut images = vec![prepared.rgb];
-        if let Some(normals) = prepared.normals {
-            images.push(normals);
-        }
+        let (images, report) = network_inputs(prepared);
         let embeddings = self
             .features
             .embed_blocking(images)
             .map_err(feature_error)?;
-        let vector = self.fuse(&embeddings)?;
+        self.finish(
+            &embeddings,
+            report,
+            [decode_ms, preprocess_ms, ms(t2)],
+            started,
+        )
+    }
+
+    /// Fuses the network outputs; `stage_ms` is decode, preprocess and feature time.
+    fn finish(
+        &self,
+        embeddings: &[crate::features::Embedding],
+        report: PrepareReport,
+        stage_ms: [f64; 3],
+        started: Instant,
+    ) -> Result<Perceived> {
         Ok(Perceived {
-            vector,
-            report: prepared.report,
+            vector: self.fuse(embeddings)?,
+            report,
             timings: Timings {
-                decode_ms,
-                preprocess_ms,
-                features_ms: ms(t2),
+                decode_ms: stage_ms[0],
+                preprocess_ms: stage_ms[1],
+                features_ms: stage_ms[2],
                 search_ms: 0.0,
                 total_ms: ms(started),
             },
         })
     }
+}
+
+/// The images one crop sends through the network: RGB, then normals when there is depth.
+fn network_inputs(prepared: Prepared) -> (Vec<image::RgbImage>, PrepareReport) {
+    let mut images = vec![prepared.rgb];
+    if let Some(normals) = prepared.normals {
+        images.push(normals);
+    }
+    (images, prepared.report)
 }
 
 pub fn ms(since: Instant) -> f64 {
