@@ -256,3 +256,98 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
     assert!(committed.stored >= 1 && committed.stored < committed.captured);
     assert!(server.terminate());
 }
+
+#[test]
+fn a_crash_mid_session_leaves_nothing_and_a_committed_session_survives() {
+    if !shared_data().join("eth80").is_dir() {
+        eprintln!(
+            "skipping: ETH-80 not found under {}",
+            shared_data().display()
+        );
+        return;
+    }
+    let data = tempfile::tempdir().unwrap();
+    let http = Client::new();
+    let server = LoreProcess::start(data.path(), &[]);
+    let form = form_of(&views("car", "car1")[..10]).text("category", "car");
+    assert!(http
+        .post(server.url("/v1/examples"))
+        .multipart(form)
+        .send()
+        .unwrap()
+        .status()
+        .is_success());
+
+    let open = |label: Value| -> String {
+        let opened: Value = http
+            .post(server.url("/v1/teach"))
+            .json(&json!({ "label": label }))
+            .send()
+            .unwrap()
+            .json()
+            .unwrap();
+        opened["id"].as_str().unwrap().to_string()
+    };
+    let committed_id = open(json!({"category": "cup"}));
+    let posted = http
+        .post(server.url(&format!("/v1/teach/{committed_id}/views")))
+        .multipart(form_of(&views("cup", "cup1")))
+        .send()
+        .unwrap();
+    assert!(posted.status().is_success());
+    let committed: Value = http
+        .post(server.url(&format!("/v1/teach/{committed_id}/commit")))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    let committed_stats = stats(&http, &server);
+
+    let half_taught = open(json!({"category": "horse"}));
+    let posted = http
+        .post(server.url(&format!("/v1/teach/{half_taught}/views")))
+        .multipart(form_of(&views("horse", "horse1")))
+        .send()
+        .unwrap();
+    assert!(posted.status().is_success());
+    server.kill();
+
+    let restarted = LoreProcess::start(data.path(), &[]);
+    let after = stats(&http, &restarted);
+    assert_eq!(after["stored_views"], committed_stats["stored_views"]);
+    assert_eq!(after["labels"], committed_stats["labels"]);
+    assert_eq!(after["nodes"], committed_stats["nodes"]);
+    let classes: Value = http
+        .get(restarted.url("/v1/classes"))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    let names: Vec<&str> = classes["classes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|c| c["category"].as_str())
+        .collect();
+    assert_eq!(
+        names,
+        ["car", "cup"],
+        "the half-taught horse must not appear"
+    );
+    let listed: Value = http
+        .get(restarted.url("/v1/classes/cup/views"))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    assert_eq!(
+        listed["views"].as_array().unwrap().len() as u64,
+        committed["stored"].as_u64().unwrap()
+    );
+    let status = http
+        .get(restarted.url(&format!("/v1/teach/{half_taught}")))
+        .send()
+        .unwrap();
+    assert_eq!(status.status().as_u16(), 404);
+    assert!(restarted.terminate());
+}
