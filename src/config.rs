@@ -211,7 +211,7 @@ pub fn apply_config_file(env_names: &[(String, String)]) -> Result<Option<PathBu
             }
         };
         if std::env::var_os(env).is_none() {
-            // SAFETY-free in edition 2021, but only sound while single-threaded: the caller guarantees that.
+            // Writing the environment is only sound while single-threaded, which the caller guarantees.
             std::env::set_var(env, text);
         }
     }

@@ -126,13 +126,13 @@ impl CropFiles {
 }
 
 fn main() -> ExitCode {
-    let command = Cli::command();
-    // The config file sits below flags and environment: export its keys before clap reads the environment.
-    if let Err(e) = config::apply_config_file(&config::env_names(&command)) {
+    // The config file sits below flags and environment: its keys are exported as environment variables, and
+    // the command is built afresh afterwards because clap reads each variable when the command is built.
+    if let Err(e) = config::apply_config_file(&config::env_names(&Cli::command())) {
         eprintln!("lore: {e}");
         return ExitCode::from(2);
     }
-    let cli = match Cli::from_arg_matches_mut(&mut command.get_matches()) {
+    let cli = match Cli::from_arg_matches_mut(&mut Cli::command().get_matches()) {
         Ok(cli) => cli,
         Err(e) => e.exit(),
     };

@@ -122,3 +122,62 @@ fn malformed_requests_get_typed_errors() {
     assert_eq!(stats["nodes"], 0);
     assert!(server.terminate());
 }
+
+#[test]
+fn a_config_file_sets_flags_below_the_environment_and_rejects_unknown_keys() {
+    let data = tempfile::tempdir().unwrap();
+    let config = data.path().join("lore.toml");
+    std::fs::write(&config, "max_body_bytes = 1000\nlog_format = \"json\"\n").unwrap();
+    let path = config.to_str().unwrap();
+    let server =
+        LoreProcess::start_with_env(&data.path().join("db"), &[], &[("LORE_CONFIG", path)]);
+    let response = reqwest::blocking::Client::new()
+        .post(server.url("/v1/classify"))
+        .header("content-type", "application/json")
+        .body(vec![b' '; 2000])
+        .send()
+        .unwrap();
+    assert_eq!(
+        response.status().as_u16(),
+        413,
+        "the file's body limit applies"
+    );
+    assert!(
+        server
+            .log
+            .lock()
+            .unwrap()
+            .iter()
+            .any(|l| l.starts_with('{')),
+        "JSON logs from the file"
+    );
+    assert!(server.terminate());
+
+    // The environment wins over the file.
+    let server = LoreProcess::start_with_env(
+        &data.path().join("db"),
+        &[],
+        &[("LORE_CONFIG", path), ("LORE_MAX_BODY_BYTES", "100000")],
+    );
+    let response = reqwest::blocking::Client::new()
+        .post(server.url("/v1/classify"))
+        .header("content-type", "application/json")
+        .body(vec![b' '; 2000])
+        .send()
+        .unwrap();
+    assert_eq!(response.status().as_u16(), 400);
+    assert!(server.terminate());
+
+    std::fs::write(&config, "max_bodee_bytes = 1000\n").unwrap();
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_lore"))
+        .arg("serve")
+        .env("LORE_CONFIG", path)
+        .output()
+        .unwrap();
+    assert_eq!(output.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("unknown key `max_bodee_bytes`") && stderr.contains("max_body_bytes"),
+        "{stderr}"
+    );
+}

@@ -31,6 +31,10 @@ pub fn shared_data() -> PathBuf {
 
 impl LoreProcess {
     pub fn start(data_dir: &Path, extra_args: &[&str]) -> Self {
+        Self::start_with_env(data_dir, extra_args, &[])
+    }
+
+    pub fn start_with_env(data_dir: &Path, extra_args: &[&str], envs: &[(&str, &str)]) -> Self {
         let mut command = Command::new(env!("CARGO_BIN_EXE_lore"));
         command
             .arg("serve")
@@ -43,6 +47,7 @@ impl LoreProcess {
             .env("RUST_LOG", "info")
             .env("NO_COLOR", "1")
             .env_remove("LORE_CONFIG")
+            .envs(envs.iter().copied())
             .stdout(Stdio::null())
             .stderr(Stdio::piped());
         let mut child = command.spawn().expect("the lore binary starts");
@@ -119,7 +124,12 @@ impl Drop for LoreProcess {
 fn listening_addr(line: &str, which: &str) -> Option<SocketAddr> {
     let marker = format!("lore {which} listening on ");
     let start = line.find(&marker)? + marker.len();
-    line[start..].split_whitespace().next()?.parse().ok()
+    // Text and JSON log lines alike: the address runs until the first character that cannot be part of it.
+    let rest = &line[start..];
+    let end = rest
+        .find(|c: char| !(c.is_ascii_hexdigit() || matches!(c, '.' | ':' | '[' | ']')))
+        .unwrap_or(rest.len());
+    rest[..end].parse().ok()
 }
 
 /// ETH-80 features (whole 256×256 view resized to 224, EfficientNet-Lite0, L2-normalised) as a row-major
