@@ -154,7 +154,7 @@ fn a_hundred_view_session_is_fast() {
 /// (about half an hour in release):
 /// `LORE_FEATURE_CACHE=… cargo test --release --test teach_eth80 -- --ignored --nocapture`.
 #[test]
-#[ignore]
+#[ignore = "the full candidate table takes about half an hour; run on demand"]
 fn candidate_table() {
     use lore::engine::teach::{Criterion, Selection};
     let Some((features, labels)) = load() else {

@@ -149,7 +149,7 @@ fn every_washington_frame_goes_through_the_pipeline() {
 /// and one 80×80 tile per step: input RGB, raw depth, filled depth, normals, foreground, squared
 /// and resized RGB, squared and resized normals, faded RGB, faded normals.
 #[test]
-#[ignore]
+#[ignore = "regenerates the figures in docs/images; run on demand"]
 fn regenerate_doc_images() {
     use image::imageops::{self, FilterType};
     use image::{DynamicImage, RgbImage};
