@@ -5,28 +5,19 @@
 //! The model must be installed (`cargo run --release -- setup-model`); its absence is a failure, not a
 //! skip. The datasets are read from `../shared/data` (or `LORE_SHARED_DATA`) and tests skip without them.
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use common::{argmax, cosine, data, load_square, model_dir, softmax};
+
+use std::path::PathBuf;
 use std::sync::mpsc;
 use std::time::Duration;
 
-use image::imageops::FilterType;
 use image::RgbImage;
 use lore::features::{
     setup_model, Embedding, FeatureBackend, FeatureError, FeatureService, ModelManifest,
     Normalisation, OrtBackend, ServiceConfig,
 };
-
-fn model_dir() -> PathBuf {
-    std::env::var_os("LORE_MODEL_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("models"))
-}
-
-fn data_dir() -> PathBuf {
-    std::env::var_os("LORE_SHARED_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"))
-}
 
 fn backend() -> OrtBackend {
     let dir = model_dir();
@@ -37,56 +28,6 @@ fn backend() -> OrtBackend {
             dir.display()
         )
     })
-}
-
-fn data(sub: &str) -> Option<PathBuf> {
-    let dir = data_dir().join(sub);
-    if dir.is_dir() {
-        Some(dir)
-    } else {
-        eprintln!("skipped: test data {} not found", dir.display());
-        None
-    }
-}
-
-/// Loads a photo the way the vision pipeline hands crops over: square, then resized with a triangle
-/// filter. The centre square keeps the photo's proportions (lore's crops are square already).
-fn load_square(path: &Path, size: u32) -> RgbImage {
-    let img = image::open(path)
-        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-        .to_rgb8();
-    let side = img.width().min(img.height());
-    let square = image::imageops::crop_imm(
-        &img,
-        (img.width() - side) / 2,
-        (img.height() - side) / 2,
-        side,
-        side,
-    )
-    .to_image();
-    image::imageops::resize(&square, size, size, FilterType::Triangle)
-}
-
-fn softmax(logits: &[f32]) -> Vec<f32> {
-    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let exp: Vec<f32> = logits.iter().map(|l| (l - max).exp()).collect();
-    let sum: f32 = exp.iter().sum();
-    exp.into_iter().map(|e| e / sum).collect()
-}
-
-fn argmax(v: &[f32]) -> usize {
-    v.iter()
-        .enumerate()
-        .max_by(|a, b| a.1.total_cmp(b.1))
-        .map(|(i, _)| i)
-        .unwrap()
-}
-
-fn cosine(a: &[f32], b: &[f32]) -> f32 {
-    let dot: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
-    let na: f32 = a.iter().map(|x| x * x).sum::<f32>().sqrt();
-    let nb: f32 = b.iter().map(|x| x * x).sum::<f32>().sqrt();
-    dot / (na * nb)
 }
 
 #[test]

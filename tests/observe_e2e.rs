@@ -5,23 +5,13 @@ mod common;
 
 use std::path::PathBuf;
 
-use common::{shared_data, LoreProcess};
+use common::{eth80_views, shared_data, LoreProcess};
 use lore::api::grpc::{pb, RecognitionClient};
 use reqwest::blocking::{multipart, Client};
 use serde_json::{json, Value};
 
 fn eth80(category: &str, instance: &str) -> PathBuf {
     shared_data().join("eth80").join(category).join(instance)
-}
-
-fn views(category: &str, instance: &str) -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(eth80(category, instance))
-        .unwrap()
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e == "jpg"))
-        .collect();
-    v.sort();
-    v
 }
 
 fn post_view(
@@ -65,7 +55,7 @@ fn fuses_views_advises_the_next_and_refuses_bad_input() {
         let mut form = multipart::Form::new()
             .text("category", category)
             .text("instance", instance);
-        for file in views(category, instance).iter().step_by(3) {
+        for file in eth80_views(category, instance).iter().step_by(3) {
             form = form.part("rgb", multipart::Part::bytes(std::fs::read(file).unwrap()));
         }
         assert!(http

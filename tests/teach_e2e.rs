@@ -6,21 +6,10 @@ mod common;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use common::{shared_data, LoreProcess};
+use common::{eth80_views, shared_data, LoreProcess};
 use lore::api::grpc::{pb, RecognitionClient};
 use reqwest::blocking::{multipart, Client};
 use serde_json::{json, Value};
-
-fn views(category: &str, instance: &str) -> Vec<PathBuf> {
-    let dir = shared_data().join("eth80").join(category).join(instance);
-    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
-        .unwrap()
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e == "jpg"))
-        .collect();
-    v.sort();
-    v
-}
 
 fn form_of(files: &[PathBuf]) -> multipart::Form {
     files.iter().fold(multipart::Form::new(), |form, f| {
@@ -49,7 +38,7 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
     let http = Client::new();
     let server = LoreProcess::start(data.path(), &["--idle-refresh-ms", "50"]);
     for (category, instance) in [("car", "car1"), ("pear", "pear1")] {
-        let form = form_of(&views(category, instance)[..20])
+        let form = form_of(&eth80_views(category, instance)[..20])
             .text("category", category)
             .text("instance", instance);
         assert!(http
@@ -85,7 +74,7 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
         .unwrap();
     let id = opened["id"].as_str().unwrap().to_string();
     assert_eq!(opened["state"], "capturing");
-    let captured = views("cup", "cup1");
+    let captured = eth80_views("cup", "cup1");
     let response = http
         .post(server.url(&format!("/v1/teach/{id}/views")))
         .multipart(form_of(&captured))
@@ -178,7 +167,7 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
         .unwrap();
     let id = opened["id"].as_str().unwrap().to_string();
     http.post(server.url(&format!("/v1/teach/{id}/views")))
-        .multipart(form_of(&views("horse", "horse1")[..10]))
+        .multipart(form_of(&eth80_views("horse", "horse1")[..10]))
         .send()
         .unwrap();
     assert_eq!(
@@ -203,7 +192,7 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
     // The gRPC twins, with progress streamed as views are learned.
     let runtime = tokio::runtime::Runtime::new().unwrap();
     let grpc_url = server.grpc_url();
-    let crops: Vec<pb::Crop> = views("tomato", "tomato1")
+    let crops: Vec<pb::Crop> = eth80_views("tomato", "tomato1")
         .iter()
         .map(|f| pb::Crop {
             rgb: Some(pb::Image {
@@ -269,7 +258,7 @@ fn a_crash_mid_session_leaves_nothing_and_a_committed_session_survives() {
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
     let server = LoreProcess::start(data.path(), &[]);
-    let form = form_of(&views("car", "car1")[..10]).text("category", "car");
+    let form = form_of(&eth80_views("car", "car1")[..10]).text("category", "car");
     assert!(http
         .post(server.url("/v1/examples"))
         .multipart(form)
@@ -291,7 +280,7 @@ fn a_crash_mid_session_leaves_nothing_and_a_committed_session_survives() {
     let committed_id = open(json!({"category": "cup"}));
     let posted = http
         .post(server.url(&format!("/v1/teach/{committed_id}/views")))
-        .multipart(form_of(&views("cup", "cup1")))
+        .multipart(form_of(&eth80_views("cup", "cup1")))
         .send()
         .unwrap();
     assert!(posted.status().is_success());
@@ -306,7 +295,7 @@ fn a_crash_mid_session_leaves_nothing_and_a_committed_session_survives() {
     let half_taught = open(json!({"category": "horse"}));
     let posted = http
         .post(server.url(&format!("/v1/teach/{half_taught}/views")))
-        .multipart(form_of(&views("horse", "horse1")))
+        .multipart(form_of(&eth80_views("horse", "horse1")))
         .send()
         .unwrap();
     assert!(posted.status().is_success());

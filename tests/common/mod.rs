@@ -2,6 +2,9 @@
 #![allow(dead_code)]
 
 use std::io::{BufRead, BufReader};
+
+use image::imageops::FilterType;
+use image::RgbImage;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -233,4 +236,66 @@ fn extract_eth80(root: &Path, out: &Path) {
     )
     .unwrap();
     std::fs::rename(tmp, out).unwrap();
+}
+
+pub fn data(sub: &str) -> Option<PathBuf> {
+    let dir = shared_data().join(sub);
+    if dir.is_dir() {
+        Some(dir)
+    } else {
+        eprintln!("skipped: test data {} not found", dir.display());
+        None
+    }
+}
+
+/// Loads a photo the way the vision pipeline hands crops over: square, then resized with a triangle
+/// filter. The centre square keeps the photo's proportions (lore's crops are square already).
+pub fn load_square(path: &Path, size: u32) -> RgbImage {
+    let img = image::open(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .to_rgb8();
+    let side = img.width().min(img.height());
+    let square = image::imageops::crop_imm(
+        &img,
+        (img.width() - side) / 2,
+        (img.height() - side) / 2,
+        side,
+        side,
+    )
+    .to_image();
+    image::imageops::resize(&square, size, size, FilterType::Triangle)
+}
+
+pub fn softmax(logits: &[f32]) -> Vec<f32> {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let exp: Vec<f32> = logits.iter().map(|l| (l - max).exp()).collect();
+    let sum: f32 = exp.iter().sum();
+    exp.into_iter().map(|e| e / sum).collect()
+}
+
+pub fn argmax(v: &[f32]) -> usize {
+    v.iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .map(|(i, _)| i)
+        .unwrap()
+}
+
+pub fn cosine(a: &[f32], b: &[f32]) -> f32 {
+    let dot: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+    let na: f32 = a.iter().map(|x| x * x).sum::<f32>().sqrt();
+    let nb: f32 = b.iter().map(|x| x * x).sum::<f32>().sqrt();
+    dot / (na * nb)
+}
+
+/// The RGB views of one ETH-80 instance, in name order.
+pub fn eth80_views(category: &str, instance: &str) -> Vec<PathBuf> {
+    let dir = shared_data().join("eth80").join(category).join(instance);
+    let mut views: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "jpg"))
+        .collect();
+    views.sort();
+    views
 }
