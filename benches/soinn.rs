@@ -1,7 +1,9 @@
 //! Search and learning cost of the SOINN at 1k, 10k and 100k nodes (d = 1280).
-//! Networks are assembled directly from clustered random unit vectors through
-//! `Soinn::from_parts`, which is how a stored network is loaded, so the sizes
-//! are reached without learning them.
+//! Networks are assembled directly through `Soinn::from_parts`, which is how a
+//! stored network is loaded, so the sizes are reached without learning them.
+//! The vectors come from `common` (shaped like pooled CNN features); the
+//! `scattered` case uses mutually orthogonal centres instead, to show what a
+//! graph index costs when the data has no structure to navigate by.
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use lore::soinn::{
@@ -12,26 +14,16 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::time::Duration;
 
-const DIM: usize = 1280;
+mod common;
+use common::{centres, unit, DIM, NODE_SPREAD};
+
 const NODES_PER_CLASS: usize = 20;
 
-fn unit(rng: &mut ChaCha8Rng, around: Option<&[f32]>, spread: f32) -> Vec<f32> {
-    let mut v: Vec<f32> = (0..DIM)
-        .map(|i| {
-            let g = rng.random::<f32>() - 0.5;
-            around.map_or(g, |c| c[i] + spread * g)
-        })
-        .collect();
-    let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
-    v.iter_mut().for_each(|x| *x /= n);
-    v
-}
-
 /// A network of `n` nodes in `n / NODES_PER_CLASS` labels, plus its centres.
-fn network(n: usize, metric: Metric, index_from: usize) -> (Soinn, Vec<Vec<f32>>) {
+fn network(n: usize, metric: Metric, index_from: usize, scattered: bool) -> (Soinn, Vec<Vec<f32>>) {
     let mut rng = ChaCha8Rng::seed_from_u64(n as u64);
     let classes = n.div_ceil(NODES_PER_CLASS);
-    let centres: Vec<Vec<f32>> = (0..classes).map(|_| unit(&mut rng, None, 0.0)).collect();
+    let centres = centres(&mut rng, classes, scattered);
     let mut config = SoinnConfig {
         metric,
         ..SoinnConfig::default()
@@ -47,7 +39,7 @@ fn network(n: usize, metric: Metric, index_from: usize) -> (Soinn, Vec<Vec<f32>>
     let nodes: Vec<NodeRecord> = (0..n)
         .map(|i| {
             let class = i / NODES_PER_CLASS;
-            let weight = unit(&mut rng, Some(&centres[class]), 0.05);
+            let weight = unit(&mut rng, &centres[class], NODE_SPREAD);
             let row = match &metric_state {
                 Some(m) => {
                     let mut r = vec![0.0; DIM];
@@ -107,21 +99,48 @@ fn network(n: usize, metric: Metric, index_from: usize) -> (Soinn, Vec<Vec<f32>>
 fn bench_classify(c: &mut Criterion) {
     let mut g = c.benchmark_group("classify");
     g.sample_size(20).measurement_time(Duration::from_secs(5));
-    for (n, metric, index_from, name) in [
-        (1_000, Metric::Cosine, usize::MAX, "exact-cosine-1k"),
-        (10_000, Metric::Cosine, usize::MAX, "exact-cosine-10k"),
-        (10_000, Metric::Whitened, usize::MAX, "exact-whitened-10k"),
-        (100_000, Metric::Cosine, 50_000, "index-cosine-100k"),
+    for (n, metric, index_from, scattered, name) in [
+        (1_000, Metric::Cosine, usize::MAX, false, "exact-cosine-1k"),
+        (
+            10_000,
+            Metric::Cosine,
+            usize::MAX,
+            false,
+            "exact-cosine-10k",
+        ),
+        (
+            10_000,
+            Metric::Whitened,
+            usize::MAX,
+            false,
+            "exact-whitened-10k",
+        ),
+        (
+            100_000,
+            Metric::Cosine,
+            usize::MAX,
+            false,
+            "exact-cosine-100k",
+        ),
+        (100_000, Metric::Cosine, 50_000, false, "index-cosine-100k"),
+        (
+            100_000,
+            Metric::Cosine,
+            50_000,
+            true,
+            "index-cosine-100k-scattered",
+        ),
     ] {
         // Built on first use so that a filtered run skips unwanted sizes.
         let mut built: Option<(Soinn, Vec<Vec<f32>>)> = None;
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         g.bench_function(name, |b| {
-            let (net, centres) = built.get_or_insert_with(|| network(n, metric, index_from));
+            let (net, centres) =
+                built.get_or_insert_with(|| network(n, metric, index_from, scattered));
             b.iter_batched(
                 || {
                     let c = rng.random_range(0..centres.len());
-                    unit(&mut rng, Some(&centres[c]), 0.05)
+                    unit(&mut rng, &centres[c], NODE_SPREAD)
                 },
                 |q| net.classify(&q, 5),
                 BatchSize::SmallInput,
@@ -141,12 +160,13 @@ fn bench_learn(c: &mut Criterion) {
         let mut built: Option<(Soinn, Vec<Vec<f32>>)> = None;
         let mut rng = ChaCha8Rng::seed_from_u64(8);
         g.bench_function(name, |b| {
-            let (net, centres) = built.get_or_insert_with(|| network(10_000, metric, usize::MAX));
+            let (net, centres) =
+                built.get_or_insert_with(|| network(10_000, metric, usize::MAX, false));
             b.iter_batched(
                 || {
                     let c = rng.random_range(0..centres.len());
                     (
-                        unit(&mut rng, Some(&centres[c]), 0.05),
+                        unit(&mut rng, &centres[c], NODE_SPREAD),
                         Label::category(format!("class-{c}")),
                     )
                 },

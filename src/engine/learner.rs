@@ -350,11 +350,12 @@ impl Writer {
         let seqs = self.store.append(&entries, &views, &[])?;
         let mut learned = Vec::with_capacity(entries.len());
         let mut first_error = None;
-        let mut network = self.network.write();
         // Every journaled entry is applied, even after a failure, so memory matches what replay will rebuild.
         for ((entry, seq), view_id) in entries.iter().zip(&seqs).zip(view_ids) {
             self.last_seq = *seq;
             self.since_checkpoint += 1;
+            // The lock is taken per step, so a reader waits for one learning step at most, never a whole batch.
+            let mut network = self.network.write();
             match apply(&mut network, entry) {
                 Ok(Applied::Learn(outcome)) => learned.push(Learned {
                     outcome,

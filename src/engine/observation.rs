@@ -71,11 +71,8 @@ impl Engine {
                     "nothing has been learned yet, so there is nothing to recognise".into(),
                 ));
             }
-            let probabilities = network
-                .class_probabilities(&perceived.vector, self.temperature())
-                .map_err(super::learner::soinn_error)?;
-            let prediction = network
-                .classify(&perceived.vector, 3)
+            let (prediction, probabilities) = network
+                .classify_with_probabilities(&perceived.vector, 3, self.temperature())
                 .map_err(super::learner::soinn_error)?;
             let category = prediction.category.clone();
             (

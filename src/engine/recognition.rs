@@ -131,11 +131,8 @@ impl Engine {
                 timings: Timings::default(),
             });
         }
-        let prediction = network
-            .classify(vector, top_k.max(3))
-            .map_err(super::learner::soinn_error)?;
-        let probabilities = network
-            .class_probabilities(vector, self.temperature())
+        let (prediction, probabilities) = network
+            .classify_with_probabilities(vector, top_k.max(3), self.temperature())
             .map_err(super::learner::soinn_error)?;
         drop(network);
         let mut categories: Vec<ScoredClass> = probabilities

@@ -17,6 +17,7 @@
 //! [`Soinn::refresh_metric`] when the caller has idle time (or before an
 //! evaluation): learning refreshes the whitening only at doubling input counts.
 
+mod codes;
 pub mod graph;
 pub mod metric;
 pub mod search;
@@ -25,6 +26,7 @@ pub use graph::{Node, NodeId};
 pub use metric::{CovarianceLevel, Metric, WhitenConfig, WhitenState};
 pub use search::IndexConfig;
 
+use codes::Probe;
 use search::{raw_distance, true_distance, AnnIndex, Space};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
@@ -656,12 +658,11 @@ impl Soinn {
                 let cands = index.candidates(q, kk, self.config.index.ef_search, &keep);
                 self.rescore(q, cands, k)
             }
-            None => {
-                let dists = self.space.scan(q);
-                self.space.nearest_filtered(&dists, k, |s| {
-                    keep_class(self.space.classes[s]) && Some(self.space.ids[s]) != exclude_id
-                })
-            }
+            None => self.space.probe(q).nearest(
+                k,
+                |s| keep_class(self.space.classes[s]) && Some(self.space.ids[s]) != exclude_id,
+                None,
+            ),
         }
     }
 
@@ -696,13 +697,10 @@ impl Soinn {
             }
         } else {
             // One scan serves both questions.
-            let dists = self.space.scan(q);
-            let own = self
-                .space
-                .nearest_filtered(&dists, 2, |s| self.space.classes[s] == c);
-            let other = self
-                .space
-                .nearest_filtered(&dists, 1, |s| self.conflicting(c, self.space.classes[s]))
+            let probe = self.space.probe(q);
+            let own = probe.nearest(2, |s| self.space.classes[s] == c, None);
+            let other = probe
+                .nearest(1, |s| self.conflicting(c, self.space.classes[s]), None)
                 .first()
                 .copied();
             Hits { own, other }
@@ -815,18 +813,17 @@ impl Soinn {
         if let (Some(ix), Some(old)) = (&mut self.index, self.space.row_of(id)) {
             ix.mark_moved(id, old);
         }
-        if let Some(row) = self.space.row_mut(id) {
-            match new_row {
-                Some(nr) => row.copy_from_slice(&nr),
-                None if self.config.metric == Metric::Whitened => {
-                    // The whitening map is linear, so the same step applies.
-                    for (r, &qi) in row.iter_mut().zip(q) {
-                        *r += rate * (qi - *r);
-                    }
+        let metric = self.config.metric;
+        self.space.update_row(id, |row| match new_row {
+            Some(nr) => row.copy_from_slice(&nr),
+            None if metric == Metric::Whitened => {
+                // The whitening map is linear, so the same step applies.
+                for (r, &qi) in row.iter_mut().zip(q) {
+                    *r += rate * (qi - *r);
                 }
-                None => {}
             }
-        }
+            None => {}
+        });
         self.changes.upserted.insert(id);
     }
 
@@ -1285,9 +1282,7 @@ impl Soinn {
         let ids: Vec<NodeId> = self.graph.nodes.keys().copied().collect();
         for id in ids {
             let row = self.to_row(&self.graph.nodes[&id].weight);
-            if let Some(r) = self.space.row_mut(id) {
-                r.copy_from_slice(&row);
-            }
+            self.space.update_row(id, |r| r.copy_from_slice(&row));
             self.changes.upserted.insert(id);
         }
         if self.index.is_some() {
@@ -1326,31 +1321,58 @@ impl Soinn {
         if self.graph.nodes.is_empty() {
             return Err(SoinnError::EmptyNetwork);
         }
-        let metric = self.config.metric;
         let q = self.to_row(x);
+        // Exact mode probes once and answers both the k-NN and the margin query.
+        let probe = self.index.is_none().then(|| self.space.probe(&q));
+        self.classify_row(&q, probe.as_ref(), k)
+    }
+
+    /// [`Self::classify`] and [`Self::class_probabilities`] from one pass over
+    /// the nodes.
+    pub fn classify_with_probabilities(
+        &self,
+        x: &[f32],
+        k: usize,
+        temperature: f32,
+    ) -> Result<(Prediction, ClassProbabilities), SoinnError> {
+        check_temperature(temperature)?;
+        self.check_vector(x)?;
+        if self.graph.nodes.is_empty() {
+            return Err(SoinnError::EmptyNetwork);
+        }
+        let q = self.to_row(x);
+        // The class distances are exact minima, so the probe is needed even
+        // when the index answers the k-NN query.
+        let probe = self.space.probe(&q);
+        let prediction = self.classify_row(&q, self.index.is_none().then_some(&probe), k)?;
+        let distances = self.distances_from(&probe);
+        Ok((prediction, probabilities_from(distances, temperature)?))
+    }
+
+    fn classify_row(
+        &self,
+        q: &[f32],
+        probe: Option<&Probe<'_>>,
+        k: usize,
+    ) -> Result<Prediction, SoinnError> {
+        let metric = self.config.metric;
         let temp = self.config.vote_temperature.unwrap_or(match metric {
             Metric::Whitened => 2.0,
             Metric::Cosine => 0.02,
         });
-        // Exact mode scans once and answers both the k-NN and the margin query.
-        let scan = self.index.is_none().then(|| self.space.scan(&q));
         let kk = k.max(1);
-        let mut raw_hits = match &scan {
-            Some(d) if self.config.win_prior > 0.0 => {
+        let mut raw_hits = match probe {
+            Some(p) if self.config.win_prior > 0.0 => {
                 let bias = self.win_prior_bias(temp);
-                let biased: Vec<f32> = d
-                    .iter()
-                    .zip(&self.space.ids)
-                    .map(|(r, id)| r + bias.get(id).copied().unwrap_or(0.0))
-                    .collect();
-                self.space.nearest_filtered(&biased, kk, |_| true)
+                let by_slot = |s: usize| bias.get(&self.space.ids[s]).copied().unwrap_or(0.0);
+                p.nearest(kk, |_| true, Some(&by_slot))
             }
-            Some(d) => self.space.nearest_filtered(d, kk, |_| true),
+            Some(p) => p.nearest(kk, |_| true, None),
             None if self.config.win_prior > 0.0 => {
                 let bias = self.win_prior_bias(temp);
                 let wide = self.config.index.candidates.max(kk);
                 let mut v: Vec<(f32, NodeId)> = self
-                    .nearest(&q, wide, None, None, None)
+                    .nearest(q, wide, None, None, None)
                     .into_iter()
                     .map(|(r, id)| (r + bias.get(&id).copied().unwrap_or(0.0), id))
                     .collect();
@@ -1358,7 +1380,7 @@ impl Soinn {
                 v.truncate(kk);
                 v
             }
-            None => self.nearest(&q, kk, None, None, None),
+            None => self.nearest(q, kk, None, None, None),
         };
         if raw_hits.is_empty() {
             return Err(SoinnError::EmptyNetwork);
@@ -1367,7 +1389,7 @@ impl Soinn {
         // and used for thresholds are the unbiased ones.
         let ranking: Vec<f32> = raw_hits.iter().map(|h| h.0).collect();
         for h in raw_hits.iter_mut() {
-            h.0 = self.space.distance_to(&q, h.1).unwrap_or(f32::INFINITY);
+            h.0 = self.space.distance_to(q, h.1).unwrap_or(f32::INFINITY);
         }
         let (r1, winner) = raw_hits[0];
         let rank1 = ranking[0];
@@ -1415,7 +1437,7 @@ impl Soinn {
                 .then(a.distance.total_cmp(&b.distance))
         });
         let best = categories[0].clone();
-        let d_other = self.nearest_other_category(&q, scan.as_deref(), &best.category);
+        let d_other = self.nearest_other_category(q, probe, &best.category);
         let confidence = match d_other {
             None => 1.0,
             Some(d_o) if d_o + best.distance > 0.0 => {
@@ -1467,15 +1489,20 @@ impl Soinn {
     fn nearest_other_category(
         &self,
         q: &[f32],
-        scan: Option<&[f32]>,
+        probe: Option<&Probe<'_>>,
         category: &str,
     ) -> Option<f32> {
         let metric = self.config.metric;
-        let other = |c: u32| self.classes[c as usize].label.category != category;
-        if let Some(dists) = scan {
-            return self
-                .space
-                .nearest_filtered(dists, 1, |s| other(self.space.classes[s]))
+        // One string comparison per class, not per node.
+        let other_class: Vec<bool> = self
+            .classes
+            .iter()
+            .map(|e| e.label.category != category)
+            .collect();
+        let other = |c: u32| other_class[c as usize];
+        if let Some(p) = probe {
+            return p
+                .nearest(1, |s| other(self.space.classes[s]), None)
                 .first()
                 .map(|&(d, _)| true_distance(metric, d));
         }
@@ -1492,13 +1519,12 @@ impl Soinn {
                     .first()
                     .map(|&(d, _)| true_distance(metric, d))
             }
-            None => {
-                let dists = self.space.scan(q);
-                self.space
-                    .nearest_filtered(&dists, 1, |s| other(self.space.classes[s]))
-                    .first()
-                    .map(|&(d, _)| true_distance(metric, d))
-            }
+            None => self
+                .space
+                .probe(q)
+                .nearest(1, |s| other(self.space.classes[s]), None)
+                .first()
+                .map(|&(d, _)| true_distance(metric, d)),
         }
     }
 
@@ -1506,16 +1532,20 @@ impl Soinn {
     pub fn class_distances(&self, x: &[f32]) -> Result<Vec<(Label, f32)>, SoinnError> {
         self.check_vector(x)?;
         let q = self.to_row(x);
-        let dists = self.space.scan(&q);
-        let mut best: BTreeMap<u32, f32> = BTreeMap::new();
-        for (s, &d) in dists.iter().enumerate() {
-            let e = best.entry(self.space.classes[s]).or_insert(f32::INFINITY);
-            *e = e.min(true_distance(self.config.metric, d));
-        }
-        Ok(best
+        Ok(self.distances_from(&self.space.probe(&q)))
+    }
+
+    fn distances_from(&self, probe: &Probe<'_>) -> Vec<(Label, f32)> {
+        probe
+            .nearest_per_class(self.classes.len())
             .into_iter()
-            .map(|(c, d)| (self.classes[c as usize].label.clone(), d))
-            .collect())
+            .enumerate()
+            .filter(|(_, d)| d.is_finite())
+            .map(|(c, d)| {
+                let label = self.classes[c].label.clone();
+                (label, true_distance(self.config.metric, d))
+            })
+            .collect()
     }
 
     /// Softmax of `−distance / temperature` over labels; category probabilities
@@ -1525,34 +1555,8 @@ impl Soinn {
         x: &[f32],
         temperature: f32,
     ) -> Result<ClassProbabilities, SoinnError> {
-        if !(temperature > 0.0 && temperature.is_finite()) {
-            return Err(SoinnError::InvalidConfig(
-                "temperature must be positive".into(),
-            ));
-        }
-        let dists = self.class_distances(x)?;
-        if dists.is_empty() {
-            return Err(SoinnError::EmptyNetwork);
-        }
-        let dmin = dists.iter().map(|d| d.1).fold(f32::INFINITY, f32::min);
-        let exps: Vec<f32> = dists
-            .iter()
-            .map(|(_, d)| (-(d - dmin) / temperature).exp())
-            .collect();
-        let z: f32 = exps.iter().sum();
-        let mut labels: Vec<(Label, f32)> = dists
-            .into_iter()
-            .zip(exps)
-            .map(|((l, _), e)| (l, e / z))
-            .collect();
-        labels.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
-        let mut cats: BTreeMap<String, f32> = BTreeMap::new();
-        for (l, p) in &labels {
-            *cats.entry(l.category.clone()).or_insert(0.0) += p;
-        }
-        let mut categories: Vec<(String, f32)> = cats.into_iter().collect();
-        categories.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
-        Ok(ClassProbabilities { labels, categories })
+        check_temperature(temperature)?;
+        probabilities_from(self.class_distances(x)?, temperature)
     }
 
     /// Removes a category (all its labels) or one instance label. Returns the
@@ -1759,6 +1763,46 @@ impl Soinn {
         }
         Ok(s)
     }
+}
+
+fn check_temperature(temperature: f32) -> Result<(), SoinnError> {
+    if temperature > 0.0 && temperature.is_finite() {
+        Ok(())
+    } else {
+        Err(SoinnError::InvalidConfig(
+            "temperature must be positive".into(),
+        ))
+    }
+}
+
+/// Softmax of `−distance / temperature` over labels; category probabilities
+/// are sums over their labels.
+fn probabilities_from(
+    dists: Vec<(Label, f32)>,
+    temperature: f32,
+) -> Result<ClassProbabilities, SoinnError> {
+    if dists.is_empty() {
+        return Err(SoinnError::EmptyNetwork);
+    }
+    let dmin = dists.iter().map(|d| d.1).fold(f32::INFINITY, f32::min);
+    let exps: Vec<f32> = dists
+        .iter()
+        .map(|(_, d)| (-(d - dmin) / temperature).exp())
+        .collect();
+    let z: f32 = exps.iter().sum();
+    let mut labels: Vec<(Label, f32)> = dists
+        .into_iter()
+        .zip(exps)
+        .map(|((l, _), e)| (l, e / z))
+        .collect();
+    labels.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+    let mut cats: BTreeMap<String, f32> = BTreeMap::new();
+    for (l, p) in &labels {
+        *cats.entry(l.category.clone()).or_insert(0.0) += p;
+    }
+    let mut categories: Vec<(String, f32)> = cats.into_iter().collect();
+    categories.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+    Ok(ClassProbabilities { labels, categories })
 }
 
 /// E-SOINN's overlap factor from a subclass's mean and peak density.

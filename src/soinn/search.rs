@@ -1,9 +1,10 @@
 //! Nearest-node search: an exact scan over a contiguous row matrix (the oracle)
 //! and an HNSW candidate index whose answers are always re-scored exactly.
 
+use super::codes::{Probe, RowCodes};
 use super::graph::NodeId;
 use super::metric::Metric;
-use anndists::dist::{DistDot, DistL2};
+use anndists::dist::Distance;
 use hnsw_rs::hnsw::Hnsw;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet, HashMap};
@@ -19,8 +20,8 @@ pub(crate) fn true_distance(metric: Metric, raw: f32) -> f32 {
     }
 }
 
-#[inline]
-fn dot(a: &[f32], b: &[f32]) -> f32 {
+#[inline(always)]
+fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; 16];
     let ca = a.chunks_exact(16);
     let cb = b.chunks_exact(16);
@@ -37,8 +38,8 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
     s
 }
 
-#[inline]
-fn sq_l2(a: &[f32], b: &[f32]) -> f32 {
+#[inline(always)]
+fn sq_l2_lanes(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; 16];
     let ca = a.chunks_exact(16);
     let cb = b.chunks_exact(16);
@@ -57,6 +58,40 @@ fn sq_l2(a: &[f32], b: &[f32]) -> f32 {
     s
 }
 
+// The same lane-wise sums compiled for AVX2: twice the width, and bit for bit
+// the same result, since every lane adds in the same order and nothing is fused.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
+    dot_lanes(a, b)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn sq_l2_avx2(a: &[f32], b: &[f32]) -> f32 {
+    sq_l2_lanes(a, b)
+}
+
+#[inline]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has just been checked for the feature the function is compiled with.
+        return unsafe { dot_avx2(a, b) };
+    }
+    dot_lanes(a, b)
+}
+
+#[inline]
+fn sq_l2(a: &[f32], b: &[f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: as in `dot`.
+        return unsafe { sq_l2_avx2(a, b) };
+    }
+    sq_l2_lanes(a, b)
+}
+
 /// Raw comparable distance between a query row and a stored row.
 #[inline]
 pub(crate) fn raw_distance(metric: Metric, q: &[f32], r: &[f32]) -> f32 {
@@ -67,13 +102,14 @@ pub(crate) fn raw_distance(metric: Metric, q: &[f32], r: &[f32]) -> f32 {
 }
 
 /// Rows of all live nodes in one contiguous matrix, with the node id and class
-/// of every slot. Deletion swaps the last row into the hole, so ids, not slots,
-/// are the stable handles.
+/// of every slot, and the rows' int8 codes that searches scan first. Deletion
+/// swaps the last row into the hole, so ids, not slots, are the stable handles.
 #[derive(Debug, Clone, Default)]
 pub(crate) struct Space {
     pub dim: usize,
     pub metric: Metric,
-    pub rows: Vec<f32>,
+    rows: Vec<f32>,
+    codes: RowCodes,
     pub ids: Vec<NodeId>,
     pub classes: Vec<u32>,
     pub slot_of: HashMap<NodeId, usize>,
@@ -103,11 +139,18 @@ impl Space {
         self.slot_of.get(&id).map(|&s| self.row(s))
     }
 
-    pub fn row_mut(&mut self, id: NodeId) -> Option<&mut [f32]> {
+    pub(crate) fn codes(&self) -> &RowCodes {
+        &self.codes
+    }
+
+    /// Changes `id`'s row in place (and its code with it).
+    pub fn update_row(&mut self, id: NodeId, change: impl FnOnce(&mut [f32])) {
         let d = self.dim;
-        self.slot_of
-            .get(&id)
-            .map(|&s| &mut self.rows[s * d..(s + 1) * d])
+        if let Some(&s) = self.slot_of.get(&id) {
+            let row = &mut self.rows[s * d..(s + 1) * d];
+            change(row);
+            self.codes.set(s, row);
+        }
     }
 
     pub fn push(&mut self, id: NodeId, class: u32, row: &[f32]) {
@@ -115,6 +158,7 @@ impl Space {
         self.ids.push(id);
         self.classes.push(class);
         self.rows.extend_from_slice(row);
+        self.codes.push(row);
     }
 
     pub fn remove(&mut self, id: NodeId) {
@@ -130,6 +174,7 @@ impl Space {
             self.classes[slot] = self.classes[last];
             self.slot_of.insert(self.ids[slot], slot);
         }
+        self.codes.swap_remove(slot, self.dim);
         self.ids.pop();
         self.classes.pop();
         self.rows.truncate(last * self.dim);
@@ -139,7 +184,14 @@ impl Space {
         self.row_of(id).map(|r| raw_distance(self.metric, q, r))
     }
 
-    /// Raw distances from `q` to every slot, in slot order.
+    /// Distance bounds from `q` to every slot, from which exact nearest-row
+    /// queries re-score only the rows that could qualify.
+    pub fn probe<'a>(&'a self, q: &'a [f32]) -> Probe<'a> {
+        Probe::new(self, q)
+    }
+
+    /// Raw f32 distances from `q` to every slot, in slot order: the oracle the
+    /// probe's answers equal.
     pub fn scan(&self, q: &[f32]) -> Vec<f32> {
         let n = self.len();
         let mut out = vec![0.0f32; n];
@@ -231,9 +283,26 @@ impl Default for IndexConfig {
     }
 }
 
+/// The index's distances: the scan's own kernels, which vectorise, where
+/// anndists' default build evaluates a sequential scalar sum.
+struct SquaredL2;
+struct CosineGap;
+
+impl Distance<f32> for SquaredL2 {
+    fn eval(&self, a: &[f32], b: &[f32]) -> f32 {
+        sq_l2(a, b)
+    }
+}
+
+impl Distance<f32> for CosineGap {
+    fn eval(&self, a: &[f32], b: &[f32]) -> f32 {
+        (1.0 - dot(a, b)).max(0.0)
+    }
+}
+
 enum Graph {
-    L2(Hnsw<'static, f32, DistL2>),
-    Dot(Hnsw<'static, f32, DistDot>),
+    L2(Hnsw<'static, f32, SquaredL2>),
+    Dot(Hnsw<'static, f32, CosineGap>),
 }
 
 /// HNSW over node rows, used only as a candidate generator. hnsw_rs cannot
@@ -270,14 +339,14 @@ impl AnnIndex {
                 n,
                 layers,
                 cfg.ef_construction,
-                DistL2 {},
+                SquaredL2,
             )),
             Metric::Cosine => Graph::Dot(Hnsw::new(
                 cfg.max_connections,
                 n,
                 layers,
                 cfg.ef_construction,
-                DistDot {},
+                CosineGap,
             )),
         };
         let mut order: Vec<usize> = (0..space.len()).collect();
@@ -389,5 +458,26 @@ impl AnnIndex {
         out.sort_unstable();
         out.dedup();
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn wide_kernels_give_the_portable_bits() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        for d in [1, 16, 31, 1280, 2560] {
+            let a: Vec<f32> = (0..d).map(|_| rng.random::<f32>() - 0.5).collect();
+            let b: Vec<f32> = (0..d).map(|_| rng.random::<f32>() * 40.0).collect();
+            assert_eq!(dot(&a, &b).to_bits(), dot_lanes(&a, &b).to_bits(), "d={d}");
+            assert_eq!(
+                sq_l2(&a, &b).to_bits(),
+                sq_l2_lanes(&a, &b).to_bits(),
+                "d={d}"
+            );
+        }
     }
 }

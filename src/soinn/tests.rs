@@ -290,6 +290,11 @@ fn classification_reports_both_levels_and_unknown() {
     let sum: f32 = probs.labels.iter().map(|l| l.1).sum();
     assert!((sum - 1.0).abs() < 1e-4);
     assert!(s.class_probabilities(&data[0].0, 0.0).is_err());
+    for (x, _) in data.iter().take(10) {
+        let (p, probs) = s.classify_with_probabilities(x, 5, 1.0).unwrap();
+        assert_eq!(p, s.classify(x, 5).unwrap());
+        assert_eq!(probs, s.class_probabilities(x, 1.0).unwrap());
+    }
     assert_eq!(
         s.class_distances(&data[0].0).unwrap().len(),
         s.classes().len()
