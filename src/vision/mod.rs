@@ -5,12 +5,14 @@
 //! whole pipeline (squaring, resizing, background fading). `docs/pipeline.md` describes each
 //! step and the conventions chosen.
 
+pub mod augment;
 pub mod debug;
 pub mod depth;
 pub mod image;
 pub mod prepare;
 pub mod resample;
 
+pub use self::augment::{augment_copies, AugmentOptions, MAX_COPIES};
 pub use self::debug::{write_intermediates, IntermediatesError};
 pub use self::image::{
     decode_crop, decode_depth, decode_mask, decode_rgb, Crop, DepthImage, ImageError, ImageInput,
