@@ -128,6 +128,11 @@ pub struct Config {
     #[arg(long, env = "LORE_SESSION_IDLE_SECS", default_value_t = 900)]
     pub session_idle_secs: u64,
 
+    /// Augmented copies (lighting and background) learned with each view a teaching session keeps, unless the
+    /// session asks otherwise; 0 is off, at most 8.
+    #[arg(long, env = "LORE_TEACH_AUGMENT_COPIES", default_value_t = 0)]
+    pub teach_augment_copies: usize,
+
     /// Seed for every randomised step (hole-filling order, learner), so runs are reproducible.
     #[arg(long, env = "LORE_SEED", default_value_t = 0)]
     pub seed: u64,

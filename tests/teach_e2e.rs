@@ -211,6 +211,7 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
                     instance: String::new(),
                 }),
                 policy_json: String::new(),
+                augment_json: String::new(),
             })
             .await
             .unwrap()

@@ -280,7 +280,14 @@ impl Recognition for RecognitionService {
                     Error::InvalidRequest(format!("policy_json is not a teaching policy: {e}"))
                 })?)
             };
-            let status = engine.open_teach(label, policy)?;
+            let augment = if request.augment_json.trim().is_empty() {
+                None
+            } else {
+                Some(serde_json::from_str(&request.augment_json).map_err(|e| {
+                    Error::InvalidRequest(format!("augment_json is not an augmentation: {e}"))
+                })?)
+            };
+            let status = engine.open_teach(label, policy, augment)?;
             Ok(teach_to_pb(&status.id, status.report))
         })
         .await
@@ -330,6 +337,7 @@ impl Recognition for RecognitionService {
                 discarded: done.discarded as u32,
                 view_ids: done.view_ids,
                 nodes: done.nodes,
+                augmented: done.augmented as u32,
             })
         })
         .await

@@ -371,9 +371,11 @@ async fn open_teach(
     State(engine): State<Engine>,
     ApiJson(request): ApiJson<wire::OpenTeachJson>,
 ) -> ApiResult<TeachStatus> {
-    Ok(ApiJson(
-        engine.open_teach(request.label.to_label()?, request.policy)?,
-    ))
+    Ok(ApiJson(engine.open_teach(
+        request.label.to_label()?,
+        request.policy,
+        request.augment,
+    )?))
 }
 
 async fn add_teach_views(

@@ -330,6 +330,9 @@ pub struct OpenTeachJson {
     pub label: LabelJson,
     #[serde(default)]
     pub policy: Option<crate::engine::teach::TeachPolicy>,
+    /// Augmented copies learned with each kept view; absent: the server's `--teach-augment-copies`.
+    #[serde(default)]
+    pub augment: Option<crate::vision::AugmentOptions>,
 }
 
 #[derive(Debug, Deserialize)]

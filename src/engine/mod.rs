@@ -116,6 +116,7 @@ impl Engine {
             std::time::Duration::from_secs(config.session_idle_secs),
         );
         let perceiver = Perceiver::new(features, config.fusion, config.seed, limits(&config))?;
+        teaching::default_augment(&config)?;
         crate::api::metrics::metrics().set_model(&model_id, backend_name(config.backend));
         tracing::info!(model = %model_id, backend = backend_name(config.backend), "feature model loaded");
         Ok(Self {

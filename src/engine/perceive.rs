@@ -9,7 +9,8 @@ use crate::error::{Error, Result};
 use crate::features::{fuse, FeatureError, FeatureService, Fusion};
 use crate::store::views::StoredImage;
 use crate::vision::{
-    self, ImageError, ImageInput, Limits, PrepareOptions, PrepareReport, Prepared,
+    self, augment_copies, AugmentOptions, ImageError, ImageInput, Limits, PrepareOptions,
+    PrepareReport, Prepared,
 };
 
 /// One RGB-D crop as a client sent it.
@@ -175,6 +176,71 @@ impl Perceiver {
             [decode_ms, preprocess_ms, ms(t2)],
             started,
         )
+    }
+
+    /// Network inputs of the augmented copies of a crop (CPU-bound: call off the async workers).
+    fn augmented_inputs(
+        &self,
+        crop: &CropInput,
+        augment: &AugmentOptions,
+        seed: u64,
+    ) -> Result<Vec<Vec<image::RgbImage>>> {
+        let decoded = vision::decode_crop(
+            &crop.rgb,
+            crop.depth.as_ref(),
+            crop.mask.as_ref(),
+            &self.options.limits,
+        )
+        .map_err(image_error)?;
+        let copies = augment_copies(&decoded, augment, &self.options, seed).map_err(image_error)?;
+        copies
+            .iter()
+            .map(|c| {
+                let prepared = vision::prepare(c, &self.options).map_err(image_error)?;
+                Ok(network_inputs(prepared).0)
+            })
+            .collect()
+    }
+
+    /// Feature vectors of the augmented copies of a crop, through the same preprocessing and fusion as the
+    /// crop itself; the same crop, options and seed always give the same vectors.
+    pub async fn perceive_augmented(
+        &self,
+        crop: &CropInput,
+        augment: &AugmentOptions,
+        seed: u64,
+    ) -> Result<Vec<Vec<f32>>> {
+        let this = self.clone();
+        let (crop, options) = (crop.clone(), augment.clone());
+        let inputs =
+            tokio::task::spawn_blocking(move || this.augmented_inputs(&crop, &options, seed))
+                .await
+                .map_err(|e| Error::Internal(format!("augmentation task failed: {e}")))??;
+        let mut vectors = Vec::with_capacity(inputs.len());
+        for images in inputs {
+            let embeddings = self.features.embed(images).await.map_err(feature_error)?;
+            vectors.push(self.fuse(&embeddings)?);
+        }
+        Ok(vectors)
+    }
+
+    /// The same, for callers without an async runtime (`lore rebuild`).
+    pub fn perceive_augmented_blocking(
+        &self,
+        crop: &CropInput,
+        augment: &AugmentOptions,
+        seed: u64,
+    ) -> Result<Vec<Vec<f32>>> {
+        self.augmented_inputs(crop, augment, seed)?
+            .into_iter()
+            .map(|images| {
+                let embeddings = self
+                    .features
+                    .embed_blocking(images)
+                    .map_err(feature_error)?;
+                self.fuse(&embeddings)
+            })
+            .collect()
     }
 
     /// Fuses the network outputs; `stage_ms` is decode, preprocess and feature time.

@@ -9,7 +9,7 @@ use crate::config::Config;
 use crate::error::{Error, Result};
 use crate::features::fused_dim;
 use crate::store::learner::LearnerStore;
-use crate::store::views::StoredView;
+use crate::store::views::{StoredView, ViewSource};
 use crate::store::Store;
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -32,6 +32,8 @@ pub fn rebuild(config: &Config) -> Result<RebuildReport> {
     // Extract everything first: if any view fails, the old network is still intact.
     let metas = learner_store.view_metas()?;
     let mut views: Vec<(u64, StoredView)> = Vec::with_capacity(metas.len());
+    // Augmented copies of a view are not stored; they are regenerated from it with the seed it records.
+    let mut copies: Vec<Vec<Vec<f32>>> = Vec::with_capacity(metas.len());
     for (id, _) in &metas {
         let mut view = learner_store
             .view(*id)?
@@ -42,6 +44,12 @@ pub fn rebuild(config: &Config) -> Result<RebuildReport> {
             mask: view.mask.as_ref().map(|m| m.to_input()),
         };
         view.features = perceiver.perceive_blocking(&crop)?.vector;
+        copies.push(match &view.source {
+            ViewSource::TeachAugmented { augment, seed, .. } => {
+                perceiver.perceive_augmented_blocking(&crop, augment, *seed)?
+            }
+            _ => Vec::new(),
+        });
         view.model_id = model.clone();
         views.push((*id, view));
         if views.len() % 100 == 0 {
@@ -67,16 +75,22 @@ pub fn rebuild(config: &Config) -> Result<RebuildReport> {
     let runtime = tokio::runtime::Builder::new_current_thread()
         .build()
         .map_err(|e| Error::Internal(format!("cannot start a runtime: {e}")))?;
-    for chunk in views.chunks(64) {
-        let items = chunk
-            .iter()
-            .map(|(_, view)| LearnItem {
-                vector: view.features.clone(),
-                label: view.label.clone(),
-                view: None,
-            })
-            .collect();
-        runtime.block_on(learner.learn(items))?;
+    let items: Vec<LearnItem> = views
+        .iter()
+        .zip(&copies)
+        .flat_map(|((_, view), copies)| {
+            std::iter::once(&view.features)
+                .chain(copies)
+                .map(|vector| LearnItem {
+                    vector: vector.clone(),
+                    label: view.label.clone(),
+                    view: None,
+                })
+        })
+        .collect();
+    let mut items = items.into_iter().peekable();
+    while items.peek().is_some() {
+        runtime.block_on(learner.learn(items.by_ref().take(64).collect()))?;
     }
     let nodes = learner.read().node_count();
     learner.shutdown();

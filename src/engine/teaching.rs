@@ -3,6 +3,13 @@
 //! private copy of the network, re-measure) until it plateaus, while more views may keep arriving. Commit learns
 //! the selected views into the live network through the single writer and keeps them, and only them, in the
 //! view store; abort or expiry leaves no trace.
+//!
+//! With augmentation on (paper 004), commit also learns seeded copies of each kept view under other lighting
+//! and on other backgrounds, right after the view's first learning. The copies are made at commit, not
+//! during the session: the stopping rule measures how well the captured views are recognised, and copies
+//! of views already selected would only inflate that measure without showing anything the robot saw.
+//! Copies are journaled as vectors (so a restart replays them exactly) but never stored; the stored view
+//! records the options and seed, from which `lore rebuild` regenerates them.
 
 use std::sync::Arc;
 
@@ -19,6 +26,7 @@ use super::Engine;
 use crate::error::{Error, Result};
 use crate::soinn::Label;
 use crate::store::views::{StoredView, ViewSource};
+use crate::vision::AugmentOptions;
 
 /// Stored views of other classes sampled to measure how much a session disturbs them.
 const PROBE_SIZE: usize = 200;
@@ -28,6 +36,7 @@ pub const MAX_CAPTURED_VIEWS: usize = 2000;
 pub struct TeachEntry {
     session: TeachSession,
     crops: Vec<CropInput>,
+    augment: AugmentOptions,
     driving: bool,
     progress: watch::Sender<TeachReport>,
 }
@@ -35,6 +44,8 @@ pub struct TeachEntry {
 #[derive(Debug, Clone, Serialize)]
 pub struct TeachStatus {
     pub id: String,
+    /// Augmented copies commit learns with each kept view (`copies` 0: none).
+    pub augment: AugmentOptions,
     #[serde(flatten)]
     pub report: TeachReport,
 }
@@ -48,6 +59,8 @@ pub struct TeachCommitted {
     pub stored: usize,
     /// Captured views dropped because the session did not need them.
     pub discarded: usize,
+    /// Augmented copies learned with the stored views (not stored themselves).
+    pub augmented: usize,
     pub view_ids: Vec<u64>,
     pub nodes: u64,
     pub report: TeachReport,
@@ -64,9 +77,44 @@ pub fn teach_error(e: TeachError) -> Error {
     }
 }
 
+/// The augmentation sessions get when they do not ask: `--teach-augment-copies` copies with the default
+/// lighting and background ranges.
+pub fn default_augment(config: &crate::config::Config) -> Result<AugmentOptions> {
+    let augment = AugmentOptions {
+        copies: config.teach_augment_copies,
+        ..AugmentOptions::default()
+    };
+    augment
+        .validate()
+        .map_err(|e| Error::Config(format!("teach_augment_copies: {e}")))?;
+    Ok(augment)
+}
+
+/// The seed of the copies of the view kept at `order` by session `session`: fixed by the server seed and
+/// the view's identity, so the same commit always learns the same copies.
+fn view_augment_seed(server_seed: u64, session: &str, order: usize) -> u64 {
+    // FNV-1a over the session id; collisions only make two sessions' copies alike.
+    let h = session.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    });
+    crate::vision::augment::copy_seed(server_seed ^ h, order)
+}
+
 impl Engine {
-    pub fn open_teach(&self, label: Label, policy: Option<TeachPolicy>) -> Result<TeachStatus> {
+    pub fn open_teach(
+        &self,
+        label: Label,
+        policy: Option<TeachPolicy>,
+        augment: Option<AugmentOptions>,
+    ) -> Result<TeachStatus> {
         super::learner::validate_label(&label)?;
+        let augment = match augment {
+            Some(a) => a,
+            None => default_augment(self.config())?,
+        };
+        augment
+            .validate()
+            .map_err(|e| Error::InvalidRequest(format!("invalid augmentation: {e}")))?;
         let policy = policy.unwrap_or_default();
         let mut session =
             TeachSession::new(label.clone(), policy, self.config().seed).map_err(teach_error)?;
@@ -78,10 +126,15 @@ impl Engine {
         let id = self.teaching().insert(TeachEntry {
             session,
             crops: Vec::new(),
+            augment: augment.clone(),
             driving: false,
             progress,
         })?;
-        Ok(TeachStatus { id, report })
+        Ok(TeachStatus {
+            id,
+            augment,
+            report,
+        })
     }
 
     /// A random sample of stored views of other labels, with their features.
@@ -142,9 +195,13 @@ impl Engine {
             guard.progress.send_replace(report);
         }
         self.drive(id.to_string(), entry.clone());
-        let report = entry.lock().session.report();
+        let (report, augment) = {
+            let guard = entry.lock();
+            (guard.session.report(), guard.augment.clone())
+        };
         Ok(TeachStatus {
             id: id.to_string(),
+            augment,
             report,
         })
     }
@@ -186,10 +243,11 @@ impl Engine {
 
     pub fn teach_status(&self, id: &str) -> Result<TeachStatus> {
         let entry = self.teaching().get(id)?;
-        let report = entry.lock().session.report();
+        let guard = entry.lock();
         Ok(TeachStatus {
             id: id.to_string(),
-            report,
+            augment: guard.augment.clone(),
+            report: guard.session.report(),
         })
     }
 
@@ -212,13 +270,33 @@ impl Engine {
                 "the session is still training; commit again once it has stopped".into(),
             ));
         }
-        let (plan, crops, report) = {
+        let (plan, crops, report, augment) = {
             let mut guard = entry.lock();
             let plan = guard.session.commit().map_err(teach_error)?;
             let report = guard.session.report();
             guard.progress.send_replace(report.clone());
-            (plan, std::mem::take(&mut guard.crops), report)
+            (
+                plan,
+                std::mem::take(&mut guard.crops),
+                report,
+                guard.augment.clone(),
+            )
         };
+        // Copies are extracted before anything is learned, so a failure leaves the live network untouched.
+        let mut copies: Vec<Vec<Vec<f32>>> = Vec::with_capacity(plan.views.len());
+        let mut seeds = Vec::with_capacity(plan.views.len());
+        for k in 0..plan.views.len() {
+            let seed = view_augment_seed(self.config().seed, id, k);
+            seeds.push(seed);
+            copies.push(if augment.enabled() {
+                self.perceiver()
+                    .perceive_augmented(&crops[plan.captured_indices[k]], &augment, seed)
+                    .await?
+            } else {
+                Vec::new()
+            });
+        }
+        let augmented: usize = copies.iter().map(Vec::len).sum();
         self.teaching().remove(id)?;
         let model_id = self.model_id().to_string();
         let now = std::time::SystemTime::now()
@@ -226,34 +304,50 @@ impl Engine {
             .map(|d| d.as_secs())
             .unwrap_or(0);
         let mut stored_once = vec![false; plan.views.len()];
-        let items: Vec<LearnItem> = plan
-            .learn_order
-            .iter()
-            .map(|&k| {
-                // Replay passes learn a view again; it is stored once, with its selection order.
-                let view = (!std::mem::replace(&mut stored_once[k], true)).then(|| {
-                    let (rgb, depth, mask) = crops[plan.captured_indices[k]].stored();
-                    StoredView {
-                        label: plan.label.clone(),
-                        source: ViewSource::Teach {
-                            session: id.to_string(),
-                            order: k as u32,
-                        },
-                        rgb,
-                        depth,
-                        mask,
-                        features: plan.views[k].clone(),
-                        model_id: model_id.clone(),
-                        created_at: now,
+        let mut items: Vec<LearnItem> = Vec::with_capacity(plan.learn_order.len() + augmented);
+        for &k in &plan.learn_order {
+            // Replay passes learn a view again; it is stored once, with its selection order, and its copies
+            // follow that first learning only.
+            let first = !std::mem::replace(&mut stored_once[k], true);
+            let view = first.then(|| {
+                let (rgb, depth, mask) = crops[plan.captured_indices[k]].stored();
+                let source = if augment.enabled() {
+                    ViewSource::TeachAugmented {
+                        session: id.to_string(),
+                        order: k as u32,
+                        augment: augment.clone(),
+                        seed: seeds[k],
                     }
-                });
-                LearnItem {
-                    vector: plan.views[k].clone(),
+                } else {
+                    ViewSource::Teach {
+                        session: id.to_string(),
+                        order: k as u32,
+                    }
+                };
+                StoredView {
                     label: plan.label.clone(),
-                    view,
+                    source,
+                    rgb,
+                    depth,
+                    mask,
+                    features: plan.views[k].clone(),
+                    model_id: model_id.clone(),
+                    created_at: now,
                 }
-            })
-            .collect();
+            });
+            items.push(LearnItem {
+                vector: plan.views[k].clone(),
+                label: plan.label.clone(),
+                view,
+            });
+            if first {
+                items.extend(copies[k].iter().map(|vector| LearnItem {
+                    vector: vector.clone(),
+                    label: plan.label.clone(),
+                    view: None,
+                }));
+            }
+        }
         let (view_ids, nodes) = if items.is_empty() {
             (Vec::new(), self.learner().read().node_count() as u64)
         } else {
@@ -270,6 +364,7 @@ impl Engine {
             captured: crops.len(),
             stored: view_ids.len(),
             discarded: crops.len() - view_ids.len(),
+            augmented,
             view_ids,
             nodes,
             report,
@@ -284,6 +379,7 @@ impl Engine {
         guard.progress.send_replace(report.clone());
         Ok(TeachStatus {
             id: id.to_string(),
+            augment: guard.augment.clone(),
             report,
         })
     }

@@ -82,6 +82,14 @@ pub enum ViewSource {
         session: String,
         order: u32,
     },
+    /// Selected by a teaching session that also learned augmented copies of it. The copies are not stored:
+    /// `lore rebuild` regenerates them from the view, `augment` and `seed`.
+    TeachAugmented {
+        session: String,
+        order: u32,
+        augment: crate::vision::AugmentOptions,
+        seed: u64,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

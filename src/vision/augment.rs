@@ -51,6 +51,10 @@ impl Default for AugmentOptions {
     }
 }
 
+// Stored views record their options and are compared whole; validated options hold no NaN, so equality
+// is reflexive wherever it is used.
+impl Eq for AugmentOptions {}
+
 impl AugmentOptions {
     /// Whether any copy would be made.
     pub fn enabled(&self) -> bool {

@@ -1,0 +1,233 @@
+//! Teaching with augmented copies through the real server: bad options are refused, a session commits,
+//! only the captured views it selected are stored, the copies are learned but not stored, and a crash and
+//! restart (journal replay) gives back exactly the same network.
+
+mod common;
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use common::{eth80_views, shared_data, LoreProcess};
+use lore::api::grpc::{pb, RecognitionClient};
+use reqwest::blocking::{multipart, Client};
+use serde_json::{json, Value};
+
+/// RGB parts, each followed by its ETH-80 mask, so background replacement has a foreground.
+fn form_with_masks(files: &[PathBuf]) -> multipart::Form {
+    files.iter().fold(multipart::Form::new(), |form, f| {
+        let name = f
+            .file_name()
+            .unwrap()
+            .to_string_lossy()
+            .replace(".jpg", "-mask.png");
+        form.part("rgb", multipart::Part::bytes(std::fs::read(f).unwrap()))
+            .part(
+                "mask",
+                multipart::Part::bytes(std::fs::read(f.with_file_name(name)).unwrap()),
+            )
+    })
+}
+
+fn stats(http: &Client, server: &LoreProcess) -> Value {
+    http.get(server.url("/v1/stats"))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap()
+}
+
+/// What the network answers for a few views it was not taught, down to the distances.
+fn answers(http: &Client, server: &LoreProcess, probes: &[PathBuf]) -> Vec<Value> {
+    probes
+        .iter()
+        .map(|f| {
+            let mut v: Value = http
+                .post(server.url("/v1/classify"))
+                .multipart(form_with_masks(std::slice::from_ref(f)).text("top_k", "5"))
+                .send()
+                .unwrap()
+                .json()
+                .unwrap();
+            v.as_object_mut().unwrap().remove("timings");
+            v
+        })
+        .collect()
+}
+
+fn open(http: &Client, server: &LoreProcess, body: Value) -> reqwest::blocking::Response {
+    http.post(server.url("/v1/teach"))
+        .json(&body)
+        .send()
+        .unwrap()
+}
+
+#[test]
+fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly() {
+    if !shared_data().join("eth80").is_dir() {
+        eprintln!(
+            "skipping: ETH-80 not found under {}",
+            shared_data().display()
+        );
+        return;
+    }
+    let data = tempfile::tempdir().unwrap();
+    let http = Client::new();
+    let server = LoreProcess::start(data.path(), &[]);
+    for (category, instance) in [("car", "car1"), ("pear", "pear1")] {
+        let form = form_with_masks(&eth80_views(category, instance)[..10])
+            .text("category", category)
+            .text("instance", instance);
+        assert!(http
+            .post(server.url("/v1/examples"))
+            .multipart(form)
+            .send()
+            .unwrap()
+            .status()
+            .is_success());
+    }
+    let before = stats(&http, &server);
+
+    // Bad options are refused with a typed error and open nothing.
+    for augment in [
+        json!({"copies": 9}),
+        json!({"copies": 2, "lighting": false, "background": false}),
+        json!({"copies": 2, "lightness_range": -1.0}),
+        json!({"copies": 2, "sparkle": true}),
+    ] {
+        let response = open(
+            &http,
+            &server,
+            json!({"label": {"category": "cup"}, "augment": augment}),
+        );
+        assert_eq!(response.status().as_u16(), 400, "{augment}");
+        let body: Value = response.json().unwrap();
+        assert_eq!(body["error"]["code"], "invalid_request", "{body}");
+    }
+
+    let opened: Value = open(
+        &http,
+        &server,
+        json!({"label": {"category": "cup", "instance": "cup1"}, "augment": {"copies": 2}}),
+    )
+    .json()
+    .unwrap();
+    assert_eq!(opened["augment"]["copies"], 2, "{opened}");
+    let id = opened["id"].as_str().unwrap().to_string();
+    let captured = eth80_views("cup", "cup1");
+    let response = http
+        .post(server.url(&format!("/v1/teach/{id}/views")))
+        .multipart(form_with_masks(&captured))
+        .send()
+        .unwrap();
+    assert_eq!(response.status().as_u16(), 200);
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let status: Value = http
+            .get(server.url(&format!("/v1/teach/{id}")))
+            .send()
+            .unwrap()
+            .json()
+            .unwrap();
+        if status["state"] != "training" && status["state"] != "capturing" {
+            assert_eq!(status["state"], "plateaued", "{status}");
+            // Copies are made at commit: the session selects and measures captured views only.
+            assert_eq!(status["captured"], captured.len());
+            break;
+        }
+        assert!(Instant::now() < deadline, "the session never stopped");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let committed: Value = http
+        .post(server.url(&format!("/v1/teach/{id}/commit")))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    let stored = committed["stored"].as_u64().unwrap();
+    assert!(stored >= 1 && stored < captured.len() as u64, "{committed}");
+    assert_eq!(committed["augmented"].as_u64().unwrap(), 2 * stored);
+    assert_eq!(
+        committed["discarded"].as_u64().unwrap() + stored,
+        captured.len() as u64
+    );
+    let after = stats(&http, &server);
+    assert_eq!(
+        after["stored_views"].as_u64().unwrap(),
+        before["stored_views"].as_u64().unwrap() + stored,
+        "copies are learned, never stored"
+    );
+    let listed: Value = http
+        .get(server.url("/v1/classes/cup/cup1/views"))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    assert_eq!(listed["views"].as_array().unwrap().len() as u64, stored);
+
+    let probes: Vec<PathBuf> = ["cup2", "car2", "pear2"]
+        .iter()
+        .flat_map(|i| {
+            let category = i.trim_end_matches('2');
+            eth80_views(category, i).into_iter().step_by(10)
+        })
+        .collect();
+    let answered = answers(&http, &server, &probes);
+
+    // gRPC: a malformed augmentation is INVALID_ARGUMENT.
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    let code = runtime.block_on(async {
+        let mut client = RecognitionClient::connect(server.grpc_url()).await.unwrap();
+        client
+            .open_teach(pb::OpenTeachRequest {
+                label: Some(pb::Label {
+                    category: "horse".into(),
+                    instance: String::new(),
+                }),
+                policy_json: String::new(),
+                augment_json: r#"{"copies": 100}"#.into(),
+            })
+            .await
+            .unwrap_err()
+            .code()
+    });
+    assert_eq!(code, tonic::Code::InvalidArgument);
+
+    // A crash: the restarted server rebuilds the network from checkpoint and journal, copies included.
+    server.kill();
+    let restarted = LoreProcess::start(data.path(), &["--teach-augment-copies", "1"]);
+    let replayed = stats(&http, &restarted);
+    assert_eq!(replayed["nodes"], after["nodes"]);
+    assert_eq!(replayed["stored_views"], after["stored_views"]);
+    assert_eq!(replayed["labels"], after["labels"]);
+    assert_eq!(answers(&http, &restarted, &probes), answered);
+
+    // The server default applies to sessions that do not ask.
+    let opened: Value = open(&http, &restarted, json!({"label": {"category": "horse"}}))
+        .json()
+        .unwrap();
+    assert_eq!(opened["augment"]["copies"], 1, "{opened}");
+    let id = opened["id"].as_str().unwrap();
+    assert!(http
+        .delete(restarted.url(&format!("/v1/teach/{id}")))
+        .send()
+        .unwrap()
+        .status()
+        .is_success());
+    assert!(restarted.terminate());
+
+    // A default over the maximum is a configuration error at start-up.
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_lore"))
+        .arg("serve")
+        .arg("--data-dir")
+        .arg(data.path())
+        .args(["--http-addr", "127.0.0.1:0", "--grpc-addr", "127.0.0.1:0"])
+        .arg("--model-dir")
+        .arg(common::model_dir())
+        .args(["--teach-augment-copies", "9"])
+        .env_remove("LORE_CONFIG")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .unwrap();
+    assert!(!status.success());
+}

@@ -1,0 +1,267 @@
+//! Does augmenting teaching views (paper 004: lighting offsets in L*a*b*, background replaced through the
+//! mask) make classes learned in one setting hold in another? ETH-80, one held-out instance per category,
+//! LB-SOINN and streaming LDA trained with and without two augmented copies of every training view, tested on
+//! the held-out views as captured and in a "different setting" (each held-out view on a new background
+//! under shifted lighting, drawn with seeds the training copies never use).
+//!
+//! Features follow `common::eth80_feature_cache()` (whole view resized to 224, EfficientNet-Lite0,
+//! L2-normalised); the augmented ones are extracted once per build into `CARGO_TARGET_TMPDIR`.
+//! `cargo test --release --test augment_eth80 -- --nocapture` prints the table of `docs/evaluation.md`.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use lore::baselines::{
+    load_feature_cache, split, LabelLevel, Learner, SoinnLearner, StreamingLda, ViewMeta,
+};
+use lore::soinn::{Label, SoinnConfig};
+use lore::vision::augment::{augment_rgb, copy_seed, AugmentOptions};
+
+const DIM: usize = 1280;
+/// Copies per training view.
+const COPIES: usize = 2;
+/// Seed domains: training copies and the shifted test views never share a generator stream.
+const TRAIN_SEED: u64 = 0x7EAC_0001;
+const SHIFT_SEED: u64 = 0x5E77_0002;
+
+fn train_options() -> AugmentOptions {
+    AugmentOptions {
+        copies: COPIES,
+        ..AugmentOptions::default()
+    }
+}
+
+/// The other setting: the same kinds of change, one per held-out view.
+fn shift_options() -> AugmentOptions {
+    AugmentOptions {
+        copies: 1,
+        ..AugmentOptions::default()
+    }
+}
+
+fn view_path(meta: &ViewMeta) -> PathBuf {
+    common::shared_data()
+        .join("eth80")
+        .join(&meta.category)
+        .join(&meta.instance)
+        .join(&meta.file)
+}
+
+/// Features of `copies` augmented versions of every row (row-major: row 0's copies, then row 1's, ...),
+/// cached as `name` under the build's scratch directory. Returns them and the extraction time per image.
+fn augmented_features(
+    name: &str,
+    meta: &[ViewMeta],
+    opts: &AugmentOptions,
+    copies: usize,
+    domain: u64,
+) -> (Vec<f32>, Option<f64>) {
+    use lore::features::{l2_normalise, FeatureBackend, FeatureService, OrtBackend, ServiceConfig};
+    let path = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+    if let Ok(bytes) = std::fs::read(&path) {
+        if bytes.len() == meta.len() * copies * DIM * 4 {
+            let v = bytes
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect();
+            return (v, None);
+        }
+    }
+    let backend = OrtBackend::open(&common::model_dir()).expect("the feature model");
+    let size = backend.manifest().input_size;
+    let service = FeatureService::start(backend, ServiceConfig::default()).unwrap();
+    eprintln!(
+        "extracting {} augmented ETH-80 views into {} (once per build)",
+        meta.len() * copies,
+        path.display()
+    );
+    let started = Instant::now();
+    let mut bytes = Vec::with_capacity(meta.len() * copies * DIM * 4);
+    for (chunk_start, chunk) in meta.chunks(4).enumerate().map(|(k, c)| (k * 4, c)) {
+        let mut images = Vec::new();
+        for (j, m) in chunk.iter().enumerate() {
+            let file = view_path(m);
+            let rgb = image::open(&file).unwrap().to_rgb8();
+            let mask_file = file.with_file_name(m.file.replace(".jpg", "-mask.png"));
+            let mask = image::open(&mask_file)
+                .unwrap_or_else(|e| panic!("{}: {e}", mask_file.display()))
+                .to_luma8();
+            for k in 0..copies {
+                let seed = copy_seed(domain ^ (chunk_start + j) as u64, k);
+                let aug = augment_rgb(&rgb, Some(&mask), opts, seed);
+                images.push(image::imageops::resize(
+                    &aug,
+                    size,
+                    size,
+                    image::imageops::FilterType::Triangle,
+                ));
+            }
+        }
+        for embedding in service.embed_blocking(images).unwrap() {
+            let mut v = embedding.features;
+            l2_normalise(&mut v);
+            for x in v {
+                bytes.extend_from_slice(&x.to_le_bytes());
+            }
+        }
+    }
+    service.shutdown();
+    let per_image = started.elapsed().as_secs_f64() * 1e3 / (meta.len() * copies) as f64;
+    let tmp = path.with_extension("partial");
+    std::fs::write(&tmp, &bytes).unwrap();
+    std::fs::rename(tmp, &path).unwrap();
+    let v = bytes
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    (v, Some(per_image))
+}
+
+#[derive(Default, Clone)]
+struct Cell {
+    accuracy: Vec<f64>,
+}
+
+impl Cell {
+    fn mean(&self) -> f64 {
+        self.accuracy.iter().sum::<f64>() / self.accuracy.len().max(1) as f64
+    }
+    fn std(&self) -> f64 {
+        let n = self.accuracy.len();
+        if n < 2 {
+            return 0.0;
+        }
+        let m = self.mean();
+        (self.accuracy.iter().map(|a| (a - m).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
+    }
+}
+
+/// Accuracy cells of one learner: `[augmented][shifted]`.
+struct Outcome {
+    cells: [[Cell; 2]; 2],
+    train_ms: [f64; 2],
+    stored: [f64; 2],
+}
+
+fn run(
+    make: &dyn Fn() -> Box<dyn Learner>,
+    meta: &[ViewMeta],
+    original: &[f32],
+    copies: &[f32],
+    shifted: &[f32],
+    seeds: &[u64],
+) -> Outcome {
+    let row = |m: &[f32], i: usize| m[i * DIM..(i + 1) * DIM].to_vec();
+    let mut out = Outcome {
+        cells: Default::default(),
+        train_ms: [0.0; 2],
+        stored: [0.0; 2],
+    };
+    for &seed in seeds {
+        let sp = split(meta, seed).unwrap();
+        for aug in [false, true] {
+            let mut learner = make();
+            let started = Instant::now();
+            for &i in &sp.train {
+                let label = Label::instance(meta[i].category.clone(), meta[i].instance.clone());
+                learner.learn(&row(original, i), &label).unwrap();
+                if aug {
+                    // As the service does: the copies follow their original.
+                    for k in 0..COPIES {
+                        learner.learn(&row(copies, i * COPIES + k), &label).unwrap();
+                    }
+                }
+            }
+            learner.finish().unwrap();
+            out.train_ms[aug as usize] += started.elapsed().as_secs_f64() * 1e3;
+            out.stored[aug as usize] += learner.stored_vectors() as f64;
+            for (shift, test) in [original, shifted].into_iter().enumerate() {
+                let correct = sp
+                    .test
+                    .iter()
+                    .filter(|&&i| learner.predict(&row(test, i)).unwrap() == meta[i].category)
+                    .count();
+                out.cells[aug as usize][shift]
+                    .accuracy
+                    .push(correct as f64 / sp.test.len() as f64);
+            }
+        }
+    }
+    for k in 0..2 {
+        out.train_ms[k] /= seeds.len() as f64;
+        out.stored[k] /= seeds.len() as f64;
+    }
+    out
+}
+
+fn show(name: &str, o: &Outcome) {
+    let c = &o.cells;
+    eprintln!("{name}");
+    eprintln!("  train \\ test      captured           other setting");
+    for (aug, label) in [(0, "no augmentation"), (1, "2 copies/view  ")] {
+        eprintln!(
+            "  {label}   {:.4} ± {:.4}    {:.4} ± {:.4}    train {:.0} ms, {:.0} stored vectors",
+            c[aug][0].mean(),
+            c[aug][0].std(),
+            c[aug][1].mean(),
+            c[aug][1].std(),
+            o.train_ms[aug],
+            o.stored[aug]
+        );
+    }
+}
+
+#[test]
+fn augmentation_helps_in_another_setting() {
+    let Some(cache) = common::eth80_feature_cache() else {
+        return;
+    };
+    let (original, meta) = load_feature_cache(&cache, &cache.with_extension("json")).unwrap();
+    assert_eq!(original.len(), meta.len() * DIM);
+    let (copies, copy_ms) = augmented_features(
+        "eth80-aug-v1-train2.f32",
+        &meta,
+        &train_options(),
+        COPIES,
+        TRAIN_SEED,
+    );
+    let (shifted, shift_ms) = augmented_features(
+        "eth80-aug-v1-shift1.f32",
+        &meta,
+        &shift_options(),
+        1,
+        SHIFT_SEED,
+    );
+    if let Some(ms) = copy_ms.or(shift_ms) {
+        eprintln!("augmentation + feature extraction: {ms:.1} ms per image");
+    }
+    let runs: u64 = std::env::var("LORE_AUGMENT_RUNS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(if cfg!(debug_assertions) { 1 } else { 5 });
+    let seeds: Vec<u64> = (0..runs).collect();
+    let soinn = run(
+        &|| {
+            Box::new(
+                SoinnLearner::new(DIM, SoinnConfig::default(), LabelLevel::Category, 1).unwrap(),
+            )
+        },
+        &meta,
+        &original,
+        &copies,
+        &shifted,
+        &seeds,
+    );
+    show("lb-soinn (whitened, k = 1)", &soinn);
+    let slda = run(
+        &|| Box::new(StreamingLda::new(DIM, 1e-4)),
+        &meta,
+        &original,
+        &copies,
+        &shifted,
+        &seeds,
+    );
+    show("streaming lda", &slda);
+}
