@@ -72,7 +72,7 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
-    let server = LoreProcess::start(data.path(), &[]);
+    let server = LoreProcess::start(data.path(), &["--idle-refresh-ms", "50"]);
     for (category, instance) in [("car", "car1"), ("pear", "pear1")] {
         let form = form_with_masks(&eth80_views(category, instance)[..10])
             .text("category", category)
@@ -171,6 +171,8 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
             eth80_views(category, i).into_iter().step_by(10)
         })
         .collect();
+    // The idle metric refresh (journaled too) folds the commit into the metric; answers are compared after it.
+    std::thread::sleep(Duration::from_millis(1000));
     let answered = answers(&http, &server, &probes);
 
     // gRPC: a malformed augmentation is INVALID_ARGUMENT.
@@ -194,7 +196,10 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
 
     // A crash: the restarted server rebuilds the network from checkpoint and journal, copies included.
     server.kill();
-    let restarted = LoreProcess::start(data.path(), &["--teach-augment-copies", "1"]);
+    let restarted = LoreProcess::start(
+        data.path(),
+        &["--idle-refresh-ms", "50", "--teach-augment-copies", "1"],
+    );
     let replayed = stats(&http, &restarted);
     assert_eq!(replayed["nodes"], after["nodes"]);
     assert_eq!(replayed["stored_views"], after["stored_views"]);
