@@ -265,3 +265,49 @@ fn augmentation_helps_in_another_setting() {
     );
     show("streaming lda", &slda);
 }
+
+/// `docs/images/augment_eth80.png`: one ETH-80 view, its mask, two training copies and the "other setting"
+/// version of the same view, as the measurement above draws them.
+/// `cargo test --release --test augment_eth80 -- --ignored regenerate_doc_image`.
+#[test]
+#[ignore = "writes a documentation image"]
+fn regenerate_doc_image() {
+    let Some(dir) = common::data("eth80") else {
+        return;
+    };
+    let file = dir.join("cow/cow1/cow1-045-090.jpg");
+    let rgb = image::open(&file).unwrap().to_rgb8();
+    let mask = image::open(file.with_file_name("cow1-045-090-mask.png"))
+        .unwrap()
+        .to_luma8();
+    let mut tiles = vec![
+        rgb.clone(),
+        image::DynamicImage::ImageLuma8(mask.clone()).to_rgb8(),
+    ];
+    for k in 0..COPIES {
+        tiles.push(augment_rgb(
+            &rgb,
+            Some(&mask),
+            &train_options(),
+            copy_seed(TRAIN_SEED, k),
+        ));
+    }
+    for k in 0..3 {
+        tiles.push(augment_rgb(
+            &rgb,
+            Some(&mask),
+            &shift_options(),
+            copy_seed(SHIFT_SEED ^ (k + 1), 0),
+        ));
+    }
+    let side = 160;
+    let mut sheet = image::RgbImage::new(side * tiles.len() as u32, side);
+    for (i, tile) in tiles.iter().enumerate() {
+        let small =
+            image::imageops::resize(tile, side, side, image::imageops::FilterType::Triangle);
+        image::imageops::replace(&mut sheet, &small, (i as u32 * side) as i64, 0);
+    }
+    let out = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/images/augment_eth80.png");
+    sheet.save(&out).unwrap();
+    eprintln!("wrote {}", out.display());
+}
