@@ -220,6 +220,36 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
         .is_success());
     assert!(restarted.terminate());
 
+    // `lore rebuild` regenerates the copies from the stored views and their seeds, the same each time.
+    let rebuild = || -> Value {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_lore"))
+            .arg("rebuild")
+            .arg("--data-dir")
+            .arg(data.path())
+            .arg("--model-dir")
+            .arg(common::model_dir())
+            .env_remove("LORE_CONFIG")
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let first = rebuild();
+    assert_eq!(first["views"], after["stored_views"], "{first}");
+    assert_eq!(first["augmented"], committed["augmented"], "{first}");
+    let rebuilt = LoreProcess::start(data.path(), &["--idle-refresh-ms", "0"]);
+    let rebuilt_answers = answers(&http, &rebuilt, &probes);
+    assert!(rebuilt.terminate());
+    let second = rebuild();
+    assert_eq!(second, first);
+    let again = LoreProcess::start(data.path(), &["--idle-refresh-ms", "0"]);
+    assert_eq!(answers(&http, &again, &probes), rebuilt_answers);
+    assert!(again.terminate());
+
     // A default over the maximum is a configuration error at start-up.
     let status = std::process::Command::new(env!("CARGO_BIN_EXE_lore"))
         .arg("serve")

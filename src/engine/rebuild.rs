@@ -17,6 +17,8 @@ pub struct RebuildReport {
     pub previous_model: Option<String>,
     pub model: String,
     pub views: usize,
+    /// Augmented copies regenerated from views kept by augmented teaching sessions (learned, not stored).
+    pub augmented: usize,
     pub nodes: usize,
 }
 
@@ -98,6 +100,7 @@ pub fn rebuild(config: &Config) -> Result<RebuildReport> {
         previous_model,
         model,
         views: views.len(),
+        augmented: copies.iter().map(Vec::len).sum(),
         nodes,
     })
 }
