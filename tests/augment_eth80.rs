@@ -196,6 +196,21 @@ fn run(
     out
 }
 
+/// Per seed, accuracy with augmentation minus without, on captured (0) or shifted (1) test views.
+fn gains(o: &Outcome, shift: usize) -> Vec<f64> {
+    let c = &o.cells;
+    c[1][shift]
+        .accuracy
+        .iter()
+        .zip(&c[0][shift].accuracy)
+        .map(|(a, b)| a - b)
+        .collect()
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
 fn show(name: &str, o: &Outcome) {
     let c = &o.cells;
     eprintln!("{name}");
@@ -209,6 +224,17 @@ fn show(name: &str, o: &Outcome) {
             c[aug][1].std(),
             o.train_ms[aug],
             o.stored[aug]
+        );
+    }
+    for (shift, label) in [(0, "captured"), (1, "other setting")] {
+        let g = gains(o, shift);
+        let min = g.iter().copied().fold(f64::INFINITY, f64::min);
+        let max = g.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        eprintln!(
+            "  gain on {label}: {:+.2} points (per seed {:+.2} .. {:+.2})",
+            100.0 * mean(&g),
+            100.0 * min,
+            100.0 * max
         );
     }
 }
@@ -237,6 +263,27 @@ fn augmentation_helps_in_another_setting() {
     if let Some(ms) = copy_ms.or(shift_ms) {
         eprintln!("augmentation + feature extraction: {ms:.1} ms per image");
     }
+    // The augmentation alone, without the network: what a copy costs on top of a feature extraction.
+    let sample: Vec<&ViewMeta> = meta.iter().step_by(meta.len() / 40).collect();
+    let loaded: Vec<_> = sample
+        .iter()
+        .map(|m| {
+            let file = view_path(m);
+            let mask = file.with_file_name(m.file.replace(".jpg", "-mask.png"));
+            (
+                image::open(&file).unwrap().to_rgb8(),
+                image::open(mask).unwrap().to_luma8(),
+            )
+        })
+        .collect();
+    let started = Instant::now();
+    for (k, (rgb, mask)) in loaded.iter().enumerate() {
+        std::hint::black_box(augment_rgb(rgb, Some(mask), &train_options(), k as u64));
+    }
+    eprintln!(
+        "augmentation alone (256 x 256, background + lighting): {:.1} ms per copy",
+        started.elapsed().as_secs_f64() * 1e3 / loaded.len() as f64
+    );
     let runs: u64 = std::env::var("LORE_AUGMENT_RUNS")
         .ok()
         .and_then(|s| s.parse().ok())
@@ -264,6 +311,26 @@ fn augmentation_helps_in_another_setting() {
         &seeds,
     );
     show("streaming lda", &slda);
+
+    // Measured over seeds 0..5: in the other setting augmentation adds 2.4 points to LB-SOINN (94.9 → 97.4 %)
+    // and 1.6 to streaming LDA (95.4 → 97.0 %); on the views as captured it changes LB-SOINN by +0.06 and costs
+    // streaming LDA 0.55 points. The floors leave about half of each gain, and allow at most one point of loss
+    // on captured views.
+    if runs >= 5 {
+        for (name, o, floor) in [("lb-soinn", &soinn, 0.012), ("streaming lda", &slda, 0.008)] {
+            let shifted = mean(&gains(o, 1));
+            assert!(
+                shifted >= floor,
+                "{name}: augmentation gains {shifted:.4} in the other setting, under {floor}"
+            );
+            let clean = mean(&gains(o, 0));
+            assert!(
+                clean >= -0.01,
+                "{name}: augmentation costs {:.4} on captured views",
+                -clean
+            );
+        }
+    }
 }
 
 /// `docs/images/augment_eth80.png`: one ETH-80 view, its mask, two training copies and the "other setting"
