@@ -13,11 +13,15 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use image::{GrayImage, RgbImage};
 use lore::baselines::{
     load_feature_cache, split, LabelLevel, Learner, SoinnLearner, StreamingLda, ViewMeta,
 };
 use lore::soinn::{Label, SoinnConfig};
-use lore::vision::augment::{augment_rgb, copy_seed, AugmentOptions};
+use lore::vision::augment::{
+    augment_rgb, copy_seed, replace_background, shift_lab, AugmentOptions,
+};
+use rand::{Rng, SeedableRng};
 
 const DIM: usize = 1280;
 /// Copies per training view.
@@ -25,6 +29,7 @@ const COPIES: usize = 2;
 /// Seed domains: training copies and the shifted test views never share a generator stream.
 const TRAIN_SEED: u64 = 0x7EAC_0001;
 const SHIFT_SEED: u64 = 0x5E77_0002;
+const PHOTO_SEED: u64 = 0xF070_0003;
 
 fn train_options() -> AugmentOptions {
     AugmentOptions {
@@ -54,9 +59,9 @@ fn view_path(meta: &ViewMeta) -> PathBuf {
 fn augmented_features(
     name: &str,
     meta: &[ViewMeta],
-    opts: &AugmentOptions,
     copies: usize,
     domain: u64,
+    make: &dyn Fn(&RgbImage, &GrayImage, u64) -> RgbImage,
 ) -> (Vec<f32>, Option<f64>) {
     use lore::features::{l2_normalise, FeatureBackend, FeatureService, OrtBackend, ServiceConfig};
     let path = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
@@ -90,7 +95,7 @@ fn augmented_features(
                 .to_luma8();
             for k in 0..copies {
                 let seed = copy_seed(domain ^ (chunk_start + j) as u64, k);
-                let aug = augment_rgb(&rgb, Some(&mask), opts, seed);
+                let aug = make(&rgb, &mask, seed);
                 images.push(image::imageops::resize(
                     &aug,
                     size,
@@ -126,7 +131,7 @@ struct Cell {
 
 impl Cell {
     fn mean(&self) -> f64 {
-        self.accuracy.iter().sum::<f64>() / self.accuracy.len().max(1) as f64
+        mean(&self.accuracy)
     }
     fn std(&self) -> f64 {
         let n = self.accuracy.len();
@@ -138,24 +143,34 @@ impl Cell {
     }
 }
 
-/// Accuracy cells of one learner: `[augmented][shifted]`.
+/// Accuracy cells of one learner: `cells[augmented][test set]`.
 struct Outcome {
-    cells: [[Cell; 2]; 2],
+    cells: [Vec<Cell>; 2],
+    /// For the last test set, when grouped: (correct, total) per group over all seeds.
+    groups: [Vec<(usize, usize)>; 2],
     train_ms: [f64; 2],
     stored: [f64; 2],
 }
 
+/// Trains without and with the copies (`copies[i * COPIES + k]` is copy k of row i) and tests every run on
+/// each of `tests` (one feature row per view row).
 fn run(
     make: &dyn Fn() -> Box<dyn Learner>,
     meta: &[ViewMeta],
     original: &[f32],
     copies: &[f32],
-    shifted: &[f32],
+    tests: &[&[f32]],
+    groups: Option<&[usize]>,
     seeds: &[u64],
 ) -> Outcome {
+    let n_groups = groups.map_or(0, |g| g.iter().max().map_or(0, |m| m + 1));
     let row = |m: &[f32], i: usize| m[i * DIM..(i + 1) * DIM].to_vec();
     let mut out = Outcome {
-        cells: Default::default(),
+        cells: [
+            vec![Cell::default(); tests.len()],
+            vec![Cell::default(); tests.len()],
+        ],
+        groups: [vec![(0, 0); n_groups], vec![(0, 0); n_groups]],
         train_ms: [0.0; 2],
         stored: [0.0; 2],
     };
@@ -177,15 +192,23 @@ fn run(
             learner.finish().unwrap();
             out.train_ms[aug as usize] += started.elapsed().as_secs_f64() * 1e3;
             out.stored[aug as usize] += learner.stored_vectors() as f64;
-            for (shift, test) in [original, shifted].into_iter().enumerate() {
+            for (t, test) in tests.iter().enumerate() {
                 let correct = sp
                     .test
                     .iter()
                     .filter(|&&i| learner.predict(&row(test, i)).unwrap() == meta[i].category)
                     .count();
-                out.cells[aug as usize][shift]
+                out.cells[aug as usize][t]
                     .accuracy
                     .push(correct as f64 / sp.test.len() as f64);
+            }
+            if let (Some(groups), Some(test)) = (groups, tests.last()) {
+                for &i in &sp.test {
+                    let hit = learner.predict(&row(test, i)).unwrap() == meta[i].category;
+                    let g = &mut out.groups[aug as usize][groups[i]];
+                    g.0 += hit as usize;
+                    g.1 += 1;
+                }
             }
         }
     }
@@ -196,13 +219,12 @@ fn run(
     out
 }
 
-/// Per seed, accuracy with augmentation minus without, on captured (0) or shifted (1) test views.
-fn gains(o: &Outcome, shift: usize) -> Vec<f64> {
-    let c = &o.cells;
-    c[1][shift]
+/// Per seed, accuracy with augmentation minus without, on test set `t`.
+fn gains(o: &Outcome, t: usize) -> Vec<f64> {
+    o.cells[1][t]
         .accuracy
         .iter()
-        .zip(&c[0][shift].accuracy)
+        .zip(&o.cells[0][t].accuracy)
         .map(|(a, b)| a - b)
         .collect()
 }
@@ -211,23 +233,23 @@ fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len().max(1) as f64
 }
 
-fn show(name: &str, o: &Outcome) {
-    let c = &o.cells;
+fn show(name: &str, o: &Outcome, tests: &[&str]) {
     eprintln!("{name}");
-    eprintln!("  train \\ test      captured           other setting");
+    eprintln!("  train \\ test       {}", tests.join(" | "));
     for (aug, label) in [(0, "no augmentation"), (1, "2 copies/view  ")] {
+        let cells: Vec<String> = o.cells[aug]
+            .iter()
+            .map(|c| format!("{:.4} ± {:.4}", c.mean(), c.std()))
+            .collect();
         eprintln!(
-            "  {label}   {:.4} ± {:.4}    {:.4} ± {:.4}    train {:.0} ms, {:.0} stored vectors",
-            c[aug][0].mean(),
-            c[aug][0].std(),
-            c[aug][1].mean(),
-            c[aug][1].std(),
+            "  {label}   {}   train {:.0} ms, {:.0} stored vectors",
+            cells.join(" | "),
             o.train_ms[aug],
             o.stored[aug]
         );
     }
-    for (shift, label) in [(0, "captured"), (1, "other setting")] {
-        let g = gains(o, shift);
+    for (t, label) in tests.iter().enumerate() {
+        let g = gains(o, t);
         let min = g.iter().copied().fold(f64::INFINITY, f64::min);
         let max = g.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         eprintln!(
@@ -237,6 +259,42 @@ fn show(name: &str, o: &Outcome) {
             100.0 * max
         );
     }
+}
+
+/// Which photo `photo_background` puts behind the view seeded `seed` (its first draw).
+fn photo_index(n: usize, seed: u64) -> usize {
+    rand_chacha::ChaCha8Rng::seed_from_u64(seed).random_range(0..n)
+}
+
+/// Photographs as backgrounds (`../shared/data/photos`): real scenes, which the procedural training
+/// backgrounds never imitate. A random 256 × 256 window of a randomly scaled photo, then a lighting shift.
+fn photo_background(photos: &[RgbImage], rgb: &RgbImage, mask: &GrayImage, seed: u64) -> RgbImage {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let photo = &photos[rng.random_range(0..photos.len())];
+    debug_assert!(std::ptr::eq(
+        photo,
+        &photos[photo_index(photos.len(), seed)]
+    ));
+    let (w, h) = rgb.dimensions();
+    let fit = (w as f32 / photo.width() as f32).max(h as f32 / photo.height() as f32);
+    let scale = fit * rng.random_range(1.0..2.0f32);
+    let (sw, sh) = (
+        ((photo.width() as f32 * scale).ceil() as u32).max(w),
+        ((photo.height() as f32 * scale).ceil() as u32).max(h),
+    );
+    let scaled = image::imageops::resize(photo, sw, sh, image::imageops::FilterType::Triangle);
+    let (x, y) = (rng.random_range(0..=sw - w), rng.random_range(0..=sh - h));
+    let bg = image::imageops::crop_imm(&scaled, x, y, w, h).to_image();
+    let opts = AugmentOptions::default();
+    let mut out = replace_background(rgb, mask, &bg, opts.feather_px);
+    let mut draw = |r: f32| rng.random_range(-r..=r);
+    let offset = [
+        draw(opts.lightness_range),
+        draw(opts.colour_range),
+        draw(opts.colour_range),
+    ];
+    shift_lab(&mut out, offset);
+    out
 }
 
 #[test]
@@ -249,17 +307,44 @@ fn augmentation_helps_in_another_setting() {
     let (copies, copy_ms) = augmented_features(
         "eth80-aug-v1-train2.f32",
         &meta,
-        &train_options(),
         COPIES,
         TRAIN_SEED,
+        &|rgb, mask, seed| augment_rgb(rgb, Some(mask), &train_options(), seed),
     );
     let (shifted, shift_ms) = augmented_features(
         "eth80-aug-v1-shift1.f32",
         &meta,
-        &shift_options(),
         1,
         SHIFT_SEED,
+        &|rgb, mask, seed| augment_rgb(rgb, Some(mask), &shift_options(), seed),
     );
+    let mut photo_files: Vec<PathBuf> = common::data("photos")
+        .map(|dir| {
+            std::fs::read_dir(dir)
+                .unwrap()
+                .map(|e| e.unwrap().path())
+                .collect()
+        })
+        .unwrap_or_default();
+    photo_files.sort();
+    let photos: Vec<RgbImage> = photo_files
+        .iter()
+        .map(|f| image::open(f).unwrap().to_rgb8())
+        .collect();
+    // The same seeds as the extraction below.
+    let photo_of_row: Vec<usize> = (0..meta.len())
+        .map(|i| photo_index(photos.len().max(1), copy_seed(PHOTO_SEED ^ i as u64, 0)))
+        .collect();
+    let photo = (!photos.is_empty()).then(|| {
+        augmented_features(
+            "eth80-aug-v1-photo1.f32",
+            &meta,
+            1,
+            PHOTO_SEED,
+            &|rgb, mask, seed| photo_background(&photos, rgb, mask, seed),
+        )
+        .0
+    });
     if let Some(ms) = copy_ms.or(shift_ms) {
         eprintln!("augmentation + feature extraction: {ms:.1} ms per image");
     }
@@ -289,6 +374,12 @@ fn augmentation_helps_in_another_setting() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(if cfg!(debug_assertions) { 1 } else { 5 });
     let seeds: Vec<u64> = (0..runs).collect();
+    let mut tests: Vec<&[f32]> = vec![&original, &shifted];
+    let mut names = vec!["captured", "other setting"];
+    if let Some(p) = &photo {
+        tests.push(p);
+        names.push("photo backgrounds");
+    }
     let soinn = run(
         &|| {
             Box::new(
@@ -298,24 +389,41 @@ fn augmentation_helps_in_another_setting() {
         &meta,
         &original,
         &copies,
-        &shifted,
+        &tests,
+        photo.as_ref().map(|_| photo_of_row.as_slice()),
         &seeds,
     );
-    show("lb-soinn (whitened, k = 1)", &soinn);
+    show("lb-soinn (whitened, k = 1)", &soinn, &names);
     let slda = run(
         &|| Box::new(StreamingLda::new(DIM, 1e-4)),
         &meta,
         &original,
         &copies,
-        &shifted,
+        &tests,
+        photo.as_ref().map(|_| photo_of_row.as_slice()),
         &seeds,
     );
-    show("streaming lda", &slda);
+    show("streaming lda", &slda, &names);
+    for (name, o) in [("lb-soinn", &soinn), ("streaming lda", &slda)] {
+        for (g, file) in photo_files.iter().enumerate().take(o.groups[0].len()) {
+            let acc = |a: usize| {
+                let (c, n) = o.groups[a][g];
+                c as f64 / n.max(1) as f64
+            };
+            eprintln!(
+                "  {name}, background {}: {:.4} -> {:.4} ({} test views)",
+                file.file_name().unwrap().to_string_lossy(),
+                acc(0),
+                acc(1),
+                o.groups[0][g].1
+            );
+        }
+    }
 
     // Measured over seeds 0..5: in the other setting augmentation adds 2.4 points to LB-SOINN (94.9 → 97.4 %)
-    // and 1.6 to streaming LDA (95.4 → 97.0 %); on the views as captured it changes LB-SOINN by +0.06 and costs
-    // streaming LDA 0.55 points. The floors leave about half of each gain, and allow at most one point of loss
-    // on captured views.
+    // and 1.6 to streaming LDA (95.4 → 97.0 %); on photo backgrounds 7.8 and 7.9 points (53 → 61 %); on the
+    // views as captured it changes LB-SOINN by +0.06 and costs streaming LDA 0.55 points. The floors leave
+    // about half of each gain, and allow at most one point of loss on captured views.
     if runs >= 5 {
         for (name, o, floor) in [("lb-soinn", &soinn, 0.012), ("streaming lda", &slda, 0.008)] {
             let shifted = mean(&gains(o, 1));
@@ -323,6 +431,13 @@ fn augmentation_helps_in_another_setting() {
                 shifted >= floor,
                 "{name}: augmentation gains {shifted:.4} in the other setting, under {floor}"
             );
+            if photo.is_some() {
+                let photos = mean(&gains(o, 2));
+                assert!(
+                    photos >= 0.04,
+                    "{name}: augmentation gains {photos:.4} on photo backgrounds, under 0.04"
+                );
+            }
             let clean = mean(&gains(o, 0));
             assert!(
                 clean >= -0.01,
@@ -333,8 +448,8 @@ fn augmentation_helps_in_another_setting() {
     }
 }
 
-/// `docs/images/augment_eth80.png`: one ETH-80 view, its mask, two training copies and the "other setting"
-/// version of the same view, as the measurement above draws them.
+/// `docs/images/augment_eth80.png`: one ETH-80 view, its mask, two training copies, three "other setting"
+/// versions and one photo-background version of the same view, as the measurement above draws them.
 /// `cargo test --release --test augment_eth80 -- --ignored regenerate_doc_image`.
 #[test]
 #[ignore = "writes a documentation image"]
@@ -366,6 +481,10 @@ fn regenerate_doc_image() {
             &shift_options(),
             copy_seed(SHIFT_SEED ^ (k + 1), 0),
         ));
+    }
+    if let Some(photos) = common::data("photos") {
+        let rocket = image::open(photos.join("rocket.jpg")).unwrap().to_rgb8();
+        tiles.push(photo_background(&[rocket], &rgb, &mask, PHOTO_SEED));
     }
     let side = 160;
     let mut sheet = image::RgbImage::new(side * tiles.len() as u32, side);
