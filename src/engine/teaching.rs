@@ -270,30 +270,47 @@ impl Engine {
                 "the session is still training; commit again once it has stopped".into(),
             ));
         }
-        let (plan, crops, report, augment) = {
+        // Copies are extracted before the session is closed, so a failure leaves it open and the live network
+        // untouched.
+        let (selected, selected_crops, augment) = {
+            let guard = entry.lock();
+            let selected = guard.session.selected().to_vec();
+            let crops: Vec<CropInput> = selected.iter().map(|&i| guard.crops[i].clone()).collect();
+            (selected, crops, guard.augment.clone())
+        };
+        let mut extracted = std::collections::HashMap::new();
+        if augment.enabled() {
+            for (k, (&captured, crop)) in selected.iter().zip(&selected_crops).enumerate() {
+                let seed = view_augment_seed(self.config().seed, id, k);
+                let vectors = self
+                    .perceiver()
+                    .perceive_augmented(crop, &augment, seed)
+                    .await?;
+                extracted.insert((captured, k), vectors);
+            }
+        }
+        let (plan, crops, report) = {
             let mut guard = entry.lock();
             let plan = guard.session.commit().map_err(teach_error)?;
             let report = guard.session.report();
             guard.progress.send_replace(report.clone());
-            (
-                plan,
-                std::mem::take(&mut guard.crops),
-                report,
-                guard.augment.clone(),
-            )
+            (plan, std::mem::take(&mut guard.crops), report)
         };
-        // Copies are extracted before anything is learned, so a failure leaves the live network untouched.
         let mut copies: Vec<Vec<Vec<f32>>> = Vec::with_capacity(plan.views.len());
         let mut seeds = Vec::with_capacity(plan.views.len());
         for k in 0..plan.views.len() {
+            let captured = plan.captured_indices[k];
             let seed = view_augment_seed(self.config().seed, id, k);
             seeds.push(seed);
-            copies.push(if augment.enabled() {
-                self.perceiver()
-                    .perceive_augmented(&crops[plan.captured_indices[k]], &augment, seed)
-                    .await?
-            } else {
-                Vec::new()
+            copies.push(match extracted.remove(&(captured, k)) {
+                Some(vectors) => vectors,
+                // Views added while the copies were extracted changed the selection.
+                None if augment.enabled() => {
+                    self.perceiver()
+                        .perceive_augmented(&crops[captured], &augment, seed)
+                        .await?
+                }
+                None => Vec::new(),
             });
         }
         let augmented: usize = copies.iter().map(Vec::len).sum();
