@@ -17,6 +17,9 @@ pub enum Error {
     InvalidVector(String),
     #[error("{0}")]
     NotFound(String),
+    /// A queued unknown that is not (or no longer) in the queue: labelled, dismissed or evicted.
+    #[error("{0}")]
+    UnknownNotFound(String),
     #[error("{0}")]
     PayloadTooLarge(String),
     #[error("{0}")]
@@ -56,6 +59,7 @@ impl Error {
             Error::InvalidLabel(_) => "invalid_label",
             Error::InvalidVector(_) => "invalid_vector",
             Error::NotFound(_) => "not_found",
+            Error::UnknownNotFound(_) => "unknown_not_found",
             Error::PayloadTooLarge(_) => "payload_too_large",
             Error::UnsupportedMediaType(_) => "unsupported_media_type",
             Error::Overloaded(_) => "overloaded",

@@ -12,7 +12,7 @@ use tokio::sync::oneshot;
 use crate::error::{Error, Result};
 use crate::soinn::Label;
 use crate::soinn::{LearnOutcome, Soinn, SoinnConfig, SoinnError};
-use crate::store::learner::{JournalEntry, LearnerStore, NewView};
+use crate::store::learner::{Alongside, JournalEntry, LearnerStore, NewView};
 use crate::store::views::StoredView;
 
 /// Commands queued for the writer beyond this are refused with `overloaded`.
@@ -41,6 +41,7 @@ pub struct Forgotten {
 enum Command {
     Learn {
         items: Vec<LearnItem>,
+        alongside: Alongside,
         reply: oneshot::Sender<Result<Vec<Learned>>>,
     },
     Forget {
@@ -180,8 +181,21 @@ impl Learner {
     }
 
     pub async fn learn(&self, items: Vec<LearnItem>) -> Result<Vec<Learned>> {
+        self.learn_with(items, Alongside::default()).await
+    }
+
+    /// Learns `items`, committing `alongside` in the same transaction as their journal entries.
+    pub async fn learn_with(
+        &self,
+        items: Vec<LearnItem>,
+        alongside: Alongside,
+    ) -> Result<Vec<Learned>> {
         let (reply, rx) = oneshot::channel();
-        self.send(Command::Learn { items, reply })?;
+        self.send(Command::Learn {
+            items,
+            alongside,
+            reply,
+        })?;
         rx.await.map_err(|_| Error::ShuttingDown)?
     }
 
@@ -260,8 +274,12 @@ impl Writer {
                 Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
             };
             match command {
-                Command::Learn { items, reply } => {
-                    let _ = reply.send(self.learn(items));
+                Command::Learn {
+                    items,
+                    alongside,
+                    reply,
+                } => {
+                    let _ = reply.send(self.learn(items, alongside));
                 }
                 Command::Forget {
                     category,
@@ -299,7 +317,10 @@ impl Writer {
             return;
         }
         let entry = JournalEntry::RefreshMetric;
-        match self.store.append(std::slice::from_ref(&entry), &[], &[]) {
+        match self
+            .store
+            .append(std::slice::from_ref(&entry), &[], &Alongside::default())
+        {
             Ok(seqs) => {
                 let mut network = self.network.write();
                 let _ = apply(&mut network, &entry);
@@ -315,7 +336,7 @@ impl Writer {
         }
     }
 
-    fn learn(&mut self, items: Vec<LearnItem>) -> Result<Vec<Learned>> {
+    fn learn(&mut self, items: Vec<LearnItem>, alongside: Alongside) -> Result<Vec<Learned>> {
         if items.is_empty() {
             return Err(Error::InvalidRequest("nothing to learn".into()));
         }
@@ -347,7 +368,7 @@ impl Writer {
                 label: item.label,
             });
         }
-        let seqs = self.store.append(&entries, &views, &[])?;
+        let seqs = self.store.append(&entries, &views, &alongside)?;
         let mut learned = Vec::with_capacity(entries.len());
         let mut first_error = None;
         let mut network = self.network.write();
@@ -399,9 +420,15 @@ impl Writer {
             .map(|(id, _)| id)
             .collect();
         let entry = JournalEntry::Forget { category, instance };
-        let seqs = self
-            .store
-            .append(std::slice::from_ref(&entry), &[], &removed_views)?;
+        let views_removed = removed_views.len();
+        let seqs = self.store.append(
+            std::slice::from_ref(&entry),
+            &[],
+            &Alongside {
+                removed_views,
+                ..Alongside::default()
+            },
+        )?;
         let applied = apply(&mut self.network.write(), &entry).map_err(soinn_error)?;
         self.last_seq = seqs[0];
         self.since_checkpoint += 1;
@@ -411,7 +438,7 @@ impl Writer {
         };
         Ok(Forgotten {
             nodes_removed,
-            views_removed: removed_views.len(),
+            views_removed,
         })
     }
 

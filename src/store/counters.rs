@@ -8,8 +8,12 @@ use crate::error::Result;
 pub const COUNTERS_TREE: &str = "counters";
 const CLASSIFICATIONS: &str = "classifications";
 const CORRECTIONS: &str = "corrections";
-const PREFIX_CORRECTED: &str = "corrected_to/";
-const PREFIX_MISTAKEN: &str = "mistaken_for/";
+pub const PREFIX_CORRECTED: &str = "corrected_to/";
+pub const PREFIX_MISTAKEN: &str = "mistaken_for/";
+pub const CORRECTIONS_KEY: &str = CORRECTIONS;
+pub const UNKNOWNS_LABELLED: &str = "unknowns_labelled";
+pub const UNKNOWNS_DISMISSED: &str = "unknowns_dismissed";
+pub const UNKNOWNS_EVICTED: &str = "unknowns_evicted";
 
 #[derive(Clone)]
 pub struct Counters {
@@ -25,6 +29,11 @@ pub struct CounterReport {
     pub corrected_to: BTreeMap<String, u64>,
     /// Corrections where the robot had answered this category (a false positive).
     pub mistaken_for: BTreeMap<String, u64>,
+    /// Queued unknowns a tutor labelled (each also counts as a correction of an unknown answer).
+    pub unknowns_labelled: u64,
+    pub unknowns_dismissed: u64,
+    /// Queued unknowns dropped, oldest first, because the queue was full.
+    pub unknowns_evicted: u64,
 }
 
 fn bump(tree: &sled::Tree, key: &str) -> Result<()> {
@@ -34,6 +43,17 @@ fn bump(tree: &sled::Tree, key: &str) -> Result<()> {
             .map_or(0, u64::from_be_bytes);
         Some((n + 1).to_be_bytes().to_vec())
     })?;
+    Ok(())
+}
+
+/// The same increment inside a transaction that also writes other trees.
+pub fn bump_in(
+    tree: &sled::transaction::TransactionalTree,
+    key: &str,
+    by: u64,
+) -> Result<(), sled::transaction::UnabortableTransactionError> {
+    let n = tree.get(key.as_bytes())?.map_or(0, |v| read(&v));
+    tree.insert(key.as_bytes(), &(n + by).to_be_bytes())?;
     Ok(())
 }
 
@@ -75,6 +95,12 @@ impl Counters {
                 report.classifications = n;
             } else if key == CORRECTIONS {
                 report.corrections = n;
+            } else if key == UNKNOWNS_LABELLED {
+                report.unknowns_labelled = n;
+            } else if key == UNKNOWNS_DISMISSED {
+                report.unknowns_dismissed = n;
+            } else if key == UNKNOWNS_EVICTED {
+                report.unknowns_evicted = n;
             } else if let Some(c) = key.strip_prefix(PREFIX_CORRECTED) {
                 report.corrected_to.insert(c.to_string(), n);
             } else if let Some(c) = key.strip_prefix(PREFIX_MISTAKEN) {

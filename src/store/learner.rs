@@ -6,7 +6,12 @@
 use serde::{Deserialize, Serialize};
 use sled::transaction::{ConflictableTransactionError, TransactionError, Transactional};
 
-use super::views::{decode, encode, key_id, view_key, StoredView, VIEWS_TREE, VIEW_META_TREE};
+use super::counters::{bump_in, COUNTERS_TREE};
+use super::evidence::{EvidenceRecord, EvidenceStore};
+use super::unknowns::{not_found, UnknownMeta, UnknownStore};
+use super::views::{
+    decode, encode, key_id, view_key, StoredView, ViewMeta, VIEWS_TREE, VIEW_META_TREE,
+};
 use super::Store;
 use crate::error::{Error, Result};
 use crate::soinn::{GlobalState, Label, NodeId, NodeRecord, Snapshot, WhitenState};
@@ -41,6 +46,59 @@ pub struct NewView {
     pub view: StoredView,
 }
 
+/// Writes that commit or fail together with a batch of journal entries.
+#[derive(Debug, Default)]
+pub struct Alongside {
+    pub removed_views: Vec<u64>,
+    /// Queued unknowns the entries answer. Removing them in the journal's transaction is what makes a label
+    /// exactly-once: either the label is journaled and the entry gone, or neither; a second label of the same
+    /// id finds no entry and aborts the whole batch with `unknown_not_found`.
+    pub answered_unknowns: Vec<u64>,
+    /// Counter keys bumped by one each.
+    pub counters: Vec<String>,
+    /// Held-out evidence the learning came with.
+    pub evidence: Vec<EvidenceRecord>,
+}
+
+/// Running view totals, rebuilt from the view metadata at open and maintained on every write, so statistics
+/// never scan the view store.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ViewTotals {
+    pub views: u64,
+    pub bytes: u64,
+    /// Per (category, instance): views and bytes.
+    pub per_label: std::collections::BTreeMap<(String, Option<String>), (u64, u64)>,
+}
+
+impl ViewTotals {
+    fn add(&mut self, meta: &ViewMeta) {
+        self.views += 1;
+        self.bytes += meta.bytes;
+        let e = self
+            .per_label
+            .entry((meta.label.category.clone(), meta.label.instance.clone()))
+            .or_default();
+        e.0 += 1;
+        e.1 += meta.bytes;
+    }
+
+    fn remove(&mut self, meta: &ViewMeta) {
+        self.views = self.views.saturating_sub(1);
+        self.bytes = self.bytes.saturating_sub(meta.bytes);
+        let key = (meta.label.category.clone(), meta.label.instance.clone());
+        if let Some(e) = self.per_label.get_mut(&key) {
+            e.0 = e.0.saturating_sub(1);
+            e.1 = e.1.saturating_sub(meta.bytes);
+            if e.0 == 0 {
+                self.per_label.remove(&key);
+            }
+        }
+    }
+}
+
+/// Default bound of the calibration evidence ring.
+pub const DEFAULT_EVIDENCE_CAPACITY: usize = 2048;
+
 #[derive(Clone)]
 pub struct LearnerStore {
     store: Store,
@@ -49,6 +107,10 @@ pub struct LearnerStore {
     journal: sled::Tree,
     views: sled::Tree,
     view_meta: sled::Tree,
+    counters: sled::Tree,
+    unknowns: UnknownStore,
+    evidence: EvidenceStore,
+    totals: std::sync::Arc<parking_lot::Mutex<ViewTotals>>,
 }
 
 /// What opening finds: the last checkpoint (if any) and the journal entries after it.
@@ -66,14 +128,51 @@ fn unwrap_tx(e: TransactionError<Error>) -> Error {
 
 impl LearnerStore {
     pub fn open(store: &Store) -> Result<Self> {
+        Self::open_with(store, DEFAULT_EVIDENCE_CAPACITY)
+    }
+
+    /// As [`LearnerStore::open`], keeping at most `evidence_capacity` calibration samples.
+    pub fn open_with(store: &Store, evidence_capacity: usize) -> Result<Self> {
+        let view_meta = store.tree(VIEW_META_TREE)?;
+        let mut totals = ViewTotals::default();
+        for entry in view_meta.iter() {
+            let (_, raw) = entry?;
+            totals.add(&decode(&raw)?);
+        }
         Ok(Self {
             store: store.clone(),
             global: store.tree(GLOBAL_TREE)?,
             nodes: store.tree(NODES_TREE)?,
             journal: store.tree(JOURNAL_TREE)?,
             views: store.tree(VIEWS_TREE)?,
-            view_meta: store.tree(VIEW_META_TREE)?,
+            view_meta,
+            counters: store.tree(COUNTERS_TREE)?,
+            unknowns: UnknownStore::open(store)?,
+            evidence: EvidenceStore::open(store, evidence_capacity)?,
+            totals: std::sync::Arc::new(parking_lot::Mutex::new(totals)),
         })
+    }
+
+    pub fn unknowns(&self) -> &UnknownStore {
+        &self.unknowns
+    }
+
+    pub fn evidence(&self) -> &EvidenceStore {
+        &self.evidence
+    }
+
+    /// Stored views in total and per label, without reading the store.
+    pub fn view_totals(&self) -> ViewTotals {
+        self.totals.lock().clone()
+    }
+
+    /// Recounts the view metadata; what [`LearnerStore::view_totals`] must equal.
+    pub fn count_views(&self) -> Result<ViewTotals> {
+        let mut totals = ViewTotals::default();
+        for (_, meta) in self.view_metas()? {
+            totals.add(&meta);
+        }
+        Ok(totals)
     }
 
     /// A fresh id for a view; unique across restarts.
@@ -81,13 +180,13 @@ impl LearnerStore {
         Ok(self.store.db().generate_id()?)
     }
 
-    /// Writes journal entries, new views and view deletions atomically, then flushes. Returns the sequence
-    /// numbers given to the entries.
+    /// Writes journal entries, new views and everything `alongside` atomically, then flushes. Returns the
+    /// sequence numbers given to the entries.
     pub fn append(
         &self,
         entries: &[JournalEntry],
         new_views: &[NewView],
-        removed_views: &[u64],
+        alongside: &Alongside,
     ) -> Result<Vec<u64>> {
         let mut seqs = Vec::with_capacity(entries.len());
         let mut encoded = Vec::with_capacity(entries.len());
@@ -99,23 +198,93 @@ impl LearnerStore {
             .iter()
             .map(|v| Ok((v.id, encode(&v.view)?, encode(&v.view.meta())?)))
             .collect::<Result<Vec<_>>>()?;
-        (&self.journal, &self.views, &self.view_meta)
-            .transaction(|(journal, views_tx, meta_tx)| {
-                for (seq, bytes) in seqs.iter().zip(&encoded) {
-                    journal.insert(&seq.to_be_bytes(), bytes.as_slice())?;
-                }
-                for (id, view, meta) in &views {
-                    views_tx.insert(&view_key(*id), view.as_slice())?;
-                    meta_tx.insert(&view_key(*id), meta.as_slice())?;
-                }
-                for id in removed_views {
-                    views_tx.remove(&view_key(*id))?;
-                    meta_tx.remove(&view_key(*id))?;
-                }
-                Ok::<_, ConflictableTransactionError<Error>>(())
-            })
-            .map_err(unwrap_tx)?;
+        let mut removed_metas = Vec::with_capacity(alongside.removed_views.len());
+        for id in &alongside.removed_views {
+            if let Some(raw) = self.view_meta.get(view_key(*id))? {
+                removed_metas.push(decode::<ViewMeta>(&raw)?);
+            }
+        }
+        let mut evidence_ring = self.evidence.lock();
+        let evicted = evidence_ring.evictions(alongside.evidence.len());
+        let mut evidence = Vec::with_capacity(alongside.evidence.len());
+        for record in &alongside.evidence {
+            evidence.push((self.store.db().generate_id()?, encode(record)?));
+        }
+        let answered: Vec<UnknownMeta> = (
+            &self.journal,
+            &self.views,
+            &self.view_meta,
+            self.unknowns.meta_tree(),
+            self.unknowns.crops_tree(),
+            &self.counters,
+            self.evidence.tree(),
+        )
+            .transaction(
+                |(
+                    journal,
+                    views_tx,
+                    meta_tx,
+                    unknown_meta,
+                    unknown_crops,
+                    counters,
+                    evidence_tx,
+                )| {
+                    let mut answered = Vec::with_capacity(alongside.answered_unknowns.len());
+                    for id in &alongside.answered_unknowns {
+                        let Some(raw) = unknown_meta.remove(&view_key(*id))? else {
+                            return Err(ConflictableTransactionError::Abort(not_found(*id)));
+                        };
+                        unknown_crops.remove(&view_key(*id))?;
+                        answered.push(raw);
+                    }
+                    for (seq, bytes) in seqs.iter().zip(&encoded) {
+                        journal.insert(&seq.to_be_bytes(), bytes.as_slice())?;
+                    }
+                    for (id, view, meta) in &views {
+                        views_tx.insert(&view_key(*id), view.as_slice())?;
+                        meta_tx.insert(&view_key(*id), meta.as_slice())?;
+                    }
+                    for id in &alongside.removed_views {
+                        views_tx.remove(&view_key(*id))?;
+                        meta_tx.remove(&view_key(*id))?;
+                    }
+                    for key in &alongside.counters {
+                        bump_in(counters, key, 1)?;
+                    }
+                    for key in &evicted {
+                        evidence_tx.remove(&view_key(*key))?;
+                    }
+                    for (key, bytes) in &evidence {
+                        evidence_tx.insert(&view_key(*key), bytes.as_slice())?;
+                    }
+                    Ok::<_, ConflictableTransactionError<Error>>(answered)
+                },
+            )
+            .map_err(unwrap_tx)?
+            .iter()
+            .map(|raw| decode(raw))
+            .collect::<Result<_>>()?;
         self.store.flush()?;
+        evidence_ring.apply(
+            &evicted,
+            evidence
+                .iter()
+                .map(|(k, _)| *k)
+                .zip(alongside.evidence.iter().cloned())
+                .collect(),
+        );
+        drop(evidence_ring);
+        {
+            let mut totals = self.totals.lock();
+            for meta in &removed_metas {
+                totals.remove(meta);
+            }
+            for v in new_views {
+                totals.add(&v.view.meta());
+            }
+        }
+        self.unknowns
+            .answered(&answered.iter().map(|m| m.digest).collect::<Vec<_>>());
         Ok(seqs)
     }
 
@@ -201,19 +370,33 @@ impl LearnerStore {
     }
 
     /// Drops the network (checkpoint and journal), keeping the views; the start of a rebuild.
+    /// Calibration evidence goes too: its distances were measured in the old feature space.
     pub fn reset(&self) -> Result<()> {
-        for tree in [&self.global, &self.nodes, &self.journal] {
+        let mut ring = self.evidence.lock();
+        for tree in [
+            &self.global,
+            &self.nodes,
+            &self.journal,
+            self.evidence.tree(),
+        ] {
             tree.clear()?;
         }
+        let evicted: Vec<u64> = ring.records.iter().map(|(k, _)| *k).collect();
+        ring.apply(&evicted, Vec::new());
         self.store.flush()
     }
 
     /// Rewrites stored views in place (same ids), e.g. with re-extracted features.
     pub fn replace_views(&self, views: &[(u64, StoredView)]) -> Result<()> {
+        let mut totals = self.totals.lock();
         for chunk in views.chunks(256) {
             let mut records = sled::Batch::default();
             let mut metas = sled::Batch::default();
             for (id, view) in chunk {
+                if let Some(raw) = self.view_meta.get(view_key(*id))? {
+                    totals.remove(&decode(&raw)?);
+                }
+                totals.add(&view.meta());
                 records.insert(&view_key(*id), encode(view)?);
                 metas.insert(&view_key(*id), encode(&view.meta())?);
             }

@@ -20,6 +20,10 @@ const MIGRATION_FILES: &[(&str, &str)] = &[
         "0002_learner.toml",
         include_str!("../../migrations/0002_learner.toml"),
     ),
+    (
+        "0003_unknowns.toml",
+        include_str!("../../migrations/0003_unknowns.toml"),
+    ),
 ];
 
 #[derive(Debug, Deserialize)]

@@ -2,8 +2,10 @@
 //! (sled on its own only fsyncs every 500 ms).
 
 pub mod counters;
+pub mod evidence;
 pub mod learner;
 pub mod migrate;
+pub mod unknowns;
 pub mod views;
 
 use std::path::{Path, PathBuf};

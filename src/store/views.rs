@@ -82,6 +82,10 @@ pub enum ViewSource {
         session: String,
         order: u32,
     },
+    /// A queued unknown a tutor labelled.
+    Unknown {
+        id: u64,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
