@@ -148,6 +148,53 @@ pub fn stats(server: &str) -> anyhow::Result<Value> {
     send(client()?.get(url(server, "/v1/stats")))
 }
 
+pub fn list_unknowns(server: &str, limit: usize, before: Option<u64>) -> anyhow::Result<Value> {
+    let mut path = format!("/v1/unknowns?limit={limit}");
+    if let Some(before) = before {
+        path.push_str(&format!("&before={before}"));
+    }
+    send(client()?.get(url(server, &path)))
+}
+
+pub fn label_unknown(
+    server: &str,
+    id: u64,
+    category: &str,
+    instance: Option<&str>,
+) -> anyhow::Result<Value> {
+    send(
+        client()?
+            .post(url(server, &format!("/v1/unknowns/{id}/label")))
+            .json(&serde_json::json!({"category": category, "instance": instance})),
+    )
+}
+
+pub fn dismiss_unknown(server: &str, id: u64) -> anyhow::Result<Value> {
+    send(client()?.delete(url(server, &format!("/v1/unknowns/{id}"))))
+}
+
+/// The PNG thumbnail of a queued crop.
+pub fn unknown_crop(server: &str, id: u64) -> anyhow::Result<Vec<u8>> {
+    let response = client()?
+        .get(url(server, &format!("/v1/unknowns/{id}/crop")))
+        .send()
+        .context("the server did not answer")?;
+    if !response.status().is_success() {
+        let status = response.status();
+        let body: Value = response.json().unwrap_or(Value::Null);
+        bail!(
+            "{status}: {}: {}",
+            body["error"]["code"].as_str().unwrap_or("unknown"),
+            body["error"]["message"].as_str().unwrap_or("")
+        );
+    }
+    Ok(response.bytes()?.to_vec())
+}
+
+pub fn fit_calibration(server: &str) -> anyhow::Result<Value> {
+    send(client()?.post(url(server, "/v1/calibration/fit")))
+}
+
 /// True when the server answers `/readyz` with 200.
 pub fn probe(server: &str) -> bool {
     Client::builder()

@@ -128,6 +128,14 @@ pub struct Config {
     #[arg(long, env = "LORE_SESSION_IDLE_SECS", default_value_t = 900)]
     pub session_idle_secs: u64,
 
+    /// Most crops kept in the unknown queue a tutor answers; the oldest is evicted when it is full (0: no queue).
+    #[arg(long, env = "LORE_UNKNOWN_CAPACITY", default_value_t = 256)]
+    pub unknown_capacity: usize,
+
+    /// Most held-out views kept as calibration evidence (corrections, labelled unknowns, teaching captures).
+    #[arg(long, env = "LORE_CALIBRATION_CAPACITY", default_value_t = 2048)]
+    pub calibration_capacity: usize,
+
     /// Seed for every randomised step (hole-filling order, learner), so runs are reproducible.
     #[arg(long, env = "LORE_SEED", default_value_t = 0)]
     pub seed: u64,

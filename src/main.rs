@@ -86,6 +86,18 @@ enum Command {
         #[arg(long, env = "LORE_SERVER", default_value = "http://127.0.0.1:8080")]
         server: String,
     },
+    /// Answer the unknown queue of a running server: list it, label an entry (learned), or dismiss one.
+    Unknowns {
+        #[arg(long, env = "LORE_SERVER", default_value = "http://127.0.0.1:8080")]
+        server: String,
+        #[command(subcommand)]
+        action: UnknownsAction,
+    },
+    /// Fit the calibration temperature on a running server's held-out evidence and apply it.
+    Calibrate {
+        #[arg(long, env = "LORE_SERVER", default_value = "http://127.0.0.1:8080")]
+        server: String,
+    },
     /// Re-extract every stored view with the configured model and rebuild the network (server stopped).
     Rebuild(Box<Config>),
     /// Evaluate lore and baseline learners on a dataset folder with the papers' protocols.
@@ -94,6 +106,34 @@ enum Command {
     Probe {
         #[arg(long, env = "LORE_SERVER", default_value = "http://127.0.0.1:8080")]
         server: String,
+    },
+}
+
+#[derive(Subcommand)]
+enum UnknownsAction {
+    /// Newest first.
+    List {
+        #[arg(long, default_value_t = 50)]
+        limit: usize,
+        /// Only entries older than this id (the `next_cursor` of the previous page).
+        #[arg(long)]
+        before: Option<u64>,
+    },
+    /// Learn a queued crop under the given label and drop it from the queue.
+    Label {
+        id: u64,
+        #[arg(long)]
+        category: String,
+        #[arg(long)]
+        instance: Option<String>,
+    },
+    /// Drop a queued crop without learning it.
+    Dismiss { id: u64 },
+    /// Write a queued crop's thumbnail as PNG.
+    Crop {
+        id: u64,
+        #[arg(long)]
+        out: PathBuf,
     },
 }
 
@@ -232,6 +272,31 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             lore::client::teach(&server, &category, instance.as_deref(), &dir, batch)?;
         }
         Command::Stats { server } => print_json(&lore::client::stats(&server)?)?,
+        Command::Unknowns { server, action } => match action {
+            UnknownsAction::List { limit, before } => {
+                print_json(&lore::client::list_unknowns(&server, limit, before)?)?
+            }
+            UnknownsAction::Label {
+                id,
+                category,
+                instance,
+            } => print_json(&lore::client::label_unknown(
+                &server,
+                id,
+                &category,
+                instance.as_deref(),
+            )?)?,
+            UnknownsAction::Dismiss { id } => {
+                print_json(&lore::client::dismiss_unknown(&server, id)?)?
+            }
+            UnknownsAction::Crop { id, out } => {
+                let png = lore::client::unknown_crop(&server, id)?;
+                std::fs::write(&out, png)
+                    .with_context(|| format!("cannot write {}", out.display()))?;
+                println!("{}", out.display());
+            }
+        },
+        Command::Calibrate { server } => print_json(&lore::client::fit_calibration(&server)?)?,
         Command::Probe { server } => {
             return Ok(if lore::client::probe(&server) {
                 ExitCode::SUCCESS

@@ -32,7 +32,7 @@ pub fn status_of(error: &Error) -> Status {
         | Error::InvalidLabel(_)
         | Error::InvalidVector(_)
         | Error::UnsupportedMediaType(_) => tonic::Code::InvalidArgument,
-        Error::NotFound(_) => tonic::Code::NotFound,
+        Error::NotFound(_) | Error::UnknownNotFound(_) => tonic::Code::NotFound,
         Error::PayloadTooLarge(_) | Error::Overloaded(_) => tonic::Code::ResourceExhausted,
         Error::Conflict(_) | Error::ModelMismatch { .. } => tonic::Code::FailedPrecondition,
         Error::NotReady(_) | Error::ShuttingDown => tonic::Code::Unavailable,
@@ -220,7 +220,10 @@ impl Recognition for RecognitionService {
         let engine = self.engine.clone();
         observed("CloseObservation", async move {
             let id = request.into_inner().id;
-            Ok(belief_to_pb(&id, engine.close_observation(&id)?))
+            let closed = engine.close_observation(&id)?;
+            let mut belief = belief_to_pb(&id, closed.belief);
+            belief.unknown_id = closed.unknown_id.unwrap_or(0);
+            Ok(belief)
         })
         .await
     }
@@ -368,6 +371,171 @@ impl Recognition for RecognitionService {
         };
         Ok(Response::new(Box::pin(stream)))
     }
+
+    async fn list_unknowns(
+        &self,
+        request: Request<pb::ListUnknownsRequest>,
+    ) -> Result<Response<pb::ListUnknownsResponse>, Status> {
+        let engine = self.engine.clone();
+        observed("ListUnknowns", async move {
+            let request = request.into_inner();
+            let limit = (request.limit > 0).then_some(request.limit as usize);
+            let before = (request.before > 0).then_some(request.before);
+            let page = blocking(move || engine.list_unknowns(limit, before)).await?;
+            Ok(pb::ListUnknownsResponse {
+                unknowns: page.unknowns.into_iter().map(unknown_to_pb).collect(),
+                total: page.total,
+                capacity: page.capacity,
+                next_cursor: page.next_cursor.unwrap_or(0),
+            })
+        })
+        .await
+    }
+
+    async fn get_unknown(
+        &self,
+        request: Request<pb::UnknownRef>,
+    ) -> Result<Response<pb::Unknown>, Status> {
+        let engine = self.engine.clone();
+        observed("GetUnknown", async move {
+            let id = request.into_inner().id;
+            Ok(unknown_to_pb(blocking(move || engine.unknown(id)).await?))
+        })
+        .await
+    }
+
+    async fn get_unknown_crop(
+        &self,
+        request: Request<pb::UnknownRef>,
+    ) -> Result<Response<pb::UnknownCrop>, Status> {
+        let engine = self.engine.clone();
+        observed("GetUnknownCrop", async move {
+            let id = request.into_inner().id;
+            let png = blocking(move || engine.unknown_crop_png(id)).await?;
+            Ok(pb::UnknownCrop { id, png })
+        })
+        .await
+    }
+
+    async fn label_unknown(
+        &self,
+        request: Request<pb::LabelUnknownRequest>,
+    ) -> Result<Response<pb::LabelUnknownResponse>, Status> {
+        let engine = self.engine.clone();
+        observed("LabelUnknown", async move {
+            let request = request.into_inner();
+            let label = label_from_pb(request.label, "label")?;
+            let done = engine.label_unknown(request.id, label).await?;
+            Ok(pb::LabelUnknownResponse {
+                id: done.id,
+                label: Some(pb::Label {
+                    category: done.label.category,
+                    instance: done.label.instance.unwrap_or_default(),
+                }),
+                learned: Some(learn_to_pb(done.learned)),
+            })
+        })
+        .await
+    }
+
+    async fn dismiss_unknown(
+        &self,
+        request: Request<pb::UnknownRef>,
+    ) -> Result<Response<pb::Unknown>, Status> {
+        let engine = self.engine.clone();
+        observed("DismissUnknown", async move {
+            let id = request.into_inner().id;
+            Ok(unknown_to_pb(
+                blocking(move || engine.dismiss_unknown(id)).await?,
+            ))
+        })
+        .await
+    }
+
+    async fn fit_calibration(
+        &self,
+        _request: Request<pb::FitCalibrationRequest>,
+    ) -> Result<Response<pb::CalibrationFit>, Status> {
+        let engine = self.engine.clone();
+        observed("FitCalibration", async move {
+            let fit = blocking(move || engine.fit_calibration()).await?;
+            Ok(pb::CalibrationFit {
+                previous_temperature: f64::from(fit.previous_temperature),
+                temperature: f64::from(fit.temperature),
+                evidence: fit.evidence as u64,
+                calibration: Some(calibration_to_pb(fit.calibration)),
+            })
+        })
+        .await
+    }
+}
+
+fn unknown_to_pb(u: crate::engine::unknowns::UnknownSummary) -> pb::Unknown {
+    use crate::engine::unknowns::SourceInfo;
+    let (source, session, view) = match u.source {
+        SourceInfo::Classify => ("classify", String::new(), 0),
+        SourceInfo::Observation { session, view } => ("observation", session, view),
+    };
+    pb::Unknown {
+        id: u.id,
+        created_at: u.created_at,
+        last_seen: u.last_seen,
+        seen: u.seen,
+        source: source.to_string(),
+        session,
+        view,
+        prediction: Some(pb::UnknownPrediction {
+            category: u.prediction.category,
+            instance: u.prediction.instance.unwrap_or_default(),
+            confidence: u.prediction.confidence,
+            novelty: u.prediction.novelty.unwrap_or(0.0),
+            top_k: u
+                .prediction
+                .top_k
+                .into_iter()
+                .map(|s| pb::ScoredClass {
+                    category: s.category,
+                    instance: s.instance.unwrap_or_default(),
+                    confidence: s.confidence,
+                })
+                .collect(),
+        }),
+        model_id: u.model_id,
+        bytes: u.bytes,
+    }
+}
+
+fn bins_to_pb(bins: &[crate::engine::observe::ReliabilityBin]) -> Vec<pb::ReliabilityBin> {
+    bins.iter()
+        .map(|b| pb::ReliabilityBin {
+            lower: f64::from(b.lower),
+            upper: f64::from(b.upper),
+            count: b.count as u64,
+            mean_confidence: f64::from(b.mean_confidence),
+            accuracy: f64::from(b.accuracy),
+        })
+        .collect()
+}
+
+fn calibration_to_pb(c: crate::engine::calibrate::CalibrationReport) -> pb::Calibration {
+    pb::Calibration {
+        evidence: c.evidence as u64,
+        capacity: c.capacity as u64,
+        from_corrections: c.sources.corrections as u64,
+        from_unknowns: c.sources.unknowns as u64,
+        from_teaching: c.sources.teaching as u64,
+        temperature: f64::from(c.temperature),
+        temperature_source: c.temperature_source.to_string(),
+        ece: f64::from(c.ece),
+        mce: f64::from(c.mce),
+        nll: c.nll,
+        bins: bins_to_pb(&c.bins),
+        fitted_temperature: c.fitted_temperature.map_or(0.0, f64::from),
+        fitted_ece: c.fitted_ece.map_or(0.0, f64::from),
+        fitted_mce: c.fitted_mce.map_or(0.0, f64::from),
+        fitted_nll: c.fitted_nll.unwrap_or(0.0),
+        fitted_bins: c.fitted_bins.as_deref().map(bins_to_pb).unwrap_or_default(),
+    }
 }
 
 fn snake<T: serde::Serialize>(value: &T) -> String {
@@ -464,6 +632,7 @@ fn belief_to_pb(id: &str, b: BeliefReport) -> pb::Belief {
             azimuth_deg: f64::from(v.azimuth_deg),
             elevation_deg: f64::from(v.elevation_deg),
         }),
+        unknown_id: 0,
     }
 }
 
@@ -532,6 +701,7 @@ fn classification_to_pb(c: Classification) -> pb::ClassifyResponse {
             total_ms: c.timings.total_ms,
         }),
         novelty: c.novelty.unwrap_or(0.0),
+        unknown_id: c.unknown_id.unwrap_or(0),
     }
 }
 
@@ -585,7 +755,15 @@ fn stats_to_pb(s: StatsReport) -> pb::Stats {
             corrections: s.accuracy.corrections,
             corrected_to: s.accuracy.corrected_to.into_iter().collect(),
             mistaken_for: s.accuracy.mistaken_for.into_iter().collect(),
+            unknowns_labelled: s.accuracy.unknowns_labelled,
+            unknowns_dismissed: s.accuracy.unknowns_dismissed,
+            unknowns_evicted: s.accuracy.unknowns_evicted,
         }),
+        unknowns: Some(pb::UnknownQueue {
+            queued: s.unknowns.queued,
+            capacity: s.unknowns.capacity,
+        }),
+        calibration: Some(calibration_to_pb(s.calibration)),
     }
 }
 

@@ -35,7 +35,7 @@ pub fn status_of(error: &Error) -> StatusCode {
         | Error::InvalidRequest(_)
         | Error::InvalidLabel(_)
         | Error::InvalidVector(_) => StatusCode::BAD_REQUEST,
-        Error::NotFound(_) => StatusCode::NOT_FOUND,
+        Error::NotFound(_) | Error::UnknownNotFound(_) => StatusCode::NOT_FOUND,
         Error::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
         Error::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
         Error::Overloaded(_) => StatusCode::TOO_MANY_REQUESTS,
@@ -130,6 +130,14 @@ pub fn router(engine: Engine) -> Router {
             get(instance_views),
         )
         .route("/v1/views/{id}/thumbnail", get(view_thumbnail))
+        .route("/v1/unknowns", get(list_unknowns))
+        .route(
+            "/v1/unknowns/{id}",
+            get(get_unknown).delete(dismiss_unknown),
+        )
+        .route("/v1/unknowns/{id}/crop", get(unknown_crop))
+        .route("/v1/unknowns/{id}/label", post(label_unknown))
+        .route("/v1/calibration/fit", post(fit_calibration))
         .fallback(unknown_route)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(body_limit))
@@ -361,7 +369,7 @@ async fn get_observation(
 async fn close_observation(
     State(engine): State<Engine>,
     Path(id): Path<String>,
-) -> ApiResult<crate::engine::observe::BeliefReport> {
+) -> ApiResult<crate::engine::observation::ObservationClosed> {
     Ok(ApiJson(engine.close_observation(&id)?))
 }
 
@@ -440,4 +448,84 @@ async fn view_thumbnail(
 ) -> Result<Response, ApiError> {
     let png = blocking(move || engine.view_thumbnail(id)).await?;
     Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
+}
+
+use crate::engine::unknowns::{LabelledUnknown, UnknownPage, UnknownSummary};
+
+fn unknown_id(text: &str) -> Result<u64, Error> {
+    text.parse()
+        .map_err(|_| Error::InvalidRequest(format!("`{text}` is not an unknown id (a number)")))
+}
+
+async fn list_unknowns(
+    State(engine): State<Engine>,
+    axum::extract::RawQuery(query): axum::extract::RawQuery,
+) -> ApiResult<UnknownPage> {
+    let mut limit = None;
+    let mut before = None;
+    for pair in query
+        .as_deref()
+        .unwrap_or("")
+        .split('&')
+        .filter(|p| !p.is_empty())
+    {
+        let (key, value) = pair.split_once('=').unwrap_or((pair, ""));
+        let number = || {
+            value.parse::<u64>().map_err(|_| {
+                Error::InvalidRequest(format!("`{key}` must be a non-negative integer"))
+            })
+        };
+        match key {
+            "limit" => limit = Some(number()? as usize),
+            "before" | "cursor" => before = Some(number()?),
+            other => {
+                return Err(ApiError(Error::InvalidRequest(format!(
+                    "unknown query parameter `{other}`; known: limit, before"
+                ))))
+            }
+        }
+    }
+    Ok(ApiJson(
+        blocking(move || engine.list_unknowns(limit, before)).await?,
+    ))
+}
+
+async fn get_unknown(
+    State(engine): State<Engine>,
+    Path(id): Path<String>,
+) -> ApiResult<UnknownSummary> {
+    let id = unknown_id(&id)?;
+    Ok(ApiJson(blocking(move || engine.unknown(id)).await?))
+}
+
+async fn unknown_crop(
+    State(engine): State<Engine>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let id = unknown_id(&id)?;
+    let png = blocking(move || engine.unknown_crop_png(id)).await?;
+    Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
+}
+
+async fn label_unknown(
+    State(engine): State<Engine>,
+    Path(id): Path<String>,
+    ApiJson(label): ApiJson<wire::LabelJson>,
+) -> ApiResult<LabelledUnknown> {
+    let id = unknown_id(&id)?;
+    Ok(ApiJson(engine.label_unknown(id, label.to_label()?).await?))
+}
+
+async fn dismiss_unknown(
+    State(engine): State<Engine>,
+    Path(id): Path<String>,
+) -> ApiResult<UnknownSummary> {
+    let id = unknown_id(&id)?;
+    Ok(ApiJson(blocking(move || engine.dismiss_unknown(id)).await?))
+}
+
+async fn fit_calibration(
+    State(engine): State<Engine>,
+) -> ApiResult<crate::engine::calibrate::CalibrationFit> {
+    Ok(ApiJson(blocking(move || engine.fit_calibration()).await?))
 }

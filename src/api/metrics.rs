@@ -4,8 +4,8 @@ use std::sync::OnceLock;
 use std::time::Duration;
 
 use prometheus::{
-    Encoder, HistogramOpts, HistogramVec, IntCounterVec, IntGauge, IntGaugeVec, Opts, Registry,
-    TextEncoder,
+    Encoder, HistogramOpts, HistogramVec, IntCounter, IntCounterVec, IntGauge, IntGaugeVec, Opts,
+    Registry, TextEncoder,
 };
 
 use crate::engine::Engine;
@@ -20,6 +20,9 @@ pub struct Metrics {
     nodes: IntGauge,
     stored_views: IntGauge,
     model_info: IntGaugeVec,
+    unknowns_queued: IntGauge,
+    unknown_evictions: IntCounter,
+    calibration_evidence: IntGauge,
 }
 
 const LATENCY_BUCKETS: &[f64] = &[
@@ -70,6 +73,21 @@ impl Metrics {
             .expect("static metric definition");
         let stored_views = IntGauge::new("stored_views", "Representative views kept")
             .expect("static metric definition");
+        let unknowns_queued = IntGauge::new(
+            "unknowns_queued",
+            "Crops waiting in the unknown queue for a tutor",
+        )
+        .expect("static metric definition");
+        let unknown_evictions = IntCounter::new(
+            "unknown_evictions_total",
+            "Queued unknowns dropped (oldest first) because the queue was full",
+        )
+        .expect("static metric definition");
+        let calibration_evidence = IntGauge::new(
+            "calibration_evidence",
+            "Held-out samples the calibration report is computed on",
+        )
+        .expect("static metric definition");
         let build_info =
             IntGaugeVec::new(Opts::new("build_info", "Build information"), &["version"])
                 .expect("static metric definition");
@@ -91,6 +109,9 @@ impl Metrics {
             Box::new(stored_views.clone()),
             Box::new(build_info),
             Box::new(model_info.clone()),
+            Box::new(unknowns_queued.clone()),
+            Box::new(unknown_evictions.clone()),
+            Box::new(calibration_evidence.clone()),
         ] {
             registry
                 .register(collector)
@@ -106,7 +127,18 @@ impl Metrics {
             nodes,
             stored_views,
             model_info,
+            unknowns_queued,
+            unknown_evictions,
+            calibration_evidence,
         }
+    }
+
+    pub fn set_unknowns_queued(&self, queued: i64) {
+        self.unknowns_queued.set(queued);
+    }
+
+    pub fn add_unknown_evictions(&self, evicted: u64) {
+        self.unknown_evictions.inc_by(evicted);
     }
 
     pub fn observe_http(&self, route: &str, method: &str, status: u16, elapsed: Duration) {
@@ -140,6 +172,9 @@ impl Metrics {
             self.store_bytes.set(stats.bytes_on_disk as i64);
             self.nodes.set(stats.nodes as i64);
             self.stored_views.set(stats.stored_views as i64);
+            self.unknowns_queued.set(stats.unknowns.queued as i64);
+            self.calibration_evidence
+                .set(stats.calibration.evidence as i64);
         }
         let mut out = Vec::new();
         let encoder = TextEncoder::new();

@@ -152,18 +152,133 @@ pub fn document() -> Value {
                     "responses": {"200": json_response("Belief", "Belief"), "404": error_response("No such session")}
                 },
                 "delete": {
-                    "summary": "Close the session",
+                    "summary": "Close the session; one that ends unsure queues its most informative view (unknown_id)",
                     "operationId": "closeObservation",
                     "parameters": [path_param("id")],
                     "responses": {"200": json_response("Final belief", "Belief"), "404": error_response("No such session")}
                 }
-            }
+            },
+            "/v1/unknowns": {"get": {
+                "summary": "The unknown queue, newest first: crops the learner called unknown, for a tutor",
+                "operationId": "listUnknowns",
+                "parameters": [
+                    {"name": "limit", "in": "query", "schema": {"type": "integer", "minimum": 1, "maximum": 500, "default": 50}},
+                    {"name": "before", "in": "query", "description": "Only entries older than this id: the previous page's next_cursor", "schema": {"type": "integer"}}
+                ],
+                "responses": {
+                    "200": json_response("One page", "UnknownPage"),
+                    "400": error_response("Invalid limit or cursor")
+                }
+            }},
+            "/v1/unknowns/{id}": {
+                "get": {
+                    "summary": "One queued unknown: when, where from, what the learner answered",
+                    "operationId": "getUnknown",
+                    "parameters": [path_param("id")],
+                    "responses": {"200": json_response("The entry", "Unknown"), "404": error_response("unknown_not_found")}
+                },
+                "delete": {
+                    "summary": "Dismiss a queued unknown without learning it",
+                    "operationId": "dismissUnknown",
+                    "parameters": [path_param("id")],
+                    "responses": {"200": json_response("The dismissed entry", "Unknown"), "404": error_response("unknown_not_found")}
+                }
+            },
+            "/v1/unknowns/{id}/crop": {"get": {
+                "summary": "PNG thumbnail of the queued crop",
+                "operationId": "getUnknownCrop",
+                "parameters": [path_param("id")],
+                "responses": {
+                    "200": {"description": "PNG", "content": {"image/png": {"schema": {"type": "string", "format": "binary"}}}},
+                    "404": error_response("unknown_not_found")
+                }
+            }},
+            "/v1/unknowns/{id}/label": {"post": {
+                "summary": "Learn the queued crop under a label (exactly once) and remove it from the queue; counted as a correction",
+                "operationId": "labelUnknown",
+                "parameters": [path_param("id")],
+                "requestBody": {"required": true, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Label"}}}},
+                "responses": {
+                    "200": json_response("Learned", "LabelledUnknown"),
+                    "400": error_response("Invalid label"),
+                    "404": error_response("unknown_not_found")
+                }
+            }},
+            "/v1/calibration/fit": {"post": {
+                "summary": "Fit the softmax temperature on the held-out evidence and apply it (persisted)",
+                "operationId": "fitCalibration",
+                "responses": {
+                    "200": json_response("Previous and new temperature with the calibration at the new one", "CalibrationFit"),
+                    "409": error_response("Too little evidence")
+                }
+            }}
         },
         "components": {"schemas": schemas()}
     })
 }
 
 fn schemas() -> Value {
+    let mut all = base_schemas();
+    if let (Some(all), Value::Object(more)) = (all.as_object_mut(), queue_schemas()) {
+        all.extend(more);
+    }
+    all
+}
+
+/// The unknown queue and calibration (one `json!` call per group keeps macro recursion bounded).
+fn queue_schemas() -> Value {
+    json!({
+        "Unknown": {"type": "object", "properties": {
+            "id": {"type": "integer"}, "created_at": {"type": "integer"}, "last_seen": {"type": "integer"},
+            "seen": {"type": "integer"},
+            "source": {"type": "object", "properties": {
+                "kind": {"type": "string", "enum": ["classify", "observation"]},
+                "session": {"type": "string"}, "view": {"type": "integer"}
+            }},
+            "prediction": {"type": "object", "properties": {
+                "category": {"type": "string"}, "instance": {"type": "string"},
+                "confidence": {"type": "number"}, "novelty": {"type": "number"},
+                "top_k": {"type": "array", "items": {"$ref": "#/components/schemas/Scored"}}
+            }},
+            "model_id": {"type": "string"}, "bytes": {"type": "integer"},
+            "crop": {"type": "string", "description": "Path of the PNG thumbnail"}
+        }},
+        "UnknownPage": {"type": "object", "properties": {
+            "unknowns": {"type": "array", "items": {"$ref": "#/components/schemas/Unknown"}},
+            "total": {"type": "integer"}, "capacity": {"type": "integer"},
+            "next_cursor": {"type": "integer", "description": "Absent on the last page"}
+        }},
+        "LabelledUnknown": {"type": "object", "properties": {
+            "id": {"type": "integer"},
+            "label": {"$ref": "#/components/schemas/Label"},
+            "learned": {"$ref": "#/components/schemas/LearnResult"}
+        }},
+        "ReliabilityBin": {"type": "object", "properties": {
+            "lower": {"type": "number"}, "upper": {"type": "number"}, "count": {"type": "integer"},
+            "mean_confidence": {"type": "number"}, "accuracy": {"type": "number"}
+        }},
+        "Calibration": {"type": "object", "properties": {
+            "evidence": {"type": "integer"}, "capacity": {"type": "integer"},
+            "sources": {"type": "object", "properties": {
+                "corrections": {"type": "integer"}, "unknowns": {"type": "integer"}, "teaching": {"type": "integer"}
+            }},
+            "temperature": {"type": "number"},
+            "temperature_source": {"type": "string", "enum": ["config", "fitted"]},
+            "ece": {"type": "number"}, "mce": {"type": "number"}, "nll": {"type": "number"},
+            "bins": {"type": "array", "items": {"$ref": "#/components/schemas/ReliabilityBin"}},
+            "fitted_temperature": {"type": "number"}, "fitted_ece": {"type": "number"},
+            "fitted_mce": {"type": "number"}, "fitted_nll": {"type": "number"},
+            "fitted_bins": {"type": "array", "items": {"$ref": "#/components/schemas/ReliabilityBin"}}
+        }},
+        "CalibrationFit": {"type": "object", "properties": {
+            "previous_temperature": {"type": "number"}, "temperature": {"type": "number"},
+            "evidence": {"type": "integer"},
+            "calibration": {"$ref": "#/components/schemas/Calibration"}
+        }}
+    })
+}
+
+fn base_schemas() -> Value {
     json!({
         "Error": {
             "type": "object",
@@ -228,7 +343,8 @@ fn schemas() -> Value {
             "top_k": {"type": "array", "items": {"$ref": "#/components/schemas/Scored"}},
             "top_k_instances": {"type": "array", "items": {"$ref": "#/components/schemas/Scored"}},
             "steps": {"type": "array", "items": {"type": "string"}},
-            "timings": {"type": "object"}
+            "timings": {"type": "object"},
+            "unknown_id": {"type": "integer", "description": "Unknown-queue entry of this crop, when it was called unknown"}
         }},
         "LearnResult": {"type": "object", "properties": {
             "outcome": {"type": "string", "enum": ["inserted", "updated", "conflict"]},
@@ -263,7 +379,11 @@ fn schemas() -> Value {
             "bytes_on_disk": {"type": "integer"},
             "schema_version": {"type": "integer"},
             "uptime_seconds": {"type": "number"},
-            "model_id": {"type": "string"}
+            "model_id": {"type": "string"},
+            "unknowns": {"type": "object", "properties": {
+                "queued": {"type": "integer"}, "capacity": {"type": "integer"}
+            }},
+            "calibration": {"$ref": "#/components/schemas/Calibration"}
         }},
         "ClassList": {"type": "object", "properties": {"classes": {
             "type": "array",

@@ -50,6 +50,21 @@ pub async fn serve(
         let _ = stop_tx.send(true);
     });
 
+    // Sessions expire when their registry is touched; this sweep makes an abandoned observation end (and queue
+    // its view when unsure) even on a quiet server.
+    let sweeper = {
+        let engine = engine.clone();
+        let every = Duration::from_secs(config.session_idle_secs.clamp(1, 30));
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(every);
+            loop {
+                tick.tick().await;
+                let engine = engine.clone();
+                let _ = tokio::task::spawn_blocking(move || engine.sweep_sessions()).await;
+            }
+        })
+    };
+
     let timeout = Duration::from_secs(config.request_timeout_secs);
     let app = http::router(engine.clone()).layer(TimeoutLayer::with_status_code(
         axum::http::StatusCode::REQUEST_TIMEOUT,
@@ -102,6 +117,7 @@ pub async fn serve(
             return Ok(());
         }
     };
+    sweeper.abort();
     engine.shutdown()?;
     http_result
         .map_err(|e| Error::Internal(format!("HTTP server task failed: {e}")))?

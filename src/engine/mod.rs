@@ -1,6 +1,7 @@
 //! The core every front-end shares. `Engine` knows nothing about HTTP or gRPC: the front-ends translate wire
 //! types into these calls and [`crate::error::Error`] back into wire errors.
 
+pub mod calibrate;
 pub mod learner;
 pub mod observation;
 pub mod observe;
@@ -11,6 +12,7 @@ pub mod sessions;
 pub mod stats;
 pub mod teach;
 pub mod teaching;
+pub mod unknowns;
 pub mod views;
 
 use std::sync::Arc;
@@ -23,7 +25,7 @@ use crate::store::counters::Counters;
 use crate::store::learner::LearnerStore;
 use crate::store::Store;
 use crate::vision::Limits;
-use observe::ObservationSession;
+use observation::ObservationEntry;
 use sessions::Sessions;
 
 pub use learner::{Forgotten, Learner};
@@ -45,8 +47,13 @@ struct Inner {
     model_id: String,
     learner: Learner,
     counters: Counters,
-    observations: Sessions<ObservationSession>,
+    observations: Sessions<ObservationEntry>,
     teaching: Sessions<teaching::TeachEntry>,
+    /// Softmax temperature of per-view probabilities (f32 bits): `--temperature` until a fit is applied.
+    temperature: std::sync::atomic::AtomicU32,
+    temperature_fitted: std::sync::atomic::AtomicBool,
+    /// The last calibration report with the evidence version and temperature it was computed for.
+    calibration_cache: parking_lot::Mutex<Option<(u64, u32, calibrate::CalibrationReport)>>,
 }
 
 /// Starts the configured inference backend on its own thread.
@@ -104,7 +111,7 @@ impl Engine {
         store.bind_model(&model_id)?;
         let dim = fused_dim(manifest.feature_dim, config.fusion);
         let learner = Learner::open(
-            LearnerStore::open(&store)?,
+            LearnerStore::open_with(&store, config.calibration_capacity)?,
             dim,
             config.soinn_config()?,
             config.checkpoint_every,
@@ -117,6 +124,34 @@ impl Engine {
         );
         let perceiver = Perceiver::new(features, config.fusion, config.seed, limits(&config))?;
         crate::api::metrics::metrics().set_model(&model_id, backend_name(config.backend));
+        crate::api::metrics::metrics().set_unknowns_queued(learner.store().unknowns().len() as i64);
+        let fitted = calibrate::stored_temperature(&store)?;
+        if let Some(t) = fitted {
+            tracing::info!(
+                temperature = t,
+                configured = config.temperature,
+                "using the fitted calibration temperature"
+            );
+        }
+        let temperature = fitted.unwrap_or(config.temperature);
+        let observations = {
+            let queue = learner.store().unknowns().clone();
+            let capacity = config.unknown_capacity;
+            let model_id = model_id.clone();
+            Sessions::new("observation", config_sessions.0, config_sessions.1).with_on_expire(
+                Box::new(
+                    move |id, entry: &std::sync::Arc<parking_lot::Mutex<ObservationEntry>>| {
+                        observation::end_session(
+                            &queue,
+                            capacity,
+                            &model_id,
+                            id,
+                            &mut entry.lock(),
+                        );
+                    },
+                ),
+            )
+        };
         tracing::info!(model = %model_id, backend = backend_name(config.backend), "feature model loaded");
         Ok(Self {
             inner: Arc::new(Inner {
@@ -127,8 +162,11 @@ impl Engine {
                 model_id,
                 learner,
                 counters,
-                observations: Sessions::new("observation", config_sessions.0, config_sessions.1),
+                observations,
                 teaching: Sessions::new("teaching", config_sessions.0, config_sessions.1),
+                temperature: std::sync::atomic::AtomicU32::new(temperature.to_bits()),
+                temperature_fitted: std::sync::atomic::AtomicBool::new(fitted.is_some()),
+                calibration_cache: parking_lot::Mutex::new(None),
             }),
         })
     }
@@ -157,7 +195,7 @@ impl Engine {
         &self.inner.learner
     }
 
-    pub fn observations(&self) -> &Sessions<ObservationSession> {
+    pub fn observations(&self) -> &Sessions<ObservationEntry> {
         &self.inner.observations
     }
 
@@ -170,7 +208,34 @@ impl Engine {
     }
 
     pub fn temperature(&self) -> f32 {
-        self.inner.config.temperature
+        f32::from_bits(
+            self.inner
+                .temperature
+                .load(std::sync::atomic::Ordering::Relaxed),
+        )
+    }
+
+    /// Whether the temperature in use was fitted on held-out evidence rather than configured.
+    pub fn temperature_fitted(&self) -> bool {
+        self.inner
+            .temperature_fitted
+            .load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    fn set_temperature(&self, temperature: f32, fitted: bool) {
+        self.inner
+            .temperature
+            .store(temperature.to_bits(), std::sync::atomic::Ordering::Relaxed);
+        self.inner
+            .temperature_fitted
+            .store(fitted, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// Drops idle sessions now (an observation that ends unsure queues its view); the server calls this
+    /// periodically so sessions expire even when no request touches the registries.
+    pub fn sweep_sessions(&self) {
+        self.inner.observations.expire();
+        self.inner.teaching.expire();
     }
 
     pub fn uptime_seconds(&self) -> f64 {

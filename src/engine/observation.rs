@@ -5,8 +5,79 @@ use serde::Serialize;
 
 use super::observe::{BeliefReport, ObservationSession, ObservePolicy, ViewEvidence, Viewpoint};
 use super::perceive::{ms, CropInput};
+use super::unknowns::Pending;
 use super::Engine;
 use crate::error::{Error, Result};
+use crate::store::unknowns::{StoredPrediction, StoredScore, UnknownSource, UnknownStore};
+
+/// An open session: the fused belief, and the view a tutor would be asked about if it ends unsure.
+pub struct ObservationEntry {
+    pub session: ObservationSession,
+    views: u32,
+    candidate: Option<Candidate>,
+}
+
+/// The most informative view so far: views the learner called unknown first, then the least confident.
+struct Candidate {
+    informativeness: (bool, f64),
+    view: u32,
+    crop: CropInput,
+    vector: Vec<f32>,
+    prediction: StoredPrediction,
+}
+
+impl ObservationEntry {
+    fn new(policy: ObservePolicy) -> Self {
+        Self {
+            session: ObservationSession::new(policy),
+            views: 0,
+            candidate: None,
+        }
+    }
+
+    /// Whether the session, were it to end now, would end unsure.
+    pub fn unsure(&self) -> bool {
+        let report = self.session.report();
+        report.views > 0 && (!report.done || report.unknown)
+    }
+}
+
+/// Ends a session: when it ends unsure, its most informative view goes to the unknown queue (once: the
+/// candidate is taken). Runs on close and on expiry.
+pub fn end_session(
+    queue: &UnknownStore,
+    capacity: usize,
+    model_id: &str,
+    id: &str,
+    entry: &mut ObservationEntry,
+) -> Option<u64> {
+    if !entry.unsure() {
+        return None;
+    }
+    let candidate = entry.candidate.take()?;
+    let pending = Pending {
+        crop: candidate.crop,
+        vector: candidate.vector,
+        prediction: candidate.prediction,
+        source: UnknownSource::Observation {
+            session: id.to_string(),
+            view: candidate.view,
+        },
+        model_id: model_id.to_string(),
+    };
+    let queued = super::unknowns::enqueue(queue, capacity, pending)?;
+    tracing::info!(session = %id, unknown = queued.id, "observation ended unsure; its most informative view is queued");
+    Some(queued.id)
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ObservationClosed {
+    #[serde(flatten)]
+    pub belief: BeliefReport,
+    /// The unknown-queue entry of the session's most informative view, when it ended unsure.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub unknown_id: Option<u64>,
+}
 
 #[derive(Debug, Clone, Serialize)]
 pub struct ObservationOpened {
@@ -46,7 +117,7 @@ impl Engine {
         policy.validate().map_err(Error::InvalidRequest)?;
         let id = self
             .observations()
-            .insert(ObservationSession::new(policy.clone()))?;
+            .insert(ObservationEntry::new(policy.clone()))?;
         Ok(ObservationOpened { id, policy })
     }
 
@@ -64,7 +135,7 @@ impl Engine {
         // Fail fast on an unknown id before spending inference on the crop.
         self.observations().get(id)?;
         let perceived = self.perceive(crop).await?;
-        let (evidence, view_category, view_unknown) = {
+        let (evidence, view_category, view_unknown, prediction) = {
             let network = self.learner().read();
             if network.node_count() == 0 {
                 return Err(Error::NotFound(
@@ -78,14 +149,56 @@ impl Engine {
                 .classify(&perceived.vector, 3)
                 .map_err(super::learner::soinn_error)?;
             let category = prediction.category.clone();
+            let mut top: Vec<StoredScore> = probabilities
+                .categories
+                .iter()
+                .map(|(c, p)| StoredScore {
+                    category: c.clone(),
+                    instance: None,
+                    confidence: f64::from(*p),
+                })
+                .collect();
+            top.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
+            top.truncate(super::recognition::DEFAULT_TOP_K);
+            let stored = StoredPrediction {
+                category: prediction.category.clone(),
+                instance: prediction.label.instance.clone(),
+                confidence: top
+                    .iter()
+                    .find(|s| s.category == prediction.category)
+                    .map_or(0.0, |s| s.confidence),
+                novelty: (prediction.threshold > 0.0)
+                    .then(|| f64::from(prediction.distance / prediction.threshold)),
+                top_k: top,
+            };
             (
                 ViewEvidence::new(probabilities, prediction.unknown, viewpoint),
                 category,
                 prediction.unknown,
+                stored,
             )
         };
         let session = self.observations().get(id)?;
-        let belief = session.lock().add_view(evidence);
+        let belief = {
+            let mut entry = session.lock();
+            let informativeness = (view_unknown, 1.0 - prediction.confidence);
+            let view = entry.views;
+            entry.views += 1;
+            if entry
+                .candidate
+                .as_ref()
+                .is_none_or(|c| informativeness > c.informativeness)
+            {
+                entry.candidate = Some(Candidate {
+                    informativeness,
+                    view,
+                    crop: crop.clone(),
+                    vector: perceived.vector,
+                    prediction,
+                });
+            }
+            entry.session.add_view(evidence)
+        };
         Ok(ObservationStep {
             id: id.to_string(),
             belief,
@@ -96,10 +209,23 @@ impl Engine {
     }
 
     pub fn observation(&self, id: &str) -> Result<BeliefReport> {
-        Ok(self.observations().get(id)?.lock().report())
+        Ok(self.observations().get(id)?.lock().session.report())
     }
 
-    pub fn close_observation(&self, id: &str) -> Result<BeliefReport> {
-        Ok(self.observations().remove(id)?.lock().report())
+    /// Closes the session; one that ends unsure leaves its most informative view in the unknown queue.
+    pub fn close_observation(&self, id: &str) -> Result<ObservationClosed> {
+        let entry = self.observations().remove(id)?;
+        let mut entry = entry.lock();
+        let unknown_id = end_session(
+            self.unknowns(),
+            self.config().unknown_capacity,
+            self.model_id(),
+            id,
+            &mut entry,
+        );
+        Ok(ObservationClosed {
+            belief: entry.session.report(),
+            unknown_id,
+        })
     }
 }

@@ -42,6 +42,9 @@ pub struct Classification {
     /// absent while the learner knows nothing.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub novelty: Option<f64>,
+    /// Id of the unknown-queue entry holding this crop, when it was called unknown and queued.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub unknown_id: Option<u64>,
     pub steps: Vec<String>,
     pub timings: Timings,
 }
@@ -107,8 +110,24 @@ impl Engine {
         let mut result = self.classify_vector(&perceived.vector, top_k)?;
         let mut timings = perceived.timings;
         timings.search_ms = ms(t_search);
-        timings.total_ms = ms(started);
         result.steps = step_names(&perceived.report);
+        if result.unknown {
+            let pending = super::unknowns::Pending {
+                crop: crop.clone(),
+                vector: perceived.vector,
+                prediction: super::unknowns::prediction_of(&result),
+                source: crate::store::unknowns::UnknownSource::Classify,
+                model_id: self.model_id().to_string(),
+            };
+            // Queueing flushes the store; off the async workers like every other blocking store write.
+            let engine = self.clone();
+            result.unknown_id = tokio::task::spawn_blocking(move || engine.queue_unknown(pending))
+                .await
+                .ok()
+                .flatten()
+                .map(|q| q.id);
+        }
+        timings.total_ms = ms(started);
         result.timings = timings;
         self.counters().add_classification();
         Ok(result)
@@ -127,6 +146,7 @@ impl Engine {
                 top_k: Vec::new(),
                 top_k_instances: Vec::new(),
                 novelty: None,
+                unknown_id: None,
                 steps: Vec::new(),
                 timings: Timings::default(),
             });
@@ -182,6 +202,7 @@ impl Engine {
             top_k: categories,
             top_k_instances: labels,
             novelty,
+            unknown_id: None,
             steps: Vec::new(),
             timings: Timings::default(),
         })
@@ -230,22 +251,62 @@ impl Engine {
         Ok(learned.into_iter().map(LearnResult::from).collect())
     }
 
-    /// A crop the robot got wrong: learned like an example and counted against the predicted class.
+    /// A crop the robot got wrong: learned like an example and counted against the predicted class, in one
+    /// transaction. The network that made the mistake scores the crop first, which makes it held-out
+    /// calibration evidence.
     pub async fn correct(
         &self,
         crop: CropInput,
         label: Label,
         predicted: Option<Label>,
     ) -> Result<LearnResult> {
-        let mut results = self
-            .learn_examples(vec![(crop, label.clone())], ViewSource::Correction)
-            .await?;
-        self.counters().add_correction(
+        validate_label(&label)?;
+        let perceived = self.perceive(&crop).await?;
+        let evidence = self.held_out_evidence(
+            &perceived.vector,
             &label.category,
-            predicted.as_ref().map(|p| p.category.as_str()),
-        )?;
-        results
+            crate::store::evidence::EvidenceSource::Correction,
+        );
+        let mut counters = vec![
+            crate::store::counters::CORRECTIONS_KEY.to_string(),
+            format!(
+                "{}{}",
+                crate::store::counters::PREFIX_CORRECTED,
+                label.category
+            ),
+        ];
+        if let Some(p) = predicted.as_ref().filter(|p| !p.category.is_empty()) {
+            counters.push(format!(
+                "{}{}",
+                crate::store::counters::PREFIX_MISTAKEN,
+                p.category
+            ));
+        }
+        let (rgb, depth, mask) = crop.stored();
+        let item = LearnItem {
+            vector: perceived.vector.clone(),
+            label: label.clone(),
+            view: Some(StoredView {
+                label,
+                source: ViewSource::Correction,
+                rgb,
+                depth,
+                mask,
+                features: perceived.vector,
+                model_id: self.model_id().to_string(),
+                created_at: unix_seconds(),
+            }),
+        };
+        let alongside = crate::store::learner::Alongside {
+            counters,
+            evidence: evidence.into_iter().collect(),
+            ..Default::default()
+        };
+        self.learner()
+            .learn_with(vec![item], alongside)
+            .await?
             .pop()
+            .map(LearnResult::from)
             .ok_or_else(|| Error::Internal("the learner returned no result".into()))
     }
 

@@ -13,11 +13,15 @@ struct Entry<T> {
     last_used: Instant,
 }
 
+/// Called with each session that expires, outside the registry's lock.
+pub type OnExpire<T> = Box<dyn Fn(&str, &Arc<Mutex<T>>) + Send + Sync>;
+
 pub struct Sessions<T> {
     kind: &'static str,
     entries: Mutex<HashMap<String, Entry<T>>>,
     capacity: usize,
     idle: Duration,
+    on_expire: Option<OnExpire<T>>,
 }
 
 impl<T> Sessions<T> {
@@ -27,7 +31,14 @@ impl<T> Sessions<T> {
             entries: Mutex::new(HashMap::new()),
             capacity: capacity.max(1),
             idle,
+            on_expire: None,
         }
+    }
+
+    /// Runs `hook` for every session that expires (an observation that ends unsure queues a view).
+    pub fn with_on_expire(mut self, hook: OnExpire<T>) -> Self {
+        self.on_expire = Some(hook);
+        self
     }
 
     /// Drops idle sessions; returns them so the caller can log or clean up.
@@ -39,10 +50,17 @@ impl<T> Sessions<T> {
             .filter(|(_, e)| now.duration_since(e.last_used) > self.idle)
             .map(|(id, _)| id.clone())
             .collect();
-        expired
+        let expired: Vec<(String, Arc<Mutex<T>>)> = expired
             .into_iter()
             .filter_map(|id| entries.remove(&id).map(|e| (id, e.session)))
-            .collect()
+            .collect();
+        drop(entries);
+        if let Some(hook) = &self.on_expire {
+            for (id, session) in &expired {
+                hook(id, session);
+            }
+        }
+        expired
     }
 
     pub fn insert(&self, session: T) -> Result<String> {

@@ -8,7 +8,7 @@ use super::Engine;
 use crate::error::Result;
 use crate::store::counters::CounterReport;
 
-#[derive(Debug, Clone, Serialize, Default)]
+#[derive(Debug, Clone, Serialize)]
 pub struct StatsReport {
     /// Categories known to the learner.
     pub classes: u64,
@@ -27,6 +27,14 @@ pub struct StatsReport {
     pub learner: LearnerCounters,
     pub per_class: Vec<ClassStats>,
     pub accuracy: CounterReport,
+    pub unknowns: UnknownQueueStats,
+    pub calibration: super::calibrate::CalibrationReport,
+}
+
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct UnknownQueueStats {
+    pub queued: u64,
+    pub capacity: u64,
 }
 
 #[derive(Debug, Clone, Serialize, Default)]
@@ -85,20 +93,18 @@ pub(super) fn collect(engine: &Engine) -> Result<StatsReport> {
             )
         })
         .collect();
-    let mut stored_views = 0;
-    let mut view_bytes = 0;
-    for (_, meta) in engine.learner().store().view_metas()? {
-        stored_views += 1;
-        view_bytes += meta.bytes;
+    // Running totals kept by the view store: a statistics call (and every metrics scrape) reads no view.
+    let totals = engine.learner().store().view_totals();
+    for ((category, instance), (views, bytes)) in totals.per_label {
         let entry = per_class
-            .entry((meta.label.category.clone(), meta.label.instance.clone()))
+            .entry((category.clone(), instance.clone()))
             .or_insert_with(|| ClassStats {
-                category: meta.label.category.clone(),
-                instance: meta.label.instance.clone(),
+                category,
+                instance,
                 ..ClassStats::default()
             });
-        entry.views += 1;
-        entry.view_bytes += meta.bytes;
+        entry.views = views;
+        entry.view_bytes = bytes;
     }
     let categories: std::collections::BTreeSet<&str> = learner_stats
         .classes
@@ -111,8 +117,8 @@ pub(super) fn collect(engine: &Engine) -> Result<StatsReport> {
         labels: learner_stats.classes.len() as u64,
         nodes: learner_stats.nodes as u64,
         edges: learner_stats.edges as u64,
-        stored_views,
-        view_bytes,
+        stored_views: totals.views,
+        view_bytes: totals.bytes,
         bytes_on_disk: store.bytes_on_disk(),
         schema_version: store.schema_version(),
         uptime_seconds: engine.uptime_seconds(),
@@ -129,6 +135,11 @@ pub(super) fn collect(engine: &Engine) -> Result<StatsReport> {
         },
         per_class: per_class.into_values().collect(),
         accuracy: engine.counters().report()?,
+        unknowns: UnknownQueueStats {
+            queued: engine.unknowns().len() as u64,
+            capacity: engine.config().unknown_capacity as u64,
+        },
+        calibration: engine.calibration(),
     })
 }
 

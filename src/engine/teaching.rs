@@ -28,6 +28,9 @@ pub const MAX_CAPTURED_VIEWS: usize = 2000;
 pub struct TeachEntry {
     session: TeachSession,
     crops: Vec<CropInput>,
+    /// Each captured view scored by the live network when it arrived, before the session taught it anything:
+    /// held-out calibration evidence, recorded when (and only if) the session commits.
+    evidence: Vec<crate::store::evidence::EvidenceRecord>,
     driving: bool,
     progress: watch::Sender<TeachReport>,
 }
@@ -78,6 +81,7 @@ impl Engine {
         let id = self.teaching().insert(TeachEntry {
             session,
             crops: Vec::new(),
+            evidence: Vec::new(),
             driving: false,
             progress,
         })?;
@@ -134,10 +138,18 @@ impl Engine {
         for crop in &crops {
             vectors.push(self.perceive(crop).await?.vector);
         }
+        let category = entry.lock().session.label().category.clone();
+        let evidence: Vec<_> = vectors
+            .iter()
+            .filter_map(|v| {
+                self.held_out_evidence(v, &category, crate::store::evidence::EvidenceSource::Teach)
+            })
+            .collect();
         {
             let mut guard = entry.lock();
             guard.session.add_views(vectors).map_err(teach_error)?;
             guard.crops.extend(crops);
+            guard.evidence.extend(evidence);
             let report = guard.session.report();
             guard.progress.send_replace(report);
         }
@@ -212,12 +224,17 @@ impl Engine {
                 "the session is still training; commit again once it has stopped".into(),
             ));
         }
-        let (plan, crops, report) = {
+        let (plan, crops, evidence, report) = {
             let mut guard = entry.lock();
             let plan = guard.session.commit().map_err(teach_error)?;
             let report = guard.session.report();
             guard.progress.send_replace(report.clone());
-            (plan, std::mem::take(&mut guard.crops), report)
+            (
+                plan,
+                std::mem::take(&mut guard.crops),
+                std::mem::take(&mut guard.evidence),
+                report,
+            )
         };
         self.teaching().remove(id)?;
         let model_id = self.model_id().to_string();
@@ -257,7 +274,11 @@ impl Engine {
         let (view_ids, nodes) = if items.is_empty() {
             (Vec::new(), self.learner().read().node_count() as u64)
         } else {
-            let learned = self.learner().learn(items).await?;
+            let alongside = crate::store::learner::Alongside {
+                evidence,
+                ..Default::default()
+            };
+            let learned = self.learner().learn_with(items, alongside).await?;
             let nodes = learned.last().map_or(0, |l| l.nodes as u64);
             (
                 learned.into_iter().filter_map(|l| l.view_id).collect(),

@@ -59,14 +59,26 @@ impl Engine {
             .store()
             .view(id)?
             .ok_or_else(|| Error::NotFound(format!("no stored view {id}")))?;
-        let limits = super::limits(self.config());
-        let rgb = vision::decode_rgb(&view.rgb.to_input(), &limits)
-            .map_err(|e| Error::Storage(format!("stored view {id} no longer decodes: {e}")))?;
-        let thumbnail = image::imageops::thumbnail(&rgb, THUMBNAIL_SIDE, THUMBNAIL_SIDE);
-        let mut png = Vec::new();
-        image::DynamicImage::ImageRgb8(thumbnail)
-            .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
-            .map_err(|e| Error::Internal(format!("cannot encode thumbnail: {e}")))?;
-        Ok(png)
+        thumbnail_png(
+            &view.rgb,
+            &super::limits(self.config()),
+            &format!("stored view {id}"),
+        )
     }
+}
+
+/// A PNG, at most [`THUMBNAIL_SIDE`] on a side, of a crop's RGB image as it was stored.
+pub fn thumbnail_png(
+    rgb: &crate::store::views::StoredImage,
+    limits: &vision::Limits,
+    what: &str,
+) -> Result<Vec<u8>> {
+    let rgb = vision::decode_rgb(&rgb.to_input(), limits)
+        .map_err(|e| Error::Storage(format!("{what} no longer decodes: {e}")))?;
+    let thumbnail = image::imageops::thumbnail(&rgb, THUMBNAIL_SIDE, THUMBNAIL_SIDE);
+    let mut png = Vec::new();
+    image::DynamicImage::ImageRgb8(thumbnail)
+        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .map_err(|e| Error::Internal(format!("cannot encode thumbnail: {e}")))?;
+    Ok(png)
 }

@@ -1,0 +1,243 @@
+//! Calibration measured online. Whenever the service learns the true label of a view the learner scored
+//! before it was taught that view (a correction, a labelled unknown, a captured view of a teaching session
+//! scored by the network as it was before the session), the view's per-class distances become one held-out
+//! sample in a bounded ring (`store::evidence`). `/v1/stats` reports the reliability diagram, ECE and MCE at
+//! the temperature in use and at the one the samples would fit.
+//!
+//! Fitting is an operator call (`POST /v1/calibration/fit`), not automatic: the temperature sets the
+//! observation sessions' stopping behaviour, and a service whose stopping rule drifts with every correction
+//! is hard to reason about. The fitted value is persisted in the `meta` tree and wins over `--temperature`
+//! from then on. It never changes the learner, so the journal and its replay are unaffected.
+//!
+//! Each sample describes the network that scored it; samples from long ago describe an older, smaller
+//! network, which is why the ring is bounded and the oldest samples leave first.
+//!
+//! Reliability is taken at the level the learner scores: the confidence of a sample is its most probable
+//! label's probability, and it is right when that label's category is the true one.
+
+use serde::Serialize;
+
+use super::observe::calibration::{negative_log_likelihood, softmax_distances};
+use super::observe::{fit_temperature, reliability, DistanceSample, Reliability};
+use super::Engine;
+use crate::error::{Error, Result};
+use crate::store::evidence::{EvidenceRecord, EvidenceSource};
+use crate::store::migrate::META_TREE;
+
+/// Bins of the reported reliability diagram.
+pub const BINS: usize = 10;
+/// Held-out samples below which `POST /v1/calibration/fit` refuses: fewer say little about a temperature.
+pub const MIN_FIT_EVIDENCE: usize = 20;
+/// Key in the `meta` tree of the fitted temperature (f32, big-endian bits).
+const TEMPERATURE_KEY: &[u8] = b"temperature";
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct EvidenceCounts {
+    pub corrections: usize,
+    pub unknowns: usize,
+    pub teaching: usize,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct CalibrationReport {
+    /// Held-out samples in the ring (each has a right and a wrong class among the learner's classes).
+    pub evidence: usize,
+    pub capacity: usize,
+    pub sources: EvidenceCounts,
+    /// The softmax temperature per-view probabilities use now.
+    pub temperature: f32,
+    /// `config` (the `--temperature` value) or `fitted` (applied by `POST /v1/calibration/fit`).
+    pub temperature_source: &'static str,
+    pub ece: f32,
+    pub mce: f32,
+    /// Mean negative log-likelihood of the true categories at `temperature`.
+    pub nll: f64,
+    pub bins: Vec<super::observe::ReliabilityBin>,
+    /// The temperature minimising the samples' NLL; absent without evidence.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fitted_temperature: Option<f32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fitted_ece: Option<f32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fitted_mce: Option<f32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fitted_nll: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fitted_bins: Option<Vec<super::observe::ReliabilityBin>>,
+}
+
+/// The answer to a fit: what was in use, what is now.
+#[derive(Debug, Clone, Serialize)]
+pub struct CalibrationFit {
+    pub previous_temperature: f32,
+    pub temperature: f32,
+    pub evidence: usize,
+    pub calibration: CalibrationReport,
+}
+
+/// Reliability of the samples' most probable labels at `temperature`.
+pub fn reliability_at(samples: &[DistanceSample], temperature: f32) -> Reliability {
+    let mut confidences = Vec::with_capacity(samples.len());
+    let mut correct = Vec::with_capacity(samples.len());
+    for s in samples {
+        let p = softmax_distances(&s.distances, temperature);
+        if let Some((best, &conf)) = p.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)) {
+            confidences.push(conf);
+            correct.push(s.correct.get(best).copied().unwrap_or(false));
+        }
+    }
+    reliability(&confidences, &correct, BINS)
+}
+
+/// A sample only says something about calibration when the learner knows both a right and a wrong class.
+pub fn informative(sample: &DistanceSample) -> bool {
+    sample.correct.iter().any(|&c| c)
+        && sample.correct.iter().any(|&c| !c)
+        && sample.distances.iter().all(|d| d.is_finite())
+}
+
+pub fn report(
+    records: &[EvidenceRecord],
+    capacity: usize,
+    temperature: f32,
+    fitted_in_use: bool,
+) -> CalibrationReport {
+    let samples: Vec<DistanceSample> = records.iter().map(|r| r.sample.clone()).collect();
+    let count = |source| records.iter().filter(|r| r.source == source).count();
+    let current = reliability_at(&samples, temperature);
+    let fitted = (!samples.is_empty()).then(|| {
+        let t = fit_temperature(&samples);
+        (
+            t,
+            reliability_at(&samples, t),
+            negative_log_likelihood(&samples, t),
+        )
+    });
+    CalibrationReport {
+        evidence: samples.len(),
+        capacity,
+        sources: EvidenceCounts {
+            corrections: count(EvidenceSource::Correction),
+            unknowns: count(EvidenceSource::Unknown),
+            teaching: count(EvidenceSource::Teach),
+        },
+        temperature,
+        temperature_source: if fitted_in_use { "fitted" } else { "config" },
+        ece: current.ece,
+        mce: current.mce,
+        nll: negative_log_likelihood(&samples, temperature),
+        bins: current.bins,
+        fitted_temperature: fitted.as_ref().map(|f| f.0),
+        fitted_ece: fitted.as_ref().map(|f| f.1.ece),
+        fitted_mce: fitted.as_ref().map(|f| f.1.mce),
+        fitted_nll: fitted.as_ref().map(|f| f.2),
+        fitted_bins: fitted.map(|f| f.1.bins),
+    }
+}
+
+/// The temperature a previous fit persisted, if any.
+pub fn stored_temperature(store: &crate::store::Store) -> Result<Option<f32>> {
+    let meta = store.tree(META_TREE)?;
+    Ok(meta
+        .get(TEMPERATURE_KEY)?
+        .and_then(|raw| <[u8; 4]>::try_from(raw.as_ref()).ok())
+        .map(f32::from_be_bytes)
+        .filter(|t| t.is_finite() && *t > 0.0))
+}
+
+pub fn unix_seconds() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0)
+}
+
+impl Engine {
+    /// The held-out sample of a view whose true category is `category`, scored by the live network before it
+    /// learns the view; `None` when it would say nothing (empty network, or the category not yet known).
+    pub fn held_out_evidence(
+        &self,
+        vector: &[f32],
+        category: &str,
+        source: EvidenceSource,
+    ) -> Option<EvidenceRecord> {
+        let network = self.learner().read();
+        if network.node_count() == 0 {
+            return None;
+        }
+        let (labels, distances): (Vec<_>, Vec<f32>) =
+            network.class_distances(vector).ok()?.into_iter().unzip();
+        drop(network);
+        let sample = DistanceSample {
+            distances,
+            correct: labels
+                .iter()
+                .map(|l: &crate::soinn::Label| l.category == category)
+                .collect(),
+        };
+        informative(&sample).then(|| EvidenceRecord {
+            sample,
+            source,
+            created_at: unix_seconds(),
+        })
+    }
+
+    /// Calibration over the evidence ring; cached until the ring or the temperature changes.
+    pub fn calibration(&self) -> CalibrationReport {
+        let evidence = self.learner().store().evidence();
+        let temperature = self.temperature();
+        let version = evidence.lock().version;
+        let mut cache = self.inner.calibration_cache.lock();
+        if let Some((v, t, report)) = cache.as_ref() {
+            if *v == version && *t == temperature.to_bits() {
+                return report.clone();
+            }
+        }
+        let (version, records) = evidence.snapshot();
+        let report = report(
+            &records,
+            self.config().calibration_capacity,
+            temperature,
+            self.temperature_fitted(),
+        );
+        *cache = Some((version, temperature.to_bits(), report.clone()));
+        report
+    }
+
+    /// Fits the temperature on the evidence, applies it to every later per-view probability and persists it.
+    pub fn fit_calibration(&self) -> Result<CalibrationFit> {
+        let (_, records) = self.learner().store().evidence().snapshot();
+        if records.len() < MIN_FIT_EVIDENCE {
+            return Err(Error::Conflict(format!(
+                "{} held-out samples; fitting needs at least {MIN_FIT_EVIDENCE} (corrections, labelled \
+                 unknowns and teaching sessions add them)",
+                records.len()
+            )));
+        }
+        let samples: Vec<DistanceSample> = records.iter().map(|r| r.sample.clone()).collect();
+        let temperature = fit_temperature(&samples);
+        if !(temperature.is_finite() && temperature > 0.0) {
+            return Err(Error::Internal(format!(
+                "the fit gave an unusable temperature {temperature}"
+            )));
+        }
+        let previous = self.temperature();
+        self.store()
+            .tree(META_TREE)?
+            .insert(TEMPERATURE_KEY, &temperature.to_be_bytes())?;
+        self.store().flush()?;
+        self.set_temperature(temperature, true);
+        tracing::info!(
+            previous,
+            temperature,
+            evidence = records.len(),
+            "calibration temperature fitted and applied"
+        );
+        Ok(CalibrationFit {
+            previous_temperature: previous,
+            temperature,
+            evidence: records.len(),
+            calibration: self.calibration(),
+        })
+    }
+}
