@@ -1,0 +1,212 @@
+//! Calibration measured online through the real servers: corrections, a labelled unknown and a teaching
+//! session's captured views become held-out evidence; `/v1/stats` (HTTP and gRPC) reports ECE, MCE and the
+//! reliability bins over it; a fit is refused on too little evidence, applied on enough, and survives a
+//! restart.
+
+mod common;
+
+use common::{eth80_views, shared_data, LoreProcess};
+use lore::api::grpc::{pb, RecognitionClient};
+use reqwest::blocking::{multipart, Client};
+use serde_json::{json, Value};
+use std::time::{Duration, Instant};
+
+fn stats(http: &Client, server: &LoreProcess) -> Value {
+    http.get(server.url("/v1/stats"))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap()
+}
+
+fn form_of(files: &[std::path::PathBuf]) -> multipart::Form {
+    files.iter().fold(multipart::Form::new(), |form, file| {
+        form.part("rgb", multipart::Part::bytes(std::fs::read(file).unwrap()))
+    })
+}
+
+fn check_block(calibration: &Value) {
+    let evidence = calibration["evidence"].as_u64().unwrap();
+    let bins = calibration["bins"].as_array().unwrap();
+    assert_eq!(bins.len(), 10);
+    let counted: u64 = bins.iter().map(|b| b["count"].as_u64().unwrap()).sum();
+    assert_eq!(counted, evidence, "bins sum to the evidence: {calibration}");
+    for key in ["ece", "mce", "fitted_ece", "fitted_mce"] {
+        let v = calibration[key].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&v), "{key} = {v}");
+    }
+    assert!(calibration["ece"].as_f64().unwrap() <= calibration["mce"].as_f64().unwrap() + 1e-6);
+    for b in bins.iter().filter(|b| b["count"].as_u64().unwrap() > 0) {
+        let conf = b["mean_confidence"].as_f64().unwrap();
+        assert!(conf >= b["lower"].as_f64().unwrap() - 1e-6);
+        assert!(conf <= b["upper"].as_f64().unwrap() + 1e-6);
+    }
+    assert!(calibration["fitted_temperature"].as_f64().unwrap() > 0.0);
+    // The fit minimises the NLL, so it is never worse there than the temperature in use.
+    assert!(
+        calibration["fitted_nll"].as_f64().unwrap() <= calibration["nll"].as_f64().unwrap() + 1e-6
+    );
+}
+
+#[test]
+fn held_out_evidence_fills_the_calibration_report() {
+    if !shared_data().join("eth80").is_dir() {
+        eprintln!(
+            "skipping: ETH-80 not found under {}",
+            shared_data().display()
+        );
+        return;
+    }
+    let data = tempfile::tempdir().unwrap();
+    let http = Client::new();
+    let server = LoreProcess::start(data.path(), &[]);
+    let fresh = stats(&http, &server);
+    assert_eq!(fresh["calibration"]["evidence"], 0);
+    assert_eq!(fresh["calibration"]["temperature_source"], "config");
+    let response = http.post(server.url("/v1/calibration/fit")).send().unwrap();
+    assert_eq!(response.status().as_u16(), 409);
+
+    let classes = [("cup", "cup1"), ("car", "car1"), ("pear", "pear1")];
+    for (category, instance) in classes {
+        let form = form_of(
+            &eth80_views(category, instance)
+                .into_iter()
+                .step_by(4)
+                .collect::<Vec<_>>(),
+        )
+        .text("category", category)
+        .text("instance", instance);
+        assert!(http
+            .post(server.url("/v1/examples"))
+            .multipart(form)
+            .send()
+            .unwrap()
+            .status()
+            .is_success());
+    }
+
+    // Corrections of unseen instances of known categories: each is scored before it is learned.
+    let mut corrections = 0;
+    for (category, instance) in [("cup", "cup2"), ("car", "car2"), ("pear", "pear2")] {
+        for file in eth80_views(category, instance).iter().step_by(6).take(5) {
+            let form = form_of(std::slice::from_ref(file)).text("category", category);
+            assert!(http
+                .post(server.url("/v1/corrections"))
+                .multipart(form)
+                .send()
+                .unwrap()
+                .status()
+                .is_success());
+            corrections += 1;
+        }
+    }
+    let after_corrections = stats(&http, &server);
+    let calibration = &after_corrections["calibration"];
+    assert_eq!(calibration["evidence"], corrections, "{calibration}");
+    assert_eq!(calibration["sources"]["corrections"], corrections);
+    check_block(calibration);
+
+    // A teaching session of a new instance of a known category: its captured views, scored by the network
+    // as it was before the session, count once it commits.
+    let opened: Value = http
+        .post(server.url("/v1/teach"))
+        .json(&json!({"label": {"category": "car", "instance": "car3"}}))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    let id = opened["id"].as_str().unwrap().to_string();
+    let captured: Vec<_> = eth80_views("car", "car3").into_iter().step_by(3).collect();
+    assert!(http
+        .post(server.url(&format!("/v1/teach/{id}/views")))
+        .multipart(form_of(&captured))
+        .send()
+        .unwrap()
+        .status()
+        .is_success());
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let status: Value = http
+            .get(server.url(&format!("/v1/teach/{id}")))
+            .send()
+            .unwrap()
+            .json()
+            .unwrap();
+        if status["state"] != "training" && status["state"] != "capturing" {
+            break;
+        }
+        assert!(Instant::now() < deadline, "the session never stopped");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert_eq!(
+        stats(&http, &server)["calibration"]["evidence"],
+        corrections,
+        "nothing counts before commit"
+    );
+    assert!(http
+        .post(server.url(&format!("/v1/teach/{id}/commit")))
+        .send()
+        .unwrap()
+        .status()
+        .is_success());
+    let after_teach = stats(&http, &server);
+    let calibration = &after_teach["calibration"];
+    assert_eq!(
+        calibration["sources"]["teaching"],
+        captured.len(),
+        "{calibration}"
+    );
+    assert_eq!(calibration["evidence"], corrections + captured.len());
+    check_block(calibration);
+    eprintln!("calibration after corrections and teaching: {calibration}");
+
+    // The same block over gRPC.
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    let grpc_url = server.grpc_url();
+    let grpc = runtime.block_on(async move {
+        let mut client = RecognitionClient::connect(grpc_url).await.unwrap();
+        client
+            .get_stats(pb::GetStatsRequest {})
+            .await
+            .unwrap()
+            .into_inner()
+            .calibration
+            .unwrap()
+    });
+    assert_eq!(grpc.evidence, calibration["evidence"].as_u64().unwrap());
+    assert_eq!(grpc.bins.len(), 10);
+    assert_eq!(
+        grpc.bins.iter().map(|b| b.count).sum::<u64>(),
+        grpc.evidence
+    );
+    assert!((0.0..=1.0).contains(&grpc.ece) && (0.0..=1.0).contains(&grpc.mce));
+    assert!((grpc.ece - calibration["ece"].as_f64().unwrap()).abs() < 1e-6);
+    assert_eq!(grpc.temperature_source, "config");
+
+    // Applying the fit: later probabilities use it, and it survives a restart.
+    let fitted = calibration["fitted_temperature"].as_f64().unwrap();
+    let response = http.post(server.url("/v1/calibration/fit")).send().unwrap();
+    assert_eq!(response.status().as_u16(), 200);
+    let fit: Value = response.json().unwrap();
+    assert!(
+        (fit["temperature"].as_f64().unwrap() - fitted).abs() < 1e-4 * fitted,
+        "{fit}"
+    );
+    assert_eq!(fit["calibration"]["temperature_source"], "fitted");
+    let applied = stats(&http, &server)["calibration"].clone();
+    assert!((applied["temperature"].as_f64().unwrap() - fitted).abs() < 1e-4 * fitted);
+    assert!(
+        (applied["ece"].as_f64().unwrap() - applied["fitted_ece"].as_f64().unwrap()).abs() < 1e-6
+    );
+    assert!(server.terminate());
+
+    let restarted = LoreProcess::start(data.path(), &[]);
+    let reopened = stats(&http, &restarted)["calibration"].clone();
+    assert_eq!(reopened["temperature_source"], "fitted");
+    assert!((reopened["temperature"].as_f64().unwrap() - fitted).abs() < 1e-4 * fitted);
+    assert_eq!(
+        reopened["evidence"], calibration["evidence"],
+        "the ring is persisted"
+    );
+    assert!(restarted.terminate());
+}
