@@ -31,7 +31,7 @@ fn check_block(calibration: &Value) {
     assert_eq!(bins.len(), 10);
     let counted: u64 = bins.iter().map(|b| b["count"].as_u64().unwrap()).sum();
     assert_eq!(counted, evidence, "bins sum to the evidence: {calibration}");
-    for key in ["ece", "mce", "fitted_ece", "fitted_mce"] {
+    for key in ["ece", "mce"] {
         let v = calibration[key].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&v), "{key} = {v}");
     }
@@ -41,6 +41,25 @@ fn check_block(calibration: &Value) {
         assert!(conf >= b["lower"].as_f64().unwrap() - 1e-6);
         assert!(conf <= b["upper"].as_f64().unwrap() + 1e-6);
     }
+    if calibration["mistakes"].as_u64().unwrap() == 0 {
+        // Without a mistake there is nothing to fit a temperature to.
+        assert!(
+            calibration.get("fitted_temperature").is_none(),
+            "{calibration}"
+        );
+        return;
+    }
+    for key in ["fitted_ece", "fitted_mce"] {
+        let v = calibration[key].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&v), "{key} = {v}");
+    }
+    let fitted_bins: u64 = calibration["fitted_bins"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| b["count"].as_u64().unwrap())
+        .sum();
+    assert_eq!(fitted_bins, evidence);
     assert!(calibration["fitted_temperature"].as_f64().unwrap() > 0.0);
     // The fit minimises the NLL, so it is never worse there than the temperature in use.
     assert!(
@@ -66,7 +85,15 @@ fn held_out_evidence_fills_the_calibration_report() {
     let response = http.post(server.url("/v1/calibration/fit")).send().unwrap();
     assert_eq!(response.status().as_u16(), 409);
 
-    let classes = [("cup", "cup1"), ("car", "car1"), ("pear", "pear1")];
+    // Look-alike categories (round fruit, four-legged animals), so held-out instances are sometimes wrong.
+    let classes = [
+        ("apple", "apple1"),
+        ("tomato", "tomato1"),
+        ("pear", "pear1"),
+        ("cow", "cow1"),
+        ("horse", "horse1"),
+        ("dog", "dog1"),
+    ];
     for (category, instance) in classes {
         let form = form_of(
             &eth80_views(category, instance)
@@ -87,8 +114,15 @@ fn held_out_evidence_fills_the_calibration_report() {
 
     // Corrections of unseen instances of known categories: each is scored before it is learned.
     let mut corrections = 0;
-    for (category, instance) in [("cup", "cup2"), ("car", "car2"), ("pear", "pear2")] {
-        for file in eth80_views(category, instance).iter().step_by(6).take(5) {
+    for (category, instance) in [
+        ("apple", "apple2"),
+        ("tomato", "tomato2"),
+        ("pear", "pear2"),
+        ("cow", "cow2"),
+        ("horse", "horse2"),
+        ("dog", "dog2"),
+    ] {
+        for file in eth80_views(category, instance).iter().step_by(8).take(5) {
             let form = form_of(std::slice::from_ref(file)).text("category", category);
             assert!(http
                 .post(server.url("/v1/corrections"))
@@ -110,13 +144,13 @@ fn held_out_evidence_fills_the_calibration_report() {
     // as it was before the session, count once it commits.
     let opened: Value = http
         .post(server.url("/v1/teach"))
-        .json(&json!({"label": {"category": "car", "instance": "car3"}}))
+        .json(&json!({"label": {"category": "dog", "instance": "dog3"}}))
         .send()
         .unwrap()
         .json()
         .unwrap();
     let id = opened["id"].as_str().unwrap().to_string();
-    let captured: Vec<_> = eth80_views("car", "car3").into_iter().step_by(3).collect();
+    let captured: Vec<_> = eth80_views("dog", "dog3").into_iter().step_by(3).collect();
     assert!(http
         .post(server.url(&format!("/v1/teach/{id}/views")))
         .multipart(form_of(&captured))
@@ -184,6 +218,10 @@ fn held_out_evidence_fills_the_calibration_report() {
     assert_eq!(grpc.temperature_source, "config");
 
     // Applying the fit: later probabilities use it, and it survives a restart.
+    assert!(
+        calibration["mistakes"].as_u64().unwrap() >= 3,
+        "look-alike held-out instances give the fit mistakes to work with: {calibration}"
+    );
     let fitted = calibration["fitted_temperature"].as_f64().unwrap();
     let response = http.post(server.url("/v1/calibration/fit")).send().unwrap();
     assert_eq!(response.status().as_u16(), 200);

@@ -363,6 +363,15 @@ fn tutor_lists_labels_and_dismisses_unknowns() {
     let page = get(&http, &server, "/v1/unknowns");
     assert_eq!(page["total"], 1);
     assert_eq!(page["unknowns"][0]["id"], tomatoes[1]);
+
+    // Labels of categories the learner did not know say nothing about calibration; one of a known
+    // category (tomato, since the gRPC label) is held-out evidence.
+    assert_eq!(stats(&http, &server)["calibration"]["evidence"], 0);
+    let response = label(&http, &server, tomatoes[1], json!({"category": "tomato"}));
+    assert_eq!(response.status().as_u16(), 200);
+    let calibration = stats(&http, &server)["calibration"].clone();
+    assert_eq!(calibration["evidence"], 1, "{calibration}");
+    assert_eq!(calibration["sources"]["unknowns"], 1);
     assert!(server.terminate());
 }
 

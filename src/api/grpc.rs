@@ -524,6 +524,7 @@ fn calibration_to_pb(c: crate::engine::calibrate::CalibrationReport) -> pb::Cali
         from_corrections: c.sources.corrections as u64,
         from_unknowns: c.sources.unknowns as u64,
         from_teaching: c.sources.teaching as u64,
+        mistakes: c.mistakes as u64,
         temperature: f64::from(c.temperature),
         temperature_source: c.temperature_source.to_string(),
         ece: f64::from(c.ece),

@@ -259,6 +259,7 @@ fn queue_schemas() -> Value {
         }},
         "Calibration": {"type": "object", "properties": {
             "evidence": {"type": "integer"}, "capacity": {"type": "integer"},
+            "mistakes": {"type": "integer", "description": "Samples whose most probable label was wrong; fitted_* are absent while 0"},
             "sources": {"type": "object", "properties": {
                 "corrections": {"type": "integer"}, "unknowns": {"type": "integer"}, "teaching": {"type": "integer"}
             }},

@@ -28,6 +28,9 @@ use crate::store::migrate::META_TREE;
 pub const BINS: usize = 10;
 /// Held-out samples below which `POST /v1/calibration/fit` refuses: fewer say little about a temperature.
 pub const MIN_FIT_EVIDENCE: usize = 20;
+/// Wrong answers among them the fit needs: without mistakes the likelihood keeps rising as the temperature
+/// falls, and the "fit" is only the search's lower bound (every probability 0 or 1).
+pub const MIN_FIT_MISTAKES: usize = 3;
 /// Key in the `meta` tree of the fitted temperature (f32, big-endian bits).
 const TEMPERATURE_KEY: &[u8] = b"temperature";
 
@@ -44,6 +47,8 @@ pub struct CalibrationReport {
     pub evidence: usize,
     pub capacity: usize,
     pub sources: EvidenceCounts,
+    /// Samples whose most probable label was of a wrong category (the same at every temperature).
+    pub mistakes: usize,
     /// The softmax temperature per-view probabilities use now.
     pub temperature: f32,
     /// `config` (the `--temperature` value) or `fitted` (applied by `POST /v1/calibration/fit`).
@@ -53,7 +58,7 @@ pub struct CalibrationReport {
     /// Mean negative log-likelihood of the true categories at `temperature`.
     pub nll: f64,
     pub bins: Vec<super::observe::ReliabilityBin>,
-    /// The temperature minimising the samples' NLL; absent without evidence.
+    /// The temperature minimising the samples' NLL; absent while the evidence holds no mistake.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fitted_temperature: Option<f32>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -89,6 +94,20 @@ pub fn reliability_at(samples: &[DistanceSample], temperature: f32) -> Reliabili
     reliability(&confidences, &correct, BINS)
 }
 
+/// Samples whose most probable label is of a wrong category.
+pub fn mistakes(samples: &[DistanceSample]) -> usize {
+    samples
+        .iter()
+        .filter(|s| {
+            s.distances
+                .iter()
+                .enumerate()
+                .min_by(|a, b| a.1.total_cmp(b.1))
+                .is_some_and(|(i, _)| !s.correct.get(i).copied().unwrap_or(false))
+        })
+        .count()
+}
+
 /// A sample only says something about calibration when the learner knows both a right and a wrong class.
 pub fn informative(sample: &DistanceSample) -> bool {
     sample.correct.iter().any(|&c| c)
@@ -105,7 +124,8 @@ pub fn report(
     let samples: Vec<DistanceSample> = records.iter().map(|r| r.sample.clone()).collect();
     let count = |source| records.iter().filter(|r| r.source == source).count();
     let current = reliability_at(&samples, temperature);
-    let fitted = (!samples.is_empty()).then(|| {
+    let mistakes = mistakes(&samples);
+    let fitted = (mistakes > 0).then(|| {
         let t = fit_temperature(&samples);
         (
             t,
@@ -116,6 +136,7 @@ pub fn report(
     CalibrationReport {
         evidence: samples.len(),
         capacity,
+        mistakes,
         sources: EvidenceCounts {
             corrections: count(EvidenceSource::Correction),
             unknowns: count(EvidenceSource::Unknown),
@@ -215,6 +236,14 @@ impl Engine {
             )));
         }
         let samples: Vec<DistanceSample> = records.iter().map(|r| r.sample.clone()).collect();
+        let wrong = mistakes(&samples);
+        if wrong < MIN_FIT_MISTAKES {
+            return Err(Error::Conflict(format!(
+                "the {} held-out samples hold {wrong} wrong answers; fitting needs at least \
+                 {MIN_FIT_MISTAKES}, since without mistakes any small enough temperature fits",
+                records.len()
+            )));
+        }
         let temperature = fit_temperature(&samples);
         if !(temperature.is_finite() && temperature > 0.0) {
             return Err(Error::Internal(format!(
