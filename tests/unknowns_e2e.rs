@@ -519,3 +519,56 @@ fn an_acknowledged_label_survives_a_crash_exactly_once() {
     assert_eq!(classify(&http, &restarted, &horse)["category"], "horse");
     assert!(restarted.terminate());
 }
+
+#[test]
+fn an_abandoned_unsure_observation_queues_its_view_when_it_expires() {
+    if !data_or_skip() {
+        return;
+    }
+    let data = tempfile::tempdir().unwrap();
+    let http = Client::new();
+    let server = LoreProcess::start(data.path(), &["--session-idle-secs", "1"]);
+    teach_cups_and_cars(&http, &server);
+    let opened: Value = http
+        .post(server.url("/v1/observe"))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    let session = opened["id"].as_str().unwrap().to_string();
+    let form = multipart::Form::new().part(
+        "rgb",
+        multipart::Part::bytes(std::fs::read(eth80("cow", "cow1", "cow1-022-000.jpg")).unwrap()),
+    );
+    let step: Value = http
+        .post(server.url(&format!("/v1/observe/{session}/views")))
+        .multipart(form)
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    assert_eq!(step["view_unknown"], true, "{step}");
+    // Nobody closes it; the server's sweep expires it without any request touching the sessions.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    let page = loop {
+        let page = get(&http, &server, "/v1/unknowns");
+        if page["total"] == 1 {
+            break page;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the expired session queued nothing: {page}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    };
+    assert_eq!(page["unknowns"][0]["source"]["session"], session.as_str());
+    assert_eq!(page["unknowns"][0]["source"]["view"], 0);
+    expect_error(
+        http.get(server.url(&format!("/v1/observe/{session}")))
+            .send()
+            .unwrap(),
+        404,
+        "not_found",
+    );
+    assert!(server.terminate());
+}
