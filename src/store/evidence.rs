@@ -124,3 +124,53 @@ impl EvidenceStore {
         self.len() == 0
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::store::learner::{Alongside, LearnerStore};
+
+    fn record(d: f32) -> EvidenceRecord {
+        EvidenceRecord {
+            sample: DistanceSample {
+                distances: vec![d, 2.0],
+                correct: vec![true, false],
+            },
+            source: EvidenceSource::Correction,
+            created_at: 0,
+        }
+    }
+
+    #[test]
+    fn the_ring_stays_bounded_in_memory_and_on_disk() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path()).unwrap();
+        let learner = LearnerStore::open_with(&store, 3).unwrap();
+        let write = |records: Vec<EvidenceRecord>| {
+            learner
+                .append(
+                    &[],
+                    &[],
+                    &Alongside {
+                        evidence: records,
+                        ..Alongside::default()
+                    },
+                )
+                .unwrap();
+        };
+        write(vec![record(0.1), record(0.2)]);
+        write((3..=7).map(|i| record(i as f32 / 10.0)).collect());
+        let (_, kept) = learner.evidence().snapshot();
+        let firsts: Vec<f32> = kept.iter().map(|r| r.sample.distances[0]).collect();
+        assert_eq!(firsts, vec![0.5, 0.6, 0.7], "the newest stay");
+        assert_eq!(learner.evidence().tree().len(), 3);
+        write(vec![record(0.8)]);
+        assert_eq!(learner.evidence().tree().len(), 3);
+        drop(learner);
+        let reopened = LearnerStore::open_with(&store, 2).unwrap();
+        let (_, kept) = reopened.evidence().snapshot();
+        assert_eq!(kept.len(), 2);
+        assert_eq!(kept[1].sample.distances[0], 0.8);
+        assert_eq!(reopened.evidence().tree().len(), 2);
+    }
+}

@@ -205,9 +205,12 @@ impl LearnerStore {
             }
         }
         let mut evidence_ring = self.evidence.lock();
-        let evicted = evidence_ring.evictions(alongside.evidence.len());
-        let mut evidence = Vec::with_capacity(alongside.evidence.len());
-        for record in &alongside.evidence {
+        // A batch larger than the ring keeps only its newest records, so the tree never outgrows the bound.
+        let added = &alongside.evidence
+            [alongside.evidence.len() - alongside.evidence.len().min(evidence_ring.capacity)..];
+        let evicted = evidence_ring.evictions(added.len());
+        let mut evidence = Vec::with_capacity(added.len());
+        for record in added {
             evidence.push((self.store.db().generate_id()?, encode(record)?));
         }
         let answered: Vec<UnknownMeta> = (
@@ -270,7 +273,7 @@ impl LearnerStore {
             evidence
                 .iter()
                 .map(|(k, _)| *k)
-                .zip(alongside.evidence.iter().cloned())
+                .zip(added.iter().cloned())
                 .collect(),
         );
         drop(evidence_ring);
