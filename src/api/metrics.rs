@@ -168,14 +168,14 @@ impl Metrics {
 
     /// Prometheus text exposition, with gauges refreshed from the engine at scrape time.
     pub fn render(&self, engine: &Engine) -> String {
-        if let Ok(stats) = engine.stats() {
-            self.store_bytes.set(stats.bytes_on_disk as i64);
-            self.nodes.set(stats.nodes as i64);
-            self.stored_views.set(stats.stored_views as i64);
-            self.unknowns_queued.set(stats.unknowns.queued as i64);
-            self.calibration_evidence
-                .set(stats.calibration.evidence as i64);
-        }
+        // Only figures kept as running totals: a scrape neither reads the view store nor refits calibration.
+        let gauges = engine.gauges();
+        self.store_bytes.set(gauges.bytes_on_disk as i64);
+        self.nodes.set(gauges.nodes as i64);
+        self.stored_views.set(gauges.stored_views as i64);
+        self.unknowns_queued.set(gauges.unknowns_queued as i64);
+        self.calibration_evidence
+            .set(gauges.calibration_evidence as i64);
         let mut out = Vec::new();
         let encoder = TextEncoder::new();
         if let Err(e) = encoder.encode(&self.registry.gather(), &mut out) {

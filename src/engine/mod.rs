@@ -251,6 +251,10 @@ impl Engine {
         stats::collect(self)
     }
 
+    pub fn gauges(&self) -> stats::Gauges {
+        stats::gauges(self)
+    }
+
     pub fn classes(&self) -> Result<Vec<ClassInfo>> {
         stats::classes(self)
     }

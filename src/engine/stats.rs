@@ -74,6 +74,26 @@ pub struct InstanceInfo {
 
 type LabelKey = (String, Option<String>);
 
+/// The figures a metrics scrape reports, all read from running totals.
+#[derive(Debug, Clone, Copy)]
+pub struct Gauges {
+    pub bytes_on_disk: u64,
+    pub nodes: u64,
+    pub stored_views: u64,
+    pub unknowns_queued: u64,
+    pub calibration_evidence: u64,
+}
+
+pub(super) fn gauges(engine: &Engine) -> Gauges {
+    Gauges {
+        bytes_on_disk: engine.store().bytes_on_disk(),
+        nodes: engine.learner().read().node_count() as u64,
+        stored_views: engine.learner().store().stored_views(),
+        unknowns_queued: engine.unknowns().len() as u64,
+        calibration_evidence: engine.learner().store().evidence().len() as u64,
+    }
+}
+
 pub(super) fn collect(engine: &Engine) -> Result<StatsReport> {
     let store = engine.store();
     let learner_stats = engine.learner().read().stats();

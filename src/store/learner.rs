@@ -166,6 +166,11 @@ impl LearnerStore {
         self.totals.lock().clone()
     }
 
+    /// Stored views in total, from the running totals.
+    pub fn stored_views(&self) -> u64 {
+        self.totals.lock().views
+    }
+
     /// Recounts the view metadata; what [`LearnerStore::view_totals`] must equal.
     pub fn count_views(&self) -> Result<ViewTotals> {
         let mut totals = ViewTotals::default();
