@@ -90,6 +90,10 @@ pub enum ViewSource {
         augment: crate::vision::AugmentOptions,
         seed: u64,
     },
+    /// A queued unknown a tutor labelled.
+    Unknown {
+        id: u64,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
