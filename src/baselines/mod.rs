@@ -2,6 +2,7 @@
 //! [`Learner`] interface so that an evaluator can run all of them through
 //! the same protocol.
 
+mod kernels;
 pub mod logreg;
 pub mod nearest;
 pub mod protocol;
@@ -30,6 +31,12 @@ pub trait Learner {
     fn stored_vectors(&self) -> usize;
     /// Approximate model memory in bytes.
     fn memory_bytes(&self) -> usize;
+    /// For learners that score by distance: the distance of `x` to each class's nearest stored
+    /// vector, by class (category, or `category/instance` when taught instances). `None` for the
+    /// others.
+    fn class_distances(&self, _x: &[f32]) -> Option<Result<Vec<(String, f32)>, SoinnError>> {
+        None
+    }
 }
 
 pub(crate) fn check(x: &[f32], dim: usize) -> Result<(), SoinnError> {
@@ -116,5 +123,16 @@ impl Learner for SoinnLearner {
             (m.sigma.len() + m.factor.as_ref().map_or(0, Vec::len) + m.means.len() * d) * 8
         });
         nodes + metric
+    }
+
+    fn class_distances(&self, x: &[f32]) -> Option<Result<Vec<(String, f32)>, SoinnError>> {
+        Some(self.net.class_distances(x).map(|d| {
+            d.into_iter()
+                .map(|(l, d)| match (self.level, l.instance) {
+                    (LabelLevel::Instance, Some(i)) => (format!("{}/{i}", l.category), d),
+                    _ => (l.category, d),
+                })
+                .collect()
+        }))
     }
 }

@@ -1,12 +1,9 @@
 //! Nearest class mean and 1-NN over every training view.
 
+use super::kernels::{dot, nearest};
 use super::{check, Learner};
 use crate::soinn::{Label, SoinnError};
 use std::collections::BTreeMap;
-
-fn sq_l2(a: &[f32], b: &[f32]) -> f32 {
-    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
-}
 
 /// Running mean per category; predicts the nearest mean (Euclidean).
 pub struct NearestClassMean {
@@ -68,10 +65,12 @@ impl Learner for NearestClassMean {
     }
 }
 
-/// Keeps every training view; predicts the category of the nearest one.
+/// Keeps every training view (one contiguous row-major matrix, with each row's squared norm);
+/// predicts the category of the nearest one.
 pub struct NearestNeighbour {
     dim: usize,
     rows: Vec<f32>,
+    norms: Vec<f32>,
     labels: Vec<String>,
 }
 
@@ -80,6 +79,7 @@ impl NearestNeighbour {
         Self {
             dim,
             rows: Vec::new(),
+            norms: Vec::new(),
             labels: Vec::new(),
         }
     }
@@ -93,18 +93,15 @@ impl Learner for NearestNeighbour {
     fn learn(&mut self, x: &[f32], label: &Label) -> Result<(), SoinnError> {
         check(x, self.dim)?;
         self.rows.extend_from_slice(x);
+        self.norms.push(dot(x, x));
         self.labels.push(label.category.clone());
         Ok(())
     }
 
     fn predict(&self, x: &[f32]) -> Result<String, SoinnError> {
         check(x, self.dim)?;
-        self.rows
-            .chunks_exact(self.dim)
-            .zip(&self.labels)
-            .map(|(r, l)| (sq_l2(r, x), l))
-            .min_by(|a, b| a.0.total_cmp(&b.0))
-            .map(|(_, l)| l.clone())
+        nearest(&self.rows, &self.norms, x)
+            .map(|i| self.labels[i].clone())
             .ok_or(SoinnError::EmptyNetwork)
     }
 
