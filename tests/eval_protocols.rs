@@ -47,6 +47,16 @@ fn args(dataset: PathBuf) -> EvalArgs {
     a
 }
 
+/// The first three instances of each ETH-80 category, `plain`.
+fn eth80_subset(data: &std::path::Path, runs: u64, protocols: &[&str]) -> EvalArgs {
+    let mut a = args(data.join("eth80"));
+    a.max_instances = Some(3);
+    a.runs = runs;
+    a.preprocess = vec![Preprocess::Plain];
+    a.protocols = protocols.iter().map(|p| p.parse().unwrap()).collect();
+    a
+}
+
 fn accuracy(r: &Report, protocol: &str, m: Modality, l: LearnerKind) -> (f64, f64) {
     let sec = r
         .sections
@@ -73,14 +83,7 @@ fn accuracy(r: &Report, protocol: &str, m: Modality, l: LearnerKind) -> (f64, f6
 #[test]
 fn eth80_subset_protocols() {
     let Some(data) = shared_data() else { return };
-    let mut a = args(data.join("eth80"));
-    a.max_instances = Some(3);
-    a.runs = 3;
-    a.preprocess = vec![Preprocess::Plain];
-    a.protocols = ["loo", "percent-ss", "incremental"]
-        .iter()
-        .map(|p| p.parse().unwrap())
-        .collect();
+    let a = eth80_subset(&data, 3, &["loo", "percent-ss", "incremental"]);
     let r = evaluate(&a, false).expect("evaluation");
     assert_eq!(r.summary.categories, 8);
     assert_eq!(r.summary.views, 8 * 3 * 41);
@@ -127,12 +130,70 @@ fn eth80_subset_protocols() {
         assert!((curve[0].0 - 1.0).abs() < 1e-9, "{:?}", c.learner);
         assert_eq!(c.runs[0].accuracy.last(), Some(&c.runs[0].accuracy[7]));
     }
+    // LB-SOINN's probabilities on the held-out instances, with the temperature fitted on a nested
+    // held-out instance of the training views.
+    assert_eq!(r.calibration.len(), 1);
+    let cal = &r.calibration[0];
+    eprintln!(
+        "calibration: T {:?}, ECE {:.4} -> {:.4}, MCE {:.3} -> {:.3}",
+        cal.temperatures, cal.before.ece, cal.after.ece, cal.before.mce, cal.after.mce
+    );
+    assert_eq!(cal.test_views, 3 * 8 * 41);
+    assert_eq!(cal.fit_views, 3 * 8 * 41);
+    assert!(cal.temperatures.iter().all(|t| t.is_finite() && *t > 0.0));
+    assert!(
+        cal.after.ece <= cal.before.ece + ECE_SLACK,
+        "fitting worsens ECE: {:.4} -> {:.4}",
+        cal.before.ece,
+        cal.after.ece
+    );
+    assert!(cal.nll_after <= cal.nll_before + 0.01);
     let plots = lore::eval::plot::write_all(&r, &a.out).expect("plots");
-    assert_eq!(plots.len(), 2);
+    assert_eq!(plots.len(), 3);
+    let diagram = plots
+        .iter()
+        .find(|p| p.to_string_lossy().contains("reliability-plain-loo-rgb"))
+        .expect("reliability diagram");
+    assert!(std::fs::read_to_string(diagram)
+        .unwrap()
+        .contains("perfect calibration"));
     assert!(std::fs::read_to_string(&plots[0])
         .unwrap()
         .starts_with("<svg"));
     assert!(r.markdown().contains("| loo |"));
+}
+
+#[test]
+fn results_do_not_depend_on_the_thread_count() {
+    let Some(data) = shared_data() else { return };
+    let mut a = eth80_subset(&data, 2, &["loo-ss-4it", "incremental-ss"]);
+    a.learners = vec![
+        LearnerKind::Slda,
+        LearnerKind::Ncm,
+        LearnerKind::OneNn,
+        LearnerKind::Logreg,
+    ];
+    let outcome = |jobs: usize| {
+        let mut a = a.clone();
+        a.jobs = jobs;
+        let r = evaluate(&a, false).expect("evaluation");
+        r.sections
+            .iter()
+            .flat_map(|s| {
+                s.cells.iter().map(move |c| {
+                    let runs: Vec<(u64, Vec<f64>, usize)> = c
+                        .runs
+                        .iter()
+                        .map(|r| (r.seed, r.accuracy.clone(), r.stored_vectors))
+                        .collect();
+                    (s.protocol.name(), c.learner, runs)
+                })
+            })
+            .collect::<Vec<_>>()
+    };
+    let one = outcome(1);
+    assert_eq!(one.len(), 2 * 4);
+    assert_eq!(one, outcome(3));
 }
 
 #[test]
@@ -181,6 +242,8 @@ const FLOOR_LOO_NCM: f64 = 0.68;
 const FLOOR_LOO_1NN: f64 = 0.66;
 const FLOOR_LOO_LOGREG: f64 = 0.70;
 const FLOOR_PERCENT_SOINN: f64 = 0.90;
+/// Fitting the temperature must not make the held-out ECE worse by more than noise.
+const ECE_SLACK: f32 = 0.01;
 // The RGB-D subset's four objects are told apart perfectly by every modality (measured 100 % for
 // 2 and for 5 runs); the floors allow a few misread views.
 const FLOOR_LSO_RGB: f64 = 0.97;

@@ -8,6 +8,7 @@
 //! result is a Markdown report or JSON ([`report`]) and SVG plots ([`plot`]).
 
 pub mod cache;
+pub mod calibration;
 pub mod dataset;
 pub mod plot;
 pub mod protocols;
@@ -91,8 +92,9 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 2)]
     pub extract_workers: usize,
 
-    /// Threads running learners in parallel (learners of one run never share a thread's time).
-    #[arg(long, default_value_t = 1)]
+    /// Threads running learner runs in parallel, 0 for one per core. Each run is timed on its own
+    /// thread; results do not depend on the number of threads.
+    #[arg(long, default_value_t = 0)]
     pub jobs: usize,
 
     /// Print JSON instead of Markdown on stdout.
@@ -220,9 +222,11 @@ pub fn evaluate(args: &EvalArgs, progress: bool) -> anyhow::Result<Report> {
         extraction: Vec::new(),
         skipped: Vec::new(),
         sections: Vec::new(),
+        calibration: Vec::new(),
         seconds: 0.0,
     };
     let mut features_service = None;
+    let mut features_by_pre = Vec::new();
     for &pre in &args.preprocess {
         // The model is loaded only when something is missing from the cache.
         let (features, stats) = match cache::features_for(&views, pre, &mut cache, None, 1, false) {
@@ -263,8 +267,24 @@ pub fn evaluate(args: &EvalArgs, progress: bool) -> anyhow::Result<Report> {
             .iter()
             .map(|&m| protocols::vectors(&features, m).map(|v| (m, v)))
             .collect::<anyhow::Result<_>>()?;
-        let refs: Vec<(Modality, &protocols::Vectors)> =
-            vecs.iter().map(|(m, v)| (*m, v)).collect();
+        features_by_pre.push((pre, vecs));
+    }
+    if let Some(p) = features_service {
+        p.features.shutdown();
+    }
+
+    // Every run of every protocol, preprocessing, modality and learner is an independent task; all
+    // of them share one pool of threads, the longest first.
+    struct Planned<'a> {
+        preprocess: Preprocess,
+        protocol: Protocol,
+        held_out_sequence: Option<String>,
+        plans: Vec<protocols::Plan>,
+        vectors: Vec<(Modality, &'a protocols::Vectors)>,
+        calibrate: bool,
+    }
+    let mut planned = Vec::new();
+    for (pre, vecs) in &features_by_pre {
         for &protocol in &protocols {
             let pool = if protocol.subsampled {
                 dataset::subsample(&all, &views, args.subsample)
@@ -278,40 +298,124 @@ pub fn evaluate(args: &EvalArgs, progress: bool) -> anyhow::Result<Report> {
                 }
                 continue;
             }
-            let t = Instant::now();
-            let cells = protocols::run_protocol(
-                protocol,
-                &views,
-                &all,
-                args.subsample,
-                &refs,
-                &learners,
-                &params,
-                &seeds,
-                args.jobs,
-            )?;
-            if progress {
-                eprintln!(
-                    "{} / {}: {} runs in {:.1} s",
-                    pre.name(),
-                    protocol.name(),
-                    seeds.len(),
-                    t.elapsed().as_secs_f64()
-                );
-            }
-            report.sections.push(report::Section {
-                preprocess: pre,
+            let plans = seeds
+                .iter()
+                .map(|&s| protocols::plan(protocol, &views, &all, args.subsample, s))
+                .collect::<anyhow::Result<Vec<_>>>()?;
+            planned.push(Planned {
+                preprocess: *pre,
                 protocol,
                 held_out_sequence: (protocol.split == protocols::SplitKind::Lso)
                     .then(|| protocols::held_out_sequence(&views, &pool))
                     .flatten(),
-                seconds: t.elapsed().as_secs_f64(),
-                cells,
+                plans,
+                vectors: vecs.iter().map(|(m, v)| (*m, v)).collect(),
+                // The reliability diagram of `loo` only: its repeated and subsampled variants would
+                // cost as much again and test the same networks.
+                calibrate: protocol.split == protocols::SplitKind::Loo
+                    && !protocol.subsampled
+                    && protocol.passes == 1
+                    && learners.contains(&LearnerKind::LbSoinn),
             });
         }
     }
-    if let Some(p) = features_service {
-        p.features.shutdown();
+    let mut tasks = Vec::new();
+    for p in &planned {
+        tasks.extend(protocols::protocol_tasks(
+            &p.plans,
+            &seeds,
+            &p.vectors,
+            &learners,
+            p.calibrate,
+        ));
+        if p.calibrate {
+            for &(_, vectors) in &p.vectors {
+                for (plan, &seed) in p.plans.iter().zip(&seeds) {
+                    tasks.push(protocols::Task {
+                        job: protocols::Job::Temperature,
+                        plan,
+                        vectors,
+                        seed,
+                        calibrate: false,
+                    });
+                }
+            }
+        }
+    }
+    let jobs = match args.jobs {
+        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        n => n,
+    };
+    let t = Instant::now();
+    let total = tasks.len();
+    let tenth = total.div_ceil(10).max(1);
+    let report_progress = |done: usize| {
+        if progress && (done % tenth == 0 || done == total) {
+            eprintln!(
+                "{done}/{total} learner runs in {:.1} s",
+                t.elapsed().as_secs_f64()
+            );
+        }
+    };
+    if progress {
+        eprintln!("{total} learner runs on {jobs} threads");
+    }
+    let mut outcomes =
+        protocols::run_tasks(&tasks, &views, &params, jobs, &report_progress)?.into_iter();
+    drop(tasks);
+    for p in planned {
+        let modalities: Vec<Modality> = p.vectors.iter().map(|v| v.0).collect();
+        let n_runs = modalities.len() * learners.len() * seeds.len();
+        let mut seconds = 0.0;
+        let mut runs = Vec::with_capacity(n_runs);
+        for (outcome, s) in outcomes.by_ref().take(n_runs) {
+            seconds += s;
+            if let protocols::Outcome::Run(r) = outcome {
+                runs.push(r);
+            }
+        }
+        let cells = protocols::collect_cells(p.protocol, &modalities, &learners, seeds.len(), runs);
+        if p.calibrate {
+            for (mi, &m) in modalities.iter().enumerate() {
+                let mut fits = Vec::new();
+                for (outcome, s) in outcomes.by_ref().take(seeds.len()) {
+                    seconds += s;
+                    if let protocols::Outcome::Temperature(f) = outcome {
+                        fits.push(f);
+                    }
+                }
+                let li = learners
+                    .iter()
+                    .position(|&l| l == LearnerKind::LbSoinn)
+                    .unwrap_or(0);
+                let cell = &cells[mi * learners.len() + li];
+                report.calibration.push(calibration::calibrate(
+                    p.preprocess,
+                    p.protocol.name(),
+                    m,
+                    cell.runs
+                        .iter()
+                        .zip(&fits)
+                        .map(|(r, f)| (r.distances.as_slice(), f.as_slice())),
+                ));
+            }
+        }
+        if progress {
+            eprintln!(
+                "{} / {}: {} runs, {:.1} s of thread time",
+                p.preprocess.name(),
+                p.protocol.name(),
+                seeds.len(),
+                seconds
+            );
+        }
+        report.sections.push(report::Section {
+            preprocess: p.preprocess,
+            protocol: p.protocol,
+            held_out_sequence: p.held_out_sequence,
+            seconds,
+            cells,
+        });
     }
     report.seconds = started.elapsed().as_secs_f64();
     Ok(report)

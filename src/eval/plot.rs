@@ -68,6 +68,29 @@ fn header(o: &mut String, title: &str) {
     );
 }
 
+/// A new plot's text, up to its title.
+fn begin(title: &str) -> String {
+    let mut o = String::new();
+    header(&mut o, title);
+    o
+}
+
+/// A line through `points` (pixel coordinates) with a dot at each.
+fn line_with_dots(o: &mut String, points: &[(f64, f64)], col: &str) {
+    let line: Vec<String> = points
+        .iter()
+        .map(|(x, y)| format!("{x:.1},{y:.1}"))
+        .collect();
+    let _ = writeln!(
+        o,
+        r#"<polyline points="{}" fill="none" stroke="{col}" stroke-width="2"/>"#,
+        line.join(" ")
+    );
+    for (x, y) in points {
+        let _ = writeln!(o, r#"<circle cx="{x:.1}" cy="{y:.1}" r="3" fill="{col}"/>"#);
+    }
+}
+
 fn axes(o: &mut String, f: &Frame, xticks: &[(f64, String)], xlabel: &str, ylabel: &str) {
     let (l, r, t, b) = (LEFT, W - RIGHT, TOP, H - BOTTOM);
     let _ = writeln!(
@@ -164,17 +187,13 @@ fn incremental(report: &Report, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
                 y1: 100.0,
                 log_x: false,
             };
-            let mut o = String::new();
-            header(
-                &mut o,
-                &format!(
-                    "Incremental categories, {} / {} / {} ({} runs)",
-                    sec.preprocess.name(),
-                    sec.protocol.name(),
-                    m.name(),
-                    report.runs
-                ),
-            );
+            let mut o = begin(&format!(
+                "Incremental categories, {} / {} / {} ({} runs)",
+                sec.preprocess.name(),
+                sec.protocol.name(),
+                m.name(),
+                report.runs
+            ));
             let ticks: Vec<(f64, String)> =
                 (1..=steps).map(|k| (k as f64, k.to_string())).collect();
             axes(
@@ -216,22 +235,12 @@ fn incremental(report: &Report, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
                     upper.join(" "),
                     lower.join(" ")
                 );
-                let line: Vec<String> = curve
+                let points: Vec<(f64, f64)> = curve
                     .iter()
                     .enumerate()
-                    .map(|(k, (m, _))| {
-                        format!("{:.1},{:.1}", f.px(k as f64 + 1.0), f.py(100.0 * m))
-                    })
+                    .map(|(k, (m, _))| (f.px(k as f64 + 1.0), f.py(100.0 * m)))
                     .collect();
-                let _ = writeln!(
-                    o,
-                    r#"<polyline points="{}" fill="none" stroke="{col}" stroke-width="2"/>"#,
-                    line.join(" ")
-                );
-                for p in &line {
-                    let (x, y) = p.split_once(',').unwrap_or(("0", "0"));
-                    let _ = writeln!(o, r#"<circle cx="{x}" cy="{y}" r="3" fill="{col}"/>"#);
-                }
+                line_with_dots(&mut o, &points, col);
             }
             let learners: Vec<LearnerKind> = cells.iter().map(|c| c.learner).collect();
             legend(&mut o, &learners);
@@ -285,16 +294,12 @@ fn accuracy_vs_stored(report: &Report, dir: &Path) -> anyhow::Result<Vec<PathBuf
                 y1: 100.0,
                 log_x: true,
             };
-            let mut o = String::new();
-            header(
-                &mut o,
-                &format!(
-                    "Accuracy against stored vectors, {} / {} ({} runs)",
-                    pre.name(),
-                    m.name(),
-                    report.runs
-                ),
-            );
+            let mut o = begin(&format!(
+                "Accuracy against stored vectors, {} / {} ({} runs)",
+                pre.name(),
+                m.name(),
+                report.runs
+            ));
             let ticks: Vec<(f64, String)> = (0..=decades)
                 .map(|d| (10f64.powi(d), format!("{}", 10u64.pow(d as u32))))
                 .collect();
@@ -334,10 +339,142 @@ fn accuracy_vs_stored(report: &Report, dir: &Path) -> anyhow::Result<Vec<PathBuf
     Ok(out)
 }
 
+/// `reliability-<pre>-<protocol>-<modality>.svg`: for each confidence bin, the accuracy of the
+/// predictions in it at `T = 1` (left half of the bin) and at the fitted temperature (right half),
+/// each series' mean confidence and accuracy per bin as a line, the diagonal of perfect
+/// calibration, and the bins' prediction counts along the top.
+fn reliability_diagrams(report: &Report, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    const BEFORE: &str = "#7f7f7f";
+    const AFTER: &str = "#d62728";
+    let mut out = Vec::new();
+    for c in &report.calibration {
+        let f = Frame {
+            x0: 0.0,
+            x1: 1.0,
+            y0: 0.0,
+            y1: 100.0,
+            log_x: false,
+        };
+        let mut o = begin(&format!(
+            "Reliability of LB-SOINN, {} / {} / {} ({} held-out views, {} runs)",
+            c.preprocess.name(),
+            c.protocol,
+            c.modality.name(),
+            c.test_views,
+            c.temperatures.len()
+        ));
+        let ticks: Vec<(f64, String)> = (0..=10)
+            .map(|k| (k as f64 / 10.0, format!("{:.1}", k as f64 / 10.0)))
+            .collect();
+        axes(
+            &mut o,
+            &f,
+            &ticks,
+            "confidence of the top category",
+            "accuracy (%)",
+        );
+        let _ = writeln!(
+            o,
+            r#"<line x1="{:.1}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="black" stroke-dasharray="4 3"/>"#,
+            f.px(0.0),
+            f.py(0.0),
+            f.px(1.0),
+            f.py(100.0)
+        );
+        // Drawn last, over the bars.
+        let mut counts = String::new();
+        for (k, (r, col)) in [(&c.before, BEFORE), (&c.after, AFTER)]
+            .into_iter()
+            .enumerate()
+        {
+            let mut line = Vec::new();
+            for b in &r.bins {
+                let half = (f64::from(b.upper) - f64::from(b.lower)) / 2.0;
+                let x = f64::from(b.lower) + half * k as f64;
+                let count_y = TOP + 12.0 + 12.0 * k as f64;
+                let _ = writeln!(
+                    counts,
+                    r#"<text x="{:.1}" y="{count_y:.1}" text-anchor="middle" font-size="9" fill="{col}">{}</text>"#,
+                    f.px(x + half / 2.0),
+                    b.count
+                );
+                if b.count == 0 {
+                    continue;
+                }
+                let acc = 100.0 * f64::from(b.accuracy);
+                let _ = writeln!(
+                    o,
+                    r#"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="{col}" fill-opacity="0.35" stroke="{col}"/>"#,
+                    f.px(x) + 1.0,
+                    f.py(acc),
+                    f.px(x + half) - f.px(x) - 2.0,
+                    f.py(0.0) - f.py(acc)
+                );
+                line.push((f.px(f64::from(b.mean_confidence)), f.py(acc)));
+            }
+            line_with_dots(&mut o, &line, col);
+        }
+        o.push_str(&counts);
+        let x = W - RIGHT + 14.0;
+        let entries = [
+            (
+                BEFORE,
+                "T = 1".to_string(),
+                format!("ECE {:.3}, MCE {:.3}", c.before.ece, c.before.mce),
+            ),
+            (
+                AFTER,
+                format!("fitted T (mean {:.2})", c.mean_temperature()),
+                format!("ECE {:.3}, MCE {:.3}", c.after.ece, c.after.mce),
+            ),
+        ];
+        for (i, (col, name, errors)) in entries.iter().enumerate() {
+            let y = TOP + 14.0 + 36.0 * i as f64;
+            let _ = writeln!(
+                o,
+                r#"<rect x="{x}" y="{}" width="14" height="10" fill="{col}" fill-opacity="0.35" stroke="{col}"/><text x="{}" y="{y}">{}</text><text x="{}" y="{}" font-size="10">{}</text>"#,
+                y - 9.0,
+                x + 20.0,
+                esc(name),
+                x + 20.0,
+                y + 14.0,
+                esc(errors)
+            );
+        }
+        let y = TOP + 14.0 + 36.0 * entries.len() as f64;
+        let _ = writeln!(
+            o,
+            r#"<line x1="{x}" y1="{}" x2="{}" y2="{}" stroke="black" stroke-dasharray="4 3"/><text x="{}" y="{y}">perfect calibration</text>"#,
+            y - 4.0,
+            x + 14.0,
+            y - 4.0,
+            x + 20.0
+        );
+        let _ = writeln!(
+            o,
+            r#"<text x="{x}" y="{}" font-size="10">numbers along the top:</text><text x="{x}" y="{}" font-size="10">views per bin (grey T = 1,</text><text x="{x}" y="{}" font-size="10">red fitted)</text>"#,
+            y + 24.0,
+            y + 38.0,
+            y + 52.0
+        );
+        o.push_str("</svg>\n");
+        let path = dir.join(format!(
+            "reliability-{}-{}-{}.svg",
+            c.preprocess.name(),
+            c.protocol,
+            c.modality.name()
+        ));
+        std::fs::write(&path, o)?;
+        out.push(path);
+    }
+    Ok(out)
+}
+
 /// Writes every plot into `dir`, returning the paths.
 pub fn write_all(report: &Report, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir)?;
     let mut out = incremental(report, dir)?;
     out.extend(accuracy_vs_stored(report, dir)?);
+    out.extend(reliability_diagrams(report, dir)?);
     Ok(out)
 }

@@ -7,6 +7,8 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::str::FromStr;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::Mutex;
 use std::time::Instant;
 
 use anyhow::{bail, Context};
@@ -21,6 +23,7 @@ use crate::baselines::{
     LabelLevel, Learner, LogisticRegression, NearestClassMean, NearestNeighbour, SoinnLearner,
     StreamingLda,
 };
+use crate::engine::observe::calibration::DistanceSample;
 use crate::features::{fuse, l2_normalise, Fusion};
 use crate::soinn::{Label, SoinnConfig};
 
@@ -332,6 +335,60 @@ fn teach(train: &mut Vec<usize>, rows: &[usize], passes: usize, rng: &mut ChaCha
     }
 }
 
+/// Teaches `taught` instances one after another in a random order (see [`teach`]).
+fn teach_in_random_order<R: AsRef<[usize]>>(
+    train: &mut Vec<usize>,
+    mut taught: Vec<R>,
+    passes: usize,
+    rng: &mut ChaCha8Rng,
+) {
+    taught.shuffle(rng);
+    for rows in &taught {
+        teach(train, rows.as_ref(), passes, rng);
+    }
+}
+
+/// Instances grouped by category: `(instance, views)` in name order.
+type ByCategory<'a> = BTreeMap<&'a str, Vec<(&'a str, &'a Vec<usize>)>>;
+
+fn by_category<'a>(insts: &'a Instances) -> ByCategory<'a> {
+    let mut by_cat: ByCategory = BTreeMap::new();
+    for ((c, i), rows) in insts {
+        by_cat.entry(c).or_default().push((i, rows));
+    }
+    by_cat
+}
+
+/// Holds out one random instance of a category (its views go to `test`) and returns the others.
+fn hold_out_one<'a>(
+    list: &[(&str, &'a Vec<usize>)],
+    test: &mut Vec<usize>,
+    rng: &mut ChaCha8Rng,
+) -> Vec<&'a Vec<usize>> {
+    let held = list.choose(rng).map(|x| x.0);
+    let mut taught = Vec::new();
+    for &(name, rows) in list {
+        if Some(name) == held {
+            test.extend(rows.iter());
+        } else {
+            taught.push(rows);
+        }
+    }
+    taught
+}
+
+impl Plan {
+    /// A plan tested once, after the whole stream.
+    fn single(train: Vec<usize>, test: Vec<usize>, instance_level: bool) -> Self {
+        let end = train.len();
+        Plan {
+            train,
+            checkpoints: vec![(end, test)],
+            instance_level,
+        }
+    }
+}
+
 /// The split of run `seed`.
 pub fn plan(
     protocol: Protocol,
@@ -352,59 +409,24 @@ pub fn plan(
     let insts = instances(views, &pool);
     let passes = protocol.passes;
     let mut train = Vec::new();
+    let mut test = Vec::new();
     match protocol.split {
         SplitKind::Loo => {
-            let mut by_cat: BTreeMap<&str, Vec<(&str, &Vec<usize>)>> = BTreeMap::new();
-            for ((c, i), rows) in &insts {
-                by_cat.entry(c).or_default().push((i, rows));
+            let mut taught = Vec::new();
+            for list in by_category(&insts).values() {
+                taught.extend(hold_out_one(list, &mut test, &mut rng));
             }
-            let mut test = Vec::new();
-            let mut taught: Vec<&Vec<usize>> = Vec::new();
-            for list in by_cat.values() {
-                let held = list.choose(&mut rng).map(|x| x.0);
-                for (name, rows) in list {
-                    if Some(*name) == held {
-                        test.extend(rows.iter());
-                    } else {
-                        taught.push(rows);
-                    }
-                }
-            }
-            taught.shuffle(&mut rng);
-            for rows in taught {
-                teach(&mut train, rows, passes, &mut rng);
-            }
-            let end = train.len();
-            Ok(Plan {
-                train,
-                checkpoints: vec![(end, test)],
-                instance_level: false,
-            })
+            teach_in_random_order(&mut train, taught, passes, &mut rng);
+            Ok(Plan::single(train, test, false))
         }
         SplitKind::Incremental => {
-            let mut by_cat: BTreeMap<&str, Vec<(&str, &Vec<usize>)>> = BTreeMap::new();
-            for ((c, i), rows) in &insts {
-                by_cat.entry(c).or_default().push((i, rows));
-            }
+            let by_cat = by_category(&insts);
             let mut cats: Vec<&str> = by_cat.keys().copied().collect();
             cats.shuffle(&mut rng);
             let mut checkpoints = Vec::new();
-            let mut test = Vec::new();
             for c in cats {
-                let list = &by_cat[c];
-                let held = list.choose(&mut rng).map(|x| x.0);
-                let mut taught: Vec<&Vec<usize>> = Vec::new();
-                for (name, rows) in list {
-                    if Some(*name) == held {
-                        test.extend(rows.iter());
-                    } else {
-                        taught.push(rows);
-                    }
-                }
-                taught.shuffle(&mut rng);
-                for rows in taught {
-                    teach(&mut train, rows, passes, &mut rng);
-                }
+                let taught = hold_out_one(&by_cat[c], &mut test, &mut rng);
+                teach_in_random_order(&mut train, taught, passes, &mut rng);
                 checkpoints.push((train.len(), test.clone()));
             }
             Ok(Plan {
@@ -414,7 +436,6 @@ pub fn plan(
             })
         }
         SplitKind::Percent => {
-            let mut test = Vec::new();
             let mut taught = Vec::new();
             for rows in insts.values() {
                 let mut rows = rows.clone();
@@ -422,22 +443,14 @@ pub fn plan(
                 let n_train = ((rows.len() as f64) * 0.6).round() as usize;
                 let n_train = n_train.clamp(1, rows.len());
                 test.extend(&rows[n_train..]);
-                taught.push(rows[..n_train].to_vec());
+                rows.truncate(n_train);
+                taught.push(rows);
             }
-            taught.shuffle(&mut rng);
-            for rows in &taught {
-                teach(&mut train, rows, passes, &mut rng);
-            }
-            let end = train.len();
-            Ok(Plan {
-                train,
-                checkpoints: vec![(end, test)],
-                instance_level: false,
-            })
+            teach_in_random_order(&mut train, taught, passes, &mut rng);
+            Ok(Plan::single(train, test, false))
         }
         SplitKind::Lso => {
             let held = held_out_sequence(views, &pool).context("no sequences")?;
-            let mut test = Vec::new();
             let mut taught = Vec::new();
             for rows in insts.values() {
                 let (t, l): (Vec<usize>, Vec<usize>) = rows
@@ -448,16 +461,8 @@ pub fn plan(
                     taught.push(l);
                 }
             }
-            taught.shuffle(&mut rng);
-            for rows in &taught {
-                teach(&mut train, rows, passes, &mut rng);
-            }
-            let end = train.len();
-            Ok(Plan {
-                train,
-                checkpoints: vec![(end, test)],
-                instance_level: true,
-            })
+            teach_in_random_order(&mut train, taught, passes, &mut rng);
+            Ok(Plan::single(train, test, true))
         }
     }
 }
@@ -476,6 +481,9 @@ pub struct RunMeasure {
     pub learn_seconds: f64,
     /// Mean wall time of one prediction, in milliseconds.
     pub predict_ms: f64,
+    /// With calibration, the class distances of every view tested after the whole stream.
+    #[serde(skip)]
+    pub distances: Vec<DistanceSample>,
 }
 
 fn class_of(v: &View, instance_level: bool) -> String {
@@ -486,19 +494,24 @@ fn class_of(v: &View, instance_level: bool) -> String {
     }
 }
 
-/// Runs one learner through one plan.
-pub fn run_learner(
-    kind: LearnerKind,
-    params: &LearnerParams,
-    plan: &Plan,
-    views: &[View],
-    vectors: &Vectors,
-    seed: u64,
-) -> anyhow::Result<RunMeasure> {
-    let mut learner = make_learner(kind, vectors.dim, params)?;
-    let labels: Vec<Label> = plan
-        .train
-        .iter()
+/// The class distances of `x` as a calibration sample: which classes share `truth`'s category.
+fn distance_sample(
+    learner: &dyn Learner,
+    x: &[f32],
+    truth: &str,
+) -> anyhow::Result<Option<DistanceSample>> {
+    let Some(d) = learner.class_distances(x) else {
+        return Ok(None);
+    };
+    let (classes, distances): (Vec<String>, Vec<f32>) = d?.into_iter().unzip();
+    Ok(Some(DistanceSample {
+        distances,
+        correct: classes.iter().map(|c| c == truth).collect(),
+    }))
+}
+
+fn labels_of(plan: &Plan, views: &[View], rows: &[usize]) -> Vec<Label> {
+    rows.iter()
         .map(|&i| {
             let v = &views[i];
             if plan.instance_level {
@@ -507,7 +520,22 @@ pub fn run_learner(
                 Label::instance(v.category.clone(), v.instance.clone())
             }
         })
-        .collect();
+        .collect()
+}
+
+/// Runs one learner through one plan; with `calibrate`, keeps the class distances of the views
+/// tested after the whole stream (for learners that score by distance).
+pub fn run_learner(
+    kind: LearnerKind,
+    params: &LearnerParams,
+    plan: &Plan,
+    views: &[View],
+    vectors: &Vectors,
+    seed: u64,
+    calibrate: bool,
+) -> anyhow::Result<RunMeasure> {
+    let mut learner = make_learner(kind, vectors.dim, params)?;
+    let labels = labels_of(plan, views, &plan.train);
     let mut learn_seconds = 0.0;
     let mut predict_seconds = 0.0;
     let mut predictions = 0usize;
@@ -536,6 +564,13 @@ pub fn run_learner(
         accuracy.push(correct as f64 / test.len().max(1) as f64);
         last_test = test.len();
     }
+    let mut distances = Vec::new();
+    if let (true, Some((_, test))) = (calibrate, plan.checkpoints.last()) {
+        for &i in test {
+            let truth = class_of(&views[i], plan.instance_level);
+            distances.extend(distance_sample(learner.as_ref(), vectors.row(i), &truth)?);
+        }
+    }
     Ok(RunMeasure {
         seed,
         accuracy,
@@ -545,7 +580,63 @@ pub fn run_learner(
         memory_bytes: learner.memory_bytes(),
         learn_seconds,
         predict_ms: predict_seconds * 1000.0 / predictions.max(1) as f64,
+        distances,
     })
+}
+
+/// The nested split the temperature of run `seed` is fitted on: one taught instance per category
+/// (among categories with at least two) is held out of `plan.train`. Returns the remaining stream
+/// (order kept) and the held-out views; `None` when no category has two taught instances.
+pub fn calibration_split(
+    plan: &Plan,
+    views: &[View],
+    seed: u64,
+) -> Option<(Vec<usize>, Vec<usize>)> {
+    let mut unique = plan.train.clone();
+    unique.sort_unstable();
+    unique.dedup();
+    let insts = instances(views, &unique);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut held = Vec::new();
+    for list in by_category(&insts).values().filter(|l| l.len() >= 2) {
+        hold_out_one(list, &mut held, &mut rng);
+    }
+    if held.is_empty() {
+        return None;
+    }
+    let is_held: BTreeSet<usize> = held.iter().copied().collect();
+    let taught = plan
+        .train
+        .iter()
+        .copied()
+        .filter(|i| !is_held.contains(i))
+        .collect();
+    Some((taught, held))
+}
+
+/// Held-out samples for the temperature of one LB-SOINN run: a network configured and taught like
+/// the evaluated one, but without the instances [`calibration_split`] holds out, scores those.
+pub fn temperature_samples(
+    params: &LearnerParams,
+    plan: &Plan,
+    views: &[View],
+    vectors: &Vectors,
+    seed: u64,
+) -> anyhow::Result<Vec<DistanceSample>> {
+    let Some((taught, held)) = calibration_split(plan, views, seed) else {
+        return Ok(Vec::new());
+    };
+    let mut learner = make_learner(LearnerKind::LbSoinn, vectors.dim, params)?;
+    for (&i, label) in taught.iter().zip(labels_of(plan, views, &taught)) {
+        learner.learn(vectors.row(i), &label)?;
+    }
+    learner.finish()?;
+    let mut samples = Vec::new();
+    for &i in &held {
+        let truth = class_of(&views[i], plan.instance_level);
+        samples.extend(distance_sample(learner.as_ref(), vectors.row(i), &truth)?);
+    }
+    Ok(samples)
 }
 
 /// Every run of one protocol × modality × learner.
@@ -572,76 +663,167 @@ pub fn mean_std(xs: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
-/// Runs `runs` seeds of `protocol` for all modalities and learners, spreading runs over `jobs`
-/// threads (each learner is timed alone within its thread).
-#[allow(clippy::too_many_arguments)]
-pub fn run_protocol(
-    protocol: Protocol,
-    views: &[View],
-    all: &[usize],
-    subsample_step: usize,
-    modalities: &[(Modality, &Vectors)],
-    learners: &[LearnerKind],
-    params: &LearnerParams,
-    seeds: &[u64],
-    jobs: usize,
-) -> anyhow::Result<Vec<Cell>> {
-    let plans = seeds
-        .iter()
-        .map(|&s| plan(protocol, views, all, subsample_step, s))
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    let mut tasks = Vec::new();
-    for (mi, _) in modalities.iter().enumerate() {
-        for (li, _) in learners.iter().enumerate() {
-            for (ri, _) in seeds.iter().enumerate() {
-                tasks.push((mi, li, ri));
-            }
-        }
+/// What one worker task runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Job {
+    /// A learner through a plan.
+    Learner(LearnerKind),
+    /// The held-out samples of LB-SOINN's temperature ([`temperature_samples`]).
+    Temperature,
+}
+
+/// One independent unit of an evaluation: a job on one run's plan and one modality's vectors.
+#[derive(Clone, Copy)]
+pub struct Task<'a> {
+    pub job: Job,
+    pub plan: &'a Plan,
+    pub vectors: &'a Vectors,
+    pub seed: u64,
+    /// Keep the final test views' class distances ([`run_learner`]).
+    pub calibrate: bool,
+}
+
+/// What a task produced, with its wall time.
+pub enum Outcome {
+    Run(RunMeasure),
+    Temperature(Vec<DistanceSample>),
+}
+
+impl Task<'_> {
+    /// Rough relative cost, so that the longest tasks start first.
+    fn cost(&self) -> f64 {
+        let per_view = match self.job {
+            Job::Learner(LearnerKind::LbSoinn) | Job::Temperature => 4.0,
+            Job::Learner(LearnerKind::Slda) => 1.0,
+            Job::Learner(LearnerKind::Logreg) | Job::Learner(LearnerKind::OneNn) => 0.5,
+            Job::Learner(LearnerKind::Ncm) => 0.01,
+        };
+        per_view * self.plan.train.len() as f64 * self.plan.checkpoints.len() as f64
     }
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let results = std::sync::Mutex::new(Vec::with_capacity(tasks.len()));
+
+    fn run(&self, params: &LearnerParams, views: &[View]) -> anyhow::Result<(Outcome, f64)> {
+        let t = Instant::now();
+        let out = match self.job {
+            Job::Learner(kind) => Outcome::Run(run_learner(
+                kind,
+                params,
+                self.plan,
+                views,
+                self.vectors,
+                self.seed,
+                self.calibrate,
+            )?),
+            Job::Temperature => Outcome::Temperature(temperature_samples(
+                params,
+                self.plan,
+                views,
+                self.vectors,
+                self.seed,
+            )?),
+        };
+        Ok((out, t.elapsed().as_secs_f64()))
+    }
+}
+
+/// Runs `tasks` on `jobs` threads, the costliest first, and returns their outcomes (with wall
+/// times) in task order: every task is deterministic, so results do not depend on `jobs`. After a
+/// failure no new task starts and the first error in task order is returned. `progress` is called
+/// with the number of finished tasks.
+pub fn run_tasks(
+    tasks: &[Task],
+    views: &[View],
+    params: &LearnerParams,
+    jobs: usize,
+    progress: &(dyn Fn(usize) + Sync),
+) -> anyhow::Result<Vec<(Outcome, f64)>> {
+    let mut order: Vec<usize> = (0..tasks.len()).collect();
+    order.sort_by(|&a, &b| tasks[b].cost().total_cmp(&tasks[a].cost()));
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    let mut slots: Vec<Option<anyhow::Result<(Outcome, f64)>>> = Vec::new();
+    slots.resize_with(tasks.len(), || None);
+    let slots = Mutex::new(slots);
     std::thread::scope(|s| {
-        for _ in 0..jobs.max(1) {
-            s.spawn(|| loop {
-                let t = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                let Some(&(mi, li, ri)) = tasks.get(t) else {
-                    break;
-                };
-                let r = run_learner(
-                    learners[li],
-                    params,
-                    &plans[ri],
-                    views,
-                    modalities[mi].1,
-                    seeds[ri],
-                );
-                let failed = r.is_err();
-                if let Ok(mut g) = results.lock() {
-                    g.push(((mi, li, ri), r));
-                }
-                if failed {
-                    next.store(usize::MAX / 2, std::sync::atomic::Ordering::Relaxed);
+        for _ in 0..jobs.clamp(1, tasks.len().max(1)) {
+            s.spawn(|| {
+                while !failed.load(Ordering::Relaxed) {
+                    let Some(&t) = order.get(next.fetch_add(1, Ordering::Relaxed)) else {
+                        break;
+                    };
+                    let r = tasks[t].run(params, views);
+                    failed.fetch_or(r.is_err(), Ordering::Relaxed);
+                    if let Ok(mut g) = slots.lock() {
+                        g[t] = Some(r);
+                    }
+                    progress(done.fetch_add(1, Ordering::Relaxed) + 1);
                 }
             });
         }
     });
-    let mut results = results
+    let slots = slots
         .into_inner()
         .map_err(|_| anyhow::anyhow!("an evaluation thread panicked"))?;
-    results.sort_by_key(|r| r.0);
-    let mut cells: BTreeMap<(usize, usize), Vec<RunMeasure>> = BTreeMap::new();
-    for ((mi, li, _), r) in results {
-        cells.entry((mi, li)).or_default().push(r?);
+    let mut out = Vec::with_capacity(tasks.len());
+    for (t, r) in slots.into_iter().enumerate() {
+        match r {
+            Some(r) => out.push(r?),
+            None if failed.load(Ordering::Relaxed) => continue,
+            None => bail!("task {t} did not run"),
+        }
     }
-    Ok(cells
-        .into_iter()
-        .map(|((mi, li), runs)| Cell {
-            protocol: protocol.name(),
-            modality: modalities[mi].0,
-            learner: learners[li],
-            runs,
-        })
-        .collect())
+    if out.len() < tasks.len() {
+        bail!("an evaluation task failed");
+    }
+    Ok(out)
+}
+
+/// The tasks of one protocol: every modality × learner × run, in that order (see [`collect_cells`]).
+pub fn protocol_tasks<'a>(
+    plans: &'a [Plan],
+    seeds: &[u64],
+    modalities: &[(Modality, &'a Vectors)],
+    learners: &[LearnerKind],
+    calibrate: bool,
+) -> Vec<Task<'a>> {
+    let mut tasks = Vec::new();
+    for &(_, vectors) in modalities {
+        for &l in learners {
+            for (plan, &seed) in plans.iter().zip(seeds) {
+                tasks.push(Task {
+                    job: Job::Learner(l),
+                    plan,
+                    vectors,
+                    seed,
+                    calibrate: calibrate && l == LearnerKind::LbSoinn,
+                });
+            }
+        }
+    }
+    tasks
+}
+
+/// Groups one protocol's run measurements (in [`protocol_tasks`] order) into cells.
+pub fn collect_cells(
+    protocol: Protocol,
+    modalities: &[Modality],
+    learners: &[LearnerKind],
+    runs_per_cell: usize,
+    runs: impl IntoIterator<Item = RunMeasure>,
+) -> Vec<Cell> {
+    let mut runs = runs.into_iter();
+    let mut cells = Vec::new();
+    for &modality in modalities {
+        for &learner in learners {
+            cells.push(Cell {
+                protocol: protocol.name(),
+                modality,
+                learner,
+                runs: runs.by_ref().take(runs_per_cell).collect(),
+            });
+        }
+    }
+    cells
 }
 
 #[cfg(test)]

@@ -5,6 +5,7 @@ use std::fmt::Write;
 use serde::Serialize;
 
 use super::cache::{ExtractionStats, Preprocess};
+use super::calibration::CalibrationResult;
 use super::dataset::Summary;
 use super::protocols::{mean_std, Cell, LearnerKind, Modality, Protocol, SplitKind};
 
@@ -15,6 +16,7 @@ pub struct Section {
     pub protocol: Protocol,
     /// For `lso`: the sequence (camera height) tested on.
     pub held_out_sequence: Option<String>,
+    /// Wall time of its runs, summed over the threads that ran them.
     pub seconds: f64,
     pub cells: Vec<Cell>,
 }
@@ -31,6 +33,8 @@ pub struct Report {
     /// Protocols that do not apply to the dataset, with the reason.
     pub skipped: Vec<String>,
     pub sections: Vec<Section>,
+    /// LB-SOINN's probabilities on held-out instances, before and after fitting the temperature.
+    pub calibration: Vec<CalibrationResult>,
     /// Wall time of the whole evaluation, extraction included.
     pub seconds: f64,
 }
@@ -136,6 +140,77 @@ fn describe(p: &Protocol, held: Option<&str>) -> String {
 }
 
 impl Report {
+    fn calibration_markdown(&self, o: &mut String) {
+        if self.calibration.is_empty() {
+            return;
+        }
+        let _ = writeln!(
+            o,
+            "### Calibration of LB-SOINN's probabilities on held-out instances\n\n\
+             `softmax(−distance / T)` over the distances to each class's nearest node; T fitted per run on \
+             one further instance per category held out of the training views; {} equal-width bins.\n",
+            super::calibration::BINS
+        );
+        let _ = writeln!(
+            o,
+            "| preprocessing | protocol | modality | test views | fitted T: mean (range) | ECE, T = 1 | MCE, T = 1 | ECE, fitted | MCE, fitted | NLL, T = 1 | NLL, fitted |"
+        );
+        let _ = writeln!(o, "|---|---|---|---|---|---|---|---|---|---|---|");
+        for c in &self.calibration {
+            let (lo, hi) = c
+                .temperatures
+                .iter()
+                .fold((f32::INFINITY, 0.0f32), |(l, h), &t| (l.min(t), h.max(t)));
+            let _ = writeln!(
+                o,
+                "| {} | {} | {} | {} | {:.3} ({:.3}–{:.3}) | {:.4} | {:.3} | {:.4} | {:.3} | {:.3} | {:.3} |",
+                c.preprocess.name(),
+                c.protocol,
+                c.modality.name(),
+                c.test_views,
+                c.mean_temperature(),
+                lo,
+                hi,
+                c.before.ece,
+                c.before.mce,
+                c.after.ece,
+                c.after.mce,
+                c.nll_before,
+                c.nll_after
+            );
+        }
+        let _ = writeln!(o);
+        for c in &self.calibration {
+            let _ = writeln!(
+                o,
+                "Reliability bins, `{}` / `{}` / {} (views, mean confidence, accuracy):\n",
+                c.preprocess.name(),
+                c.protocol,
+                c.modality.name()
+            );
+            let _ = writeln!(o, "| confidence | T = 1 | fitted T |");
+            let _ = writeln!(o, "|---|---|---|");
+            let cell = |b: &crate::engine::observe::calibration::ReliabilityBin| {
+                if b.count == 0 {
+                    "–".to_string()
+                } else {
+                    format!("{}, {:.3}, {:.3}", b.count, b.mean_confidence, b.accuracy)
+                }
+            };
+            for (b, a) in c.before.bins.iter().zip(&c.after.bins) {
+                let _ = writeln!(
+                    o,
+                    "| {:.1}–{:.1} | {} | {} |",
+                    b.lower,
+                    b.upper,
+                    cell(b),
+                    cell(a)
+                );
+            }
+            let _ = writeln!(o);
+        }
+    }
+
     /// Modalities present, in their canonical order.
     pub fn modalities(&self) -> Vec<Modality> {
         let mut m: Vec<Modality> = self
@@ -233,6 +308,8 @@ impl Report {
                 let _ = writeln!(o);
             }
         }
+
+        self.calibration_markdown(&mut o);
 
         for sec in &self.sections {
             let _ = writeln!(
