@@ -234,8 +234,9 @@ fn washington_instance_recognition() {
 }
 
 // ETH-80, first 3 instances of each category, `plain`, seeds 0..3, measured: LB-SOINN 75.6 ± 1.1 %,
-// streaming LDA 75.8 ± 1.6, NCM 73.8 ± 2.6, 1-NN 75.6 ± 4.4, logistic regression 77.1 ± 3.7;
-// percent-ss LB-SOINN 94.4 ± 1.6. Floors sit about two standard deviations below.
+// streaming LDA 75.8 ± 1.6, NCM 73.8 ± 2.6, 1-NN 75.6 ± 4.4, logistic regression 77.2 ± 3.4 (77.1 ± 3.7
+// with the earlier gradient-descent fit); percent-ss LB-SOINN 94.4 ± 1.6. Floors sit about two standard
+// deviations below. Calibration on the same runs: fitted T 0.90, 1.24, 1.45; ECE 0.104 -> 0.084.
 const FLOOR_LOO_SOINN: f64 = 0.72;
 const FLOOR_LOO_SLDA: f64 = 0.72;
 const FLOOR_LOO_NCM: f64 = 0.68;
