@@ -30,7 +30,7 @@ fn network(n: usize, metric: Metric, index_from: usize, scattered: bool) -> (Soi
     };
     config.index.min_nodes = index_from;
     config.index.parallel_build = true;
-    config.index.ef_construction = 48;
+    config.index.ef_construction = 200;
     // A refresh would re-whiten every node inside the measured loop; a loaded
     // network past its freeze point behaves like this.
     config.whiten.freeze_after = 0;
@@ -96,6 +96,27 @@ fn network(n: usize, metric: Metric, index_from: usize, scattered: bool) -> (Soi
     (net, centres)
 }
 
+/// How often the index finds the exact scan's winner, so that its speed is
+/// read beside its accuracy.
+fn report_recall(name: &str, net: &Soinn, centres: &[Vec<f32>]) {
+    let mut rng = ChaCha8Rng::seed_from_u64(99);
+    let queries = 300;
+    let (mut same_node, mut same_label) = (0, 0);
+    for _ in 0..queries {
+        let c = rng.random_range(0..centres.len());
+        let q = unit(&mut rng, &centres[c], NODE_SPREAD);
+        let exact = net.nearest_exact(&q, 1).expect("exact search")[0].0;
+        let indexed = net.nearest_nodes(&q, 1).expect("index search")[0].0;
+        same_node += usize::from(exact == indexed);
+        same_label += usize::from(net.node_label(exact) == net.node_label(indexed));
+    }
+    eprintln!(
+        "{name}: over {queries} queries the index finds the exact winner {:.3}, a winner of its label {:.3}",
+        same_node as f64 / queries as f64,
+        same_label as f64 / queries as f64
+    );
+}
+
 fn bench_classify(c: &mut Criterion) {
     let mut g = c.benchmark_group("classify");
     g.sample_size(20).measurement_time(Duration::from_secs(5));
@@ -135,8 +156,13 @@ fn bench_classify(c: &mut Criterion) {
         let mut built: Option<(Soinn, Vec<Vec<f32>>)> = None;
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         g.bench_function(name, |b| {
-            let (net, centres) =
-                built.get_or_insert_with(|| network(n, metric, index_from, scattered));
+            let (net, centres) = built.get_or_insert_with(|| {
+                let (net, centres) = network(n, metric, index_from, scattered);
+                if index_from <= n {
+                    report_recall(name, &net, &centres);
+                }
+                (net, centres)
+            });
             b.iter_batched(
                 || {
                     let c = rng.random_range(0..centres.len());

@@ -6,12 +6,16 @@
 //! each `loo` run the test views are the held-out instances; `T` is fitted (minimum negative
 //! log-likelihood) on a nested split of the *training* data, one further instance per category held
 //! out of a second network taught the rest, so the test views never influence their own
-//! calibration. "Before" is `T = 1`, the raw distances.
+//! calibration. "Before" is `T = 1`, the raw distances. A fit split the learner gets entirely right
+//! carries no information about `T` (the likelihood keeps rising as `T` falls), so such a run keeps
+//! the service's default temperature, as the service itself refuses a fit without mistakes.
 
 use serde::Serialize;
 
 use super::cache::Preprocess;
 use super::protocols::Modality;
+use crate::config::DEFAULT_TEMPERATURE;
+use crate::engine::calibrate::{mistakes, MIN_FIT_MISTAKES};
 use crate::engine::observe::calibration::{
     fit_temperature, negative_log_likelihood, reliability, softmax_distances, DistanceSample,
     Reliability,
@@ -26,8 +30,10 @@ pub struct CalibrationResult {
     pub preprocess: Preprocess,
     pub protocol: String,
     pub modality: Modality,
-    /// Fitted temperature of each run.
+    /// Fitted temperature of each run (the default where the fit split had too few mistakes).
     pub temperatures: Vec<f32>,
+    /// Runs whose fit split had fewer than `MIN_FIT_MISTAKES` mistakes and kept the default.
+    pub unfitted_runs: usize,
     /// Held-out training views the temperatures were fitted on, over all runs.
     pub fit_views: usize,
     /// Test views scored, over all runs.
@@ -65,9 +71,15 @@ pub fn calibrate<'a>(
 ) -> CalibrationResult {
     let (mut conf, mut right) = ([Vec::new(), Vec::new()], [Vec::new(), Vec::new()]);
     let mut temperatures = Vec::new();
+    let mut unfitted_runs = 0;
     let (mut fit_views, mut nll) = (0, [0.0f64; 2]);
     for (test, fit) in runs {
-        let t = fit_temperature(fit);
+        let t = if mistakes(fit) >= MIN_FIT_MISTAKES {
+            fit_temperature(fit)
+        } else {
+            unfitted_runs += 1;
+            DEFAULT_TEMPERATURE
+        };
         temperatures.push(t);
         fit_views += fit.len();
         for (k, temperature) in [1.0, t].into_iter().enumerate() {
@@ -85,6 +97,7 @@ pub fn calibrate<'a>(
         protocol,
         modality,
         temperatures,
+        unfitted_runs,
         fit_views,
         test_views: n,
         before: reliability(&conf[0], &right[0], BINS),
@@ -105,7 +118,7 @@ mod tests {
             distances: vec![0.0, 1.0],
             correct: vec![right, !right],
         };
-        let fit: Vec<DistanceSample> = (0..20).map(|i| s(i % 10 != 0)).collect();
+        let fit: Vec<DistanceSample> = (0..30).map(|i| s(i % 10 != 0)).collect();
         let test: Vec<DistanceSample> = (0..20).map(|i| s(i % 10 != 0)).collect();
         let r = calibrate(
             Preprocess::Plain,
@@ -114,9 +127,28 @@ mod tests {
             [(test.as_slice(), fit.as_slice())],
         );
         assert_eq!(r.test_views, 20);
-        assert_eq!(r.fit_views, 20);
+        assert_eq!(r.fit_views, 30);
+        assert_eq!(r.unfitted_runs, 0);
         assert!(r.temperatures[0] < 1.0);
         assert!(r.after.ece < r.before.ece, "{r:?}");
         assert!(r.nll_after <= r.nll_before);
+    }
+
+    #[test]
+    fn a_fit_split_without_mistakes_keeps_the_default() {
+        let right = DistanceSample {
+            distances: vec![0.0, 1.0],
+            correct: vec![true, false],
+        };
+        let fit = vec![right.clone(); 40];
+        let test = vec![right; 5];
+        let r = calibrate(
+            Preprocess::Plain,
+            "loo".into(),
+            Modality::Rgb,
+            [(test.as_slice(), fit.as_slice())],
+        );
+        assert_eq!(r.unfitted_runs, 1);
+        assert_eq!(r.temperatures, vec![DEFAULT_TEMPERATURE]);
     }
 }

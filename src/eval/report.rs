@@ -148,14 +148,17 @@ impl Report {
             o,
             "### Calibration of LB-SOINN's probabilities on held-out instances\n\n\
              `softmax(−distance / T)` over the distances to each class's nearest node; T fitted per run on \
-             one further instance per category held out of the training views; {} equal-width bins.\n",
+             one further instance per category held out of the training views (a run whose fit split has fewer \
+             than {} mistakes keeps the default T = {}); {} equal-width bins.\n",
+            crate::engine::calibrate::MIN_FIT_MISTAKES,
+            crate::config::DEFAULT_TEMPERATURE,
             super::calibration::BINS
         );
         let _ = writeln!(
             o,
-            "| preprocessing | protocol | modality | test views | fitted T: mean (range) | ECE, T = 1 | MCE, T = 1 | ECE, fitted | MCE, fitted | NLL, T = 1 | NLL, fitted |"
+            "| preprocessing | protocol | modality | test views | fitted T: mean (range) | runs unfitted | ECE, T = 1 | MCE, T = 1 | ECE, fitted | MCE, fitted | NLL, T = 1 | NLL, fitted |"
         );
-        let _ = writeln!(o, "|---|---|---|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(o, "|---|---|---|---|---|---|---|---|---|---|---|---|");
         for c in &self.calibration {
             let (lo, hi) = c
                 .temperatures
@@ -163,7 +166,7 @@ impl Report {
                 .fold((f32::INFINITY, 0.0f32), |(l, h), &t| (l.min(t), h.max(t)));
             let _ = writeln!(
                 o,
-                "| {} | {} | {} | {} | {:.3} ({:.3}–{:.3}) | {:.4} | {:.3} | {:.4} | {:.3} | {:.3} | {:.3} |",
+                "| {} | {} | {} | {} | {:.3} ({:.3}–{:.3}) | {} | {:.4} | {:.3} | {:.4} | {:.3} | {:.3} | {:.3} |",
                 c.preprocess.name(),
                 c.protocol,
                 c.modality.name(),
@@ -171,6 +174,7 @@ impl Report {
                 c.mean_temperature(),
                 lo,
                 hi,
+                c.unfitted_runs,
                 c.before.ece,
                 c.before.mce,
                 c.after.ece,

@@ -1361,6 +1361,12 @@ impl Soinn {
             Metric::Cosine => 0.02,
         });
         let kk = k.max(1);
+        // With the index, one wide search serves the votes and, usually, the
+        // nearest node of another category too.
+        let pool = match probe {
+            Some(_) => Vec::new(),
+            None => self.nearest(q, self.config.index.candidates.max(kk), None, None, None),
+        };
         let mut raw_hits = match probe {
             Some(p) if self.config.win_prior > 0.0 => {
                 let bias = self.win_prior_bias(temp);
@@ -1370,17 +1376,15 @@ impl Soinn {
             Some(p) => p.nearest(kk, |_| true, None),
             None if self.config.win_prior > 0.0 => {
                 let bias = self.win_prior_bias(temp);
-                let wide = self.config.index.candidates.max(kk);
-                let mut v: Vec<(f32, NodeId)> = self
-                    .nearest(q, wide, None, None, None)
-                    .into_iter()
-                    .map(|(r, id)| (r + bias.get(&id).copied().unwrap_or(0.0), id))
+                let mut v: Vec<(f32, NodeId)> = pool
+                    .iter()
+                    .map(|&(r, id)| (r + bias.get(&id).copied().unwrap_or(0.0), id))
                     .collect();
                 v.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
                 v.truncate(kk);
                 v
             }
-            None => self.nearest(q, kk, None, None, None),
+            None => pool.iter().take(kk).copied().collect(),
         };
         if raw_hits.is_empty() {
             return Err(SoinnError::EmptyNetwork);
@@ -1437,7 +1441,17 @@ impl Soinn {
                 .then(a.distance.total_cmp(&b.distance))
         });
         let best = categories[0].clone();
-        let d_other = self.nearest_other_category(q, probe, &best.category);
+        let in_pool = pool
+            .iter()
+            .find(|&&(_, id)| {
+                let c = self.graph.nodes[&id].class;
+                self.classes[c as usize].label.category != best.category
+            })
+            .map(|&(r, _)| true_distance(metric, r));
+        let d_other = match in_pool {
+            Some(d) => Some(d),
+            None => self.nearest_other_category(q, probe, &best.category),
+        };
         let confidence = match d_other {
             None => 1.0,
             Some(d_o) if d_o + best.distance > 0.0 => {

@@ -273,7 +273,7 @@ impl Default for IndexConfig {
         Self {
             min_nodes: 20_000,
             candidates: 32,
-            ef_search: 96,
+            ef_search: 40,
             ef_construction: 100,
             max_connections: 16,
             drift_tolerance: 0.01,
