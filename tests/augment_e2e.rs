@@ -7,7 +7,7 @@ mod common;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use common::{eth80_views, shared_data, LoreProcess};
+use common::{eth80_present, eth80_views, LoreProcess};
 use lore::api::grpc::{pb, RecognitionClient};
 use reqwest::blocking::{multipart, Client};
 use serde_json::{json, Value};
@@ -26,14 +26,6 @@ fn form_with_masks(files: &[PathBuf]) -> multipart::Form {
                 multipart::Part::bytes(std::fs::read(f.with_file_name(name)).unwrap()),
             )
     })
-}
-
-fn stats(http: &Client, server: &LoreProcess) -> Value {
-    http.get(server.url("/v1/stats"))
-        .send()
-        .unwrap()
-        .json()
-        .unwrap()
 }
 
 /// What the network answers for a few views it was not taught, down to the distances.
@@ -63,11 +55,7 @@ fn open(http: &Client, server: &LoreProcess, body: Value) -> reqwest::blocking::
 
 #[test]
 fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly() {
-    if !shared_data().join("eth80").is_dir() {
-        eprintln!(
-            "skipping: ETH-80 not found under {}",
-            shared_data().display()
-        );
+    if !eth80_present() {
         return;
     }
     let data = tempfile::tempdir().unwrap();
@@ -85,7 +73,7 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
             .status()
             .is_success());
     }
-    let before = stats(&http, &server);
+    let before = server.stats(&http);
 
     // Bad options are refused with a typed error and open nothing.
     for augment in [
@@ -150,7 +138,7 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
         committed["discarded"].as_u64().unwrap() + stored,
         captured.len() as u64
     );
-    let after = stats(&http, &server);
+    let after = server.stats(&http);
     assert_eq!(
         after["stored_views"].as_u64().unwrap(),
         before["stored_views"].as_u64().unwrap() + stored,
@@ -200,7 +188,7 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
         data.path(),
         &["--idle-refresh-ms", "50", "--teach-augment-copies", "1"],
     );
-    let replayed = stats(&http, &restarted);
+    let replayed = restarted.stats(&http);
     assert_eq!(replayed["nodes"], after["nodes"]);
     assert_eq!(replayed["stored_views"], after["stored_views"]);
     assert_eq!(replayed["labels"], after["labels"]);

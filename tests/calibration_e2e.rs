@@ -5,25 +5,11 @@
 
 mod common;
 
-use common::{eth80_views, shared_data, LoreProcess};
+use common::{eth80_present, eth80_views, rgb_form, LoreProcess};
 use lore::api::grpc::{pb, RecognitionClient};
-use reqwest::blocking::{multipart, Client};
+use reqwest::blocking::Client;
 use serde_json::{json, Value};
 use std::time::{Duration, Instant};
-
-fn stats(http: &Client, server: &LoreProcess) -> Value {
-    http.get(server.url("/v1/stats"))
-        .send()
-        .unwrap()
-        .json()
-        .unwrap()
-}
-
-fn form_of(files: &[std::path::PathBuf]) -> multipart::Form {
-    files.iter().fold(multipart::Form::new(), |form, file| {
-        form.part("rgb", multipart::Part::bytes(std::fs::read(file).unwrap()))
-    })
-}
 
 fn check_block(calibration: &Value) {
     let evidence = calibration["evidence"].as_u64().unwrap();
@@ -69,17 +55,13 @@ fn check_block(calibration: &Value) {
 
 #[test]
 fn held_out_evidence_fills_the_calibration_report() {
-    if !shared_data().join("eth80").is_dir() {
-        eprintln!(
-            "skipping: ETH-80 not found under {}",
-            shared_data().display()
-        );
+    if !eth80_present() {
         return;
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
     let server = LoreProcess::start(data.path(), &[]);
-    let fresh = stats(&http, &server);
+    let fresh = server.stats(&http);
     assert_eq!(fresh["calibration"]["evidence"], 0);
     assert_eq!(fresh["calibration"]["temperature_source"], "config");
     let response = http.post(server.url("/v1/calibration/fit")).send().unwrap();
@@ -95,7 +77,7 @@ fn held_out_evidence_fills_the_calibration_report() {
         ("dog", "dog1"),
     ];
     for (category, instance) in classes {
-        let form = form_of(
+        let form = rgb_form(
             &eth80_views(category, instance)
                 .into_iter()
                 .step_by(4)
@@ -123,7 +105,7 @@ fn held_out_evidence_fills_the_calibration_report() {
         ("dog", "dog2"),
     ] {
         for file in eth80_views(category, instance).iter().step_by(8).take(5) {
-            let form = form_of(std::slice::from_ref(file)).text("category", category);
+            let form = rgb_form(std::slice::from_ref(file)).text("category", category);
             assert!(http
                 .post(server.url("/v1/corrections"))
                 .multipart(form)
@@ -134,7 +116,7 @@ fn held_out_evidence_fills_the_calibration_report() {
             corrections += 1;
         }
     }
-    let after_corrections = stats(&http, &server);
+    let after_corrections = server.stats(&http);
     let calibration = &after_corrections["calibration"];
     assert_eq!(calibration["evidence"], corrections, "{calibration}");
     assert_eq!(calibration["sources"]["corrections"], corrections);
@@ -153,7 +135,7 @@ fn held_out_evidence_fills_the_calibration_report() {
     let captured: Vec<_> = eth80_views("dog", "dog3").into_iter().step_by(3).collect();
     assert!(http
         .post(server.url(&format!("/v1/teach/{id}/views")))
-        .multipart(form_of(&captured))
+        .multipart(rgb_form(&captured))
         .send()
         .unwrap()
         .status()
@@ -173,7 +155,7 @@ fn held_out_evidence_fills_the_calibration_report() {
         std::thread::sleep(Duration::from_millis(100));
     }
     assert_eq!(
-        stats(&http, &server)["calibration"]["evidence"],
+        server.stats(&http)["calibration"]["evidence"],
         corrections,
         "nothing counts before commit"
     );
@@ -183,7 +165,7 @@ fn held_out_evidence_fills_the_calibration_report() {
         .unwrap()
         .status()
         .is_success());
-    let after_teach = stats(&http, &server);
+    let after_teach = server.stats(&http);
     let calibration = &after_teach["calibration"];
     assert_eq!(
         calibration["sources"]["teaching"],
@@ -231,7 +213,7 @@ fn held_out_evidence_fills_the_calibration_report() {
         "{fit}"
     );
     assert_eq!(fit["calibration"]["temperature_source"], "fitted");
-    let applied = stats(&http, &server)["calibration"].clone();
+    let applied = server.stats(&http)["calibration"].clone();
     assert!((applied["temperature"].as_f64().unwrap() - fitted).abs() < 1e-4 * fitted);
     assert!(
         (applied["ece"].as_f64().unwrap() - applied["fitted_ece"].as_f64().unwrap()).abs() < 1e-6
@@ -239,7 +221,7 @@ fn held_out_evidence_fills_the_calibration_report() {
     assert!(server.terminate());
 
     let restarted = LoreProcess::start(data.path(), &[]);
-    let reopened = stats(&http, &restarted)["calibration"].clone();
+    let reopened = restarted.stats(&http)["calibration"].clone();
     assert_eq!(reopened["temperature_source"], "fitted");
     assert!((reopened["temperature"].as_f64().unwrap() - fitted).abs() < 1e-4 * fitted);
     assert_eq!(

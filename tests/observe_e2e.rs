@@ -5,7 +5,7 @@ mod common;
 
 use std::path::PathBuf;
 
-use common::{eth80_views, shared_data, LoreProcess};
+use common::{eth80_present, eth80_views, shared_data, LoreProcess};
 use lore::api::grpc::{pb, RecognitionClient};
 use reqwest::blocking::{multipart, Client};
 use serde_json::{json, Value};
@@ -34,11 +34,7 @@ fn post_view(
 
 #[test]
 fn fuses_views_advises_the_next_and_refuses_bad_input() {
-    if !shared_data().join("eth80").is_dir() {
-        eprintln!(
-            "skipping: ETH-80 not found under {}",
-            shared_data().display()
-        );
+    if !eth80_present() {
         return;
     }
     let data = tempfile::tempdir().unwrap();

@@ -68,14 +68,6 @@ fn classify(http: &Client, server: &LoreProcess, file: &Path) -> Value {
     response.json().unwrap()
 }
 
-fn stats(http: &Client, server: &LoreProcess) -> Value {
-    http.get(server.url("/v1/stats"))
-        .send()
-        .unwrap()
-        .json()
-        .unwrap()
-}
-
 /// Figures that must not move when a request is refused.
 fn fingerprint(stats: &Value) -> Value {
     json!([
@@ -118,7 +110,7 @@ fn learns_classifies_forgets_and_survives_a_crash() {
     }
     // Let the idle learner fold the last inputs into the whitened metric.
     std::thread::sleep(std::time::Duration::from_millis(400));
-    let before = stats(&http, &server);
+    let before = server.stats(&http);
     assert_eq!(before["classes"], 4);
     assert_eq!(before["stored_views"], 48);
     assert!(before["nodes"].as_u64().unwrap() >= 4);
@@ -177,7 +169,7 @@ fn learns_classifies_forgets_and_survives_a_crash() {
         .send()
         .unwrap();
     assert_eq!(response.status().as_u16(), 200);
-    let after_correction = stats(&http, &server);
+    let after_correction = server.stats(&http);
     assert_eq!(after_correction["accuracy"]["corrections"], 1);
     assert_eq!(after_correction["accuracy"]["mistaken_for"]["cup"], 1);
     assert_eq!(after_correction["stored_views"], 49);
@@ -190,7 +182,7 @@ fn learns_classifies_forgets_and_survives_a_crash() {
     assert_eq!(response.status().as_u16(), 200);
     let forgotten: Value = response.json().unwrap();
     assert_eq!(forgotten["views_removed"], 12);
-    let after_forget = stats(&http, &server);
+    let after_forget = server.stats(&http);
     assert_eq!(after_forget["classes"], 3);
     assert_eq!(after_forget["stored_views"], 37);
     let classes_list: Value = http
@@ -204,7 +196,7 @@ fn learns_classifies_forgets_and_survives_a_crash() {
     // Crash right after the acknowledgements: nothing acknowledged may be lost.
     server.kill();
     let restarted = LoreProcess::start(data.path(), &["--idle-refresh-ms", "50"]);
-    let recovered = stats(&http, &restarted);
+    let recovered = restarted.stats(&http);
     assert_eq!(fingerprint(&recovered), fingerprint(&after_forget));
     let answer = classify(&http, &restarted, &file);
     assert_eq!(answer["category"], "car");
@@ -291,7 +283,7 @@ fn bad_input_gets_typed_errors_and_changes_nothing() {
     let server = LoreProcess::start(data.path(), &["--max-body-bytes", "200000"]);
     let views = eth80_views("cup", "cup1", 3).unwrap();
     learn(&http, &server, "cup", "cup1", &views);
-    let before = fingerprint(&stats(&http, &server));
+    let before = fingerprint(&server.stats(&http));
     let jpeg = std::fs::read(&views[0]).unwrap();
 
     // Undecodable and truncated images.
@@ -492,6 +484,6 @@ fn bad_input_gets_typed_errors_and_changes_nothing() {
         assert_eq!(status.code(), tonic::Code::NotFound);
     });
 
-    assert_eq!(fingerprint(&stats(&http, &server)), before);
+    assert_eq!(fingerprint(&server.stats(&http)), before);
     assert!(server.terminate());
 }

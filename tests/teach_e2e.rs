@@ -3,42 +3,23 @@
 
 mod common;
 
-use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use common::{eth80_views, shared_data, LoreProcess};
+use common::{eth80_present, eth80_views, rgb_form, LoreProcess};
 use lore::api::grpc::{pb, RecognitionClient};
 use reqwest::blocking::{multipart, Client};
 use serde_json::{json, Value};
 
-fn form_of(files: &[PathBuf]) -> multipart::Form {
-    files.iter().fold(multipart::Form::new(), |form, f| {
-        form.part("rgb", multipart::Part::bytes(std::fs::read(f).unwrap()))
-    })
-}
-
-fn stats(http: &Client, server: &LoreProcess) -> Value {
-    http.get(server.url("/v1/stats"))
-        .send()
-        .unwrap()
-        .json()
-        .unwrap()
-}
-
 #[test]
 fn teaches_an_object_keeping_only_the_views_it_needed() {
-    if !shared_data().join("eth80").is_dir() {
-        eprintln!(
-            "skipping: ETH-80 not found under {}",
-            shared_data().display()
-        );
+    if !eth80_present() {
         return;
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
     let server = LoreProcess::start(data.path(), &["--idle-refresh-ms", "50"]);
     for (category, instance) in [("car", "car1"), ("pear", "pear1")] {
-        let form = form_of(&eth80_views(category, instance)[..20])
+        let form = rgb_form(&eth80_views(category, instance)[..20])
             .text("category", category)
             .text("instance", instance);
         assert!(http
@@ -49,7 +30,7 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
             .status()
             .is_success());
     }
-    let before = stats(&http, &server);
+    let before = server.stats(&http);
 
     // Bad input to open: an empty label, an unknown policy field.
     let response = http
@@ -77,7 +58,7 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
     let captured = eth80_views("cup", "cup1");
     let response = http
         .post(server.url(&format!("/v1/teach/{id}/views")))
-        .multipart(form_of(&captured))
+        .multipart(rgb_form(&captured))
         .send()
         .unwrap();
     assert_eq!(response.status().as_u16(), 200);
@@ -115,7 +96,7 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
     assert_eq!(status["capture_more"], false);
     assert!(!status["curve"].as_array().unwrap().is_empty());
     // Until commit the half-taught class is invisible.
-    assert_eq!(stats(&http, &server)["labels"], before["labels"]);
+    assert_eq!(server.stats(&http)["labels"], before["labels"]);
 
     let committed: Value = http
         .post(server.url(&format!("/v1/teach/{id}/commit")))
@@ -132,7 +113,7 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
         committed["discarded"].as_u64().unwrap() + stored,
         captured.len() as u64
     );
-    let after = stats(&http, &server);
+    let after = server.stats(&http);
     assert_eq!(
         after["stored_views"].as_u64().unwrap(),
         before["stored_views"].as_u64().unwrap() + stored
@@ -167,7 +148,7 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
         .unwrap();
     let id = opened["id"].as_str().unwrap().to_string();
     http.post(server.url(&format!("/v1/teach/{id}/views")))
-        .multipart(form_of(&eth80_views("horse", "horse1")[..10]))
+        .multipart(rgb_form(&eth80_views("horse", "horse1")[..10]))
         .send()
         .unwrap();
     assert_eq!(
@@ -178,7 +159,7 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
             .as_u16(),
         200
     );
-    let end = stats(&http, &server);
+    let end = server.stats(&http);
     assert_eq!(end["stored_views"], after["stored_views"]);
     assert_eq!(end["labels"], after["labels"]);
     assert_eq!(
@@ -249,17 +230,13 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
 
 #[test]
 fn a_crash_mid_session_leaves_nothing_and_a_committed_session_survives() {
-    if !shared_data().join("eth80").is_dir() {
-        eprintln!(
-            "skipping: ETH-80 not found under {}",
-            shared_data().display()
-        );
+    if !eth80_present() {
         return;
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
     let server = LoreProcess::start(data.path(), &[]);
-    let form = form_of(&eth80_views("car", "car1")[..10]).text("category", "car");
+    let form = rgb_form(&eth80_views("car", "car1")[..10]).text("category", "car");
     assert!(http
         .post(server.url("/v1/examples"))
         .multipart(form)
@@ -281,7 +258,7 @@ fn a_crash_mid_session_leaves_nothing_and_a_committed_session_survives() {
     let committed_id = open(json!({"category": "cup"}));
     let posted = http
         .post(server.url(&format!("/v1/teach/{committed_id}/views")))
-        .multipart(form_of(&eth80_views("cup", "cup1")))
+        .multipart(rgb_form(&eth80_views("cup", "cup1")))
         .send()
         .unwrap();
     assert!(posted.status().is_success());
@@ -291,19 +268,19 @@ fn a_crash_mid_session_leaves_nothing_and_a_committed_session_survives() {
         .unwrap()
         .json()
         .unwrap();
-    let committed_stats = stats(&http, &server);
+    let committed_stats = server.stats(&http);
 
     let half_taught = open(json!({"category": "horse"}));
     let posted = http
         .post(server.url(&format!("/v1/teach/{half_taught}/views")))
-        .multipart(form_of(&eth80_views("horse", "horse1")))
+        .multipart(rgb_form(&eth80_views("horse", "horse1")))
         .send()
         .unwrap();
     assert!(posted.status().is_success());
     server.kill();
 
     let restarted = LoreProcess::start(data.path(), &[]);
-    let after = stats(&http, &restarted);
+    let after = restarted.stats(&http);
     assert_eq!(after["stored_views"], committed_stats["stored_views"]);
     assert_eq!(after["labels"], committed_stats["labels"]);
     assert_eq!(after["nodes"], committed_stats["nodes"]);

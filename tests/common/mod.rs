@@ -25,6 +25,30 @@ pub fn model_dir() -> PathBuf {
         .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("models"))
 }
 
+/// A multipart body with one `rgb` part per file.
+pub fn rgb_form(files: &[PathBuf]) -> reqwest::blocking::multipart::Form {
+    files
+        .iter()
+        .fold(reqwest::blocking::multipart::Form::new(), |form, f| {
+            form.part(
+                "rgb",
+                reqwest::blocking::multipart::Part::bytes(std::fs::read(f).unwrap()),
+            )
+        })
+}
+
+/// Whether ETH-80 is there; a test that needs it says why it skips when not.
+pub fn eth80_present() -> bool {
+    let present = shared_data().join("eth80").is_dir();
+    if !present {
+        eprintln!(
+            "skipping: ETH-80 not found under {}",
+            shared_data().display()
+        );
+    }
+    present
+}
+
 /// `../shared/data` beside the repository, unless `LORE_SHARED_DATA` says otherwise.
 pub fn shared_data() -> PathBuf {
     std::env::var_os("LORE_SHARED_DATA")
@@ -97,6 +121,15 @@ impl LoreProcess {
 
     pub fn grpc_url(&self) -> String {
         format!("http://{}", self.grpc)
+    }
+
+    /// `GET /v1/stats` as JSON.
+    pub fn stats(&self, http: &reqwest::blocking::Client) -> serde_json::Value {
+        http.get(self.url("/v1/stats"))
+            .send()
+            .unwrap()
+            .json()
+            .unwrap()
     }
 
     /// Graceful stop (SIGTERM) and wait; returns whether the process exited successfully.
