@@ -16,6 +16,9 @@ use std::time::{Duration, Instant};
 use reqwest::blocking::{multipart, Client};
 use serde_json::Value;
 
+mod common;
+use common::numeric_flags;
+
 #[path = "../tests/common/mod.rs"]
 mod service;
 use service::{shared_data, LoreProcess};
@@ -27,28 +30,13 @@ struct Options {
 }
 
 fn options() -> Options {
-    let mut o = Options {
-        requests: 300,
-        clients: 4,
-        seconds: 20.0,
-    };
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let mut it = args.iter();
-    while let Some(a) = it.next() {
-        let mut value = || -> f64 {
-            it.next()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or_else(|| panic!("{a} needs a number"))
-        };
-        match a.as_str() {
-            "--requests" => o.requests = value() as usize,
-            "--clients" => o.clients = value().max(1.0) as usize,
-            "--seconds" => o.seconds = value(),
-            // cargo bench passes `--bench`.
-            _ => {}
-        }
+    let f = numeric_flags();
+    let get = |name: &str, default: f64| f.get(name).copied().unwrap_or(default);
+    Options {
+        requests: get("requests", 300.0) as usize,
+        clients: get("clients", 4.0).max(1.0) as usize,
+        seconds: get("seconds", 20.0),
     }
-    o
 }
 
 /// One RGB-D crop as files: `<name>_crop.png`, `_depthcrop.png`, `_maskcrop.png`.

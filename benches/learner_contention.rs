@@ -21,7 +21,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 mod common;
-use common::{centres, unit, DIM, NODE_SPREAD};
+use common::{centres, numeric_flags, unit, DIM, NODE_SPREAD};
 
 struct Options {
     inputs: usize,
@@ -31,30 +31,14 @@ struct Options {
 }
 
 fn options() -> Options {
-    let mut o = Options {
-        inputs: 20_000,
-        seconds: 10.0,
-        batch: 1,
-        classes: 400,
-    };
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let mut it = args.iter();
-    while let Some(a) = it.next() {
-        let mut value = || -> f64 {
-            it.next()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or_else(|| panic!("{a} needs a number"))
-        };
-        match a.as_str() {
-            "--inputs" => o.inputs = value() as usize,
-            "--seconds" => o.seconds = value(),
-            "--batch" => o.batch = value().max(1.0) as usize,
-            "--classes" => o.classes = value().max(1.0) as usize,
-            // cargo bench passes `--bench`; criterion-style filters are ignored.
-            _ => {}
-        }
+    let f = numeric_flags();
+    let get = |name: &str, default: f64| f.get(name).copied().unwrap_or(default);
+    Options {
+        inputs: get("inputs", 20_000.0) as usize,
+        seconds: get("seconds", 10.0),
+        batch: get("batch", 1.0).max(1.0) as usize,
+        classes: get("classes", 400.0).max(1.0) as usize,
     }
-    o
 }
 
 fn sample(rng: &mut ChaCha8Rng, centres: &[Vec<f32>]) -> LearnItem {

@@ -65,13 +65,7 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
         let form = form_with_masks(&eth80_views(category, instance)[..10])
             .text("category", category)
             .text("instance", instance);
-        assert!(http
-            .post(server.url("/v1/examples"))
-            .multipart(form)
-            .send()
-            .unwrap()
-            .status()
-            .is_success());
+        server.learn(&http, form);
     }
     let before = server.stats(&http);
 

@@ -85,13 +85,7 @@ fn held_out_evidence_fills_the_calibration_report() {
         )
         .text("category", category)
         .text("instance", instance);
-        assert!(http
-            .post(server.url("/v1/examples"))
-            .multipart(form)
-            .send()
-            .unwrap()
-            .status()
-            .is_success());
+        server.learn(&http, form);
     }
 
     // Corrections of unseen instances of known categories: each is scored before it is learned.

@@ -54,13 +54,7 @@ fn fuses_views_advises_the_next_and_refuses_bad_input() {
         for file in eth80_views(category, instance).iter().step_by(3) {
             form = form.part("rgb", multipart::Part::bytes(std::fs::read(file).unwrap()));
         }
-        assert!(http
-            .post(server.url("/v1/examples"))
-            .multipart(form)
-            .send()
-            .unwrap()
-            .status()
-            .is_success());
+        server.learn(&http, form);
     }
 
     let opened: Value = http

@@ -56,18 +56,6 @@ fn learn(
     response.json().unwrap()
 }
 
-fn classify(http: &Client, server: &LoreProcess, file: &Path) -> Value {
-    let form =
-        multipart::Form::new().part("rgb", multipart::Part::bytes(std::fs::read(file).unwrap()));
-    let response = http
-        .post(server.url("/v1/classify"))
-        .multipart(form)
-        .send()
-        .unwrap();
-    assert_eq!(response.status().as_u16(), 200);
-    response.json().unwrap()
-}
-
 /// Figures that must not move when a request is refused.
 fn fingerprint(stats: &Value) -> Value {
     json!([
@@ -122,7 +110,7 @@ fn learns_classifies_forgets_and_survives_a_crash() {
             .join(category)
             .join(instance)
             .join(format!("{instance}-022-180.jpg"));
-        let answer = classify(&http, &server, &file);
+        let answer = server.classify_file(&http, &file);
         assert_eq!(answer["category"], category, "{answer}");
         assert_eq!(answer["instance"], instance);
         assert!(answer["confidence"].as_f64().unwrap() > 0.5);
@@ -198,7 +186,7 @@ fn learns_classifies_forgets_and_survives_a_crash() {
     let restarted = LoreProcess::start(data.path(), &["--idle-refresh-ms", "50"]);
     let recovered = restarted.stats(&http);
     assert_eq!(fingerprint(&recovered), fingerprint(&after_forget));
-    let answer = classify(&http, &restarted, &file);
+    let answer = restarted.classify_file(&http, &file);
     assert_eq!(answer["category"], "car");
     assert!(restarted.terminate());
 }

@@ -22,13 +22,7 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
         let form = rgb_form(&eth80_views(category, instance)[..20])
             .text("category", category)
             .text("instance", instance);
-        assert!(http
-            .post(server.url("/v1/examples"))
-            .multipart(form)
-            .send()
-            .unwrap()
-            .status()
-            .is_success());
+        server.learn(&http, form);
     }
     let before = server.stats(&http);
 
@@ -237,13 +231,7 @@ fn a_crash_mid_session_leaves_nothing_and_a_committed_session_survives() {
     let http = Client::new();
     let server = LoreProcess::start(data.path(), &[]);
     let form = rgb_form(&eth80_views("car", "car1")[..10]).text("category", "car");
-    assert!(http
-        .post(server.url("/v1/examples"))
-        .multipart(form)
-        .send()
-        .unwrap()
-        .status()
-        .is_success());
+    server.learn(&http, form);
 
     let open = |label: Value| -> String {
         let opened: Value = http

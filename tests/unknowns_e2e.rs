@@ -49,21 +49,9 @@ fn teach_cups_and_cars(http: &Client, server: &LoreProcess) {
     }
 }
 
-fn classify(http: &Client, server: &LoreProcess, file: &Path) -> Value {
-    let form =
-        multipart::Form::new().part("rgb", multipart::Part::bytes(std::fs::read(file).unwrap()));
-    let response = http
-        .post(server.url("/v1/classify"))
-        .multipart(form)
-        .send()
-        .unwrap();
-    assert_eq!(response.status().as_u16(), 200);
-    response.json().unwrap()
-}
-
 /// Classifies a crop the learner must call unknown; returns its queue id.
 fn queue_unknown(http: &Client, server: &LoreProcess, file: &Path) -> u64 {
-    let answer = classify(http, server, file);
+    let answer = server.classify_file(http, file);
     assert_eq!(answer["unknown"], true, "{}: {answer}", file.display());
     answer["unknown_id"]
         .as_u64()
@@ -219,7 +207,7 @@ fn tutor_lists_labels_and_dismisses_unknowns() {
     );
     assert_eq!(fingerprint(&stats(&http, &server)), fingerprint(&after));
     // The class is known now.
-    let answer = classify(&http, &server, &horse);
+    let answer = server.classify_file(&http, &horse);
     assert_eq!(answer["category"], "horse", "{answer}");
     assert_eq!(answer["unknown"], false, "{answer}");
     assert!(answer.get("unknown_id").is_none());
@@ -516,7 +504,7 @@ fn an_acknowledged_label_survives_a_crash_exactly_once() {
         get(&http, &restarted, &format!("/v1/unknowns/{other}"))["id"],
         other
     );
-    assert_eq!(classify(&http, &restarted, &horse)["category"], "horse");
+    assert_eq!(restarted.classify_file(&http, &horse)["category"], "horse");
     assert!(restarted.terminate());
 }
 

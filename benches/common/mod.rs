@@ -11,6 +11,25 @@
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+use std::collections::BTreeMap;
+
+/// `--name number` pairs of a custom-harness benchmark's command line; other
+/// arguments (cargo bench passes `--bench`) are ignored.
+pub fn numeric_flags() -> BTreeMap<String, f64> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let mut flags = BTreeMap::new();
+    let mut it = args.iter().peekable();
+    while let Some(a) = it.next() {
+        let Some(name) = a.strip_prefix("--") else {
+            continue;
+        };
+        if let Some(v) = it.peek().and_then(|v| v.parse::<f64>().ok()) {
+            flags.insert(name.to_string(), v);
+            it.next();
+        }
+    }
+    flags
+}
 
 pub const DIM: usize = 1280;
 

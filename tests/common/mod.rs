@@ -123,6 +123,35 @@ impl LoreProcess {
         format!("http://{}", self.grpc)
     }
 
+    /// `POST /v1/examples` with a multipart body; the server must take it.
+    pub fn learn(
+        &self,
+        http: &reqwest::blocking::Client,
+        form: reqwest::blocking::multipart::Form,
+    ) {
+        let response = http
+            .post(self.url("/v1/examples"))
+            .multipart(form)
+            .send()
+            .unwrap();
+        assert!(response.status().is_success(), "{:?}", response.text());
+    }
+
+    /// `POST /v1/classify` of one RGB file; the answer must be 200.
+    pub fn classify_file(
+        &self,
+        http: &reqwest::blocking::Client,
+        file: &Path,
+    ) -> serde_json::Value {
+        let response = http
+            .post(self.url("/v1/classify"))
+            .multipart(rgb_form(&[file.to_path_buf()]))
+            .send()
+            .unwrap();
+        assert_eq!(response.status().as_u16(), 200);
+        response.json().unwrap()
+    }
+
     /// `GET /v1/stats` as JSON.
     pub fn stats(&self, http: &reqwest::blocking::Client) -> serde_json::Value {
         http.get(self.url("/v1/stats"))
