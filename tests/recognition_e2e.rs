@@ -371,13 +371,21 @@ fn bad_input_gets_typed_errors_and_changes_nothing() {
         415,
         "unsupported_media_type",
     );
-    let big = multipart::Form::new().part("rgb", multipart::Part::bytes(vec![0u8; 210_000]));
-    let response = http
-        .post(server.url("/v1/classify"))
-        .multipart(big)
-        .send()
-        .unwrap();
-    assert_eq!(response.status().as_u16(), 413);
+    // The server answers 413 as soon as the body passes the limit and closes the connection without
+    // reading the rest, so the client can lose the race and see its upload cut off instead of the
+    // answer; a few attempts make sure the 413 itself is seen.
+    let status = (0..5)
+        .find_map(|_| {
+            let big =
+                multipart::Form::new().part("rgb", multipart::Part::bytes(vec![0u8; 210_000]));
+            http.post(server.url("/v1/classify"))
+                .multipart(big)
+                .send()
+                .ok()
+                .map(|r| r.status().as_u16())
+        })
+        .expect("an answer to the oversized body");
+    assert_eq!(status, 413);
     let form = multipart::Form::new()
         .part("rgb", multipart::Part::bytes(jpeg.clone()))
         .text("top_k", "0");
