@@ -23,7 +23,7 @@ fn file_part(path: &Path) -> anyhow::Result<multipart::Part> {
 }
 
 /// Adds one crop's parts in the order the server pairs them.
-fn add_crop(
+pub fn add_crop(
     mut form: multipart::Form,
     rgb: &Path,
     depth: Option<&Path>,
@@ -40,7 +40,7 @@ fn add_crop(
 }
 
 /// Sends the request and returns the JSON body, turning an API error into a readable failure.
-fn send(request: reqwest::blocking::RequestBuilder) -> anyhow::Result<Value> {
+pub fn send(request: reqwest::blocking::RequestBuilder) -> anyhow::Result<Value> {
     let response = request.send().context("the server did not answer")?;
     let status = response.status();
     let body: Value = response
@@ -54,7 +54,8 @@ fn send(request: reqwest::blocking::RequestBuilder) -> anyhow::Result<Value> {
     Ok(body)
 }
 
-fn url(server: &str, path: &str) -> String {
+/// `path` on `server`, whether or not the server address ends in a slash.
+pub fn url(server: &str, path: &str) -> String {
     format!("{}{}", server.trim_end_matches('/'), path)
 }
 
@@ -240,21 +241,9 @@ pub fn teach(
         .context("the server gave no session id")?
         .to_string();
     println!("session {id}: {} views to offer", crops.len());
+    // A robot's loop: one view per request, each answered once the session has processed it, until the
+    // session says it has seen enough.
     let mut printed = 0;
-    let mut print_curve = |status: &Value| {
-        if let Some(curve) = status["curve"].as_array() {
-            for point in &curve[printed.min(curve.len())..] {
-                println!(
-                    "  selected {:>3}  accuracy {:.3}  criterion {:+.4}",
-                    point["selected"],
-                    point["accuracy"].as_f64().unwrap_or(0.0),
-                    point["criterion"].as_f64().unwrap_or(0.0)
-                );
-            }
-            printed = curve.len();
-        }
-    };
-    let status_url = url(server, &format!("/v1/teach/{id}"));
     for chunk in crops.chunks(batch.max(1)) {
         let mut form = multipart::Form::new();
         for (rgb, depth, mask) in chunk {
@@ -262,21 +251,28 @@ pub fn teach(
         }
         let status = send(
             client
-                .post(url(server, &format!("/v1/teach/{id}/views")))
+                .post(url(server, &format!("/v1/teach/{id}/views?wait=true")))
                 .multipart(form),
         )?;
-        print_curve(&status);
+        if let Some(curve) = status["curve"].as_array() {
+            for point in &curve[printed.min(curve.len())..] {
+                println!(
+                    "  captured {:>3}  learned {:>3}  arrival margin {:+.3}{}",
+                    point["captured"],
+                    point["selected"],
+                    point["arrival_margin"].as_f64().unwrap_or(0.0),
+                    if point["recognised"] == true {
+                        "  recognised"
+                    } else {
+                        ""
+                    }
+                );
+            }
+            printed = curve.len();
+        }
         if status["capture_more"] == false {
             break;
         }
-    }
-    loop {
-        let status = send(client.get(&status_url))?;
-        print_curve(&status);
-        if status["state"] != "training" && status["state"] != "capturing" {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(200));
     }
     let committed = send(client.post(url(server, &format!("/v1/teach/{id}/commit"))))?;
     println!(

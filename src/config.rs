@@ -137,6 +137,25 @@ pub struct Config {
     #[arg(long, env = "LORE_UNKNOWN_CAPACITY", default_value_t = 256)]
     pub unknown_capacity: usize,
 
+    /// Share of held-out new instances (category level) and new views (instance level) that must stay below
+    /// the novelty thresholds: the false-alarm rate of `unknown` and `new_instance` the service aims at is one
+    /// minus this.
+    #[arg(long, env = "LORE_NOVELTY_COVERAGE", default_value_t = 0.9)]
+    pub novelty_coverage: f32,
+
+    /// Expected share of queries showing an object never taught; instance confidences are weighed to it.
+    #[arg(long, env = "LORE_NEW_INSTANCE_PRIOR", default_value_t = 0.2)]
+    pub new_instance_prior: f32,
+
+    /// Learned views per label the held-out model is fitted on (a deterministic sample of each label's views).
+    #[arg(long, env = "LORE_HELD_OUT_VIEWS_PER_LABEL", default_value_t = 16)]
+    pub held_out_views_per_label: usize,
+
+    /// Also queue crops whose category is known but whose instance is new (by default only crops of no
+    /// learned category are queued).
+    #[arg(long, env = "LORE_QUEUE_NEW_INSTANCES", default_value_t = false)]
+    pub queue_new_instances: bool,
+
     /// Most held-out views kept as calibration evidence (corrections, labelled unknowns, teaching captures).
     #[arg(long, env = "LORE_CALIBRATION_CAPACITY", default_value_t = 2048)]
     pub calibration_capacity: usize,
@@ -160,6 +179,33 @@ impl Config {
                 toml::from_str(&text).map_err(|e| Error::Config(format!("{}: {e}", path.display())))
             }
         }
+    }
+
+    /// Settings of the held-out (open-set and calibration) model.
+    pub fn open_set(&self) -> Result<crate::openset::OpenSetConfig> {
+        if !(self.novelty_coverage > 0.5 && self.novelty_coverage < 1.0) {
+            return Err(Error::Config(format!(
+                "novelty_coverage must lie in (0.5, 1), got {}",
+                self.novelty_coverage
+            )));
+        }
+        if self.held_out_views_per_label < 2 {
+            return Err(Error::Config(
+                "held_out_views_per_label must be at least 2".into(),
+            ));
+        }
+        if !(self.new_instance_prior > 0.0 && self.new_instance_prior < 1.0) {
+            return Err(Error::Config(format!(
+                "new_instance_prior must lie in (0, 1), got {}",
+                self.new_instance_prior
+            )));
+        }
+        Ok(crate::openset::OpenSetConfig {
+            coverage: self.novelty_coverage,
+            fallback_temperature: self.temperature,
+            new_instance_prior: self.new_instance_prior,
+            ..crate::openset::OpenSetConfig::default()
+        })
     }
 
     pub fn idle_refresh(&self) -> Option<std::time::Duration> {

@@ -13,6 +13,7 @@ pub mod error;
 pub mod eval;
 pub mod features;
 pub mod logging;
+pub mod openset;
 pub mod soinn;
 pub mod store;
 pub mod vision;

@@ -68,7 +68,8 @@ enum Command {
         #[arg(required = true)]
         files: Vec<PathBuf>,
     },
-    /// Teach a running server one object from a folder of captured views through a teaching session.
+    /// Teach a running server one object from a folder of captured views through a teaching session, offering
+    /// them in file order until the session says it has seen enough.
     Teach {
         #[arg(long, env = "LORE_SERVER", default_value = "http://127.0.0.1:8080")]
         server: String,
@@ -76,8 +77,8 @@ enum Command {
         category: String,
         #[arg(long)]
         instance: Option<String>,
-        /// Views per request.
-        #[arg(long, default_value_t = 8)]
+        /// Views per request (1: as a robot capturing one view at a time).
+        #[arg(long, default_value_t = 1)]
         batch: usize,
         dir: PathBuf,
     },

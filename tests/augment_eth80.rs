@@ -1,4 +1,4 @@
-//! Does augmenting teaching views (paper 004: lighting offsets in L*a*b*, background replaced through the
+//! Does augmenting teaching views (Finn, Fu & Siranart: lighting offsets in L*a*b*, background replaced through the
 //! mask) make classes learned in one setting hold in another? ETH-80, one held-out instance per category,
 //! LB-SOINN and streaming LDA trained with and without two augmented copies of every training view, tested on
 //! the held-out views as captured and in a "different setting" (each held-out view on a new background

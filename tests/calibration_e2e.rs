@@ -9,7 +9,6 @@ use common::{eth80_present, eth80_views, rgb_form, LoreProcess};
 use lore::api::grpc::{pb, RecognitionClient};
 use reqwest::blocking::Client;
 use serde_json::{json, Value};
-use std::time::{Duration, Instant};
 
 fn check_block(calibration: &Value) {
     let evidence = calibration["evidence"].as_u64().unwrap();
@@ -127,27 +126,15 @@ fn held_out_evidence_fills_the_calibration_report() {
         .unwrap();
     let id = opened["id"].as_str().unwrap().to_string();
     let captured: Vec<_> = eth80_views("dog", "dog3").into_iter().step_by(3).collect();
-    assert!(http
+    // The answer comes once the session has processed the views.
+    let status: Value = http
         .post(server.url(&format!("/v1/teach/{id}/views")))
         .multipart(rgb_form(&captured))
         .send()
         .unwrap()
-        .status()
-        .is_success());
-    let deadline = Instant::now() + Duration::from_secs(120);
-    loop {
-        let status: Value = http
-            .get(server.url(&format!("/v1/teach/{id}")))
-            .send()
-            .unwrap()
-            .json()
-            .unwrap();
-        if status["state"] != "training" && status["state"] != "capturing" {
-            break;
-        }
-        assert!(Instant::now() < deadline, "the session never stopped");
-        std::thread::sleep(Duration::from_millis(100));
-    }
+        .json()
+        .unwrap();
+    assert_eq!(status["captured"], captured.len(), "{status}");
     assert_eq!(
         server.stats(&http)["calibration"]["evidence"],
         corrections,

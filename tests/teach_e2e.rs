@@ -1,11 +1,19 @@
-//! Teaching sessions through the real server: views captured, a plateau reached, only the selected views kept
-//! on commit; abort and bad input leave no trace.
+//! Teaching sessions through the real server, as a robot runs them: one view per request, each answer saying
+//! whether to capture more; a plateau reached, only the learned views kept on commit; abort and bad input leave
+//! no trace.
 
 mod common;
 
-use std::time::{Duration, Instant};
-
 use common::{eth80_present, eth80_views, rgb_form, LoreProcess};
+
+/// ETH-80's file names carry the camera's polar angle and azimuth: `<instance>-<polar>-<azimuth>.jpg`.
+fn eth80_viewpoint(file: &std::path::Path) -> (f32, f32) {
+    let name = file.file_stem().unwrap().to_string_lossy().into_owned();
+    let mut parts = name.rsplit('-');
+    let azimuth: f32 = parts.next().unwrap().parse().unwrap();
+    let polar: f32 = parts.next().unwrap().parse().unwrap();
+    (azimuth, 90.0 - polar)
+}
 use lore::api::grpc::{pb, RecognitionClient};
 use reqwest::blocking::{multipart, Client};
 use serde_json::{json, Value};
@@ -49,13 +57,7 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
         .unwrap();
     let id = opened["id"].as_str().unwrap().to_string();
     assert_eq!(opened["state"], "capturing");
-    let captured = eth80_views("cup", "cup1");
-    let response = http
-        .post(server.url(&format!("/v1/teach/{id}/views")))
-        .multipart(rgb_form(&captured))
-        .send()
-        .unwrap();
-    assert_eq!(response.status().as_u16(), 200);
+    assert_eq!(opened["capture_more"], true);
     // A bad view is refused and not captured.
     let bad = multipart::Form::new().part("rgb", multipart::Part::bytes(b"junk".to_vec()));
     assert_eq!(
@@ -67,28 +69,60 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
             .as_u16(),
         400
     );
-
-    let deadline = Instant::now() + Duration::from_secs(120);
-    let status = loop {
-        let status: Value = http
-            .get(server.url(&format!("/v1/teach/{id}")))
+    // The robot's loop: one view per request, each answer the state after the session processed it, until
+    // the session says to stop. Viewpoints come along, so each answer also says where to look next.
+    let offered = eth80_views("cup", "cup1");
+    let mut status = Value::Null;
+    for (k, file) in offered.iter().enumerate() {
+        let (azimuth, elevation) = eth80_viewpoint(file);
+        status = http
+            .post(server.url(&format!("/v1/teach/{id}/views")))
+            .multipart(
+                rgb_form(std::slice::from_ref(file))
+                    .text("azimuth_deg", azimuth.to_string())
+                    .text("elevation_deg", elevation.to_string()),
+            )
             .send()
             .unwrap()
             .json()
             .unwrap();
-        if status["state"] != "training" && status["state"] != "capturing" {
-            break status;
+        assert_eq!(status["captured"], k + 1, "{status}");
+        assert_eq!(status["curve"].as_array().unwrap().len(), k + 1);
+        assert!(status["selected"].as_u64().unwrap() >= 1, "{status}");
+        if k == 0 {
+            assert_eq!(
+                status["state"], "training",
+                "one view says nothing about the next"
+            );
+            assert_eq!(status["curve"][0]["recognised"], false);
         }
-        assert!(
-            Instant::now() < deadline,
-            "the session never stopped: {status}"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    };
+        if status["capture_more"] == false {
+            break;
+        }
+        assert!(status["next_view"]["azimuth_deg"].is_number(), "{status}");
+    }
     assert_eq!(status["state"], "plateaued", "{status}");
-    assert_eq!(status["captured"], captured.len());
-    assert_eq!(status["capture_more"], false);
-    assert!(!status["curve"].as_array().unwrap().is_empty());
+    assert_eq!(status["stop"], "plateau");
+    let captured = status["captured"].as_u64().unwrap() as usize;
+    assert!(
+        captured < offered.len(),
+        "stopped before the views ran out: {status}"
+    );
+    assert_eq!(status["next_view"], Value::Null);
+    let curve = status["curve"].as_array().unwrap();
+    let patience = status["patience"].as_u64().unwrap() as usize;
+    assert!(curve[curve.len() - patience..]
+        .iter()
+        .all(|p| p["recognised"] == true));
+    // A GET says the same.
+    let again: Value = http
+        .get(server.url(&format!("/v1/teach/{id}")))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    assert_eq!(again["captured"], status["captured"]);
+    assert_eq!(again["selected"], status["selected"]);
     // Until commit the half-taught class is invisible.
     assert_eq!(server.stats(&http)["labels"], before["labels"]);
 
@@ -100,12 +134,12 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
         .unwrap();
     let stored = committed["stored"].as_u64().unwrap();
     assert!(
-        stored >= 1 && stored <= captured.len() as u64 / 4,
-        "{committed}"
+        stored >= 1 && stored < captured as u64,
+        "only the views it learned are kept: {committed}"
     );
     assert_eq!(
         committed["discarded"].as_u64().unwrap() + stored,
-        captured.len() as u64
+        captured as u64
     );
     let after = server.stats(&http);
     assert_eq!(
@@ -141,10 +175,24 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
         .json()
         .unwrap();
     let id = opened["id"].as_str().unwrap().to_string();
-    http.post(server.url(&format!("/v1/teach/{id}/views")))
+    // Without waiting, the answer comes once the views are accepted; abort still leaves nothing.
+    let early: Value = http
+        .post(server.url(&format!("/v1/teach/{id}/views?wait=false")))
         .multipart(rgb_form(&eth80_views("horse", "horse1")[..10]))
         .send()
+        .unwrap()
+        .json()
         .unwrap();
+    assert!(early["captured"].as_u64().unwrap() <= 10, "{early}");
+    assert_eq!(
+        http.post(server.url(&format!("/v1/teach/{id}/views?wait=maybe")))
+            .multipart(rgb_form(&eth80_views("horse", "horse1")[..1]))
+            .send()
+            .unwrap()
+            .status()
+            .as_u16(),
+        400
+    );
     assert_eq!(
         http.delete(server.url(&format!("/v1/teach/{id}")))
             .send()
@@ -167,7 +215,7 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
     // The gRPC twins, with progress streamed as views are learned.
     let runtime = tokio::runtime::Runtime::new().unwrap();
     let grpc_url = server.grpc_url();
-    let crops: Vec<pb::Crop> = eth80_views("tomato", "tomato1")
+    let crops: Vec<pb::Crop> = eth80_views("cow", "cow1")
         .iter()
         .map(|f| pb::Crop {
             rgb: Some(pb::Image {
@@ -182,7 +230,7 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
         let opened = client
             .open_teach(pb::OpenTeachRequest {
                 label: Some(pb::Label {
-                    category: "tomato".into(),
+                    category: "cow".into(),
                     instance: String::new(),
                 }),
                 policy_json: String::new(),
@@ -198,16 +246,34 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
             .await
             .unwrap()
             .into_inner();
-        client
-            .add_teach_views(pb::TeachViewsRequest {
-                id: opened.id.clone(),
-                crops,
-            })
-            .await
-            .unwrap();
+        let mut answers = Vec::new();
+        for crop in crops {
+            let answer = client
+                .add_teach_views(pb::TeachViewsRequest {
+                    id: opened.id.clone(),
+                    crops: vec![crop],
+                    viewpoints: Vec::new(),
+                    no_wait: false,
+                })
+                .await
+                .unwrap()
+                .into_inner();
+            let more = answer.capture_more;
+            answers.push(answer);
+            if !more {
+                break;
+            }
+        }
+        // The stream sends the latest status (it may skip intermediate ones): read until it shows the
+        // last answer's.
         let mut statuses = Vec::new();
+        let last_captured = answers.last().unwrap().captured;
         while let Some(status) = watch.message().await.unwrap() {
+            let caught_up = status.captured == last_captured;
             statuses.push(status);
+            if caught_up {
+                break;
+            }
         }
         let committed = client
             .commit_teach(pb::TeachRef { id: opened.id })
@@ -216,8 +282,11 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
             .into_inner();
         (statuses, committed)
     });
-    assert_eq!(statuses.last().unwrap().state, "plateaued");
-    assert!(!statuses.last().unwrap().capture_more);
+    // The stream follows the answers, and the session stops once its arrivals are recognised.
+    let last = statuses.last().unwrap();
+    assert_eq!(last.state, "plateaued", "{last:?}");
+    assert!(!last.capture_more);
+    assert_eq!(last.captured, committed.captured);
     assert!(committed.stored >= 1 && committed.stored < committed.captured);
     assert!(server.terminate());
 }

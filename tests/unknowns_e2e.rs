@@ -372,6 +372,7 @@ fn an_observation_that_ends_unsure_queues_one_view() {
     let http = Client::new();
     let server = LoreProcess::start(data.path(), &[]);
     teach_cups_and_cars(&http, &server);
+    server.settle(&http);
 
     let opened: Value = http
         .post(server.url("/v1/observe"))

@@ -308,7 +308,15 @@ impl Recognition for RecognitionService {
                 .into_iter()
                 .map(|c| crop_from_pb(Some(c)))
                 .collect::<Result<Vec<_>, Error>>()?;
-            let status = engine.add_teach_views(&request.id, crops).await?;
+            let viewpoints = request
+                .viewpoints
+                .iter()
+                .map(|v| Viewpoint::new(v.azimuth_deg as f32, v.elevation_deg as f32))
+                .collect();
+            let views = crate::api::wire::with_viewpoints(crops, viewpoints)?;
+            let status = engine
+                .add_teach_views(&request.id, views, !request.no_wait)
+                .await?;
             Ok(teach_to_pb(&status.id, status.report))
         })
         .await
@@ -544,6 +552,42 @@ fn calibration_to_pb(c: crate::engine::calibrate::CalibrationReport) -> pb::Cali
         fitted_mce: c.fitted_mce.map_or(0.0, f64::from),
         fitted_nll: c.fitted_nll.unwrap_or(0.0),
         fitted_bins: c.fitted_bins.as_deref().map(bins_to_pb).unwrap_or_default(),
+        category: Some(answers_to_pb(&c.category)),
+        instance: Some(answers_to_pb(&c.instance)),
+        held_out: Some(held_out_to_pb(&c.held_out)),
+    }
+}
+
+fn answers_to_pb(a: &crate::engine::calibrate::AnswerReliability) -> pb::AnswerReliability {
+    pb::AnswerReliability {
+        answers: a.answers as u64,
+        ece: f64::from(a.ece),
+        mce: f64::from(a.mce),
+        wrong_above_999: a.wrong_above_999 as u64,
+        bins: bins_to_pb(&a.bins),
+    }
+}
+
+fn held_out_to_pb(h: &crate::engine::calibrate::HeldOutSummary) -> pb::HeldOutModel {
+    let level = |l: &crate::engine::calibrate::LevelSummary| pb::HeldOutLevel {
+        temperature: f64::from(l.temperature),
+        temperature_source: snake(&l.temperature_source),
+        fit_samples: l.fit_samples as u64,
+        fit_mistakes: l.fit_mistakes as u64,
+        threshold_samples: l.threshold_samples as u64,
+        threshold: l.threshold.map_or(0.0, f64::from),
+        groups_with_scale: l.groups_with_scale as u64,
+        pooled_scale: l.pooled_scale.map_or(0.0, f64::from),
+    };
+    pb::HeldOutModel {
+        current: h.current,
+        views: h.views as u64,
+        seconds: h.seconds,
+        new_views: h.samples.new_views as u64,
+        new_instances: h.samples.new_instances as u64,
+        new_categories: h.samples.new_categories as u64,
+        category: Some(level(&h.category)),
+        instance: Some(level(&h.instance)),
     }
 }
 
@@ -564,8 +608,6 @@ fn teach_to_pb(id: &str, r: TeachReport) -> pb::TeachStatus {
         state: snake(&r.state),
         captured: r.captured as u32,
         selected: r.selected as u32,
-        accuracy: r.accuracy.map_or(0.0, f64::from),
-        criterion: r.criterion.map_or(0.0, f64::from),
         interference: r.interference.map_or(0.0, f64::from),
         capture_more: r.capture_more,
         stop: r.stop.as_ref().map(snake).unwrap_or_default(),
@@ -575,11 +617,20 @@ fn teach_to_pb(id: &str, r: TeachReport) -> pb::TeachStatus {
             .map(|p| pb::TeachCurvePoint {
                 selected: p.selected as u32,
                 accuracy: f64::from(p.accuracy),
-                criterion: f64::from(p.criterion),
-                mean_margin: f64::from(p.mean_margin),
                 interference: p.interference.map_or(0.0, f64::from),
+                captured: p.captured as u32,
+                arrival_margin: f64::from(p.arrival_margin),
+                recognised: p.recognised,
+                streak: p.streak as u32,
+                covered: f64::from(p.covered),
             })
             .collect(),
+        streak: r.streak as u32,
+        patience: r.patience as u32,
+        next_view: r.next_view.map(|v| pb::Viewpoint {
+            azimuth_deg: f64::from(v.azimuth_deg),
+            elevation_deg: f64::from(v.elevation_deg),
+        }),
     }
 }
 
@@ -627,6 +678,9 @@ fn belief_to_pb(id: &str, b: BeliefReport) -> pb::Belief {
         mutual_information: f64::from(b.mutual_information),
         unknown: b.unknown,
         unknown_views: b.unknown_views as u32,
+        unknown_score: b.unknown_score.map(f64::from),
+        new_instance: b.new_instance,
+        new_instance_score: b.new_instance_score.map(f64::from),
         done: b.done,
         stop_reason: b
             .stop_reason
@@ -709,8 +763,11 @@ fn classification_to_pb(c: Classification) -> pb::ClassifyResponse {
             search_ms: c.timings.search_ms,
             total_ms: c.timings.total_ms,
         }),
-        novelty: c.novelty.unwrap_or(0.0),
         unknown_id: c.unknown_id.unwrap_or(0),
+        unknown_score: c.unknown_score,
+        new_instance: c.new_instance,
+        new_instance_score: c.new_instance_score,
+        compared_on: c.compared_on.to_string(),
     }
 }
 

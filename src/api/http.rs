@@ -389,17 +389,31 @@ async fn open_teach(
 async fn add_teach_views(
     State(engine): State<Engine>,
     Path(id): Path<String>,
+    query: Result<
+        axum::extract::Query<wire::TeachViewsQuery>,
+        axum::extract::rejection::QueryRejection,
+    >,
     body: JsonOrForm<wire::TeachViewsJson>,
 ) -> ApiResult<TeachStatus> {
-    let crops = match body {
-        JsonOrForm::Json(json) => json
-            .crops
-            .iter()
-            .map(|c| c.to_input())
-            .collect::<Result<Vec<_>, Error>>()?,
-        JsonOrForm::Form(form) => form.crops,
+    let wait = query
+        .map_err(|e| Error::InvalidRequest(format!("bad query: {}", e.body_text())))?
+        .wait
+        .unwrap_or(true);
+    let views = match body {
+        JsonOrForm::Json(json) => {
+            let crops = json
+                .crops
+                .iter()
+                .map(|c| c.to_input())
+                .collect::<Result<Vec<_>, Error>>()?;
+            wire::with_viewpoints(crops, json.viewpoints)?
+        }
+        JsonOrForm::Form(form) => {
+            let viewpoints = wire::form_viewpoints(&form)?;
+            wire::with_viewpoints(form.crops, viewpoints)?
+        }
     };
-    Ok(ApiJson(engine.add_teach_views(&id, crops).await?))
+    Ok(ApiJson(engine.add_teach_views(&id, views, wait).await?))
 }
 
 async fn teach_status(

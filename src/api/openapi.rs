@@ -204,6 +204,75 @@ pub fn document() -> Value {
                     "404": error_response("unknown_not_found")
                 }
             }},
+            "/v1/teach": {"post": {
+                "summary": "Open a teaching session for one label (JSON: label, optional policy and augment)",
+                "operationId": "openTeach",
+                "requestBody": {"required": true, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/OpenTeachRequest"}}}},
+                "responses": {
+                    "200": json_response("The new session", "TeachStatus"),
+                    "400": error_response("Invalid label, policy or augmentation"),
+                    "429": error_response("Too many sessions")
+                }
+            }},
+            "/v1/teach/{id}": {
+                "get": {
+                    "summary": "The session's state, curve and whether to capture more",
+                    "operationId": "getTeach",
+                    "parameters": [path_param("id")],
+                    "responses": {"200": json_response("Status", "TeachStatus"), "404": error_response("No such session")}
+                },
+                "delete": {
+                    "summary": "Abort the session: nothing is learned or kept",
+                    "operationId": "abortTeach",
+                    "parameters": [path_param("id")],
+                    "responses": {"200": json_response("Final status", "TeachStatus"), "404": error_response("No such session")}
+                }
+            },
+            "/v1/teach/{id}/views": {"post": {
+                "summary": "Offer captured views (one at a time, as the robot captures them); the answer is the state after the session processed them and says whether to capture more and where",
+                "operationId": "addTeachViews",
+                "parameters": [path_param("id"),
+                    {"name": "wait", "in": "query", "description": "false: answer once the views are accepted, before they are processed", "schema": {"type": "boolean", "default": true}}],
+                "requestBody": crop_body("TeachViewsRequest", "rgb (each followed by optional depth and mask) parts; optional azimuth_deg and elevation_deg fields, one pair per crop"),
+                "responses": {
+                    "200": json_response("Status after the views", "TeachStatus"),
+                    "400": error_response("Invalid image or viewpoint"),
+                    "404": error_response("No such session"),
+                    "409": error_response("The session is closed"),
+                    "413": error_response("Too many views")
+                }
+            }},
+            "/v1/teach/{id}/commit": {"post": {
+                "summary": "Learn the selected views into the live network and keep them (and only them)",
+                "operationId": "commitTeach",
+                "parameters": [path_param("id")],
+                "responses": {
+                    "200": json_response("What was stored and discarded", "TeachCommitted"),
+                    "404": error_response("No such session"),
+                    "409": error_response("The session is closed or still processing")
+                }
+            }},
+            "/v1/classes/{category}/views": {"get": {
+                "summary": "Stored views of a category",
+                "operationId": "categoryViews",
+                "parameters": [path_param("category")],
+                "responses": {"200": json_response("The views", "ViewList"), "404": error_response("No such category")}
+            }},
+            "/v1/classes/{category}/{instance}/views": {"get": {
+                "summary": "Stored views of one instance",
+                "operationId": "instanceViews",
+                "parameters": [path_param("category"), path_param("instance")],
+                "responses": {"200": json_response("The views", "ViewList"), "404": error_response("No such instance")}
+            }},
+            "/v1/views/{id}/thumbnail": {"get": {
+                "summary": "PNG thumbnail of a stored view",
+                "operationId": "viewThumbnail",
+                "parameters": [path_param("id")],
+                "responses": {
+                    "200": {"description": "PNG", "content": {"image/png": {"schema": {"type": "string", "format": "binary"}}}},
+                    "404": error_response("No such view")
+                }
+            }},
             "/v1/calibration/fit": {"post": {
                 "summary": "Fit the softmax temperature on the held-out evidence and apply it (persisted)",
                 "operationId": "fitCalibration",
@@ -219,10 +288,58 @@ pub fn document() -> Value {
 
 fn schemas() -> Value {
     let mut all = base_schemas();
-    if let (Some(all), Value::Object(more)) = (all.as_object_mut(), queue_schemas()) {
-        all.extend(more);
+    for group in [queue_schemas(), teach_schemas()] {
+        if let (Some(all), Value::Object(more)) = (all.as_object_mut(), group) {
+            all.extend(more);
+        }
     }
     all
+}
+
+/// Teaching sessions and stored views.
+fn teach_schemas() -> Value {
+    json!({
+        "Viewpoint": {"type": "object", "required": ["azimuth_deg", "elevation_deg"], "properties": {
+            "azimuth_deg": {"type": "number"}, "elevation_deg": {"type": "number", "minimum": -90, "maximum": 90}
+        }},
+        "OpenTeachRequest": {"type": "object", "required": ["label"], "properties": {
+            "label": {"$ref": "#/components/schemas/Label"},
+            "policy": {"type": "object", "description": "selection, stop, margin, patience, min_views, max_views, per_arrival, replay_passes"},
+            "augment": {"type": "object", "description": "copies and the lighting/background ranges"}
+        }},
+        "TeachViewsRequest": {"type": "object", "required": ["crops"], "properties": {
+            "crops": {"type": "array", "items": {"$ref": "#/components/schemas/Crop"}},
+            "viewpoints": {"type": "array", "items": {"$ref": "#/components/schemas/Viewpoint"}, "description": "One per crop, or none"}
+        }},
+        "TeachStatus": {"type": "object", "properties": {
+            "id": {"type": "string"},
+            "label": {"$ref": "#/components/schemas/Label"},
+            "state": {"type": "string", "enum": ["capturing", "training", "plateaued", "committed", "aborted"]},
+            "captured": {"type": "integer"}, "selected": {"type": "integer"},
+            "capture_more": {"type": "boolean", "description": "False once arrivals stopped teaching the session anything"},
+            "stop": {"type": "string", "enum": ["plateau", "max_views"]},
+            "streak": {"type": "integer"}, "patience": {"type": "integer"},
+            "next_view": {"$ref": "#/components/schemas/Viewpoint"},
+            "interference": {"type": "number"}, "probe_accuracy_before": {"type": "number"},
+            "curve": {"type": "array", "items": {"type": "object", "properties": {
+                "captured": {"type": "integer"}, "selected": {"type": "integer"},
+                "arrival_margin": {"type": "number"}, "recognised": {"type": "boolean"},
+                "streak": {"type": "integer"}, "accuracy": {"type": "number"}, "covered": {"type": "number"},
+                "probe_accuracy": {"type": "number"}, "interference": {"type": "number"}
+            }}},
+            "policy": {"type": "object"},
+            "augment": {"type": "object"}
+        }},
+        "TeachCommitted": {"type": "object", "properties": {
+            "id": {"type": "string"}, "label": {"$ref": "#/components/schemas/Label"},
+            "captured": {"type": "integer"}, "stored": {"type": "integer"}, "discarded": {"type": "integer"},
+            "augmented": {"type": "integer"},
+            "view_ids": {"type": "array", "items": {"type": "integer"}},
+            "nodes": {"type": "integer"},
+            "report": {"$ref": "#/components/schemas/TeachStatus"}
+        }},
+        "ViewList": {"type": "object", "properties": {"views": {"type": "array", "items": {"type": "object"}}}}
+    })
 }
 
 /// The unknown queue and calibration (one `json!` call per group keeps macro recursion bounded).
@@ -263,13 +380,21 @@ fn queue_schemas() -> Value {
             "sources": {"type": "object", "properties": {
                 "corrections": {"type": "integer"}, "unknowns": {"type": "integer"}, "teaching": {"type": "integer"}
             }},
-            "temperature": {"type": "number"},
-            "temperature_source": {"type": "string", "enum": ["config", "fitted"]},
+            "temperature": {"type": "number", "description": "Category softmax temperature answers use now"},
+            "temperature_source": {"type": "string", "enum": ["config", "held_out", "fitted"]},
             "ece": {"type": "number"}, "mce": {"type": "number"}, "nll": {"type": "number"},
             "bins": {"type": "array", "items": {"$ref": "#/components/schemas/ReliabilityBin"}},
             "fitted_temperature": {"type": "number"}, "fitted_ece": {"type": "number"},
             "fitted_mce": {"type": "number"}, "fitted_nll": {"type": "number"},
-            "fitted_bins": {"type": "array", "items": {"$ref": "#/components/schemas/ReliabilityBin"}}
+            "fitted_bins": {"type": "array", "items": {"$ref": "#/components/schemas/ReliabilityBin"}},
+            "category": {"$ref": "#/components/schemas/AnswerReliability"},
+            "instance": {"$ref": "#/components/schemas/AnswerReliability"},
+            "held_out": {"type": "object", "description": "The model answers are calibrated with: current, views, samples, and per level temperature, threshold and scales"}
+        }},
+        "AnswerReliability": {"type": "object", "description": "Reliability of the confidences classify returned for views whose label was learned later", "properties": {
+            "answers": {"type": "integer"}, "ece": {"type": "number"}, "mce": {"type": "number"},
+            "wrong_above_999": {"type": "integer"},
+            "bins": {"type": "array", "items": {"$ref": "#/components/schemas/ReliabilityBin"}}
         }},
         "CalibrationFit": {"type": "object", "properties": {
             "previous_temperature": {"type": "number"}, "temperature": {"type": "number"},
@@ -338,9 +463,15 @@ fn base_schemas() -> Value {
             "category": {"type": "string"}, "instance": {"type": "string"}, "confidence": {"type": "number"}
         }},
         "Classification": {"type": "object", "properties": {
-            "category": {"type": "string"}, "instance": {"type": "string"},
-            "confidence": {"type": "number"}, "instance_confidence": {"type": "number"},
-            "unknown": {"type": "boolean"}, "novelty": {"type": "number"},
+            "category": {"type": "string", "description": "The top of top_k; empty while nothing is learned"},
+            "instance": {"type": "string"},
+            "confidence": {"type": "number", "description": "Probability of category, given a learned category"},
+            "instance_confidence": {"type": "number", "description": "Probability of being that instance, new instances taken into account"},
+            "unknown": {"type": "boolean", "description": "No learned category"},
+            "unknown_score": {"type": "number", "description": "Category novelty: 0 typical of a new instance of a learned category, above 1 unknown"},
+            "new_instance": {"type": "boolean", "description": "None of the learned instances"},
+            "new_instance_score": {"type": "number", "description": "Instance novelty on the same scale"},
+            "compared_on": {"type": "string", "enum": ["rgb", "rgb_depth"]},
             "top_k": {"type": "array", "items": {"$ref": "#/components/schemas/Scored"}},
             "top_k_instances": {"type": "array", "items": {"$ref": "#/components/schemas/Scored"}},
             "steps": {"type": "array", "items": {"type": "string"}},
@@ -363,7 +494,9 @@ fn base_schemas() -> Value {
             "categories": {"type": "array", "items": {"type": "array"}},
             "category": {"type": "string"}, "instance": {"type": "string"},
             "confidence": {"type": "number"}, "entropy": {"type": "number"}, "margin": {"type": "number"},
-            "unknown": {"type": "boolean"}, "done": {"type": "boolean"},
+            "unknown": {"type": "boolean"}, "unknown_score": {"type": "number"},
+            "new_instance": {"type": "boolean"}, "new_instance_score": {"type": "number"},
+            "done": {"type": "boolean"},
             "stop_reason": {"type": "string"},
             "next_view": {"type": "object"}
         }},

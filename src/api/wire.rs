@@ -339,4 +339,63 @@ pub struct OpenTeachJson {
 #[serde(deny_unknown_fields)]
 pub struct TeachViewsJson {
     pub crops: Vec<CropJson>,
+    /// One per crop when given: where the camera was.
+    #[serde(default)]
+    pub viewpoints: Vec<crate::engine::observe::Viewpoint>,
+}
+
+/// Pairs crops with the viewpoints given for them (all or none).
+pub fn with_viewpoints<T>(
+    crops: Vec<T>,
+    viewpoints: Vec<crate::engine::observe::Viewpoint>,
+) -> Result<Vec<(T, Option<crate::engine::observe::Viewpoint>)>, Error> {
+    if viewpoints.is_empty() {
+        return Ok(crops.into_iter().map(|c| (c, None)).collect());
+    }
+    if viewpoints.len() != crops.len() {
+        return Err(Error::InvalidRequest(format!(
+            "{} viewpoints for {} crops; give one per crop or none",
+            viewpoints.len(),
+            crops.len()
+        )));
+    }
+    Ok(crops
+        .into_iter()
+        .zip(viewpoints.into_iter().map(Some))
+        .collect())
+}
+
+/// Every `azimuth_deg`/`elevation_deg` pair of a form, in order.
+pub fn form_viewpoints(
+    form: &MultipartBody,
+) -> Result<Vec<crate::engine::observe::Viewpoint>, Error> {
+    let numbers = |name: &str| -> Result<Vec<f32>, Error> {
+        form.fields
+            .iter()
+            .filter(|(n, _)| n == name)
+            .map(|(_, v)| {
+                v.trim()
+                    .parse()
+                    .map_err(|_| Error::InvalidRequest(format!("`{name}` must be a number")))
+            })
+            .collect()
+    };
+    let (azimuths, elevations) = (numbers("azimuth_deg")?, numbers("elevation_deg")?);
+    if azimuths.len() != elevations.len() {
+        return Err(Error::InvalidRequest(
+            "every viewpoint needs both `azimuth_deg` and `elevation_deg`".into(),
+        ));
+    }
+    Ok(azimuths
+        .into_iter()
+        .zip(elevations)
+        .map(|(a, e)| crate::engine::observe::Viewpoint::new(a, e))
+        .collect())
+}
+
+/// `?wait=false` answers a teaching upload once its views are accepted, before they are processed.
+#[derive(Debug, Default, Deserialize)]
+pub struct TeachViewsQuery {
+    #[serde(default)]
+    pub wait: Option<bool>,
 }

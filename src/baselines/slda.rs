@@ -2,9 +2,11 @@
 //! shared covariance, prediction by the class linear scores of
 //! `P = (Σ + shrinkage·I)⁻¹`.
 //!
-//! The covariance update of every input is the one of [`WhitenState::observe`]
-//! (`Σ ← a Σ + b δ δᵀ`, `δ` the deviation from the class mean before it moves),
-//! but the rank-one updates are applied [`BLOCK`] at a time: their composition
+//! The covariance update of every input is Hayes & Kanan's (`Σ ← a Σ + b δ δᵀ`
+//! with `a = n/(n+1)`, `b = n/(n+1)²`, `n` the inputs so far and `δ` the
+//! deviation from the class mean before it moves; lore's own learner weights
+//! `δ` by the class count instead, see [`WhitenState::observe`]), but the
+//! rank-one updates are applied [`BLOCK`] at a time: their composition
 //! is `Σ ← (Π a) Σ + Σⱼ βⱼ δⱼ δⱼᵀ` with `βⱼ = bⱼ Πᵢ₍ᵢ₎₌ⱼ₊₁ aᵢ`, so the large
 //! triangle is streamed through once per block instead of once per input.
 
@@ -138,7 +140,7 @@ impl Learner for StreamingLda {
 
     fn learn(&mut self, x: &[f32], label: &Label) -> Result<(), SoinnError> {
         check(x, self.dim)?;
-        // As `WhitenState::observe`, with the covariance update deferred.
+        // Hayes & Kanan's update, deferred.
         let st = &mut self.stats;
         let (mean, n_c) = st
             .means
@@ -213,8 +215,11 @@ mod tests {
     fn blocked_updates_match_the_streaming_statistics() {
         let dim = 7;
         let cfg = WhitenConfig::default();
-        let mut reference = WhitenState::new(dim, &cfg);
         let mut lda = StreamingLda::new(dim, cfg.shrinkage);
+        // One rank-one update per input, in the published form.
+        let mut sigma = vec![0.0f64; dim * (dim + 1) / 2];
+        let mut means: std::collections::BTreeMap<String, (Vec<f64>, u64)> = Default::default();
+        let mut count = 0u64;
         let mut state = 7u64;
         for k in 0..(2 * BLOCK + 5) {
             let x: Vec<f32> = (0..dim)
@@ -226,13 +231,34 @@ mod tests {
                 })
                 .collect();
             let label = Label::category(format!("c{}", k % 3));
-            reference.observe(&x, &label.category);
+            let (mean, n_c) = means
+                .entry(label.category.clone())
+                .or_insert_with(|| (vec![0.0; dim], 0));
+            let dev: Vec<f64> = x
+                .iter()
+                .zip(mean.iter())
+                .map(|(&a, &m)| f64::from(a) - m)
+                .collect();
+            let n = count as f64;
+            let (a, b) = (n / (n + 1.0), n / ((n + 1.0) * (n + 1.0)));
+            for i in 0..dim {
+                for j in 0..=i {
+                    let t = crate::soinn::metric::tri(i, j);
+                    sigma[t] = a * sigma[t] + b * dev[i] * dev[j];
+                }
+            }
+            let nc = *n_c as f64;
+            for (m, &xi) in mean.iter_mut().zip(&x) {
+                *m = (*m * nc + f64::from(xi)) / (nc + 1.0);
+            }
+            *n_c += 1;
+            count += 1;
             lda.learn(&x, &label).unwrap();
         }
         lda.finish().unwrap();
-        assert_eq!(lda.stats.count, reference.count);
-        assert_eq!(lda.stats.means, reference.means);
-        for (a, b) in lda.stats.sigma.iter().zip(&reference.sigma) {
+        assert_eq!(lda.stats.count, count);
+        assert_eq!(lda.stats.means, means);
+        for (a, b) in lda.stats.sigma.iter().zip(&sigma) {
             assert!((a - b).abs() <= 1e-12 * b.abs().max(1e-3), "{a} {b}");
         }
     }

@@ -17,11 +17,15 @@
 
 use serde::Serialize;
 
-use super::observe::calibration::{negative_log_likelihood, softmax_distances};
-use super::observe::{fit_temperature, reliability, DistanceSample, Reliability};
 use super::Engine;
 use crate::error::{Error, Result};
-use crate::store::evidence::{EvidenceRecord, EvidenceSource};
+pub use crate::openset::calibration::mistakes;
+use crate::openset::calibration::{
+    fit_temperature, negative_log_likelihood, reliability, softmax_distances, DistanceSample,
+    Reliability, ReliabilityBin,
+};
+use crate::soinn::Label;
+use crate::store::evidence::{AnswerRecord, EvidenceRecord, EvidenceSource};
 use crate::store::migrate::META_TREE;
 
 /// Bins of the reported reliability diagram.
@@ -57,7 +61,7 @@ pub struct CalibrationReport {
     pub mce: f32,
     /// Mean negative log-likelihood of the true categories at `temperature`.
     pub nll: f64,
-    pub bins: Vec<super::observe::ReliabilityBin>,
+    pub bins: Vec<ReliabilityBin>,
     /// The temperature minimising the samples' NLL; absent while the evidence holds no mistake.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fitted_temperature: Option<f32>,
@@ -68,7 +72,84 @@ pub struct CalibrationReport {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fitted_nll: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub fitted_bins: Option<Vec<super::observe::ReliabilityBin>>,
+    pub fitted_bins: Option<Vec<ReliabilityBin>>,
+    /// Reliability of the category `confidence` classify returned for the held-out views.
+    pub category: AnswerReliability,
+    /// Reliability of the `instance_confidence` it returned, for held-out views whose label names an
+    /// instance (an instance answer for an instance never taught is always wrong).
+    pub instance: AnswerReliability,
+    /// The model answers are calibrated with, fitted on the learned views.
+    pub held_out: HeldOutSummary,
+}
+
+/// Reliability of answers as they were given.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct AnswerReliability {
+    pub answers: usize,
+    pub ece: f32,
+    pub mce: f32,
+    /// Wrong answers given with a confidence of at least 0.999.
+    pub wrong_above_999: usize,
+    pub bins: Vec<ReliabilityBin>,
+}
+
+/// What the held-out model was fitted on and what it set.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct HeldOutSummary {
+    /// Whether it describes the network as it is now (it is refitted shortly after the learner goes quiet).
+    pub current: bool,
+    /// Learned views it was fitted on, and how long the fit took.
+    pub views: usize,
+    pub seconds: f64,
+    pub samples: crate::openset::SampleCounts,
+    pub category: LevelSummary,
+    pub instance: LevelSummary,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct LevelSummary {
+    pub temperature: f32,
+    /// `held_out` (fitted on the learned views) or `fallback` (too few of them, or no mistakes).
+    pub temperature_source: crate::openset::TemperatureSource,
+    pub fit_samples: usize,
+    pub fit_mistakes: usize,
+    /// Held-out scores the novelty threshold was set from; no threshold below ten.
+    pub threshold_samples: usize,
+    pub threshold: Option<f32>,
+    /// Groups (categories, or finest labels) with a spread of their own, and the pooled spread.
+    pub groups_with_scale: usize,
+    pub pooled_scale: Option<f32>,
+}
+
+impl LevelSummary {
+    fn of(level: &crate::openset::Level) -> Self {
+        Self {
+            temperature: level.temperature,
+            temperature_source: level.temperature_source,
+            fit_samples: level.fit_samples,
+            fit_mistakes: level.fit_mistakes,
+            threshold_samples: level.threshold_samples,
+            threshold: level.threshold.map(|t| t.at),
+            groups_with_scale: level.scales.len(),
+            pooled_scale: level.pooled_scale,
+        }
+    }
+}
+
+fn answer_reliability(pairs: impl Iterator<Item = (f32, bool)>) -> AnswerReliability {
+    let (confidences, correct): (Vec<f32>, Vec<bool>) = pairs.unzip();
+    let r = reliability(&confidences, &correct, BINS);
+    AnswerReliability {
+        answers: confidences.len(),
+        ece: r.ece,
+        mce: r.mce,
+        wrong_above_999: confidences
+            .iter()
+            .zip(&correct)
+            .filter(|(&c, &ok)| c >= 0.999 && !ok)
+            .count(),
+        bins: r.bins,
+    }
 }
 
 /// The answer to a fit: what was in use, what is now.
@@ -94,20 +175,6 @@ pub fn reliability_at(samples: &[DistanceSample], temperature: f32) -> Reliabili
     reliability(&confidences, &correct, BINS)
 }
 
-/// Samples whose most probable label is of a wrong category.
-pub fn mistakes(samples: &[DistanceSample]) -> usize {
-    samples
-        .iter()
-        .filter(|s| {
-            s.distances
-                .iter()
-                .enumerate()
-                .min_by(|a, b| a.1.total_cmp(b.1))
-                .is_some_and(|(i, _)| !s.correct.get(i).copied().unwrap_or(false))
-        })
-        .count()
-}
-
 /// A sample only says something about calibration when the learner knows both a right and a wrong class.
 pub fn informative(sample: &DistanceSample) -> bool {
     sample.correct.iter().any(|&c| c)
@@ -119,7 +186,8 @@ pub fn report(
     records: &[EvidenceRecord],
     capacity: usize,
     temperature: f32,
-    fitted_in_use: bool,
+    temperature_source: &'static str,
+    held_out: HeldOutSummary,
 ) -> CalibrationReport {
     let samples: Vec<DistanceSample> = records.iter().map(|r| r.sample.clone()).collect();
     let count = |source| records.iter().filter(|r| r.source == source).count();
@@ -143,7 +211,7 @@ pub fn report(
             teaching: count(EvidenceSource::Teach),
         },
         temperature,
-        temperature_source: if fitted_in_use { "fitted" } else { "config" },
+        temperature_source,
         ece: current.ece,
         mce: current.mce,
         nll: negative_log_likelihood(&samples, temperature),
@@ -153,6 +221,18 @@ pub fn report(
         fitted_mce: fitted.as_ref().map(|f| f.1.mce),
         fitted_nll: fitted.as_ref().map(|f| f.2),
         fitted_bins: fitted.map(|f| f.1.bins),
+        category: answer_reliability(
+            records
+                .iter()
+                .filter_map(|r| r.answer)
+                .map(|a| (a.category_confidence, a.category_correct)),
+        ),
+        instance: answer_reliability(
+            records
+                .iter()
+                .filter_map(|r| r.answer.and_then(|a| a.instance)),
+        ),
+        held_out,
     }
 }
 
@@ -174,44 +254,89 @@ pub fn unix_seconds() -> u64 {
 }
 
 impl Engine {
-    /// The held-out sample of a view whose true category is `category`, scored by the live network before it
-    /// learns the view; `None` when it would say nothing (empty network, or the category not yet known).
+    /// The held-out sample of a view whose true label is `truth`, scored by the live network before it learns
+    /// the view, with the answer classify gave for it; `None` when it would say nothing (empty network, or the
+    /// category not yet known).
     pub fn held_out_evidence(
         &self,
         vector: &[f32],
-        category: &str,
+        truth: &Label,
         source: EvidenceSource,
     ) -> Option<EvidenceRecord> {
-        let network = self.learner().read();
-        if network.node_count() == 0 {
-            return None;
-        }
-        let (labels, distances): (Vec<_>, Vec<f32>) =
-            network.class_distances(vector).ok()?.into_iter().unzip();
-        drop(network);
+        let (labels, distances): (Vec<_>, Vec<f32>) = {
+            let network = self.learner().read();
+            if network.node_count() == 0 {
+                return None;
+            }
+            network.class_distances(vector).ok()?.into_iter().unzip()
+        };
         let sample = DistanceSample {
             distances,
             correct: labels
                 .iter()
-                .map(|l: &crate::soinn::Label| l.category == category)
+                .map(|l: &Label| l.category == truth.category)
                 .collect(),
         };
-        informative(&sample).then(|| EvidenceRecord {
+        if !informative(&sample) {
+            return None;
+        }
+        let answer = self.answer(vector).ok().flatten().map(|a| AnswerRecord {
+            category_confidence: a.confidence as f32,
+            category_correct: a.category == truth.category,
+            instance: truth
+                .instance
+                .is_some()
+                .then(|| (a.label_confidence as f32, a.label == *truth)),
+        });
+        Some(EvidenceRecord {
             sample,
             source,
             created_at: unix_seconds(),
+            answer,
         })
     }
 
-    /// Calibration over the evidence ring; cached until the ring or the temperature changes.
+    /// The category temperature in use and where it comes from: an operator's fit, the held-out model, or
+    /// the configuration.
+    pub fn category_temperature(&self) -> (f32, &'static str) {
+        if self.temperature_fitted() {
+            return (self.temperature(), "fitted");
+        }
+        let fitted = self.held_out().current();
+        match fitted.model.category.temperature_source {
+            crate::openset::TemperatureSource::HeldOut => {
+                (fitted.model.category.temperature, "held_out")
+            }
+            crate::openset::TemperatureSource::Fallback => (self.temperature(), "config"),
+        }
+    }
+
+    fn held_out_summary(&self) -> HeldOutSummary {
+        let fitted = self.held_out().current();
+        HeldOutSummary {
+            current: fitted.generation == self.learner().generation(),
+            views: fitted.views,
+            seconds: fitted.seconds,
+            samples: fitted.model.samples.clone(),
+            category: LevelSummary::of(&fitted.model.category),
+            instance: LevelSummary::of(&fitted.model.instance),
+        }
+    }
+
+    /// Calibration over the evidence ring; the part computed from the ring is cached until the ring or the
+    /// temperature changes.
     pub fn calibration(&self) -> CalibrationReport {
         let evidence = self.learner().store().evidence();
-        let temperature = self.temperature();
+        let (temperature, source) = self.category_temperature();
         let version = evidence.lock().version;
+        let held_out = self.held_out_summary();
         let mut cache = self.inner.calibration_cache.lock();
         if let Some((v, t, report)) = cache.as_ref() {
             if *v == version && *t == temperature.to_bits() {
-                return report.clone();
+                let mut report = report.clone();
+                report.temperature_source = source;
+                report.held_out = held_out;
+                return report;
             }
         }
         let (version, records) = evidence.snapshot();
@@ -219,7 +344,8 @@ impl Engine {
             &records,
             self.config().calibration_capacity,
             temperature,
-            self.temperature_fitted(),
+            source,
+            held_out,
         );
         *cache = Some((version, temperature.to_bits(), report.clone()));
         report

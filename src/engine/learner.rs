@@ -52,10 +52,16 @@ enum Command {
     Checkpoint {
         reply: oneshot::Sender<Result<()>>,
     },
+    /// Fold the inputs since the last whitening estimate into it now (journaled), if there are any.
+    RefreshMetric {
+        reply: oneshot::Sender<()>,
+    },
 }
 
 pub struct Learner {
     network: Arc<RwLock<Soinn>>,
+    /// Bumped after every change applied to the network, so derived state can tell it is stale.
+    generation: Arc<std::sync::atomic::AtomicU64>,
     sender: Mutex<Option<Sender<Command>>>,
     worker: Mutex<Option<JoinHandle<()>>>,
     store: LearnerStore,
@@ -137,9 +143,11 @@ impl Learner {
         }
         tracing::info!(nodes = network.node_count(), replayed, "learner recovered");
         let network = Arc::new(RwLock::new(network));
+        let generation = Arc::new(std::sync::atomic::AtomicU64::new(0));
         let (sender, receiver) = crossbeam_channel::bounded(QUEUE_DEPTH);
         let mut writer = Writer {
             network: network.clone(),
+            generation: generation.clone(),
             store: store.clone(),
             last_seq,
             since_checkpoint: replayed,
@@ -154,6 +162,7 @@ impl Learner {
             .map_err(|e| Error::Internal(format!("cannot start learner thread: {e}")))?;
         Ok(Self {
             network,
+            generation,
             sender: Mutex::new(Some(sender)),
             worker: Mutex::new(Some(worker)),
             store,
@@ -163,6 +172,16 @@ impl Learner {
     /// Read access for classification; hold it only for one query.
     pub fn read(&self) -> parking_lot::RwLockReadGuard<'_, Soinn> {
         self.network.read()
+    }
+
+    /// The shared network and generation counter, for derived state kept by other threads.
+    pub fn handles(&self) -> (Arc<RwLock<Soinn>>, Arc<std::sync::atomic::AtomicU64>) {
+        (self.network.clone(), self.generation.clone())
+    }
+
+    /// Changes applied to the network since the learner opened.
+    pub fn generation(&self) -> u64 {
+        self.generation.load(std::sync::atomic::Ordering::Acquire)
     }
 
     pub fn store(&self) -> &LearnerStore {
@@ -209,6 +228,15 @@ impl Learner {
         rx.await.map_err(|_| Error::ShuttingDown)?
     }
 
+    /// Brings the whitened metric up to date with every input learned (as the idle refresh would), so that a
+    /// copy taken now measures distances as the network will once it goes quiet. Journaled, so replay stays
+    /// exact.
+    pub async fn refresh_metric(&self) -> Result<()> {
+        let (reply, rx) = oneshot::channel();
+        self.send(Command::RefreshMetric { reply })?;
+        rx.await.map_err(|_| Error::ShuttingDown)
+    }
+
     pub fn checkpoint_blocking(&self) -> Result<()> {
         let (reply, rx) = oneshot::channel();
         self.send(Command::Checkpoint { reply })?;
@@ -245,6 +273,7 @@ enum Applied {
 
 struct Writer {
     network: Arc<RwLock<Soinn>>,
+    generation: Arc<std::sync::atomic::AtomicU64>,
     store: LearnerStore,
     last_seq: u64,
     since_checkpoint: usize,
@@ -258,6 +287,11 @@ struct Writer {
 }
 
 impl Writer {
+    fn bump(&self) {
+        self.generation
+            .fetch_add(1, std::sync::atomic::Ordering::Release);
+    }
+
     fn run(&mut self, commands: Receiver<Command>) {
         loop {
             let wait = self
@@ -291,6 +325,13 @@ impl Writer {
                 Command::Checkpoint { reply } => {
                     let _ = reply.send(self.checkpoint());
                 }
+                Command::RefreshMetric { reply } => {
+                    // `--idle-refresh-ms 0` keeps the metric on its doubling schedule only.
+                    if self.idle_refresh.is_some() {
+                        self.refresh_when_idle();
+                    }
+                    let _ = reply.send(());
+                }
             }
             if self.since_checkpoint >= self.checkpoint_every {
                 if let Err(e) = self.checkpoint() {
@@ -305,8 +346,9 @@ impl Writer {
         }
     }
 
-    /// The whitening is re-estimated on a doubling schedule while learning; once the learner goes quiet, the
-    /// inputs since the last estimate are folded in too, so classification uses everything that was taught.
+    /// The whitening is re-estimated on a doubling schedule while learning; once the learner goes quiet (or a
+    /// teaching session is about to copy the network), the inputs since the last estimate are folded in too,
+    /// so distances reflect everything that was taught.
     fn refresh_when_idle(&mut self) {
         let stale = {
             let network = self.network.read();
@@ -324,6 +366,7 @@ impl Writer {
             Ok(seqs) => {
                 let mut network = self.network.write();
                 let _ = apply(&mut network, &entry);
+                self.bump();
                 self.inputs_at_refresh = network.stats().inputs;
                 self.last_seq = seqs[0];
                 self.since_checkpoint += 1;
@@ -377,7 +420,9 @@ impl Writer {
             self.since_checkpoint += 1;
             // The lock is taken per step, so a reader waits for one learning step at most, never a whole batch.
             let mut network = self.network.write();
-            match apply(&mut network, entry) {
+            let applied = apply(&mut network, entry);
+            self.bump();
+            match applied {
                 Ok(Applied::Learn(outcome)) => learned.push(Learned {
                     outcome,
                     view_id,
@@ -430,7 +475,9 @@ impl Writer {
                 ..Alongside::default()
             },
         )?;
-        let applied = apply(&mut self.network.write(), &entry).map_err(soinn_error)?;
+        let applied = apply(&mut self.network.write(), &entry);
+        self.bump();
+        let applied = applied.map_err(soinn_error)?;
         self.last_seq = seqs[0];
         self.since_checkpoint += 1;
         let nodes_removed = match applied {

@@ -2,6 +2,7 @@
 //! types into these calls and [`crate::error::Error`] back into wire errors.
 
 pub mod calibrate;
+pub mod heldout;
 pub mod learner;
 pub mod observation;
 pub mod observe;
@@ -46,6 +47,7 @@ struct Inner {
     perceiver: Perceiver,
     model_id: String,
     learner: Learner,
+    held_out: Arc<heldout::HeldOut>,
     counters: Counters,
     observations: Sessions<ObservationEntry>,
     teaching: Sessions<teaching::TeachEntry>,
@@ -117,6 +119,21 @@ impl Engine {
             config.checkpoint_every,
             config.idle_refresh(),
         )?;
+        let held_out = {
+            let (network, generation) = learner.handles();
+            let quiet =
+                config.idle_refresh().unwrap_or_default() + std::time::Duration::from_millis(250);
+            heldout::HeldOut::start(
+                heldout::Sources {
+                    network,
+                    generation,
+                    store: learner.store().clone(),
+                    config: config.open_set()?,
+                    views_per_label: config.held_out_views_per_label,
+                },
+                quiet,
+            )?
+        };
         let counters = Counters::open(&store)?;
         let config_sessions = (
             config.max_sessions,
@@ -162,6 +179,7 @@ impl Engine {
                 perceiver,
                 model_id,
                 learner,
+                held_out,
                 counters,
                 observations,
                 teaching: Sessions::new("teaching", config_sessions.0, config_sessions.1),
@@ -194,6 +212,11 @@ impl Engine {
 
     pub fn learner(&self) -> &Learner {
         &self.inner.learner
+    }
+
+    /// The open-set and calibration model, refitted as the network grows.
+    pub fn held_out(&self) -> &heldout::HeldOut {
+        &self.inner.held_out
     }
 
     pub fn observations(&self) -> &Sessions<ObservationEntry> {
@@ -262,6 +285,7 @@ impl Engine {
 
     /// Finishes queued learning, writes a final checkpoint and flushes; called once the front-ends stopped.
     pub fn shutdown(&self) -> Result<()> {
+        self.inner.held_out.shutdown();
         self.inner.learner.shutdown();
         self.inner.perceiver.features.shutdown();
         self.inner.store.flush()?;

@@ -3,7 +3,9 @@
 
 use serde::Serialize;
 
-use super::observe::{BeliefReport, ObservationSession, ObservePolicy, ViewEvidence, Viewpoint};
+use super::observe::{
+    BeliefReport, Novelty, ObservationSession, ObservePolicy, ViewEvidence, Viewpoint,
+};
 use super::perceive::{ms, CropInput};
 use super::unknowns::Pending;
 use super::Engine;
@@ -90,13 +92,14 @@ pub struct ObservationStep {
     pub id: String,
     #[serde(flatten)]
     pub belief: BeliefReport,
-    /// The view's own (unfused) best category and whether the learner called it unknown.
+    /// The view's own (unfused) best category, and its own two novelty verdicts.
     pub view_category: String,
     pub view_unknown: bool,
+    pub view_new_instance: bool,
     pub total_ms: f64,
 }
 
-fn check_viewpoint(v: &Viewpoint) -> Result<()> {
+pub fn check_viewpoint(v: &Viewpoint) -> Result<()> {
     if !(v.azimuth_deg.is_finite() && v.elevation_deg.is_finite()) {
         return Err(Error::InvalidRequest(
             "viewpoint angles must be finite".into(),
@@ -135,45 +138,50 @@ impl Engine {
         // Fail fast on an unknown id before spending inference on the crop.
         self.observations().get(id)?;
         let perceived = self.perceive(crop).await?;
-        let (evidence, view_category, view_unknown, prediction) = {
-            let network = self.learner().read();
-            if network.node_count() == 0 {
-                return Err(Error::NotFound(
-                    "nothing has been learned yet, so there is nothing to recognise".into(),
-                ));
-            }
-            let (prediction, probabilities) = network
-                .classify_with_probabilities(&perceived.vector, 3, self.temperature())
-                .map_err(super::learner::soinn_error)?;
-            let category = prediction.category.clone();
-            let mut top: Vec<StoredScore> = probabilities
+        let query = perceived.query(self.compare_with_depth());
+        let Some(answer) = self.answer(query)? else {
+            return Err(Error::NotFound(
+                "nothing has been learned yet, so there is nothing to recognise".into(),
+            ));
+        };
+        let top: Vec<StoredScore> = answer
+            .categories
+            .iter()
+            .take(super::recognition::DEFAULT_TOP_K)
+            .map(|(c, p)| StoredScore {
+                category: c.clone(),
+                instance: None,
+                confidence: *p,
+            })
+            .collect();
+        let prediction = StoredPrediction {
+            category: answer.category.clone(),
+            instance: answer.label.instance.clone(),
+            confidence: answer.confidence,
+            novelty: Some(answer.unknown_score),
+            top_k: top,
+        };
+        let view_category = answer.category.clone();
+        let view_unknown = answer.unknown;
+        let view_new_instance = answer.new_instance;
+        let evidence = ViewEvidence {
+            categories: answer
                 .categories
                 .iter()
-                .map(|(c, p)| StoredScore {
-                    category: c.clone(),
-                    instance: None,
-                    confidence: f64::from(*p),
-                })
-                .collect();
-            top.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
-            top.truncate(super::recognition::DEFAULT_TOP_K);
-            let stored = StoredPrediction {
-                category: prediction.category.clone(),
-                instance: prediction.label.instance.clone(),
-                confidence: top
-                    .iter()
-                    .find(|s| s.category == prediction.category)
-                    .map_or(0.0, |s| s.confidence),
-                novelty: (prediction.threshold > 0.0)
-                    .then(|| f64::from(prediction.distance / prediction.threshold)),
-                top_k: top,
-            };
-            (
-                ViewEvidence::new(probabilities, prediction.unknown, viewpoint),
-                category,
-                prediction.unknown,
-                stored,
-            )
+                .map(|(c, p)| (c.clone(), *p as f32))
+                .collect(),
+            labels: answer
+                .labels
+                .iter()
+                .map(|(l, p)| (l.clone(), *p as f32))
+                .collect(),
+            unknown: answer.unknown,
+            novelty: Some(Novelty {
+                unknown_score: answer.unknown_score,
+                new_instance_score: answer.new_instance_score,
+                new_instance_probability: answer.new_instance_probability,
+            }),
+            viewpoint,
         };
         let session = self.observations().get(id)?;
         let belief = {
@@ -201,6 +209,7 @@ impl Engine {
             belief,
             view_category,
             view_unknown,
+            view_new_instance,
             total_ms: ms(started),
         })
     }

@@ -41,9 +41,24 @@ pub struct Timings {
 }
 
 pub struct Perceived {
+    /// The fused vector the learner works on.
     pub vector: Vec<f32>,
+    /// The RGB-only vector, when depth came along (otherwise `vector` is RGB-only already): what a query is
+    /// compared by when the labels it is compared with were learned without depth.
+    pub rgb_vector: Option<Vec<f32>>,
     pub report: PrepareReport,
     pub timings: Timings,
+}
+
+impl Perceived {
+    /// The vector to compare with a network: the fused one when every learned view had depth too, the
+    /// RGB-only one otherwise, so a query is compared on the modalities both sides have.
+    pub fn query(&self, all_depth: bool) -> &[f32] {
+        match &self.rgb_vector {
+            Some(rgb) if !all_depth => rgb,
+            _ => &self.vector,
+        }
+    }
 }
 
 pub fn image_error(e: ImageError) -> Error {
@@ -251,8 +266,16 @@ impl Perceiver {
         stage_ms: [f64; 3],
         started: Instant,
     ) -> Result<Perceived> {
+        let rgb_vector = (embeddings.len() > 1)
+            .then(|| {
+                embeddings
+                    .first()
+                    .map(|e| fuse(&e.features, None, self.fusion))
+            })
+            .flatten();
         Ok(Perceived {
             vector: self.fuse(embeddings)?,
+            rgb_vector,
             report,
             timings: Timings {
                 decode_ms: stage_ms[0],

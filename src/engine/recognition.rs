@@ -24,25 +24,36 @@ pub struct ScoredClass {
 
 #[derive(Debug, Clone, Serialize)]
 pub struct Classification {
-    /// Best category; empty when the learner knows nothing yet.
+    /// Best category (the top of `top_k`); empty when the learner knows nothing yet.
     pub category: String,
+    /// The most probable learned instance of `category`, when its labels name instances.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub instance: Option<String>,
-    /// Probability of `category`.
+    /// Probability of `category`, given that the object is of a learned category (calibrated on learned
+    /// views scored as new instances).
     pub confidence: f64,
-    /// Probability of `instance` (0 without one).
+    /// Probability that the object is `instance`: new instances taken into account, so a view of an object
+    /// never taught gets a low one (0 without an instance).
     pub instance_confidence: f64,
-    /// The crop lies outside the similarity threshold of its nearest node: probably an object not taught yet.
+    /// The object belongs to no learned category.
     pub unknown: bool,
+    /// Category novelty: 0 for a typical new instance of a learned category, above 1 beyond the threshold
+    /// that sets `unknown`; absent while the learner knows nothing.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub unknown_score: Option<f64>,
+    /// The object is none of the learned instances (a new instance of a learned category, or unknown).
+    pub new_instance: bool,
+    /// Instance novelty, on the same scale as `unknown_score` against new views of learned instances.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub new_instance_score: Option<f64>,
     /// Ranked categories with their probabilities.
     pub top_k: Vec<ScoredClass>,
-    /// Ranked finest labels (instances where known) with their probabilities.
+    /// Ranked finest labels (instances where known) with the probability of being that one.
     pub top_k_instances: Vec<ScoredClass>,
-    /// Distance to the nearest node over that node's similarity threshold (> 1 means outside it);
-    /// absent while the learner knows nothing.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub novelty: Option<f64>,
-    /// Id of the unknown-queue entry holding this crop, when it was called unknown and queued.
+    /// The modalities the crop was compared on: `rgb_depth` when it came with depth and every learned view
+    /// did too, `rgb` otherwise.
+    pub compared_on: &'static str,
+    /// Id of the unknown-queue entry holding this crop, when it was queued.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub unknown_id: Option<u64>,
     pub steps: Vec<String>,
@@ -107,11 +118,11 @@ impl Engine {
         let started = Instant::now();
         let perceived = self.perceive(crop).await?;
         let t_search = Instant::now();
-        let mut result = self.classify_vector(&perceived.vector, top_k)?;
+        let mut result = self.classify_perceived(&perceived, top_k)?;
         let mut timings = perceived.timings;
         timings.search_ms = ms(t_search);
         result.steps = step_names(&perceived.report);
-        if result.unknown {
+        if result.unknown || (result.new_instance && self.config().queue_new_instances) {
             let pending = super::unknowns::Pending {
                 crop: crop.clone(),
                 vector: perceived.vector,
@@ -133,72 +144,116 @@ impl Engine {
         Ok(result)
     }
 
-    /// Classification of an already extracted feature vector.
-    pub fn classify_vector(&self, vector: &[f32], top_k: usize) -> Result<Classification> {
+    /// Whether queries are compared with depth: only when every learned view came with depth too.
+    pub fn compare_with_depth(&self) -> bool {
+        self.learner().store().all_views_have_depth()
+    }
+
+    /// Classification of an already perceived crop.
+    pub fn classify_perceived(
+        &self,
+        perceived: &super::perceive::Perceived,
+        top_k: usize,
+    ) -> Result<Classification> {
+        let with_depth = self.compare_with_depth();
+        let mut result = self.classify_vector(perceived.query(with_depth), top_k)?;
+        result.compared_on = if with_depth && perceived.rgb_vector.is_some() {
+            "rgb_depth"
+        } else {
+            "rgb"
+        };
+        Ok(result)
+    }
+
+    /// The held-out model's answer for a query vector, `None` while the learner knows nothing.
+    pub fn answer(&self, query: &[f32]) -> Result<Option<crate::openset::Answer>> {
+        let fitted = self.held_out().current();
         let network = self.learner().read();
         if network.node_count() == 0 {
+            return Ok(None);
+        }
+        let hits = network
+            .label_hits(query)
+            .map_err(super::learner::soinn_error)?;
+        let nearest = hits
+            .iter()
+            .min_by(|a, b| a.distance.total_cmp(&b.distance))
+            .map(|h| (h.distance, h.node));
+        // The learner's own novelty test, asked only while the held-out model has no threshold.
+        let fallback = || match nearest {
+            Some((d, node)) => {
+                let t = network.similarity_threshold(node);
+                if t > 0.0 {
+                    d / t
+                } else {
+                    f32::INFINITY
+                }
+            }
+            None => f32::INFINITY,
+        };
+        let distances: Vec<(crate::soinn::Label, f32)> =
+            hits.iter().map(|h| (h.label.clone(), h.distance)).collect();
+        let override_t = self.temperature_fitted().then(|| self.temperature());
+        Ok(fitted.model.answer(&distances, fallback, override_t))
+    }
+
+    /// Classification of an already extracted feature vector.
+    pub fn classify_vector(&self, vector: &[f32], top_k: usize) -> Result<Classification> {
+        let Some(answer) = self.answer(vector)? else {
             return Ok(Classification {
                 category: String::new(),
                 instance: None,
                 confidence: 0.0,
                 instance_confidence: 0.0,
                 unknown: true,
+                unknown_score: None,
+                new_instance: true,
+                new_instance_score: None,
                 top_k: Vec::new(),
                 top_k_instances: Vec::new(),
-                novelty: None,
+                compared_on: "rgb",
                 unknown_id: None,
                 steps: Vec::new(),
                 timings: Timings::default(),
             });
-        }
-        let (prediction, probabilities) = network
-            .classify_with_probabilities(vector, top_k.max(3), self.temperature())
-            .map_err(super::learner::soinn_error)?;
-        drop(network);
-        let mut categories: Vec<ScoredClass> = probabilities
+        };
+        let top_k_categories = answer
             .categories
             .iter()
+            .take(top_k)
             .map(|(category, p)| ScoredClass {
                 category: category.clone(),
                 instance: None,
-                confidence: f64::from(*p),
+                confidence: *p,
             })
             .collect();
-        categories.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
-        let mut labels: Vec<ScoredClass> = probabilities
+        let top_k_instances = answer
             .labels
             .iter()
+            .take(top_k)
             .map(|(label, p)| ScoredClass {
                 category: label.category.clone(),
                 instance: label.instance.clone(),
-                confidence: f64::from(*p),
+                confidence: *p,
             })
             .collect();
-        labels.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
-        let confidence = categories
-            .iter()
-            .find(|c| c.category == prediction.category)
-            .map_or(0.0, |c| c.confidence);
-        let instance = prediction.label.instance.clone();
-        let instance_confidence = labels
-            .iter()
-            .find(|l| {
-                l.category == prediction.category && l.instance == instance && instance.is_some()
-            })
-            .map_or(0.0, |l| l.confidence);
-        categories.truncate(top_k);
-        labels.truncate(top_k);
-        let novelty = (prediction.threshold > 0.0)
-            .then(|| f64::from(prediction.distance / prediction.threshold));
+        let instance = answer.label.instance.clone();
         Ok(Classification {
-            category: prediction.category,
+            category: answer.category,
+            instance_confidence: if instance.is_some() {
+                answer.label_confidence
+            } else {
+                0.0
+            },
             instance,
-            confidence,
-            instance_confidence,
-            unknown: prediction.unknown,
-            top_k: categories,
-            top_k_instances: labels,
-            novelty,
+            confidence: answer.confidence,
+            unknown: answer.unknown,
+            unknown_score: Some(answer.unknown_score),
+            new_instance: answer.new_instance,
+            new_instance_score: Some(answer.new_instance_score),
+            top_k: top_k_categories,
+            top_k_instances,
+            compared_on: "rgb",
             unknown_id: None,
             steps: Vec::new(),
             timings: Timings::default(),
@@ -260,8 +315,8 @@ impl Engine {
         validate_label(&label)?;
         let perceived = self.perceive(&crop).await?;
         let evidence = self.held_out_evidence(
-            &perceived.vector,
-            &label.category,
+            perceived.query(self.compare_with_depth()),
+            &label,
             crate::store::evidence::EvidenceSource::Correction,
         );
         let mut counters = vec![

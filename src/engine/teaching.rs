@@ -1,10 +1,10 @@
-//! Teaching sessions as the service runs them. The robot posts captured views (perceived once, kept with the
-//! session); a background driver steps the session (`teach::TeachSession`: select a view, learn it into a
-//! private copy of the network, re-measure) until it plateaus, while more views may keep arriving. Commit learns
-//! the selected views into the live network through the single writer and keeps them, and only them, in the
-//! view store; abort or expiry leaves no trace.
+//! Teaching sessions as the service runs them. The robot posts captured views one at a time (perceived once,
+//! kept with the session); each is tested and trained on (`teach::TeachSession::offer`) before the upload is
+//! answered, so the answer says what to do next (`capture_more`, `next_view`) and the robot's loop is one
+//! request per view. Commit learns the selected views into the live network through the single writer and
+//! keeps them, and only them, in the view store; abort or expiry leaves no trace.
 //!
-//! With augmentation on (paper 004), commit also learns seeded copies of each kept view under other lighting
+//! With augmentation on (Finn, Fu & Siranart), commit also learns seeded copies of each kept view under other lighting
 //! and on other backgrounds, right after the view's first learning. The copies are made at commit, not
 //! during the session: the stopping rule measures how well the captured views are recognised, and copies
 //! of views already selected would only inflate that measure without showing anything the robot saw.
@@ -20,6 +20,7 @@ use serde::Serialize;
 use tokio::sync::watch;
 
 use super::learner::{soinn_error, LearnItem};
+use super::observe::Viewpoint;
 use super::perceive::CropInput;
 use super::teach::{SessionState, TeachError, TeachPolicy, TeachReport, TeachSession};
 use super::Engine;
@@ -40,8 +41,10 @@ pub struct TeachEntry {
     /// Each captured view scored by the live network when it arrived, before the session taught it anything:
     /// held-out calibration evidence, recorded when (and only if) the session commits.
     evidence: Vec<crate::store::evidence::EvidenceRecord>,
-    driving: bool,
     progress: watch::Sender<TeachReport>,
+    /// Uploads accepted but not yet processed (only `wait=false` uploads are answered before); commit waits
+    /// for them.
+    pending: Arc<watch::Sender<usize>>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -131,8 +134,8 @@ impl Engine {
             crops: Vec::new(),
             augment: augment.clone(),
             evidence: Vec::new(),
-            driving: false,
             progress,
+            pending: Arc::new(watch::channel(0).0),
         })?;
         Ok(TeachStatus {
             id,
@@ -163,13 +166,25 @@ impl Engine {
         Ok(probe)
     }
 
-    /// Perceives the views, adds them to the session and makes sure training runs.
-    pub async fn add_teach_views(&self, id: &str, crops: Vec<CropInput>) -> Result<TeachStatus> {
-        if crops.is_empty() {
+    /// Perceives the views and offers them to the session one by one, in order. With `wait` (the default of
+    /// the front-ends) the answer is the session's state after it processed them; without, it is answered
+    /// once they are perceived and accepted, and processing goes on in the background (commit waits for it).
+    pub async fn add_teach_views(
+        &self,
+        id: &str,
+        views: Vec<(CropInput, Option<Viewpoint>)>,
+        wait: bool,
+    ) -> Result<TeachStatus> {
+        if views.is_empty() {
             return Err(Error::InvalidRequest("no views given".into()));
         }
+        for (_, viewpoint) in &views {
+            if let Some(v) = viewpoint {
+                super::observation::check_viewpoint(v)?;
+            }
+        }
         let entry = self.teaching().get(id)?;
-        {
+        let pending = {
             let entry = entry.lock();
             if matches!(
                 entry.session.state(),
@@ -180,77 +195,83 @@ impl Engine {
                     entry.session.state()
                 )));
             }
-            if entry.crops.len() + crops.len() > MAX_CAPTURED_VIEWS {
+            if entry.crops.len() + views.len() > MAX_CAPTURED_VIEWS {
                 return Err(Error::PayloadTooLarge(format!(
                     "a session holds at most {MAX_CAPTURED_VIEWS} captured views"
                 )));
             }
-        }
-        // Every crop is perceived before any is added, so a bad one leaves the session unchanged.
-        let mut vectors = Vec::with_capacity(crops.len());
-        for crop in &crops {
-            vectors.push(self.perceive(crop).await?.vector);
-        }
-        let category = entry.lock().session.label().category.clone();
-        let evidence: Vec<_> = vectors
-            .iter()
-            .filter_map(|v| {
-                self.held_out_evidence(v, &category, crate::store::evidence::EvidenceSource::Teach)
-            })
-            .collect();
-        {
-            let mut guard = entry.lock();
-            guard.session.add_views(vectors).map_err(teach_error)?;
-            guard.crops.extend(crops);
-            guard.evidence.extend(evidence);
-            let report = guard.session.report();
-            guard.progress.send_replace(report);
-        }
-        self.drive(id.to_string(), entry.clone());
-        let (report, augment) = {
-            let guard = entry.lock();
-            (guard.session.report(), guard.augment.clone())
+            entry.pending.clone()
         };
-        Ok(TeachStatus {
-            id: id.to_string(),
-            augment,
-            report,
-        })
+        pending.send_modify(|n| *n += 1);
+        let accepted = self.accept_teach_views(id, &entry, views, wait).await;
+        if accepted.is_err() {
+            pending.send_modify(|n| *n = n.saturating_sub(1));
+        }
+        accepted
     }
 
-    /// Steps the session on a blocking thread until it stops; one driver per session.
-    fn drive(&self, id: String, entry: Arc<Mutex<TeachEntry>>) {
-        {
-            let mut guard = entry.lock();
-            if guard.driving {
-                return;
-            }
-            guard.driving = true;
+    async fn accept_teach_views(
+        &self,
+        id: &str,
+        entry: &Arc<Mutex<TeachEntry>>,
+        views: Vec<(CropInput, Option<Viewpoint>)>,
+        wait: bool,
+    ) -> Result<TeachStatus> {
+        // Every crop is perceived before any is offered, so a bad one leaves the session unchanged.
+        let mut vectors = Vec::with_capacity(views.len());
+        for (crop, viewpoint) in &views {
+            vectors.push((self.perceive(crop).await?.vector, *viewpoint));
         }
+        let (label, first) = {
+            let guard = entry.lock();
+            (
+                guard.session.label().clone(),
+                guard.session.network().is_none(),
+            )
+        };
+        if first {
+            // The session copies the live network on its first view; its margins should come from a metric
+            // that has taken in everything learned, not the one of the last scheduled refresh.
+            self.learner().refresh_metric().await?;
+        }
+        let evidence: Vec<_> = vectors
+            .iter()
+            .filter_map(|(v, _)| {
+                self.held_out_evidence(v, &label, crate::store::evidence::EvidenceSource::Teach)
+            })
+            .collect();
+        let crops: Vec<CropInput> = views.into_iter().map(|(c, _)| c).collect();
         let engine = self.clone();
-        tokio::task::spawn_blocking(move || loop {
-            let mut guard = entry.lock();
-            let state = guard.session.state();
-            if !matches!(state, SessionState::Capturing | SessionState::Training) {
-                guard.driving = false;
-                return;
-            }
-            let step = {
+        let session_entry = entry.clone();
+        let session_id = id.to_string();
+        let work = tokio::task::spawn_blocking(move || {
+            let mut guard = session_entry.lock();
+            let offered = {
                 let live = engine.learner().read();
-                guard.session.step(&live)
+                guard.session.offer(vectors, &live)
             };
-            match step {
-                Ok(_) => {
-                    let report = guard.session.report();
-                    guard.progress.send_replace(report);
-                }
-                Err(e) => {
-                    tracing::warn!(session = %id, error = %e, "teaching step failed");
-                    guard.driving = false;
-                    return;
-                }
+            let outcome = offered.map(|()| {
+                guard.crops.extend(crops);
+                guard.evidence.extend(evidence);
+            });
+            let report = guard.session.report();
+            guard.progress.send_replace(report);
+            guard.pending.send_modify(|n| *n = n.saturating_sub(1));
+            if let Err(e) = &outcome {
+                tracing::warn!(session = %session_id, error = %e, "teaching views refused");
             }
+            outcome.map_err(teach_error)
         });
+        if wait {
+            work.await
+                .map_err(|e| Error::Internal(format!("teaching task failed: {e}")))??;
+        }
+        let guard = entry.lock();
+        Ok(TeachStatus {
+            id: id.to_string(),
+            augment: guard.augment.clone(),
+            report: guard.session.report(),
+        })
     }
 
     pub fn teach_status(&self, id: &str) -> Result<TeachStatus> {
@@ -268,18 +289,18 @@ impl Engine {
         Ok(self.teaching().get(id)?.lock().progress.subscribe())
     }
 
-    /// Waits for the driver to stop, then learns the selected views into the live network and keeps them.
+    /// Waits for accepted uploads to be processed, then learns the selected views into the live network and
+    /// keeps them. A session may be committed before it plateaued: the tutor decides when enough is enough.
     pub async fn commit_teach(&self, id: &str) -> Result<TeachCommitted> {
         let entry = self.teaching().get(id)?;
-        let mut progress = entry.lock().progress.subscribe();
-        // Commit takes what the session selected once training has stopped for the views it holds.
+        let mut pending = entry.lock().pending.subscribe();
         let limit = std::time::Duration::from_secs(self.config().request_timeout_secs);
-        let stopped = progress.wait_for(|r| {
-            !matches!(r.state, SessionState::Training | SessionState::Capturing) || r.captured == 0
-        });
-        if tokio::time::timeout(limit, stopped).await.is_err() {
+        if tokio::time::timeout(limit, pending.wait_for(|n| *n == 0))
+            .await
+            .is_err()
+        {
             return Err(Error::Conflict(
-                "the session is still training; commit again once it has stopped".into(),
+                "the session is still processing views; commit again once it has".into(),
             ));
         }
         // Copies are extracted before the session is closed, so a failure leaves it open and the live network

@@ -125,7 +125,7 @@ pub fn prediction_of(c: &Classification) -> StoredPrediction {
         category: c.category.clone(),
         instance: c.instance.clone(),
         confidence: c.confidence,
-        novelty: c.novelty,
+        novelty: c.unknown_score,
         top_k: c
             .top_k
             .iter()
@@ -249,7 +249,7 @@ impl Engine {
             };
             self.perceive(&input).await?.vector
         };
-        let evidence = self.held_out_evidence(&vector, &label.category, EvidenceSource::Unknown);
+        let evidence = self.held_out_evidence(&vector, &label, EvidenceSource::Unknown);
         let item = LearnItem {
             vector: vector.clone(),
             label: label.clone(),

@@ -6,15 +6,18 @@
 //! and the protocols of the RGB-D Object Dataset literature ([`protocols`]) run lore's LB-SOINN and
 //! the reference learners of [`crate::baselines`] on identical splits and teaching orders. The
 //! result is a Markdown report or JSON ([`report`]) and SVG plots ([`plot`]).
+//!
+//! `--robot` measures the running service instead, through HTTP as robots use it ([`robot`]).
 
 pub mod cache;
 pub mod calibration;
 pub mod dataset;
+mod output;
 pub mod plot;
 pub mod protocols;
 pub mod report;
+pub mod robot;
 
-use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -44,7 +47,7 @@ pub struct EvalArgs {
     pub preprocess: Vec<Preprocess>,
 
     /// Protocols, `<split>[-ss][-<n>it]` with split loo, percent, lso or incremental; those
-    /// that do not apply to the dataset are skipped. Default: all of paper 002's section IV.
+    /// that do not apply to the dataset are skipped. Default: all of Part & Lemon's (2017) section IV.
     #[arg(long, value_delimiter = ',')]
     pub protocols: Vec<Protocol>,
 
@@ -104,6 +107,33 @@ pub struct EvalArgs {
     /// Folder for the SVG plots and copies of the report (`report.md`, `report.json`).
     #[arg(long, default_value = "./lore-eval")]
     pub out: PathBuf,
+
+    /// Robot mode: measure a real server over HTTP, as robots and tutors use it (teaching sessions,
+    /// classification, observation), instead of the in-process learners. Starts a fresh
+    /// `lore serve` for every network unless `--server` is given. A few runs (`--runs 3`) are
+    /// usually enough: each one teaches and tests real servers.
+    #[arg(long)]
+    pub robot: bool,
+
+    /// Robot mode: use this running server (e.g. http://127.0.0.1:8080) instead of starting fresh
+    /// ones. It holds one network, so only the protocols on the teaching network run, for one seed.
+    #[arg(long, requires = "robot")]
+    pub server: Option<String>,
+
+    /// Robot mode: protocols (teach, instances, observe, loco, calibration). Default: all that apply
+    /// to the dataset.
+    #[arg(long, value_enum, value_delimiter = ',', requires = "robot")]
+    pub robot_protocols: Vec<robot::RobotProtocol>,
+
+    /// Robot mode: client threads posting test views for classification at once (teaching and
+    /// observation sessions are always sequential).
+    #[arg(long, default_value_t = 2)]
+    pub robot_clients: usize,
+
+    /// Robot mode: post crops without their masks (RGB, and depth where there is), as a robot without a
+    /// segmentation would; ETH-80's masks are only roughly aligned with its images.
+    #[arg(long, requires = "robot")]
+    pub robot_no_masks: bool,
 }
 
 impl EvalArgs {
@@ -122,26 +152,14 @@ impl EvalArgs {
 
 /// Runs the evaluation and prints the report; see [`evaluate`].
 pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
-    let report = evaluate(args, true)?;
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
-    let markdown = report.markdown();
-    let json = serde_json::to_string_pretty(&report)?;
-    std::fs::write(args.out.join("report.md"), &markdown)?;
-    std::fs::write(args.out.join("report.json"), &json)?;
-    let plots = plot::write_all(&report, &args.out)?;
-    let mut stdout = std::io::stdout().lock();
-    if args.json {
-        writeln!(stdout, "{json}")?;
-    } else {
-        writeln!(stdout, "{markdown}")?;
+    if args.robot {
+        return robot::run(args);
     }
-    eprintln!(
-        "wrote {} plots and the report to {}",
-        plots.len(),
-        args.out.display()
-    );
-    Ok(())
+    let report = evaluate(args, true)?;
+    let json = serde_json::to_string_pretty(&report)?;
+    output::publish(&args.out, &report.markdown(), &json, args.json, |dir| {
+        plot::write_all(&report, dir)
+    })
 }
 
 /// Extracts (or loads) features and runs every applicable protocol; progress goes to stderr when

@@ -6,13 +6,14 @@ use std::path::{Path, PathBuf};
 
 use super::protocols::{LearnerKind, SplitKind};
 use super::report::{learner_label, Report};
+use crate::engine::observe::calibration::Reliability;
 
-const W: f64 = 720.0;
-const H: f64 = 440.0;
-const LEFT: f64 = 64.0;
-const RIGHT: f64 = 200.0;
-const TOP: f64 = 40.0;
-const BOTTOM: f64 = 56.0;
+pub(crate) const W: f64 = 720.0;
+pub(crate) const H: f64 = 440.0;
+pub(crate) const LEFT: f64 = 64.0;
+pub(crate) const RIGHT: f64 = 200.0;
+pub(crate) const TOP: f64 = 40.0;
+pub(crate) const BOTTOM: f64 = 56.0;
 
 fn colour(l: LearnerKind) -> &'static str {
     match l {
@@ -24,23 +25,23 @@ fn colour(l: LearnerKind) -> &'static str {
     }
 }
 
-fn esc(s: &str) -> String {
+pub(crate) fn esc(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
 }
 
 /// A plot area mapping data coordinates to pixels.
-struct Frame {
-    x0: f64,
-    x1: f64,
-    y0: f64,
-    y1: f64,
-    log_x: bool,
+pub(crate) struct Frame {
+    pub x0: f64,
+    pub x1: f64,
+    pub y0: f64,
+    pub y1: f64,
+    pub log_x: bool,
 }
 
 impl Frame {
-    fn px(&self, x: f64) -> f64 {
+    pub(crate) fn px(&self, x: f64) -> f64 {
         let (x, a, b) = if self.log_x {
             (x.max(1e-9).log10(), self.x0.log10(), self.x1.log10())
         } else {
@@ -49,7 +50,7 @@ impl Frame {
         LEFT + (x - a) / (b - a).max(1e-12) * (W - LEFT - RIGHT)
     }
 
-    fn py(&self, y: f64) -> f64 {
+    pub(crate) fn py(&self, y: f64) -> f64 {
         H - BOTTOM - (y - self.y0) / (self.y1 - self.y0).max(1e-12) * (H - TOP - BOTTOM)
     }
 }
@@ -69,14 +70,14 @@ fn header(o: &mut String, title: &str) {
 }
 
 /// A new plot's text, up to its title.
-fn begin(title: &str) -> String {
+pub(crate) fn begin(title: &str) -> String {
     let mut o = String::new();
     header(&mut o, title);
     o
 }
 
 /// A line through `points` (pixel coordinates) with a dot at each.
-fn line_with_dots(o: &mut String, points: &[(f64, f64)], col: &str) {
+pub(crate) fn line_with_dots(o: &mut String, points: &[(f64, f64)], col: &str) {
     let line: Vec<String> = points
         .iter()
         .map(|(x, y)| format!("{x:.1},{y:.1}"))
@@ -91,7 +92,13 @@ fn line_with_dots(o: &mut String, points: &[(f64, f64)], col: &str) {
     }
 }
 
-fn axes(o: &mut String, f: &Frame, xticks: &[(f64, String)], xlabel: &str, ylabel: &str) {
+pub(crate) fn axes(
+    o: &mut String,
+    f: &Frame,
+    xticks: &[(f64, String)],
+    xlabel: &str,
+    ylabel: &str,
+) {
     let (l, r, t, b) = (LEFT, W - RIGHT, TOP, H - BOTTOM);
     let _ = writeln!(
         o,
@@ -144,16 +151,24 @@ fn axes(o: &mut String, f: &Frame, xticks: &[(f64, String)], xlabel: &str, ylabe
 }
 
 fn legend(o: &mut String, learners: &[LearnerKind]) {
-    for (i, l) in learners.iter().enumerate() {
+    let entries: Vec<(&str, &str)> = learners
+        .iter()
+        .map(|&l| (colour(l), learner_label(l)))
+        .collect();
+    legend_entries(o, &entries);
+}
+
+/// A legend of `(colour, label)` lines right of the plot area.
+pub(crate) fn legend_entries(o: &mut String, entries: &[(&str, &str)]) {
+    for (i, (col, label)) in entries.iter().enumerate() {
         let y = TOP + 14.0 + 20.0 * i as f64;
         let x = W - RIGHT + 14.0;
         let _ = writeln!(
             o,
-            r#"<rect x="{x}" y="{}" width="14" height="4" fill="{}"/><text x="{}" y="{y}">{}</text>"#,
+            r#"<rect x="{x}" y="{}" width="14" height="4" fill="{col}"/><text x="{}" y="{y}">{}</text>"#,
             y - 6.0,
-            colour(*l),
             x + 20.0,
-            esc(learner_label(*l))
+            esc(label)
         );
     }
 }
@@ -339,125 +354,152 @@ fn accuracy_vs_stored(report: &Report, dir: &Path) -> anyhow::Result<Vec<PathBuf
     Ok(out)
 }
 
-/// `reliability-<pre>-<protocol>-<modality>.svg`: for each confidence bin, the accuracy of the
-/// predictions in it at `T = 1` (left half of the bin) and at the fitted temperature (right half),
-/// each series' mean confidence and accuracy per bin as a line, the diagonal of perfect
-/// calibration, and the bins' prediction counts along the top.
+/// One series of a reliability diagram.
+pub(crate) struct ReliabilitySeries<'a> {
+    pub colour: &'a str,
+    pub name: String,
+    pub reliability: &'a Reliability,
+}
+
+/// A reliability diagram: for each confidence bin, the accuracy of the predictions in it, one bar per
+/// series side by side within the bin, each series' mean confidence and accuracy per bin as a line,
+/// the diagonal of perfect calibration, and the bins' prediction counts along the top (`note`
+/// explains them in the legend).
+pub(crate) fn reliability_svg(
+    title: &str,
+    xlabel: &str,
+    series: &[ReliabilitySeries],
+    note: &[&str],
+) -> String {
+    let f = Frame {
+        x0: 0.0,
+        x1: 1.0,
+        y0: 0.0,
+        y1: 100.0,
+        log_x: false,
+    };
+    let mut o = begin(title);
+    let ticks: Vec<(f64, String)> = (0..=10)
+        .map(|k| (k as f64 / 10.0, format!("{:.1}", k as f64 / 10.0)))
+        .collect();
+    axes(&mut o, &f, &ticks, xlabel, "accuracy (%)");
+    let _ = writeln!(
+        o,
+        r#"<line x1="{:.1}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="black" stroke-dasharray="4 3"/>"#,
+        f.px(0.0),
+        f.py(0.0),
+        f.px(1.0),
+        f.py(100.0)
+    );
+    // Drawn last, over the bars.
+    let mut counts = String::new();
+    let n = series.len().max(1) as f64;
+    for (k, s) in series.iter().enumerate() {
+        let col = s.colour;
+        let mut line = Vec::new();
+        for b in &s.reliability.bins {
+            let width = (f64::from(b.upper) - f64::from(b.lower)) / n;
+            let x = f64::from(b.lower) + width * k as f64;
+            let count_y = TOP + 12.0 + 12.0 * k as f64;
+            let _ = writeln!(
+                counts,
+                r#"<text x="{:.1}" y="{count_y:.1}" text-anchor="middle" font-size="9" fill="{col}">{}</text>"#,
+                f.px(x + width / 2.0),
+                b.count
+            );
+            if b.count == 0 {
+                continue;
+            }
+            let acc = 100.0 * f64::from(b.accuracy);
+            let _ = writeln!(
+                o,
+                r#"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="{col}" fill-opacity="0.35" stroke="{col}"/>"#,
+                f.px(x) + 1.0,
+                f.py(acc),
+                f.px(x + width) - f.px(x) - 2.0,
+                f.py(0.0) - f.py(acc)
+            );
+            line.push((f.px(f64::from(b.mean_confidence)), f.py(acc)));
+        }
+        line_with_dots(&mut o, &line, col);
+    }
+    o.push_str(&counts);
+    let x = W - RIGHT + 14.0;
+    for (i, s) in series.iter().enumerate() {
+        let (col, y) = (s.colour, TOP + 14.0 + 36.0 * i as f64);
+        let errors = format!("ECE {:.3}, MCE {:.3}", s.reliability.ece, s.reliability.mce);
+        let _ = writeln!(
+            o,
+            r#"<rect x="{x}" y="{}" width="14" height="10" fill="{col}" fill-opacity="0.35" stroke="{col}"/><text x="{}" y="{y}">{}</text><text x="{}" y="{}" font-size="10">{}</text>"#,
+            y - 9.0,
+            x + 20.0,
+            esc(&s.name),
+            x + 20.0,
+            y + 14.0,
+            esc(&errors)
+        );
+    }
+    let y = TOP + 14.0 + 36.0 * series.len() as f64;
+    let _ = writeln!(
+        o,
+        r#"<line x1="{x}" y1="{}" x2="{}" y2="{}" stroke="black" stroke-dasharray="4 3"/><text x="{}" y="{y}">perfect calibration</text>"#,
+        y - 4.0,
+        x + 14.0,
+        y - 4.0,
+        x + 20.0
+    );
+    for (i, line) in note.iter().enumerate() {
+        let _ = write!(
+            o,
+            r#"<text x="{x}" y="{}" font-size="10">{}</text>"#,
+            y + 24.0 + 14.0 * i as f64,
+            esc(line)
+        );
+    }
+    if !note.is_empty() {
+        o.push('\n');
+    }
+    o.push_str("</svg>\n");
+    o
+}
+
+/// `reliability-<pre>-<protocol>-<modality>.svg`: LB-SOINN's probabilities at `T = 1` and at the
+/// fitted temperature.
 fn reliability_diagrams(report: &Report, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     const BEFORE: &str = "#7f7f7f";
     const AFTER: &str = "#d62728";
     let mut out = Vec::new();
     for c in &report.calibration {
-        let f = Frame {
-            x0: 0.0,
-            x1: 1.0,
-            y0: 0.0,
-            y1: 100.0,
-            log_x: false,
-        };
-        let mut o = begin(&format!(
+        let title = format!(
             "Reliability of LB-SOINN, {} / {} / {} ({} held-out views, {} runs)",
             c.preprocess.name(),
             c.protocol,
             c.modality.name(),
             c.test_views,
             c.temperatures.len()
-        ));
-        let ticks: Vec<(f64, String)> = (0..=10)
-            .map(|k| (k as f64 / 10.0, format!("{:.1}", k as f64 / 10.0)))
-            .collect();
-        axes(
-            &mut o,
-            &f,
-            &ticks,
-            "confidence of the top category",
-            "accuracy (%)",
         );
-        let _ = writeln!(
-            o,
-            r#"<line x1="{:.1}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="black" stroke-dasharray="4 3"/>"#,
-            f.px(0.0),
-            f.py(0.0),
-            f.px(1.0),
-            f.py(100.0)
-        );
-        // Drawn last, over the bars.
-        let mut counts = String::new();
-        for (k, (r, col)) in [(&c.before, BEFORE), (&c.after, AFTER)]
-            .into_iter()
-            .enumerate()
-        {
-            let mut line = Vec::new();
-            for b in &r.bins {
-                let half = (f64::from(b.upper) - f64::from(b.lower)) / 2.0;
-                let x = f64::from(b.lower) + half * k as f64;
-                let count_y = TOP + 12.0 + 12.0 * k as f64;
-                let _ = writeln!(
-                    counts,
-                    r#"<text x="{:.1}" y="{count_y:.1}" text-anchor="middle" font-size="9" fill="{col}">{}</text>"#,
-                    f.px(x + half / 2.0),
-                    b.count
-                );
-                if b.count == 0 {
-                    continue;
-                }
-                let acc = 100.0 * f64::from(b.accuracy);
-                let _ = writeln!(
-                    o,
-                    r#"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="{col}" fill-opacity="0.35" stroke="{col}"/>"#,
-                    f.px(x) + 1.0,
-                    f.py(acc),
-                    f.px(x + half) - f.px(x) - 2.0,
-                    f.py(0.0) - f.py(acc)
-                );
-                line.push((f.px(f64::from(b.mean_confidence)), f.py(acc)));
-            }
-            line_with_dots(&mut o, &line, col);
-        }
-        o.push_str(&counts);
-        let x = W - RIGHT + 14.0;
-        let entries = [
-            (
-                BEFORE,
-                "T = 1".to_string(),
-                format!("ECE {:.3}, MCE {:.3}", c.before.ece, c.before.mce),
-            ),
-            (
-                AFTER,
-                format!("fitted T (mean {:.2})", c.mean_temperature()),
-                format!("ECE {:.3}, MCE {:.3}", c.after.ece, c.after.mce),
-            ),
+        let series = [
+            ReliabilitySeries {
+                colour: BEFORE,
+                name: "T = 1".to_string(),
+                reliability: &c.before,
+            },
+            ReliabilitySeries {
+                colour: AFTER,
+                name: format!("fitted T (mean {:.2})", c.mean_temperature()),
+                reliability: &c.after,
+            },
         ];
-        for (i, (col, name, errors)) in entries.iter().enumerate() {
-            let y = TOP + 14.0 + 36.0 * i as f64;
-            let _ = writeln!(
-                o,
-                r#"<rect x="{x}" y="{}" width="14" height="10" fill="{col}" fill-opacity="0.35" stroke="{col}"/><text x="{}" y="{y}">{}</text><text x="{}" y="{}" font-size="10">{}</text>"#,
-                y - 9.0,
-                x + 20.0,
-                esc(name),
-                x + 20.0,
-                y + 14.0,
-                esc(errors)
-            );
-        }
-        let y = TOP + 14.0 + 36.0 * entries.len() as f64;
-        let _ = writeln!(
-            o,
-            r#"<line x1="{x}" y1="{}" x2="{}" y2="{}" stroke="black" stroke-dasharray="4 3"/><text x="{}" y="{y}">perfect calibration</text>"#,
-            y - 4.0,
-            x + 14.0,
-            y - 4.0,
-            x + 20.0
+        let o = reliability_svg(
+            &title,
+            "confidence of the top category",
+            &series,
+            &[
+                "numbers along the top:",
+                "views per bin (grey T = 1,",
+                "red fitted)",
+            ],
         );
-        let _ = writeln!(
-            o,
-            r#"<text x="{x}" y="{}" font-size="10">numbers along the top:</text><text x="{x}" y="{}" font-size="10">views per bin (grey T = 1,</text><text x="{x}" y="{}" font-size="10">red fitted)</text>"#,
-            y + 24.0,
-            y + 38.0,
-            y + 52.0
-        );
-        o.push_str("</svg>\n");
         let path = dir.join(format!(
             "reliability-{}-{}-{}.svg",
             c.preprocess.name(),

@@ -106,7 +106,7 @@ impl FromStr for Protocol {
     }
 }
 
-/// The protocols of paper 002's section IV, in table order; the incremental curve on the
+/// The protocols of Part & Lemon's (2017) section IV, in table order; the incremental curve on the
 /// subsampled views as in its Fig. 4.
 pub const DEFAULT_PROTOCOLS: [&str; 9] = [
     "loo",

@@ -292,22 +292,26 @@ impl<'a> Probe<'a> {
         best
     }
 
-    /// The raw distance to the nearest row of every class present, indexed by
-    /// class (infinite for classes without rows).
-    pub fn nearest_per_class(&self, classes: usize) -> Vec<f32> {
+    /// The raw distance to the nearest row of every class present and that
+    /// row's node, indexed by class (infinite distance for classes without
+    /// rows); ties go to the smaller id, as in [`Probe::nearest`].
+    pub fn nearest_per_class(&self, classes: usize) -> Vec<(f32, NodeId)> {
         let mut cut = vec![f32::INFINITY; classes];
         for (slot, &h) in self.hi.iter().enumerate() {
             let c = self.space.classes[slot] as usize;
             cut[c] = cut[c].min(h);
         }
-        let mut best = vec![f32::INFINITY; classes];
+        let mut best = vec![(f32::INFINITY, NodeId::MAX); classes];
         for (slot, &l) in self.lo.iter().enumerate() {
             let c = self.space.classes[slot] as usize;
             if l > cut[c] {
                 continue;
             }
             let v = raw_distance(self.space.metric, self.q, self.space.row(slot));
-            best[c] = best[c].min(v);
+            let id = self.space.ids[slot];
+            if (v, id) < best[c] {
+                best[c] = (v, id);
+            }
         }
         best
     }
@@ -413,10 +417,12 @@ mod tests {
                             s.nearest_filtered(&biased, k, |_| true)
                         );
                     }
-                    let mut per_class = vec![f32::INFINITY; 5];
+                    let mut per_class = vec![(f32::INFINITY, NodeId::MAX); 5];
                     for (slot, &d) in exact.iter().enumerate() {
                         let c = s.classes[slot] as usize;
-                        per_class[c] = per_class[c].min(d);
+                        if (d, s.ids[slot]) < per_class[c] {
+                            per_class[c] = (d, s.ids[slot]);
+                        }
                     }
                     assert_eq!(probe.nearest_per_class(5), per_class);
                 }

@@ -116,9 +116,14 @@ impl WhitenState {
             .zip(mean.iter())
             .map(|(&xi, &mi)| f64::from(xi) - mi)
             .collect();
+        // Welford's update of the pooled within-class scatter, divided by the total count: a class's first
+        // input adds nothing (it has no deviation yet), so the estimate equals the batch within-class
+        // covariance exactly, whatever the order. (Streaming LDA weights each deviation by the global count
+        // instead, which adds `x·xᵀ` for the first input of every class.)
         let n = self.count as f64;
+        let nc = *n_c as f64;
         let a = n / (n + 1.0);
-        let b = n / ((n + 1.0) * (n + 1.0));
+        let b = nc / ((nc + 1.0) * (n + 1.0));
         for i in 0..d {
             let row = &mut self.sigma[tri(i, 0)..=tri(i, i)];
             let bi = b * dev[i];
@@ -126,7 +131,6 @@ impl WhitenState {
                 *s = a * *s + bi * dj;
             }
         }
-        let nc = *n_c as f64;
         for (m, &xi) in mean.iter_mut().zip(x) {
             *m = (*m * nc + f64::from(xi)) / (nc + 1.0);
         }

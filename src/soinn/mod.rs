@@ -19,10 +19,12 @@
 
 mod codes;
 pub mod graph;
+mod heldout;
 pub mod metric;
 pub mod search;
 
 pub use graph::{Node, NodeId};
+pub use heldout::{HeldOut, HeldOutSet};
 pub use metric::{CovarianceLevel, Metric, WhitenConfig, WhitenState};
 pub use search::IndexConfig;
 
@@ -373,6 +375,14 @@ pub struct Prediction {
     pub categories: Vec<CategoryScore>,
     /// Finest labels among the k nearest nodes, best first.
     pub labels: Vec<LabelScore>,
+}
+
+/// The nearest node of one label for a query.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LabelHit {
+    pub label: Label,
+    pub distance: f32,
+    pub node: NodeId,
 }
 
 /// Softmax over negative nearest-node distances, for calibration.
@@ -1544,22 +1554,48 @@ impl Soinn {
 
     /// Distance from `x` to the nearest node of every label (exact).
     pub fn class_distances(&self, x: &[f32]) -> Result<Vec<(Label, f32)>, SoinnError> {
-        self.check_vector(x)?;
-        let q = self.to_row(x);
-        Ok(self.distances_from(&self.space.probe(&q)))
+        Ok(self
+            .label_hits(x)?
+            .into_iter()
+            .map(|h| (h.label, h.distance))
+            .collect())
     }
 
-    fn distances_from(&self, probe: &Probe<'_>) -> Vec<(Label, f32)> {
+    /// The nearest node of every label with its distance (exact), in class
+    /// table order: everything an open-set or calibrated answer is computed
+    /// from.
+    pub fn label_hits(&self, x: &[f32]) -> Result<Vec<LabelHit>, SoinnError> {
+        self.check_vector(x)?;
+        let q = self.to_row(x);
+        Ok(self.hits_from(&self.space.probe(&q)))
+    }
+
+    fn hits_from(&self, probe: &Probe<'_>) -> Vec<LabelHit> {
         probe
             .nearest_per_class(self.classes.len())
             .into_iter()
             .enumerate()
-            .filter(|(_, d)| d.is_finite())
-            .map(|(c, d)| {
-                let label = self.classes[c].label.clone();
-                (label, true_distance(self.config.metric, d))
+            .filter(|(_, (d, _))| d.is_finite())
+            .map(|(c, (d, node))| LabelHit {
+                label: self.classes[c].label.clone(),
+                distance: true_distance(self.config.metric, d),
+                node,
             })
             .collect()
+    }
+
+    fn distances_from(&self, probe: &Probe<'_>) -> Vec<(Label, f32)> {
+        self.hits_from(probe)
+            .into_iter()
+            .map(|h| (h.label, h.distance))
+            .collect()
+    }
+
+    /// A node's similarity threshold: its longest edge, or for an isolated
+    /// node the distance to the nearest other node of its label (LB-SOINN's
+    /// novelty test during learning).
+    pub fn similarity_threshold(&self, id: NodeId) -> f32 {
+        self.threshold(id)
     }
 
     /// Softmax of `−distance / temperature` over labels; category probabilities

@@ -12,8 +12,8 @@ use serde::{Deserialize, Serialize};
 
 use super::views::{decode, key_id};
 use super::Store;
-use crate::engine::observe::DistanceSample;
 use crate::error::Result;
+use crate::openset::calibration::DistanceSample;
 
 pub const EVIDENCE_TREE: &str = "calibration_evidence";
 
@@ -31,6 +31,39 @@ pub struct EvidenceRecord {
     pub sample: DistanceSample,
     pub source: EvidenceSource,
     pub created_at: u64,
+    /// What classify answered for the view then; absent in records written before answers were kept.
+    pub answer: Option<AnswerRecord>,
+}
+
+/// The confidences an answer carried and whether they were right.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AnswerRecord {
+    pub category_confidence: f32,
+    pub category_correct: bool,
+    /// Only when the true label names an instance.
+    pub instance: Option<(f32, bool)>,
+}
+
+/// The layout before answers were kept.
+#[derive(Deserialize)]
+struct LegacyRecord {
+    sample: DistanceSample,
+    source: EvidenceSource,
+    created_at: u64,
+}
+
+/// Decodes a stored record in either layout.
+fn decode_record(raw: &[u8]) -> Result<EvidenceRecord> {
+    decode::<EvidenceRecord>(raw).or_else(|e| {
+        decode::<LegacyRecord>(raw)
+            .map(|r| EvidenceRecord {
+                sample: r.sample,
+                source: r.source,
+                created_at: r.created_at,
+                answer: None,
+            })
+            .map_err(|_| e)
+    })
 }
 
 #[derive(Clone)]
@@ -74,7 +107,7 @@ impl EvidenceStore {
         let mut records = VecDeque::new();
         for entry in tree.iter() {
             let (key, raw) = entry?;
-            records.push_back((key_id(&key)?, decode::<EvidenceRecord>(&raw)?));
+            records.push_back((key_id(&key)?, decode_record(&raw)?));
         }
         let mut batch = sled::Batch::default();
         let mut trimmed = 0;
@@ -138,7 +171,37 @@ mod tests {
             },
             source: EvidenceSource::Correction,
             created_at: 0,
+            answer: None,
         }
+    }
+
+    #[test]
+    fn records_of_the_earlier_layout_still_open() {
+        #[derive(Serialize)]
+        struct Earlier {
+            sample: DistanceSample,
+            source: EvidenceSource,
+            created_at: u64,
+        }
+        let old = crate::store::views::encode(&Earlier {
+            sample: record(0.3).sample,
+            source: EvidenceSource::Teach,
+            created_at: 7,
+        })
+        .unwrap();
+        let r = decode_record(&old).unwrap();
+        assert_eq!(
+            (r.source, r.created_at, r.answer),
+            (EvidenceSource::Teach, 7, None)
+        );
+        let mut now = record(0.4);
+        now.answer = Some(AnswerRecord {
+            category_confidence: 0.9,
+            category_correct: true,
+            instance: Some((0.4, false)),
+        });
+        let raw = crate::store::views::encode(&now).unwrap();
+        assert_eq!(decode_record(&raw).unwrap(), now);
     }
 
     #[test]

@@ -66,6 +66,8 @@ pub struct Alongside {
 pub struct ViewTotals {
     pub views: u64,
     pub bytes: u64,
+    /// Views whose crop came without depth.
+    pub rgb_only: u64,
     /// Per (category, instance): views and bytes.
     pub per_label: std::collections::BTreeMap<(String, Option<String>), (u64, u64)>,
 }
@@ -74,6 +76,7 @@ impl ViewTotals {
     fn add(&mut self, meta: &ViewMeta) {
         self.views += 1;
         self.bytes += meta.bytes;
+        self.rgb_only += u64::from(!meta.depth);
         let e = self
             .per_label
             .entry((meta.label.category.clone(), meta.label.instance.clone()))
@@ -85,6 +88,7 @@ impl ViewTotals {
     fn remove(&mut self, meta: &ViewMeta) {
         self.views = self.views.saturating_sub(1);
         self.bytes = self.bytes.saturating_sub(meta.bytes);
+        self.rgb_only = self.rgb_only.saturating_sub(u64::from(!meta.depth));
         let key = (meta.label.category.clone(), meta.label.instance.clone());
         if let Some(e) = self.per_label.get_mut(&key) {
             e.0 = e.0.saturating_sub(1);
@@ -169,6 +173,12 @@ impl LearnerStore {
     /// Stored views in total, from the running totals.
     pub fn stored_views(&self) -> u64 {
         self.totals.lock().views
+    }
+
+    /// Whether every stored view came with depth (and there is at least one).
+    pub fn all_views_have_depth(&self) -> bool {
+        let totals = self.totals.lock();
+        totals.views > 0 && totals.rgb_only == 0
     }
 
     /// Recounts the view metadata; what [`LearnerStore::view_totals`] must equal.

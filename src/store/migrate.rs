@@ -24,6 +24,10 @@ const MIGRATION_FILES: &[(&str, &str)] = &[
         "0003_unknowns.toml",
         include_str!("../../migrations/0003_unknowns.toml"),
     ),
+    (
+        "0004_view_modality.toml",
+        include_str!("../../migrations/0004_view_modality.toml"),
+    ),
 ];
 
 #[derive(Debug, Deserialize)]
@@ -37,10 +41,23 @@ pub struct Migration {
 #[derive(Debug, Deserialize)]
 #[serde(tag = "op", rename_all = "snake_case")]
 pub enum Step {
-    CreateTree { tree: String },
-    DropTree { tree: String },
-    RenameTree { from: String, to: String },
-    SetMetaIfAbsent { key: String, value: String },
+    CreateTree {
+        tree: String,
+    },
+    DropTree {
+        tree: String,
+    },
+    RenameTree {
+        from: String,
+        to: String,
+    },
+    SetMetaIfAbsent {
+        key: String,
+        value: String,
+    },
+    /// Rewrites every view's metadata record from the view itself (whose layout is unchanged), in the
+    /// current layout.
+    RewriteViewMeta,
 }
 
 /// All migrations, sorted and checked for a gapless 1..=N sequence.
@@ -130,6 +147,17 @@ fn apply(db: &sled::Db, migration: &Migration) -> Result<()> {
                 }
                 db.drop_tree(from)?;
             }
+            Step::RewriteViewMeta => {
+                let views = db.open_tree(super::views::VIEWS_TREE)?;
+                let metas = db.open_tree(super::views::VIEW_META_TREE)?;
+                let mut batch = sled::Batch::default();
+                for entry in views.iter() {
+                    let (key, raw) = entry?;
+                    let view: super::views::StoredView = super::views::decode(&raw)?;
+                    batch.insert(key, super::views::encode(&view.meta())?);
+                }
+                metas.apply_batch(batch)?;
+            }
             Step::SetMetaIfAbsent { key, value } => {
                 let meta = db.open_tree(META_TREE)?;
                 let value = if value == "$now" {
@@ -161,6 +189,62 @@ mod tests {
         let all = migrations().unwrap();
         assert_eq!(all.len() as u32, latest_version());
         assert!(all.iter().all(|m| !m.steps.is_empty()));
+    }
+
+    /// A store of schema 3 holds views whose metadata predates the modality flag; opening it records the
+    /// flag from each view, and the learner's view totals then count the views without depth.
+    #[test]
+    fn upgrades_view_metadata_with_the_crops_modality() {
+        use crate::store::views::{encode, view_key, StoredImage, StoredView, ViewSource};
+        #[derive(serde::Serialize)]
+        struct MetaOfSchema3 {
+            label: crate::soinn::Label,
+            source: ViewSource,
+            bytes: u64,
+            created_at: u64,
+        }
+        let dir = tempfile::tempdir().unwrap();
+        {
+            let db = sled::open(dir.path()).unwrap();
+            assert_eq!(migrate_to(&db, dir.path(), 3).unwrap(), 3);
+            let views = db.open_tree(super::super::views::VIEWS_TREE).unwrap();
+            let metas = db.open_tree(super::super::views::VIEW_META_TREE).unwrap();
+            for (id, depth) in [(1u64, true), (2, false)] {
+                let view = StoredView {
+                    label: crate::soinn::Label::instance("cup", "a"),
+                    source: ViewSource::Example,
+                    rgb: StoredImage::Encoded(vec![1, 2, 3]),
+                    depth: depth.then(|| StoredImage::Encoded(vec![4, 5])),
+                    mask: None,
+                    features: vec![0.5; 4],
+                    model_id: "m".into(),
+                    created_at: 9,
+                };
+                let old = MetaOfSchema3 {
+                    label: view.label.clone(),
+                    source: view.source.clone(),
+                    bytes: view.crop_bytes() + 16,
+                    created_at: 9,
+                };
+                views.insert(view_key(id), encode(&view).unwrap()).unwrap();
+                metas.insert(view_key(id), encode(&old).unwrap()).unwrap();
+            }
+            db.flush().unwrap();
+        }
+        let store = crate::store::Store::open(dir.path()).unwrap();
+        assert_eq!(store.schema_version(), latest_version());
+        let learner = crate::store::learner::LearnerStore::open(&store).unwrap();
+        let metas = learner.view_metas().unwrap();
+        assert_eq!(
+            metas
+                .iter()
+                .map(|(id, m)| (*id, m.depth))
+                .collect::<Vec<_>>(),
+            vec![(1, true), (2, false)]
+        );
+        let totals = learner.view_totals();
+        assert_eq!((totals.views, totals.rgb_only), (2, 1));
+        assert!(!learner.all_views_have_depth());
     }
 
     #[test]

@@ -121,6 +121,7 @@ impl StoredView {
             source: self.source.clone(),
             bytes: self.crop_bytes() + (self.features.len() * 4) as u64,
             created_at: self.created_at,
+            depth: self.depth.is_some(),
         }
     }
 }
@@ -133,6 +134,8 @@ pub struct ViewMeta {
     /// Crop plus feature bytes.
     pub bytes: u64,
     pub created_at: u64,
+    /// Whether the crop came with depth (then its features fuse RGB and surface normals).
+    pub depth: bool,
 }
 
 pub fn encode<T: Serialize>(value: &T) -> Result<Vec<u8>> {

@@ -1,4 +1,4 @@
-//! Augmented copies of a teaching view (Finn, Fu & Siranart, our `papers/004`): the same object under
+//! Augmented copies of a teaching view (Finn, Fu & Siranart): the same object under
 //! other lighting (offsets of L*, a* and b* in CIE L*a*b*) and in front of another background (the
 //! foreground cut out with the mask and pasted on a plain colour, a gradient or a procedural texture).
 //! A robot is taught in one room and must recognise the object in others; copies show the learner

@@ -161,6 +161,19 @@ impl LoreProcess {
             .unwrap()
     }
 
+    /// Waits until answers describe everything learned: the server refits its held-out model shortly
+    /// after learning goes quiet, and says so in its statistics.
+    pub fn settle(&self, http: &reqwest::blocking::Client) {
+        let deadline = std::time::Instant::now() + Duration::from_secs(120);
+        while self.stats(http)["calibration"]["held_out"]["current"] != true {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "the held-out model never caught up"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
     /// Graceful stop (SIGTERM) and wait; returns whether the process exited successfully.
     pub fn terminate(mut self) -> bool {
         let mut child = self.child.take().unwrap();

@@ -8,126 +8,16 @@
 //! view of a taught one, since that is what recognition faces). `T` does not change any single-view or fused
 //! argmax, only how far the probabilities can be trusted, which is what the stopping rule relies on.
 
+pub use crate::openset::calibration::{
+    fit_temperature, log_softmax_distances, negative_log_likelihood, reliability,
+    softmax_distances, DistanceSample, Reliability, ReliabilityBin,
+};
 use crate::soinn::{Label, Soinn, SoinnConfig, SoinnError};
 use rand::seq::IndexedRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
-
-/// One held-out view: its distance to each class, and which classes are right for it (for category-level
-/// calibration, every instance label of the true category).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DistanceSample {
-    pub distances: Vec<f32>,
-    pub correct: Vec<bool>,
-}
-
-/// Log-probabilities `−d/T − log Σ exp(−d/T)`, exact even where the probabilities underflow `f32`.
-pub fn log_softmax_distances(distances: &[f32], temperature: f32) -> Vec<f64> {
-    let t = f64::from(temperature);
-    let dmin = distances
-        .iter()
-        .map(|&d| f64::from(d))
-        .fold(f64::INFINITY, f64::min);
-    let shifted: Vec<f64> = distances
-        .iter()
-        .map(|&d| -(f64::from(d) - dmin) / t)
-        .collect();
-    let lse = shifted.iter().map(|s| s.exp()).sum::<f64>().ln();
-    shifted.into_iter().map(|s| s - lse).collect()
-}
-
-/// Probabilities as the learner's `class_probabilities` computes them.
-pub fn softmax_distances(distances: &[f32], temperature: f32) -> Vec<f32> {
-    log_softmax_distances(distances, temperature)
-        .into_iter()
-        .map(|l| l.exp() as f32)
-        .collect()
-}
-
-/// Mean negative log-likelihood of the correct classes at `temperature`.
-pub fn negative_log_likelihood(samples: &[DistanceSample], temperature: f32) -> f64 {
-    let mut total = 0.0;
-    let mut n = 0usize;
-    for s in samples {
-        let logp = log_softmax_distances(&s.distances, temperature);
-        let right: Vec<f64> = logp
-            .iter()
-            .zip(&s.correct)
-            .filter(|(_, &c)| c)
-            .map(|(&l, _)| l)
-            .collect();
-        if right.is_empty() {
-            continue;
-        }
-        let m = right.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        total -= m + right.iter().map(|l| (l - m).exp()).sum::<f64>().ln();
-        n += 1;
-    }
-    if n == 0 {
-        0.0
-    } else {
-        total / n as f64
-    }
-}
-
-/// The temperature minimising the held-out NLL.
-///
-/// The search runs over `log T` between 10⁻⁴ and 10² times the typical gap between a view's two nearest
-/// classes, which brackets every useful temperature for any metric: a coarse grid first (the NLL of a
-/// multi-label "correct" set need not be unimodal), then golden-section refinement around the best grid
-/// point. Returns 1.0 when the samples carry no information (no sample with both a correct and a wrong
-/// class).
-pub fn fit_temperature(samples: &[DistanceSample]) -> f32 {
-    let mut gaps: Vec<f64> = samples
-        .iter()
-        .filter(|s| s.correct.iter().any(|&c| c) && s.correct.iter().any(|&c| !c))
-        .filter_map(|s| {
-            let mut d: Vec<f64> = s.distances.iter().map(|&d| f64::from(d)).collect();
-            d.sort_by(f64::total_cmp);
-            (d.len() >= 2).then(|| d[1] - d[0])
-        })
-        .filter(|g| g.is_finite() && *g > 0.0)
-        .collect();
-    if gaps.is_empty() {
-        return 1.0;
-    }
-    gaps.sort_by(f64::total_cmp);
-    let scale = gaps[gaps.len() / 2];
-    let nll = |log_t: f64| negative_log_likelihood(samples, log_t.exp() as f32);
-    let (lo, hi) = ((scale * 1e-4).ln(), (scale * 1e2).ln());
-    const GRID: usize = 48;
-    let step = (hi - lo) / GRID as f64;
-    let best = (0..=GRID)
-        .map(|i| (i, nll(lo + step * i as f64)))
-        .min_by(|a, b| a.1.total_cmp(&b.1))
-        .map_or(0, |(i, _)| i);
-    let (mut a, mut b) = (
-        lo + step * best.saturating_sub(1) as f64,
-        lo + step * (best + 1).min(GRID) as f64,
-    );
-    let phi = (5f64.sqrt() - 1.0) / 2.0;
-    let mut c = b - phi * (b - a);
-    let mut d = a + phi * (b - a);
-    let (mut fc, mut fd) = (nll(c), nll(d));
-    for _ in 0..40 {
-        if fc <= fd {
-            b = d;
-            d = c;
-            fd = fc;
-            c = b - phi * (b - a);
-            fc = nll(c);
-        } else {
-            a = c;
-            c = d;
-            fc = fd;
-            d = a + phi * (b - a);
-            fd = nll(d);
-        }
-    }
-    ((a + b) / 2.0).exp() as f32
-}
 
 /// Category-level samples for the views `held_out` selects, scored by a learner (built with `config`)
 /// taught every other view in the given order.
@@ -206,77 +96,6 @@ pub fn fit_held_out(
         samples: samples.len(),
         nll: negative_log_likelihood(&samples, temperature),
     }))
-}
-
-/// One bin of a reliability diagram: predictions whose confidence lies in `(lower, upper]` (the first bin
-/// also takes confidence 0).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ReliabilityBin {
-    pub lower: f32,
-    pub upper: f32,
-    pub count: usize,
-    /// Mean confidence of the bin's predictions; 0 for an empty bin.
-    pub mean_confidence: f32,
-    /// Fraction of the bin's predictions that were right; 0 for an empty bin.
-    pub accuracy: f32,
-}
-
-/// Reliability-diagram data with its scalar summaries.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Reliability {
-    /// Expected calibration error: `Σ |Bₙ|/N · |acc(Bₙ) − conf(Bₙ)|`.
-    pub ece: f32,
-    /// Maximum calibration error over the non-empty bins.
-    pub mce: f32,
-    pub count: usize,
-    pub bins: Vec<ReliabilityBin>,
-}
-
-/// Bins the predictions' confidences into `bins` equal-width bins over [0, 1].
-pub fn reliability(confidences: &[f32], correct: &[bool], bins: usize) -> Reliability {
-    let bins = bins.max(1);
-    let mut sum_conf = vec![0.0f64; bins];
-    let mut sum_right = vec![0usize; bins];
-    let mut counts = vec![0usize; bins];
-    let n = confidences.len().min(correct.len());
-    for (&p, &ok) in confidences.iter().zip(correct) {
-        let p = p.clamp(0.0, 1.0);
-        // Bins are closed on the right, so a confidence of exactly 1 lands in the top bin.
-        let b = ((f64::from(p) * bins as f64).ceil() as usize).clamp(1, bins) - 1;
-        sum_conf[b] += f64::from(p);
-        sum_right[b] += usize::from(ok);
-        counts[b] += 1;
-    }
-    let mut ece = 0.0f64;
-    let mut mce = 0.0f64;
-    let out = (0..bins)
-        .map(|b| {
-            let (conf, acc) = if counts[b] == 0 {
-                (0.0, 0.0)
-            } else {
-                let c = counts[b] as f64;
-                (sum_conf[b] / c, sum_right[b] as f64 / c)
-            };
-            if counts[b] > 0 {
-                let gap = (acc - conf).abs();
-                ece += counts[b] as f64 / n as f64 * gap;
-                mce = mce.max(gap);
-            }
-            ReliabilityBin {
-                lower: b as f32 / bins as f32,
-                upper: (b + 1) as f32 / bins as f32,
-                count: counts[b],
-                mean_confidence: conf as f32,
-                accuracy: acc as f32,
-            }
-        })
-        .collect();
-    Reliability {
-        ece: ece as f32,
-        mce: mce as f32,
-        count: n,
-        bins: out,
-    }
 }
 
 #[cfg(test)]

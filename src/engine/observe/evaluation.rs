@@ -187,6 +187,7 @@ impl Scored {
             categories: cats.into_iter().collect(),
             labels: self.labels.iter().cloned().zip(p).collect(),
             unknown: self.unknown,
+            novelty: None,
             viewpoint: Some(viewpoint),
         }
     }

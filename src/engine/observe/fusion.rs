@@ -90,10 +90,22 @@ pub struct ViewEvidence {
     pub categories: Vec<(String, f32)>,
     /// Calibrated instance-label probabilities.
     pub labels: Vec<(Label, f32)>,
-    /// The learner's novelty verdict for this view.
+    /// The view's own verdict: no learned category.
     pub unknown: bool,
+    /// Its category and instance novelty scores (above 1: beyond the thresholds), when the learner has
+    /// them.
+    pub novelty: Option<Novelty>,
     /// Where the camera was, when known.
     pub viewpoint: Option<Viewpoint>,
+}
+
+/// The two novelty levels of one view.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Novelty {
+    pub unknown_score: f64,
+    pub new_instance_score: f64,
+    /// Probability that the object is none of the learned instances.
+    pub new_instance_probability: f64,
 }
 
 impl ViewEvidence {
@@ -106,6 +118,7 @@ impl ViewEvidence {
             categories: probabilities.categories,
             labels: probabilities.labels,
             unknown,
+            novelty: None,
             viewpoint,
         }
     }
@@ -143,9 +156,16 @@ pub struct BeliefReport {
     /// Entropy of the mean per-view distribution minus the mean per-view entropy: how much the views
     /// disagree, as opposed to each being unsure.
     pub mutual_information: f32,
-    /// Most views were called unknown by the learner.
+    /// The object belongs to no learned category: the views' mean category novelty is above 1 (without
+    /// novelty scores, most views were called unknown).
     pub unknown: bool,
     pub unknown_views: usize,
+    /// Mean category novelty over the views.
+    pub unknown_score: Option<f32>,
+    /// The object is none of the learned instances: unknown, or the views' mean instance novelty above 1.
+    pub new_instance: bool,
+    /// Mean instance novelty over the views.
+    pub new_instance_score: Option<f32>,
     /// The stopping rule says enough evidence has been gathered.
     pub done: bool,
     pub stop_reason: Option<StopReason>,
@@ -228,6 +248,8 @@ pub struct ObservationSession {
     /// Sum of the per-view category distributions and of their entropies, for the mutual information.
     view_mass: BTreeMap<String, f64>,
     view_entropy: f64,
+    /// Sums of the views' novelty (unknown, new instance, new-instance probability) and their count.
+    novelty: (f64, f64, f64, usize),
 }
 
 impl ObservationSession {
@@ -248,6 +270,7 @@ impl ObservationSession {
             view_tops: Vec::new(),
             view_mass: BTreeMap::new(),
             view_entropy: 0.0,
+            novelty: (0.0, 0.0, 0.0, 0),
         }
     }
 
@@ -276,6 +299,12 @@ impl ObservationSession {
         };
         self.views += 1;
         self.unknown_views += usize::from(view.unknown);
+        if let Some(n) = view.novelty {
+            self.novelty.0 += n.unknown_score;
+            self.novelty.1 += n.new_instance_score;
+            self.novelty.2 += n.new_instance_probability;
+            self.novelty.3 += 1;
+        }
         if let Some(v) = view.viewpoint {
             self.visited.push(v);
         }
@@ -326,6 +355,23 @@ impl ObservationSession {
             .distribution()
             .into_iter()
             .find(|(l, _)| l.category == category);
+        // Novelty is evidence summed over views, like log-likelihoods: its mean decides.
+        let (scored, mean) = (self.novelty.3, |sum: f64| {
+            sum / self.novelty.3.max(1) as f64
+        });
+        let unknown_score = (scored > 0).then(|| mean(self.novelty.0));
+        let new_instance_score = (scored > 0).then(|| mean(self.novelty.1));
+        let unknown = match unknown_score {
+            Some(s) => s > 1.0,
+            None => 2 * self.unknown_views > self.views,
+        };
+        let new_instance = unknown || new_instance_score.is_some_and(|s| s > 1.0);
+        // An instance answer is only as probable as the object being a learned instance at all.
+        let known_instance = if scored > 0 {
+            1.0 - mean(self.novelty.2)
+        } else {
+            1.0
+        };
         let evidence_views = self.view_tops.len();
         let variation_ratio = if evidence_views == 0 {
             0.0
@@ -365,14 +411,17 @@ impl ObservationSession {
                 .collect(),
             category,
             instance: instance.as_ref().and_then(|(l, _)| l.instance.clone()),
-            instance_confidence: instance.map_or(0.0, |(_, p)| p as f32),
+            instance_confidence: instance.map_or(0.0, |(_, p)| (p * known_instance) as f32),
             confidence: confidence as f32,
             entropy: h as f32,
             margin: (confidence - second) as f32,
             variation_ratio: variation_ratio as f32,
             mutual_information: mutual_information as f32,
-            unknown: 2 * self.unknown_views > self.views,
+            unknown,
             unknown_views: self.unknown_views,
+            unknown_score: unknown_score.map(|s| s as f32),
+            new_instance,
+            new_instance_score: new_instance_score.map(|s| s as f32),
             done,
             stop_reason,
             next_view,
@@ -392,6 +441,7 @@ mod tests {
                 .map(|(c, p)| (Label::instance(*c, format!("{c}1")), *p))
                 .collect(),
             unknown,
+            novelty: None,
             viewpoint,
         }
     }

@@ -13,6 +13,7 @@ pub mod viewpoints;
 
 pub use calibration::{fit_temperature, reliability, DistanceSample, Reliability, ReliabilityBin};
 pub use fusion::{
-    BeliefReport, ObservationSession, ObservePolicy, StopReason, ViewEvidence, PROBABILITY_FLOOR,
+    BeliefReport, Novelty, ObservationSession, ObservePolicy, StopReason, ViewEvidence,
+    PROBABILITY_FLOOR,
 };
 pub use viewpoints::{StepRule, ViewSphere, Viewpoint};

@@ -232,15 +232,37 @@ impl Measure {
             .fold(f32::INFINITY, f32::min)
     }
 
-    /// Signed margin of every captured view (call [`Measure::sync`] first).
-    pub fn margins(&self, metric: Metric, own: &[Vec<f32>]) -> Vec<f32> {
+    /// Signed margin of every captured view (call [`Measure::sync`] first), against other categories. At
+    /// the finest level (a session teaching an instance) the view must also be nearer its own instance
+    /// than any other instance of the category, with no margin asked: the margin is `min(m_other,
+    /// m_sibling + required)`, so it reaches `required` exactly when both hold. Instances of one category
+    /// are close by nature, and asking a margin between them stores many views without helping anyone
+    /// recognise the category.
+    pub fn margins(
+        &self,
+        metric: Metric,
+        own: &[Vec<f32>],
+        finest: bool,
+        required: f32,
+    ) -> Vec<f32> {
         self.views
             .iter()
             .map(|f| {
-                let d_own = f.same.min(Self::nearest_own(metric, own, &f.row));
-                margin(d_own, f.other)
+                let d_label = Self::nearest_own(metric, own, &f.row);
+                if finest {
+                    margin(d_label, f.other).min(margin(d_label, f.same) + required)
+                } else {
+                    margin(f.same.min(d_label), f.other)
+                }
             })
             .collect()
+    }
+
+    /// Category accuracy over the captured views.
+    pub fn category_accuracy(&self, metric: Metric, own: &[Vec<f32>]) -> f32 {
+        let margins = self.margins(metric, own, false, 0.0);
+        let right = margins.iter().filter(|&&m| m > 0.0).count();
+        right as f32 / margins.len().max(1) as f32
     }
 
     /// Category accuracy over the probe items, `None` without a probe.

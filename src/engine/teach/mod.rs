@@ -5,27 +5,25 @@
 //! A session trains a private clone of the live network, so classification
 //! never sees a half-taught label; commit hands the engine the exact learning
 //! sequence to replay into the live network through its single writer, abort
-//! drops the clone. Views are added one at a time (hardest first by default),
-//! and training stops when the stopping criterion over the captured views
-//! plateaus. The paper's criterion, accuracy over the captured views,
-//! saturates after a view or two because a network recognises the other views
-//! of the object it is learning long before it covers unseen instances of the
-//! category; the default criterion instead requires every captured view to be
-//! recognised with a margin (see `docs/evaluation.md` for the measurements).
+//! drops the clone. Views arrive one at a time as the robot captures them; each
+//! is scored before anything is learned from it (test, then train), the hardest
+//! views not yet recognised are learned, and the session stops once several
+//! arrivals in a row were recognised on arrival. Judging on views already
+//! trained on, as the view-sampling paper does, stops after the first view,
+//! since every captured view is then recognised trivially (see
+//! `docs/evaluation.md` for the measurements).
 
 mod measure;
 pub mod policy;
 pub mod protocol;
 pub mod session;
 
-pub use policy::{Criterion, Selection, TeachPolicy};
+pub use policy::{Selection, StopRule, TeachPolicy};
 pub use protocol::{
     eth80_teach_protocol, LabelledViews, ProtocolConfig, ProtocolOutcome, RunOutcome, StopCounts,
     Teacher,
 };
-pub use session::{
-    CommitPlan, CurvePoint, SessionState, StepReport, StopReason, TeachReport, TeachSession,
-};
+pub use session::{CommitPlan, CurvePoint, SessionState, StopReason, TeachReport, TeachSession};
 
 use crate::soinn::SoinnError;
 

@@ -1,17 +1,21 @@
 //! The held-out-instance teaching protocol on a multi-view data set such as
-//! ETH-80: per run one random instance of every category is held out, every
-//! other instance is taught through one session over all of its views, and
-//! the held-out views are classified at the end.
+//! ETH-80, offline (in-process, on cached features): per run one random
+//! instance of every category is held out, the others (or some of them) are
+//! taught through one session each, offered their views one at a time in
+//! random order until the session says to stop (or all at once, as a robot
+//! that captures everything first would), and the held-out views are
+//! classified at the end. The online figure comes from `lore eval --robot`,
+//! which makes the same calls through the running server.
 
 use std::collections::BTreeMap;
 use std::time::Instant;
 
 use rand::seq::SliceRandom;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::session::{SessionState, StopReason, TeachSession};
+use super::session::{StopReason, TeachSession};
 use super::{TeachError, TeachPolicy};
 use crate::soinn::{Label, Soinn, SoinnConfig};
 
@@ -51,6 +55,11 @@ pub struct ProtocolConfig {
     /// Size of each session's interference probe, drawn from the views stored
     /// for other categories so far.
     pub probe_size: usize,
+    /// Instances taught per category (the others are unused); `None` teaches
+    /// every instance but the held-out one.
+    pub taught_per_category: Option<usize>,
+    /// Offer each instance's views in one batch instead of one at a time.
+    pub all_at_once: bool,
 }
 
 impl Default for ProtocolConfig {
@@ -60,6 +69,8 @@ impl Default for ProtocolConfig {
             soinn: SoinnConfig::default(),
             k: 3,
             probe_size: 50,
+            taught_per_category: None,
+            all_at_once: false,
         }
     }
 }
@@ -71,6 +82,8 @@ pub struct RunOutcome {
     pub accuracy: f64,
     /// Stored views over views shown.
     pub stored_fraction: f64,
+    /// Captured (offered before the session said stop) views over views shown.
+    pub captured_fraction: f64,
     /// Mean probe accuracy lost per session (positive is damage).
     pub interference: f64,
     /// Mean wall time of a session from first step to stop.
@@ -86,18 +99,17 @@ pub struct RunOutcome {
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct StopCounts {
     pub plateau: usize,
-    pub target: usize,
     pub max_views: usize,
+    /// The instance's views ran out while the session still asked for more.
     pub exhausted: usize,
 }
 
 impl StopCounts {
-    fn count(&mut self, reason: StopReason) {
+    fn count(&mut self, reason: Option<StopReason>) {
         match reason {
-            StopReason::Plateau => self.plateau += 1,
-            StopReason::Target => self.target += 1,
-            StopReason::MaxViews => self.max_views += 1,
-            StopReason::Exhausted => self.exhausted += 1,
+            Some(StopReason::Plateau) => self.plateau += 1,
+            Some(StopReason::MaxViews) => self.max_views += 1,
+            None => self.exhausted += 1,
         }
     }
 }
@@ -108,6 +120,7 @@ pub struct ProtocolOutcome {
     pub accuracy_mean: f64,
     pub accuracy_std: f64,
     pub stored_fraction: f64,
+    pub captured_fraction: f64,
     pub interference: f64,
     pub session_ms: f64,
 }
@@ -144,6 +157,7 @@ pub fn eth80_teach_protocol(
         accuracy_mean,
         accuracy_std,
         stored_fraction: mean_std(&pick(|r| r.stored_fraction)).0,
+        captured_fraction: mean_std(&pick(|r| r.captured_fraction)).0,
         interference: mean_std(&pick(|r| r.interference)).0,
         session_ms: mean_std(&pick(|r| r.session_ms)).0,
         runs,
@@ -170,11 +184,14 @@ fn run(
     let mut held_out: Vec<(&str, Vec<usize>)> = Vec::new();
     let mut train: Vec<(&str, &str, Vec<usize>)> = Vec::new();
     for (c, instances) in &groups {
-        let held = rng.random_range(0..instances.len());
+        let mut order: Vec<usize> = (0..instances.len()).collect();
+        order.shuffle(&mut rng);
+        let held = order[0];
+        let taught = cfg.taught_per_category.unwrap_or(usize::MAX);
         for (k, (inst, rows)) in instances.iter().enumerate() {
             if k == held {
                 held_out.push((c, rows.clone()));
-            } else {
+            } else if order[1..].iter().take(taught).any(|&t| t == k) {
                 train.push((c, inst, rows.clone()));
             }
         }
@@ -184,7 +201,8 @@ fn run(
     let mut net = Soinn::new(data.dim, cfg.soinn.clone())?;
     // Stored views so far, for interference probes.
     let mut stored: Vec<(usize, Label)> = Vec::new();
-    let (mut shown, mut interference, mut session_ms) = (0usize, Vec::new(), Vec::new());
+    let (mut shown, mut captured, mut interference, mut session_ms) =
+        (0usize, 0usize, Vec::new(), Vec::new());
     let mut empty_sessions = 0;
     let mut stops = StopCounts::default();
     for (ordinal, (c, inst, rows)) in train.iter_mut().enumerate() {
@@ -206,15 +224,21 @@ fn run(
                     .map(|(i, l)| (data.row(*i).to_vec(), l.clone()))
                     .collect();
                 let start = Instant::now();
-                session.add_views(rows.iter().map(|&i| data.row(i).to_vec()).collect())?;
                 session.set_probe(probe)?;
-                while session.state() != SessionState::Plateaued {
-                    session.step(&net)?;
+                if cfg.all_at_once {
+                    let all = rows.iter().map(|&i| (data.row(i).to_vec(), None)).collect();
+                    session.offer(all, &net)?;
+                } else {
+                    for &i in rows.iter() {
+                        session.offer(vec![(data.row(i).to_vec(), None)], &net)?;
+                        if !session.capture_more() {
+                            break;
+                        }
+                    }
                 }
+                captured += session.captured();
                 session_ms.push(start.elapsed().as_secs_f64() * 1e3);
-                if let Some(reason) = session.stop_reason() {
-                    stops.count(reason);
-                }
+                stops.count(session.stop_reason());
                 if let Some(i) = session.report().interference {
                     interference.push(f64::from(i));
                 }
@@ -225,6 +249,7 @@ fn run(
             }
         };
         if !matches!(teacher, Teacher::Session(_)) {
+            captured += rows.len();
             for &i in &keep {
                 net.learn(data.row(i), &label)?;
             }
@@ -248,6 +273,7 @@ fn run(
         seed,
         accuracy: correct as f64 / total.max(1) as f64,
         stored_fraction: stored.len() as f64 / shown.max(1) as f64,
+        captured_fraction: captured as f64 / shown.max(1) as f64,
         interference: mean_std(&interference).0,
         session_ms: mean_std(&session_ms).0,
         empty_sessions,

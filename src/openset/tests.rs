@@ -1,0 +1,137 @@
+use super::*;
+use crate::soinn::HeldOut;
+
+fn label(c: &str, i: &str) -> Label {
+    Label::instance(c, i)
+}
+
+/// Two categories with three instances each; distances laid out so that a new view lies clearly nearest
+/// its own label, a new instance about as near its category's other instances, and one new instance in four
+/// nearer the other category (mistakes to fit a temperature on).
+fn synthetic() -> HeldOutSet {
+    let labels = vec![
+        label("cup", "a"),
+        label("cup", "b"),
+        label("cup", "c"),
+        label("box", "a"),
+        label("box", "b"),
+        label("box", "c"),
+    ];
+    let mut samples = Vec::new();
+    for own in 0..6 {
+        let category = own / 3;
+        for k in 0..12 {
+            let jitter = (k as f32) * 0.1;
+            let mut view = vec![20.0 + jitter; 6];
+            for (j, d) in view.iter_mut().enumerate() {
+                if j / 3 == category {
+                    *d = 6.0 + jitter + 0.3 * (j % 3) as f32;
+                }
+            }
+            view[own] = 2.0 + jitter;
+            let mut label_out = view.clone();
+            label_out[own] = f32::INFINITY;
+            if k % 4 == 0 {
+                label_out[3 * (1 - category)] = 5.0;
+            }
+            samples.push(HeldOut {
+                view: samples.len(),
+                label: own,
+                without_view: Some(view),
+                without_label: label_out,
+            });
+        }
+    }
+    HeldOutSet { labels, samples }
+}
+
+#[test]
+fn fit_sets_scales_thresholds_and_temperatures() {
+    let model = OpenSetModel::fit(&synthetic(), &OpenSetConfig::default());
+    assert_eq!(model.samples.new_views, 72);
+    assert_eq!(model.samples.new_instances, 72);
+    assert_eq!(model.samples.new_categories, 0);
+    assert_eq!(model.instance.scales.len(), 6);
+    assert_eq!(model.category.scales.len(), 2);
+    assert!(model.category.threshold.is_some() && model.instance.threshold.is_some());
+    assert_eq!(
+        model.category.temperature_source,
+        TemperatureSource::HeldOut
+    );
+    assert!(model.new_instance.is_some());
+}
+
+#[test]
+fn answers_separate_the_three_situations() {
+    let model = OpenSetModel::fit(&synthetic(), &OpenSetConfig::default());
+    let hits =
+        |d: [f32; 6]| -> Vec<(Label, f32)> { synthetic().labels.into_iter().zip(d).collect() };
+    let never = || panic!("the model has thresholds; the fallback must not be asked");
+    let known = model
+        .answer(&hits([2.5, 6.5, 6.8, 20.0, 20.0, 20.0]), never, None)
+        .unwrap();
+    assert_eq!(known.category, "cup");
+    assert_eq!(known.label, label("cup", "a"));
+    assert!(!known.unknown && !known.new_instance);
+    let new_instance = model
+        .answer(&hits([6.5, 6.4, 6.6, 20.0, 20.0, 20.0]), never, None)
+        .unwrap();
+    assert_eq!(new_instance.category, "cup");
+    assert!(!new_instance.unknown && new_instance.new_instance);
+    assert!(new_instance.label_confidence < known.label_confidence);
+    let new_category = model
+        .answer(&hits([30.0, 31.0, 30.5, 31.5, 30.2, 30.9]), never, None)
+        .unwrap();
+    assert!(new_category.unknown && new_category.new_instance);
+    assert!(new_category.unknown_score > new_instance.unknown_score);
+    for a in [&known, &new_instance, &new_category] {
+        assert_eq!(
+            a.categories[0].0, a.category,
+            "the answer is the top of its ranking"
+        );
+        assert!(a.confidence < 1.0);
+        let total: f64 = a.categories.iter().map(|c| c.1).sum();
+        assert!((total - 1.0).abs() < 1e-9);
+    }
+}
+
+#[test]
+fn without_samples_the_learners_novelty_decides() {
+    let model = OpenSetModel::empty(&OpenSetConfig::default());
+    let hits = vec![(label("cup", "a"), 3.0), (label("box", "a"), 9.0)];
+    let a = model.answer(&hits, || 1.5, None).unwrap();
+    assert!(a.unknown && a.new_instance);
+    assert_eq!(a.unknown_score, 1.5);
+    let b = model.answer(&hits, || 0.5, None).unwrap();
+    assert!(!b.unknown && !b.new_instance);
+    assert_eq!(b.category, "cup");
+    assert!(model.answer(&[], || 0.0, None).is_none());
+}
+
+#[test]
+fn ceiling_keeps_order_and_distance_from_certainty() {
+    assert!(ceiling(1.0, 0, 2) < 1.0);
+    assert!(ceiling(1.0, 98, 2) > 0.99 && ceiling(1.0, 98, 2) < 0.999);
+    assert!(ceiling(0.7, 10, 3) > ceiling(0.6, 10, 3));
+    assert_eq!(ceiling(1.0, 0, 1), 1.0);
+}
+
+#[test]
+fn novelty_discounts_a_clear_winner() {
+    assert_eq!(novelty([1.0, 3.0].into_iter()), Some(-1.0));
+    assert_eq!(novelty([2.0, 2.5].into_iter()), Some(1.5));
+    assert_eq!(novelty([2.0, f32::INFINITY].into_iter()), Some(2.0));
+    assert_eq!(novelty(std::iter::empty()), None);
+}
+
+#[test]
+fn logistic_orders_scores() {
+    let neg: Vec<f32> = (0..20).map(|i| i as f32 * 0.05).collect();
+    let pos: Vec<f32> = (0..20).map(|i| 0.8 + i as f32 * 0.05).collect();
+    let f = fit_logistic(&neg, &pos, 0.5).unwrap();
+    assert!(f.probability(0.0) < 0.2 && f.probability(2.0) > 0.8);
+    assert!(fit_logistic(&neg[..2], &pos, 0.5).is_none());
+    // A lower prior of new objects moves the midpoint up.
+    let rare = fit_logistic(&neg, &pos, 0.1).unwrap();
+    assert!(rare.offset > f.offset);
+}
