@@ -19,11 +19,11 @@ use serde::Serialize;
 
 use super::Engine;
 use crate::error::{Error, Result};
-pub use crate::openset::calibration::mistakes;
 use crate::openset::calibration::{
     fit_temperature, negative_log_likelihood, reliability, softmax_distances, DistanceSample,
     Reliability, ReliabilityBin,
 };
+pub use crate::openset::calibration::{informative, mistakes};
 use crate::soinn::Label;
 use crate::store::evidence::{AnswerRecord, EvidenceRecord, EvidenceSource};
 use crate::store::migrate::META_TREE;
@@ -173,13 +173,6 @@ pub fn reliability_at(samples: &[DistanceSample], temperature: f32) -> Reliabili
         }
     }
     reliability(&confidences, &correct, BINS)
-}
-
-/// A sample only says something about calibration when the learner knows both a right and a wrong class.
-pub fn informative(sample: &DistanceSample) -> bool {
-    sample.correct.iter().any(|&c| c)
-        && sample.correct.iter().any(|&c| !c)
-        && sample.distances.iter().all(|d| d.is_finite())
 }
 
 pub fn report(

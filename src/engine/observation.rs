@@ -99,21 +99,6 @@ pub struct ObservationStep {
     pub total_ms: f64,
 }
 
-pub fn check_viewpoint(v: &Viewpoint) -> Result<()> {
-    if !(v.azimuth_deg.is_finite() && v.elevation_deg.is_finite()) {
-        return Err(Error::InvalidRequest(
-            "viewpoint angles must be finite".into(),
-        ));
-    }
-    if !(-90.0..=90.0).contains(&v.elevation_deg) {
-        return Err(Error::InvalidRequest(format!(
-            "elevation {} is outside -90..=90 degrees",
-            v.elevation_deg
-        )));
-    }
-    Ok(())
-}
-
 impl Engine {
     pub fn open_observation(&self, policy: Option<ObservePolicy>) -> Result<ObservationOpened> {
         let policy = policy.unwrap_or_default();
@@ -133,7 +118,7 @@ impl Engine {
     ) -> Result<ObservationStep> {
         let started = std::time::Instant::now();
         if let Some(v) = &viewpoint {
-            check_viewpoint(v)?;
+            v.validate().map_err(Error::InvalidRequest)?;
         }
         // Fail fast on an unknown id before spending inference on the crop.
         self.observations().get(id)?;

@@ -4,10 +4,10 @@
 //! request per view. Commit learns the selected views into the live network through the single writer and
 //! keeps them, and only them, in the view store; abort or expiry leaves no trace.
 //!
-//! With augmentation on (Finn, Fu & Siranart), commit also learns seeded copies of each kept view under other lighting
-//! and on other backgrounds, right after the view's first learning. The copies are made at commit, not
-//! during the session: the stopping rule measures how well the captured views are recognised, and copies
-//! of views already selected would only inflate that measure without showing anything the robot saw.
+//! With augmentation on (Finn, Fu & Siranart), commit also learns seeded copies of each kept view under
+//! other lighting and on other backgrounds, right after the view's first learning. The copies are made at
+//! commit, not during the session: the session's margins decide what to keep and when to stop, and copies
+//! of views already selected would only widen those margins without showing anything the robot saw.
 //! Copies are journaled as vectors (so a restart replays them exactly) but never stored; the stored view
 //! records the options and seed, from which `lore rebuild` regenerates them.
 
@@ -180,7 +180,7 @@ impl Engine {
         }
         for (_, viewpoint) in &views {
             if let Some(v) = viewpoint {
-                super::observation::check_viewpoint(v)?;
+                v.validate().map_err(Error::InvalidRequest)?;
             }
         }
         let entry = self.teaching().get(id)?;

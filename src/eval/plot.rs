@@ -92,6 +92,18 @@ pub(crate) fn line_with_dots(o: &mut String, points: &[(f64, f64)], col: &str) {
     }
 }
 
+/// The dashed reference line from the origin to `(x, y)` in data coordinates (chance, perfect calibration).
+pub(crate) fn diagonal(o: &mut String, f: &Frame, (x, y): (f64, f64)) {
+    let _ = writeln!(
+        o,
+        r#"<line x1="{:.1}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="black" stroke-dasharray="4 3"/>"#,
+        f.px(0.0),
+        f.py(0.0),
+        f.px(x),
+        f.py(y)
+    );
+}
+
 pub(crate) fn axes(
     o: &mut String,
     f: &Frame,
@@ -383,14 +395,7 @@ pub(crate) fn reliability_svg(
         .map(|k| (k as f64 / 10.0, format!("{:.1}", k as f64 / 10.0)))
         .collect();
     axes(&mut o, &f, &ticks, xlabel, "accuracy (%)");
-    let _ = writeln!(
-        o,
-        r#"<line x1="{:.1}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="black" stroke-dasharray="4 3"/>"#,
-        f.px(0.0),
-        f.py(0.0),
-        f.px(1.0),
-        f.py(100.0)
-    );
+    diagonal(&mut o, &f, (1.0, 100.0));
     // Drawn last, over the bars.
     let mut counts = String::new();
     let n = series.len().max(1) as f64;

@@ -194,6 +194,13 @@ pub fn reliability(confidences: &[f32], correct: &[bool], bins: usize) -> Reliab
     }
 }
 
+/// A sample only says something about calibration when the learner knows both a right and a wrong class.
+pub fn informative(sample: &DistanceSample) -> bool {
+    sample.correct.iter().any(|&c| c)
+        && sample.correct.iter().any(|&c| !c)
+        && sample.distances.iter().all(|d| d.is_finite())
+}
+
 /// Samples whose most probable label is of a wrong category.
 pub fn mistakes(samples: &[DistanceSample]) -> usize {
     samples

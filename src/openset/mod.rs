@@ -137,6 +137,25 @@ impl Level {
         let own = self.scales.get(key).copied().unwrap_or(pooled);
         Some((own * pooled).sqrt())
     }
+
+    /// Fits the temperature on `samples` (those with a right and a wrong label), or keeps `fallback` when
+    /// too few of them, or too few mistakes among them, can pin one down.
+    fn fit_temperature(&mut self, samples: &[DistanceSample], fallback: f32) {
+        let samples: Vec<DistanceSample> = samples
+            .iter()
+            .filter(|s| calibration::informative(s))
+            .cloned()
+            .collect();
+        let mistakes = calibration::mistakes(&samples);
+        let fitted = (samples.len() >= MIN_FIT_SAMPLES && mistakes >= MIN_FIT_MISTAKES)
+            .then(|| fit_temperature(&samples))
+            .filter(|t| t.is_finite() && *t > 0.0);
+        (self.temperature, self.temperature_source) = match fitted {
+            Some(t) => (t, TemperatureSource::HeldOut),
+            None => (fallback, TemperatureSource::Fallback),
+        };
+        (self.fit_samples, self.fit_mistakes) = (samples.len(), mistakes);
+    }
 }
 
 /// `P(new instance) = σ(a·(score − b))`.
@@ -261,30 +280,6 @@ fn label_score(level: &Level, labels: &[Label], distances: &[f32]) -> Option<f32
 }
 
 /// Temperature by likelihood on the samples, or the fallback when they cannot fit one.
-fn temperature(
-    samples: &[DistanceSample],
-    fallback: f32,
-) -> (f32, TemperatureSource, usize, usize) {
-    let samples: Vec<DistanceSample> = samples
-        .iter()
-        .filter(|s| s.correct.iter().any(|&c| c) && s.correct.iter().any(|&c| !c))
-        .cloned()
-        .collect();
-    let mistakes = calibration::mistakes(&samples);
-    if samples.len() >= MIN_FIT_SAMPLES && mistakes >= MIN_FIT_MISTAKES {
-        let t = fit_temperature(&samples);
-        if t.is_finite() && t > 0.0 {
-            return (t, TemperatureSource::HeldOut, samples.len(), mistakes);
-        }
-    }
-    (
-        fallback,
-        TemperatureSource::Fallback,
-        samples.len(),
-        mistakes,
-    )
-}
-
 /// A sample with only the finite entries, which are all a softmax sees.
 fn finite_sample(
     labels: &[Label],
@@ -484,13 +479,7 @@ impl OpenSetModel {
                 finite_sample(labels, &s.without_label, |l| &l.category == truth)
             })
             .collect();
-        let (t, source, n, m) = temperature(&cat_samples, config.fallback_temperature);
-        (
-            category.temperature,
-            category.temperature_source,
-            category.fit_samples,
-            category.fit_mistakes,
-        ) = (t, source, n, m);
+        category.fit_temperature(&cat_samples, config.fallback_temperature);
         let view_samples: Vec<DistanceSample> = set
             .samples
             .iter()
@@ -500,13 +489,7 @@ impl OpenSetModel {
                 Some(finite_sample(labels, d, |l| l == truth))
             })
             .collect();
-        let (t, source, n, m) = temperature(&view_samples, config.fallback_temperature);
-        (
-            instance.temperature,
-            instance.temperature_source,
-            instance.fit_samples,
-            instance.fit_mistakes,
-        ) = (t, source, n, m);
+        instance.fit_temperature(&view_samples, config.fallback_temperature);
         Self {
             category,
             instance,

@@ -5,6 +5,7 @@ use std::io::{BufRead, BufReader};
 
 use image::imageops::FilterType;
 use image::RgbImage;
+use lore::eval::robot::server::listening_addr;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -197,17 +198,6 @@ impl Drop for LoreProcess {
             let _ = child.wait();
         }
     }
-}
-
-fn listening_addr(line: &str, which: &str) -> Option<SocketAddr> {
-    let marker = format!("lore {which} listening on ");
-    let start = line.find(&marker)? + marker.len();
-    // Text and JSON log lines alike: the address runs until the first character that cannot be part of it.
-    let rest = &line[start..];
-    let end = rest
-        .find(|c: char| !(c.is_ascii_hexdigit() || matches!(c, '.' | ':' | '[' | ']')))
-        .unwrap_or(rest.len());
-    rest[..end].parse().ok()
 }
 
 /// ETH-80 features (whole 256×256 view resized to 224, EfficientNet-Lite0, L2-normalised) as a row-major

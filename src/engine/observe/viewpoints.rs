@@ -22,6 +22,20 @@ impl Viewpoint {
         }
     }
 
+    /// Finite angles, elevation within -90..=90 degrees.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.azimuth_deg.is_finite() && self.elevation_deg.is_finite()) {
+            return Err("viewpoint angles must be finite".into());
+        }
+        if !(-90.0..=90.0).contains(&self.elevation_deg) {
+            return Err(format!(
+                "elevation {} is outside -90..=90 degrees",
+                self.elevation_deg
+            ));
+        }
+        Ok(())
+    }
+
     /// Great-circle angle to `other`, in degrees (0..=180).
     pub fn angle_to(&self, other: &Viewpoint) -> f32 {
         let (a1, e1) = (

@@ -7,7 +7,8 @@ use anyhow::Context;
 
 use super::report::RobotReport;
 use crate::eval::plot::{
-    axes, begin, legend_entries, line_with_dots, reliability_svg, Frame, ReliabilitySeries,
+    axes, begin, diagonal, legend_entries, line_with_dots, reliability_svg, Frame,
+    ReliabilitySeries,
 };
 
 const STORED: &str = "#d62728";
@@ -149,14 +150,7 @@ fn roc(
         "false positive rate (%)",
         "true positive rate (%)",
     );
-    let _ = writeln!(
-        o,
-        r#"<line x1="{:.1}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="black" stroke-dasharray="4 3"/>"#,
-        f.px(0.0),
-        f.py(0.0),
-        f.px(100.0),
-        f.py(100.0)
-    );
+    diagonal(&mut o, &f, (100.0, 100.0));
     let points: Vec<String> = curve
         .iter()
         .map(|(x, y)| format!("{:.1},{:.1}", f.px(100.0 * x), f.py(100.0 * y)))

@@ -183,8 +183,9 @@ impl Drop for Server {
     }
 }
 
-/// The address in a "lore http listening on ADDR" line, text or JSON.
-fn listening_addr(line: &str, which: &str) -> Option<SocketAddr> {
+/// The address in a "lore http listening on ADDR" line (`which`: `http` or `grpc`), text or JSON: the
+/// address runs until the first character that cannot be part of it.
+pub fn listening_addr(line: &str, which: &str) -> Option<SocketAddr> {
     let marker = format!("lore {which} listening on ");
     let start = line.find(&marker)? + marker.len();
     let rest = &line[start..];
