@@ -1,7 +1,13 @@
 //! The one error type the engine returns. Each variant has a stable string code that clients can match on;
-//! the HTTP and gRPC front-ends map it to their wire forms in exactly one place each (`api::http`, `api::grpc`).
+//! the HTTP and gRPC front-ends map it to their wire forms in exactly one place each (`api::error`,
+//! `api::grpc`). The errors of the libraries below convert into it here, variant by variant and without a
+//! catch-all, so a new inner variant does not compile until someone decides what it means on the wire.
 
 use std::path::PathBuf;
+
+use crate::features::FeatureError;
+use crate::soinn::SoinnError;
+use crate::vision::ImageError;
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
@@ -85,5 +91,51 @@ impl From<sled::Error> for Error {
 impl From<std::io::Error> for Error {
     fn from(e: std::io::Error) -> Self {
         Error::Storage(e.to_string())
+    }
+}
+
+impl From<SoinnError> for Error {
+    fn from(e: SoinnError) -> Self {
+        let message = e.to_string();
+        match e {
+            SoinnError::DimensionMismatch { .. }
+            | SoinnError::NonFinite { .. }
+            | SoinnError::ZeroVector => Error::InvalidVector(message),
+            SoinnError::EmptyLabel => Error::InvalidLabel(message),
+            SoinnError::UnknownClass { .. } | SoinnError::EmptyNetwork => Error::NotFound(message),
+            SoinnError::InvalidConfig(_) => Error::Config(message),
+            SoinnError::CorruptState(_) => Error::Storage(message),
+        }
+    }
+}
+
+impl From<FeatureError> for Error {
+    fn from(e: FeatureError) -> Self {
+        match e {
+            FeatureError::Overloaded => Error::Overloaded(e.to_string()),
+            FeatureError::Shutdown => Error::ShuttingDown,
+            FeatureError::InvalidInput(m) => Error::InvalidImage(m),
+            FeatureError::ModelMissing { .. }
+            | FeatureError::Manifest { .. }
+            | FeatureError::Corrupt { .. }
+            | FeatureError::Io { .. }
+            | FeatureError::Runtime(_)
+            | FeatureError::Setup(_) => Error::Model(e.to_string()),
+        }
+    }
+}
+
+impl From<ImageError> for Error {
+    fn from(e: ImageError) -> Self {
+        let message = e.to_string();
+        match e {
+            ImageError::TooLarge { .. } => Error::PayloadTooLarge(message),
+            ImageError::Invalid { .. }
+            | ImageError::TooSmall { .. }
+            | ImageError::SizeMismatch { .. }
+            | ImageError::EmptyDepth
+            | ImageError::EmptyMask
+            | ImageError::InvalidOptions(_) => Error::InvalidImage(message),
+        }
     }
 }

@@ -6,6 +6,7 @@
 
 pub mod api;
 pub mod baselines;
+pub mod calibration;
 pub mod client;
 pub mod config;
 pub mod engine;
@@ -13,9 +14,12 @@ pub mod error;
 pub mod eval;
 pub mod features;
 pub mod logging;
+pub mod observe;
 pub mod openset;
 pub mod soinn;
 pub mod store;
+pub mod teach;
+pub mod telemetry;
 pub mod vision;
 
 pub use engine::Engine;

@@ -14,9 +14,8 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use image::{GrayImage, RgbImage};
-use lore::baselines::{
-    load_feature_cache, split, LabelLevel, Learner, SoinnLearner, StreamingLda, ViewMeta,
-};
+use lore::baselines::{LabelLevel, OnlineClassifier, SoinnLearner, StreamingLda};
+use lore::eval::feature_rows::{load_feature_cache, split, FeatureRow};
 use lore::soinn::{Label, SoinnConfig};
 use lore::vision::augment::{
     augment_rgb, copy_seed, replace_background, shift_lab, AugmentOptions,
@@ -46,7 +45,7 @@ fn shift_options() -> AugmentOptions {
     }
 }
 
-fn view_path(meta: &ViewMeta) -> PathBuf {
+fn view_path(meta: &FeatureRow) -> PathBuf {
     common::shared_data()
         .join("eth80")
         .join(&meta.category)
@@ -58,7 +57,7 @@ fn view_path(meta: &ViewMeta) -> PathBuf {
 /// cached as `name` under the build's scratch directory. Returns them and the extraction time per image.
 fn augmented_features(
     name: &str,
-    meta: &[ViewMeta],
+    meta: &[FeatureRow],
     copies: usize,
     domain: u64,
     make: &dyn Fn(&RgbImage, &GrayImage, u64) -> RgbImage,
@@ -155,8 +154,8 @@ struct Outcome {
 /// Trains without and with the copies (`copies[i * COPIES + k]` is copy k of row i) and tests every run on
 /// each of `tests` (one feature row per view row).
 fn run(
-    make: &dyn Fn() -> Box<dyn Learner>,
-    meta: &[ViewMeta],
+    make: &dyn Fn() -> Box<dyn OnlineClassifier>,
+    meta: &[FeatureRow],
     original: &[f32],
     copies: &[f32],
     tests: &[&[f32]],
@@ -349,7 +348,7 @@ fn augmentation_helps_in_another_setting() {
         eprintln!("augmentation + feature extraction: {ms:.1} ms per image");
     }
     // The augmentation alone, without the network: what a copy costs on top of a feature extraction.
-    let sample: Vec<&ViewMeta> = meta.iter().step_by(meta.len() / 40).collect();
+    let sample: Vec<&FeatureRow> = meta.iter().step_by(meta.len() / 40).collect();
     let loaded: Vec<_> = sample
         .iter()
         .map(|m| {

@@ -8,9 +8,9 @@
 
 mod common;
 
-use lore::baselines::load_feature_cache;
-use lore::engine::observe::evaluation::{run_protocol, ProtocolConfig, ViewPolicy, ViewRow};
-use lore::engine::observe::{ObservePolicy, Viewpoint};
+use lore::eval::feature_rows::load_feature_cache;
+use lore::eval::sessions::observe::{run_protocol, ObserveProtocolConfig, ViewPolicy, ViewRow};
+use lore::observe::{ObservePolicy, Viewpoint};
 
 const DIM: usize = 1280;
 
@@ -44,9 +44,9 @@ fn eth80_observation_sessions() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(10);
-    let config = ProtocolConfig {
+    let config = ObserveProtocolConfig {
         seeds: (0..runs).collect(),
-        ..ProtocolConfig::default()
+        ..ObserveProtocolConfig::default()
     };
     let report = run_protocol(&features, &rows, DIM, &config).expect("observation protocol");
 

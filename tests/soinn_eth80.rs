@@ -8,9 +8,8 @@
 
 mod common;
 
-use lore::baselines::{
-    evaluate, load_feature_cache, LabelLevel, Learner, SoinnLearner, StreamingLda,
-};
+use lore::baselines::{LabelLevel, OnlineClassifier, SoinnLearner, StreamingLda};
+use lore::eval::feature_rows::{evaluate, load_feature_cache};
 use lore::soinn::{Metric, SoinnConfig};
 
 const DIM: usize = 1280;
@@ -38,7 +37,7 @@ fn eth80_held_out_instance_protocol() {
         .unwrap_or(10);
 
     let slda = evaluate(&features, &meta, DIM, 0..runs, &|| {
-        Ok(Box::new(StreamingLda::new(DIM, 1e-4)) as Box<dyn Learner>)
+        Ok(Box::new(StreamingLda::new(DIM, 1e-4)) as Box<dyn OnlineClassifier>)
     })
     .expect("streaming lda protocol");
     let run_soinn = |metric: Metric| {
@@ -52,7 +51,7 @@ fn eth80_held_out_instance_protocol() {
                 config.clone(),
                 LabelLevel::Category,
                 1,
-            )?) as Box<dyn Learner>)
+            )?) as Box<dyn OnlineClassifier>)
         })
         .expect("soinn protocol")
     };

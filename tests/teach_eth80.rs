@@ -8,9 +8,10 @@
 
 mod common;
 
-use lore::engine::teach::{
-    eth80_teach_protocol, LabelledViews, ProtocolConfig, ProtocolOutcome, TeachPolicy, Teacher,
+use lore::eval::sessions::teach::{
+    eth80_teach_protocol, LabelledViews, ProtocolOutcome, TeachProtocolConfig, Teacher,
 };
+use lore::teach::TeachPolicy;
 
 const DIM: usize = 1280;
 
@@ -88,10 +89,10 @@ fn sessions_keep_few_views_and_nearly_all_accuracy() {
     }
     // The robot's loop, offline: three instances per category taught, views
     // offered one at a time in random order until the session says to stop.
-    let cfg = ProtocolConfig {
+    let cfg = TeachProtocolConfig {
         seeds: (0..runs).collect(),
         taught_per_category: Some(3),
-        ..ProtocolConfig::default()
+        ..TeachProtocolConfig::default()
     };
     let all = eth80_teach_protocol(data, &Teacher::AllViews, &cfg).expect("all views");
     show("all views", &all);
@@ -132,8 +133,8 @@ fn sessions_keep_few_views_and_nearly_all_accuracy() {
 /// before the views run out, and keeps fewer views than it captured.
 #[test]
 fn a_hundred_view_session_stops_on_its_own() {
-    use lore::engine::teach::TeachSession;
     use lore::soinn::{Label, Soinn, SoinnConfig};
+    use lore::teach::TeachSession;
     let Some((features, labels)) = load() else {
         return;
     };
@@ -179,7 +180,7 @@ fn a_hundred_view_session_stops_on_its_own() {
 #[test]
 #[ignore = "the candidate table takes minutes; run on demand"]
 fn candidate_table() {
-    use lore::engine::teach::Selection;
+    use lore::teach::Selection;
     let Some((features, labels)) = load() else {
         return;
     };
@@ -188,10 +189,10 @@ fn candidate_table() {
         features: &features,
         labels: &labels,
     };
-    let cfg = ProtocolConfig {
+    let cfg = TeachProtocolConfig {
         seeds: (0..5).collect(),
         taught_per_category: Some(3),
-        ..ProtocolConfig::default()
+        ..TeachProtocolConfig::default()
     };
     let session = |selection, margin: f32, patience: usize| {
         Teacher::Session(TeachPolicy {

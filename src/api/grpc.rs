@@ -7,15 +7,14 @@ use std::time::Instant;
 use tonic::{Request, Response, Status};
 
 use super::blocking;
-use super::metrics::metrics;
-use crate::engine::observe::{BeliefReport, ObservePolicy, StopReason, Viewpoint};
-use crate::engine::teach::{SessionState, TeachPolicy, TeachReport};
 use crate::engine::{
     make_label, ClassInfo, Classification, CropInput, Engine, LearnResult, StatsReport,
 };
 use crate::error::Error;
+use crate::observe::{BeliefReport, ObservationStop, ObservePolicy, Viewpoint};
 use crate::soinn::Label;
-use crate::store::views::ViewSource;
+use crate::teach::{SessionState, TeachPolicy, TeachReport};
+use crate::telemetry::metrics;
 use crate::vision::ImageInput;
 
 pub mod pb {
@@ -71,7 +70,7 @@ async fn observed<T>(
         Ok(_) => tonic::Code::Ok,
         Err(status) => status.code(),
     };
-    metrics().observe_grpc(rpc, code, started.elapsed());
+    metrics().observe_grpc(rpc, &format!("{code:?}"), started.elapsed());
     result.map(Response::new)
 }
 
@@ -129,7 +128,7 @@ impl Recognition for RecognitionService {
                 .into_iter()
                 .map(|e| Ok((crop_from_pb(e.crop)?, label_from_pb(e.label, "label")?)))
                 .collect::<Result<Vec<_>, Error>>()?;
-            let results = engine.learn_examples(examples, ViewSource::Example).await?;
+            let results = engine.learn_examples(examples).await?;
             Ok(pb::LearnExamplesResponse {
                 results: results.into_iter().map(learn_to_pb).collect(),
             })
@@ -263,7 +262,7 @@ impl Recognition for RecognitionService {
             if let Some(id) = session {
                 let _ = engine.close_observation(&id);
             }
-            metrics().observe_grpc("Observe", tonic::Code::Ok, started.elapsed());
+            metrics().observe_grpc("Observe", "Ok", started.elapsed());
         };
         Ok(Response::new(Box::pin(stream)))
     }
@@ -521,7 +520,7 @@ fn unknown_to_pb(u: crate::engine::unknowns::UnknownSummary) -> pb::Unknown {
     }
 }
 
-fn bins_to_pb(bins: &[crate::engine::observe::ReliabilityBin]) -> Vec<pb::ReliabilityBin> {
+fn bins_to_pb(bins: &[crate::calibration::ReliabilityBin]) -> Vec<pb::ReliabilityBin> {
     bins.iter()
         .map(|b| pb::ReliabilityBin {
             lower: f64::from(b.lower),
@@ -533,7 +532,7 @@ fn bins_to_pb(bins: &[crate::engine::observe::ReliabilityBin]) -> Vec<pb::Reliab
         .collect()
 }
 
-fn calibration_to_pb(c: crate::engine::calibrate::CalibrationReport) -> pb::Calibration {
+fn calibration_to_pb(c: crate::engine::calibration::CalibrationReport) -> pb::Calibration {
     pb::Calibration {
         evidence: c.evidence as u64,
         capacity: c.capacity as u64,
@@ -558,7 +557,7 @@ fn calibration_to_pb(c: crate::engine::calibrate::CalibrationReport) -> pb::Cali
     }
 }
 
-fn answers_to_pb(a: &crate::engine::calibrate::AnswerReliability) -> pb::AnswerReliability {
+fn answers_to_pb(a: &crate::engine::calibration::AnswerReliability) -> pb::AnswerReliability {
     pb::AnswerReliability {
         answers: a.answers as u64,
         ece: f64::from(a.ece),
@@ -568,8 +567,8 @@ fn answers_to_pb(a: &crate::engine::calibrate::AnswerReliability) -> pb::AnswerR
     }
 }
 
-fn held_out_to_pb(h: &crate::engine::calibrate::HeldOutSummary) -> pb::HeldOutModel {
-    let level = |l: &crate::engine::calibrate::LevelSummary| pb::HeldOutLevel {
+fn held_out_to_pb(h: &crate::engine::calibration::HeldOutSummary) -> pb::HeldOutModel {
+    let level = |l: &crate::engine::calibration::LevelSummary| pb::HeldOutLevel {
         temperature: f64::from(l.temperature),
         temperature_source: snake(&l.temperature_source),
         fit_samples: l.fit_samples as u64,
@@ -685,9 +684,9 @@ fn belief_to_pb(id: &str, b: BeliefReport) -> pb::Belief {
         stop_reason: b
             .stop_reason
             .map(|r| match r {
-                StopReason::Confidence => "confidence",
-                StopReason::Entropy => "entropy",
-                StopReason::MaxViews => "max_views",
+                ObservationStop::Confidence => "confidence",
+                ObservationStop::Entropy => "entropy",
+                ObservationStop::MaxViews => "max_views",
             })
             .unwrap_or_default()
             .to_string(),

@@ -3,9 +3,8 @@
 
 use std::time::Instant;
 
-use axum::extract::rejection::JsonRejection;
 use axum::extract::Path;
-use axum::extract::{DefaultBodyLimit, FromRequest, MatchedPath, Request, State};
+use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
 use axum::http::{header, StatusCode};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
@@ -13,92 +12,12 @@ use axum::routing::{delete, get, post};
 use axum::{Json, Router};
 use serde::Serialize;
 
-use super::metrics::metrics;
+use super::error::{error_response, ApiError, ApiJson, ApiResult};
 use super::wire::{self, JsonOrForm};
 use super::{blocking, openapi};
 use crate::engine::{Classification, Engine, LearnResult};
 use crate::error::Error;
-use crate::store::views::ViewSource;
-
-/// An engine error on its way to the wire.
-pub struct ApiError(pub Error);
-
-impl From<Error> for ApiError {
-    fn from(e: Error) -> Self {
-        ApiError(e)
-    }
-}
-
-pub fn status_of(error: &Error) -> StatusCode {
-    match error {
-        Error::InvalidImage(_)
-        | Error::InvalidRequest(_)
-        | Error::InvalidLabel(_)
-        | Error::InvalidVector(_) => StatusCode::BAD_REQUEST,
-        Error::NotFound(_) | Error::UnknownNotFound(_) => StatusCode::NOT_FOUND,
-        Error::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
-        Error::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
-        Error::Overloaded(_) => StatusCode::TOO_MANY_REQUESTS,
-        Error::Conflict(_) | Error::ModelMismatch { .. } => StatusCode::CONFLICT,
-        Error::NotReady(_) | Error::ShuttingDown => StatusCode::SERVICE_UNAVAILABLE,
-        Error::Model(_)
-        | Error::Storage(_)
-        | Error::StoreTooNew { .. }
-        | Error::Config(_)
-        | Error::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
-    }
-}
-
-#[derive(Serialize)]
-struct ErrorBody<'a> {
-    error: ErrorDetail<'a>,
-}
-
-#[derive(Serialize)]
-struct ErrorDetail<'a> {
-    code: &'a str,
-    message: String,
-}
-
-impl IntoResponse for ApiError {
-    fn into_response(self) -> Response {
-        let status = status_of(&self.0);
-        if status.is_server_error() {
-            tracing::error!(code = self.0.code(), error = %self.0, "request failed");
-        }
-        let body = ErrorBody {
-            error: ErrorDetail {
-                code: self.0.code(),
-                message: self.0.to_string(),
-            },
-        };
-        (status, Json(body)).into_response()
-    }
-}
-
-impl From<JsonRejection> for ApiError {
-    fn from(rejection: JsonRejection) -> Self {
-        let message = rejection.body_text();
-        ApiError(match rejection.status() {
-            StatusCode::PAYLOAD_TOO_LARGE => Error::PayloadTooLarge(message),
-            StatusCode::UNSUPPORTED_MEDIA_TYPE => Error::UnsupportedMediaType(message),
-            _ => Error::InvalidRequest(message),
-        })
-    }
-}
-
-/// `axum::Json` whose rejections speak our error format.
-#[derive(FromRequest)]
-#[from_request(via(axum::Json), rejection(ApiError))]
-pub struct ApiJson<T>(pub T);
-
-impl<T: Serialize> IntoResponse for ApiJson<T> {
-    fn into_response(self) -> Response {
-        Json(self.0).into_response()
-    }
-}
-
-pub type ApiResult<T> = Result<ApiJson<T>, ApiError>;
+use crate::telemetry::metrics;
 
 pub fn router(engine: Engine) -> Router {
     let body_limit = engine.config().max_body_bytes;
@@ -172,17 +91,16 @@ async fn unknown_route(request: Request) -> ApiError {
 }
 
 async fn method_not_allowed(request: Request) -> Response {
-    let body = ErrorBody {
-        error: ErrorDetail {
-            code: "method_not_allowed",
-            message: format!(
-                "{} is not allowed on {}",
-                request.method(),
-                request.uri().path()
-            ),
-        },
-    };
-    (StatusCode::METHOD_NOT_ALLOWED, Json(body)).into_response()
+    let message = format!(
+        "{} is not allowed on {}",
+        request.method(),
+        request.uri().path()
+    );
+    error_response(
+        StatusCode::METHOD_NOT_ALLOWED,
+        "method_not_allowed",
+        message,
+    )
 }
 
 #[derive(Serialize)]
@@ -222,7 +140,7 @@ async fn readyz(State(engine): State<Engine>) -> Response {
 async fn metrics_text(State(engine): State<Engine>) -> Response {
     (
         [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
-        metrics().render(&engine),
+        super::metrics::render(&engine),
     )
         .into_response()
 }
@@ -284,7 +202,7 @@ async fn learn_examples(
                 .collect()
         }
     };
-    let results = engine.learn_examples(examples, ViewSource::Example).await?;
+    let results = engine.learn_examples(examples).await?;
     Ok(ApiJson(LearnResults { results }))
 }
 
@@ -339,7 +257,7 @@ async fn forget_instance(
 async fn open_observation(
     State(engine): State<Engine>,
     body: axum::body::Bytes,
-) -> ApiResult<crate::engine::observation::ObservationOpened> {
+) -> ApiResult<crate::engine::observe::ObservationOpened> {
     let request: wire::OpenObservationJson = wire::optional_json(&body)?;
     Ok(ApiJson(engine.open_observation(request.policy)?))
 }
@@ -348,7 +266,7 @@ async fn observe_view(
     State(engine): State<Engine>,
     Path(id): Path<String>,
     body: JsonOrForm<wire::ObserveViewJson>,
-) -> ApiResult<crate::engine::observation::ObservationStep> {
+) -> ApiResult<crate::engine::observe::ObservationStep> {
     let (crop, viewpoint) = match body {
         JsonOrForm::Json(json) => (json.crop.to_input()?, json.viewpoint),
         JsonOrForm::Form(form) => {
@@ -362,18 +280,18 @@ async fn observe_view(
 async fn get_observation(
     State(engine): State<Engine>,
     Path(id): Path<String>,
-) -> ApiResult<crate::engine::observe::BeliefReport> {
+) -> ApiResult<crate::observe::BeliefReport> {
     Ok(ApiJson(engine.observation(&id)?))
 }
 
 async fn close_observation(
     State(engine): State<Engine>,
     Path(id): Path<String>,
-) -> ApiResult<crate::engine::observation::ObservationClosed> {
+) -> ApiResult<crate::engine::observe::ObservationClosed> {
     Ok(ApiJson(engine.close_observation(&id)?))
 }
 
-use crate::engine::teaching::{TeachCommitted, TeachStatus};
+use crate::engine::teach::{TeachCommitted, TeachStatus};
 
 async fn open_teach(
     State(engine): State<Engine>,
@@ -439,7 +357,7 @@ async fn abort_teach(
 
 #[derive(Serialize)]
 struct ViewList {
-    views: Vec<crate::engine::views::ViewSummary>,
+    views: Vec<wire::ViewJson>,
 }
 
 async fn category_views(
@@ -447,7 +365,9 @@ async fn category_views(
     Path(category): Path<String>,
 ) -> ApiResult<ViewList> {
     let views = blocking(move || engine.list_views(&category, None)).await?;
-    Ok(ApiJson(ViewList { views }))
+    Ok(ApiJson(ViewList {
+        views: views.into_iter().map(wire::ViewJson::from).collect(),
+    }))
 }
 
 async fn instance_views(
@@ -455,7 +375,9 @@ async fn instance_views(
     Path((category, instance)): Path<(String, String)>,
 ) -> ApiResult<ViewList> {
     let views = blocking(move || engine.list_views(&category, Some(&instance))).await?;
-    Ok(ApiJson(ViewList { views }))
+    Ok(ApiJson(ViewList {
+        views: views.into_iter().map(wire::ViewJson::from).collect(),
+    }))
 }
 
 async fn view_thumbnail(
@@ -466,7 +388,7 @@ async fn view_thumbnail(
     Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
 }
 
-use crate::engine::unknowns::{LabelledUnknown, UnknownPage, UnknownSummary};
+use crate::engine::unknowns::LabelledUnknown;
 
 fn unknown_id(text: &str) -> Result<u64, Error> {
     text.parse()
@@ -476,7 +398,7 @@ fn unknown_id(text: &str) -> Result<u64, Error> {
 async fn list_unknowns(
     State(engine): State<Engine>,
     axum::extract::RawQuery(query): axum::extract::RawQuery,
-) -> ApiResult<UnknownPage> {
+) -> ApiResult<wire::UnknownPageJson> {
     let mut limit = None;
     let mut before = None;
     for pair in query
@@ -501,17 +423,16 @@ async fn list_unknowns(
             }
         }
     }
-    Ok(ApiJson(
-        blocking(move || engine.list_unknowns(limit, before)).await?,
-    ))
+    let page = blocking(move || engine.list_unknowns(limit, before)).await?;
+    Ok(ApiJson(page.into()))
 }
 
 async fn get_unknown(
     State(engine): State<Engine>,
     Path(id): Path<String>,
-) -> ApiResult<UnknownSummary> {
+) -> ApiResult<wire::UnknownJson> {
     let id = unknown_id(&id)?;
-    Ok(ApiJson(blocking(move || engine.unknown(id)).await?))
+    Ok(ApiJson(blocking(move || engine.unknown(id)).await?.into()))
 }
 
 async fn unknown_crop(
@@ -535,13 +456,15 @@ async fn label_unknown(
 async fn dismiss_unknown(
     State(engine): State<Engine>,
     Path(id): Path<String>,
-) -> ApiResult<UnknownSummary> {
+) -> ApiResult<wire::UnknownJson> {
     let id = unknown_id(&id)?;
-    Ok(ApiJson(blocking(move || engine.dismiss_unknown(id)).await?))
+    Ok(ApiJson(
+        blocking(move || engine.dismiss_unknown(id)).await?.into(),
+    ))
 }
 
 async fn fit_calibration(
     State(engine): State<Engine>,
-) -> ApiResult<crate::engine::calibrate::CalibrationFit> {
+) -> ApiResult<crate::engine::calibration::CalibrationFit> {
     Ok(ApiJson(blocking(move || engine.fit_calibration()).await?))
 }

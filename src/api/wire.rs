@@ -4,9 +4,11 @@
 use axum::extract::{FromRequest, Multipart, Request};
 use axum::http::header::CONTENT_TYPE;
 use base64::Engine as _;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
-use super::http::ApiError;
+use super::error::{ApiError, ApiJson};
+use crate::engine::unknowns::{UnknownPage, UnknownSummary};
+use crate::engine::views::ViewSummary;
 use crate::engine::{make_label, CropInput};
 use crate::error::Error;
 use crate::soinn::Label;
@@ -202,8 +204,7 @@ where
                 .map_err(|e| ApiError(Error::InvalidRequest(e.body_text())))?;
             Ok(JsonOrForm::Form(read_multipart(multipart).await?))
         } else if content_type.starts_with("application/json") {
-            let super::http::ApiJson(value) =
-                super::http::ApiJson::<T>::from_request(request, state).await?;
+            let ApiJson(value) = ApiJson::<T>::from_request(request, state).await?;
             Ok(JsonOrForm::Json(value))
         } else {
             Err(ApiError(Error::UnsupportedMediaType(format!(
@@ -276,7 +277,7 @@ pub fn form_usize(form: &MultipartBody, name: &str) -> Result<Option<usize>, Err
 #[serde(deny_unknown_fields)]
 pub struct OpenObservationJson {
     #[serde(default)]
-    pub policy: Option<crate::engine::observe::ObservePolicy>,
+    pub policy: Option<crate::observe::ObservePolicy>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -284,7 +285,7 @@ pub struct OpenObservationJson {
 pub struct ObserveViewJson {
     pub crop: CropJson,
     #[serde(default)]
-    pub viewpoint: Option<crate::engine::observe::Viewpoint>,
+    pub viewpoint: Option<crate::observe::Viewpoint>,
 }
 
 fn form_f32(form: &MultipartBody, name: &str) -> Result<Option<f32>, Error> {
@@ -298,16 +299,14 @@ fn form_f32(form: &MultipartBody, name: &str) -> Result<Option<f32>, Error> {
 }
 
 /// `azimuth_deg` and `elevation_deg` form fields: both or neither.
-pub fn form_viewpoint(
-    form: &MultipartBody,
-) -> Result<Option<crate::engine::observe::Viewpoint>, Error> {
+pub fn form_viewpoint(form: &MultipartBody) -> Result<Option<crate::observe::Viewpoint>, Error> {
     match (
         form_f32(form, "azimuth_deg")?,
         form_f32(form, "elevation_deg")?,
     ) {
-        (Some(azimuth), Some(elevation)) => Ok(Some(crate::engine::observe::Viewpoint::new(
-            azimuth, elevation,
-        ))),
+        (Some(azimuth), Some(elevation)) => {
+            Ok(Some(crate::observe::Viewpoint::new(azimuth, elevation)))
+        }
         (None, None) => Ok(None),
         _ => Err(Error::InvalidRequest(
             "a viewpoint needs both `azimuth_deg` and `elevation_deg`".into(),
@@ -329,7 +328,7 @@ pub fn optional_json<T: serde::de::DeserializeOwned + Default>(body: &[u8]) -> R
 pub struct OpenTeachJson {
     pub label: LabelJson,
     #[serde(default)]
-    pub policy: Option<crate::engine::teach::TeachPolicy>,
+    pub policy: Option<crate::teach::TeachPolicy>,
     /// Augmented copies learned with each kept view; absent: the server's `--teach-augment-copies`.
     #[serde(default)]
     pub augment: Option<crate::vision::AugmentOptions>,
@@ -341,14 +340,14 @@ pub struct TeachViewsJson {
     pub crops: Vec<CropJson>,
     /// One per crop when given: where the camera was.
     #[serde(default)]
-    pub viewpoints: Vec<crate::engine::observe::Viewpoint>,
+    pub viewpoints: Vec<crate::observe::Viewpoint>,
 }
 
 /// Pairs crops with the viewpoints given for them (all or none).
 pub fn with_viewpoints<T>(
     crops: Vec<T>,
-    viewpoints: Vec<crate::engine::observe::Viewpoint>,
-) -> Result<Vec<(T, Option<crate::engine::observe::Viewpoint>)>, Error> {
+    viewpoints: Vec<crate::observe::Viewpoint>,
+) -> Result<Vec<(T, Option<crate::observe::Viewpoint>)>, Error> {
     if viewpoints.is_empty() {
         return Ok(crops.into_iter().map(|c| (c, None)).collect());
     }
@@ -366,9 +365,7 @@ pub fn with_viewpoints<T>(
 }
 
 /// Every `azimuth_deg`/`elevation_deg` pair of a form, in order.
-pub fn form_viewpoints(
-    form: &MultipartBody,
-) -> Result<Vec<crate::engine::observe::Viewpoint>, Error> {
+pub fn form_viewpoints(form: &MultipartBody) -> Result<Vec<crate::observe::Viewpoint>, Error> {
     let numbers = |name: &str| -> Result<Vec<f32>, Error> {
         form.fields
             .iter()
@@ -389,7 +386,7 @@ pub fn form_viewpoints(
     Ok(azimuths
         .into_iter()
         .zip(elevations)
-        .map(|(a, e)| crate::engine::observe::Viewpoint::new(a, e))
+        .map(|(a, e)| crate::observe::Viewpoint::new(a, e))
         .collect())
 }
 
@@ -398,4 +395,57 @@ pub fn form_viewpoints(
 pub struct TeachViewsQuery {
     #[serde(default)]
     pub wait: Option<bool>,
+}
+
+/// A queued unknown with the address its crop is served at.
+#[derive(Debug, Serialize)]
+pub struct UnknownJson {
+    #[serde(flatten)]
+    pub unknown: UnknownSummary,
+    /// Path of the crop's PNG thumbnail.
+    pub crop: String,
+}
+
+impl From<UnknownSummary> for UnknownJson {
+    fn from(unknown: UnknownSummary) -> Self {
+        let crop = format!("/v1/unknowns/{}/crop", unknown.id);
+        Self { unknown, crop }
+    }
+}
+
+/// One page of the unknown queue, newest first.
+#[derive(Debug, Serialize)]
+pub struct UnknownPageJson {
+    pub unknowns: Vec<UnknownJson>,
+    pub total: u64,
+    pub capacity: u64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub next_cursor: Option<u64>,
+}
+
+impl From<UnknownPage> for UnknownPageJson {
+    fn from(page: UnknownPage) -> Self {
+        Self {
+            unknowns: page.unknowns.into_iter().map(UnknownJson::from).collect(),
+            total: page.total,
+            capacity: page.capacity,
+            next_cursor: page.next_cursor,
+        }
+    }
+}
+
+/// A stored view with the address its thumbnail is served at.
+#[derive(Debug, Serialize)]
+pub struct ViewJson {
+    #[serde(flatten)]
+    pub view: ViewSummary,
+    /// Path of the view's PNG thumbnail.
+    pub thumbnail: String,
+}
+
+impl From<ViewSummary> for ViewJson {
+    fn from(view: ViewSummary) -> Self {
+        let thumbnail = format!("/v1/views/{}/thumbnail", view.id);
+        Self { view, thumbnail }
+    }
 }

@@ -8,7 +8,7 @@
 //! below `tolerance`.
 
 use super::kernels::{affine, axpy, dot, wide};
-use super::{check, Learner};
+use super::{check, OnlineClassifier};
 use crate::soinn::{Label, SoinnError};
 use std::collections::hash_map::DefaultHasher;
 use std::collections::{BTreeMap, HashMap, VecDeque};
@@ -194,7 +194,7 @@ impl LogisticRegression {
     }
 }
 
-impl Learner for LogisticRegression {
+impl OnlineClassifier for LogisticRegression {
     fn name(&self) -> String {
         "logistic-regression".into()
     }

@@ -1,24 +1,20 @@
 //! Reference learners on the same features as the SOINN, behind one
-//! [`Learner`] interface so that an evaluator can run all of them through
+//! [`OnlineClassifier`] interface so that an evaluator can run all of them through
 //! the same protocol.
 
 mod kernels;
 pub mod logreg;
 pub mod nearest;
-pub mod protocol;
 pub mod slda;
 
 pub use logreg::LogisticRegression;
 pub use nearest::{NearestClassMean, NearestNeighbour};
-pub use protocol::{
-    evaluate, load_feature_cache, split, ProtocolError, ProtocolSummary, RunResult, Split, ViewMeta,
-};
 pub use slda::StreamingLda;
 
 use crate::soinn::{Label, Soinn, SoinnConfig, SoinnError};
 
 /// A classifier taught one labelled vector at a time, answering categories.
-pub trait Learner {
+pub trait OnlineClassifier {
     fn name(&self) -> String;
     fn learn(&mut self, x: &[f32], label: &Label) -> Result<(), SoinnError>;
     /// Called once after the training stream; offline learners fit here.
@@ -59,7 +55,7 @@ pub enum LabelLevel {
     Instance,
 }
 
-/// The SOINN behind the [`Learner`] interface.
+/// The SOINN behind the [`OnlineClassifier`] interface.
 pub struct SoinnLearner {
     pub net: Soinn,
     pub level: LabelLevel,
@@ -81,7 +77,7 @@ impl SoinnLearner {
     }
 }
 
-impl Learner for SoinnLearner {
+impl OnlineClassifier for SoinnLearner {
     fn name(&self) -> String {
         format!(
             "lb-soinn/{:?}/{:?}/k{}",

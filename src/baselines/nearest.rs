@@ -1,7 +1,7 @@
 //! Nearest class mean and 1-NN over every training view.
 
 use super::kernels::{dot, nearest};
-use super::{check, Learner};
+use super::{check, OnlineClassifier};
 use crate::soinn::{Label, SoinnError};
 use std::collections::BTreeMap;
 
@@ -20,7 +20,7 @@ impl NearestClassMean {
     }
 }
 
-impl Learner for NearestClassMean {
+impl OnlineClassifier for NearestClassMean {
     fn name(&self) -> String {
         "nearest-class-mean".into()
     }
@@ -85,7 +85,7 @@ impl NearestNeighbour {
     }
 }
 
-impl Learner for NearestNeighbour {
+impl OnlineClassifier for NearestNeighbour {
     fn name(&self) -> String {
         "1-nn".into()
     }

@@ -11,7 +11,7 @@
 //! triangle is streamed through once per block instead of once per input.
 
 use super::kernels::wide;
-use super::{check, Learner};
+use super::{check, OnlineClassifier};
 use crate::soinn::metric::{cholesky_solve, WhitenConfig, WhitenState};
 use crate::soinn::{Label, SoinnError};
 use std::cell::RefCell;
@@ -133,7 +133,7 @@ impl StreamingLda {
     }
 }
 
-impl Learner for StreamingLda {
+impl OnlineClassifier for StreamingLda {
     fn name(&self) -> String {
         "streaming-lda".into()
     }

@@ -67,17 +67,6 @@ pub struct Learner {
     store: LearnerStore,
 }
 
-pub fn soinn_error(e: SoinnError) -> Error {
-    match e.code() {
-        "invalid_vector" => Error::InvalidVector(e.to_string()),
-        "invalid_label" => Error::InvalidLabel(e.to_string()),
-        "not_found" => Error::NotFound(e.to_string()),
-        "empty_network" => Error::NotFound(e.to_string()),
-        "invalid_config" => Error::Config(e.to_string()),
-        _ => Error::Storage(e.to_string()),
-    }
-}
-
 /// Checks an item the way the learner would, without touching it, so nothing invalid reaches the journal.
 fn validate(network: &Soinn, vector: &[f32], label: &Label) -> Result<()> {
     if vector.len() != network.dim() {
@@ -125,8 +114,8 @@ impl Learner {
     ) -> Result<Self> {
         let recovered = store.recover()?;
         let mut network = match recovered.checkpoint {
-            Some(snapshot) => Soinn::from_snapshot(snapshot).map_err(soinn_error)?,
-            None => Soinn::new(dim, config).map_err(soinn_error)?,
+            Some(snapshot) => Soinn::from_snapshot(snapshot).map_err(Error::from)?,
+            None => Soinn::new(dim, config).map_err(Error::from)?,
         };
         if network.dim() != dim {
             return Err(Error::ModelMismatch {
@@ -430,7 +419,7 @@ impl Writer {
                 }),
                 Ok(Applied::Forget(_) | Applied::Refresh) => {}
                 Err(e) => {
-                    first_error.get_or_insert(soinn_error(e));
+                    first_error.get_or_insert(Error::from(e));
                 }
             }
         }
@@ -477,7 +466,7 @@ impl Writer {
         )?;
         let applied = apply(&mut self.network.write(), &entry);
         self.bump();
-        let applied = applied.map_err(soinn_error)?;
+        let applied = applied.map_err(Error::from)?;
         self.last_seq = seqs[0];
         self.since_checkpoint += 1;
         let nodes_removed = match applied {

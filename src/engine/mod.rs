@@ -1,10 +1,10 @@
 //! The core every front-end shares. `Engine` knows nothing about HTTP or gRPC: the front-ends translate wire
 //! types into these calls and [`crate::error::Error`] back into wire errors.
 
-pub mod calibrate;
+pub mod answer;
+pub mod calibration;
 pub mod heldout;
 pub mod learner;
-pub mod observation;
 pub mod observe;
 pub mod perceive;
 pub mod rebuild;
@@ -12,7 +12,6 @@ pub mod recognition;
 pub mod sessions;
 pub mod stats;
 pub mod teach;
-pub mod teaching;
 pub mod unknowns;
 pub mod views;
 
@@ -20,18 +19,19 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use crate::config::{Backend, Config};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::features::{fused_dim, FeatureService, ModelManifest, OrtBackend, ServiceConfig};
-use crate::store::counters::Counters;
+use crate::store::counters::ServiceCounters;
 use crate::store::learner::LearnerStore;
 use crate::store::Store;
 use crate::vision::Limits;
-use observation::ObservationEntry;
+use observe::ObservationEntry;
 use sessions::Sessions;
 
+pub use answer::{Classification, LearnResult, ScoredClass};
 pub use learner::{Forgotten, Learner};
 pub use perceive::{CropInput, Perceived, Perceiver, Timings};
-pub use recognition::{make_label, Classification, LearnResult, ScoredClass};
+pub use recognition::make_label;
 pub use stats::{ClassInfo, InstanceInfo, StatsReport};
 
 /// Cheap to clone; all state lives behind one `Arc`.
@@ -48,26 +48,26 @@ struct Inner {
     model_id: String,
     learner: Learner,
     held_out: Arc<heldout::HeldOut>,
-    counters: Counters,
+    counters: ServiceCounters,
     observations: Sessions<ObservationEntry>,
-    teaching: Sessions<teaching::TeachEntry>,
+    teaching: Sessions<teach::TeachEntry>,
     /// Softmax temperature of per-view probabilities (f32 bits): `--temperature` until a fit is applied.
     temperature: std::sync::atomic::AtomicU32,
     temperature_fitted: std::sync::atomic::AtomicBool,
     /// The last calibration report with the evidence version and temperature it was computed for.
-    calibration_cache: parking_lot::Mutex<Option<(u64, u32, calibrate::CalibrationReport)>>,
+    calibration_cache: parking_lot::Mutex<Option<(u64, u32, calibration::CalibrationReport)>>,
 }
 
 /// Starts the configured inference backend on its own thread.
 pub fn start_features(config: &Config) -> Result<FeatureService> {
     let manifest_path = config.model_dir.join(&config.model_manifest);
     let text = std::fs::read_to_string(&manifest_path).map_err(|_| {
-        perceive::feature_error(crate::features::FeatureError::ModelMissing {
+        Error::from(crate::features::FeatureError::ModelMissing {
             path: manifest_path.clone(),
         })
     })?;
     let manifest = ModelManifest::from_json(&text).map_err(|source| {
-        perceive::feature_error(crate::features::FeatureError::Manifest {
+        Error::from(crate::features::FeatureError::Manifest {
             path: manifest_path.clone(),
             source,
         })
@@ -79,16 +79,16 @@ pub fn start_features(config: &Config) -> Result<FeatureService> {
     let service = match config.backend {
         Backend::Onnx => {
             let backend = OrtBackend::load(manifest, &config.model_dir, config.inference_threads)
-                .map_err(perceive::feature_error)?;
+                .map_err(Error::from)?;
             FeatureService::start(backend, service_config)
         }
         Backend::Candle => {
             let backend = crate::features::candle::CandleBackend::load(manifest, &config.model_dir)
-                .map_err(perceive::feature_error)?;
+                .map_err(Error::from)?;
             FeatureService::start(backend, service_config)
         }
     }
-    .map_err(perceive::feature_error)?;
+    .map_err(Error::from)?;
     Ok(service)
 }
 
@@ -134,16 +134,16 @@ impl Engine {
                 quiet,
             )?
         };
-        let counters = Counters::open(&store)?;
+        let counters = ServiceCounters::open(&store)?;
         let config_sessions = (
             config.max_sessions,
             std::time::Duration::from_secs(config.session_idle_secs),
         );
         let perceiver = Perceiver::new(features, config.fusion, config.seed, limits(&config))?;
-        teaching::default_augment(&config)?;
-        crate::api::metrics::metrics().set_model(&model_id, backend_name(config.backend));
-        crate::api::metrics::metrics().set_unknowns_queued(learner.store().unknowns().len() as i64);
-        let fitted = calibrate::stored_temperature(&store)?;
+        teach::default_augment(&config)?;
+        crate::telemetry::metrics().set_model(&model_id, backend_name(config.backend));
+        crate::telemetry::metrics().set_unknowns_queued(learner.store().unknowns().len() as i64);
+        let fitted = calibration::stored_temperature(&store)?;
         if let Some(t) = fitted {
             tracing::info!(
                 temperature = t,
@@ -159,13 +159,7 @@ impl Engine {
             Sessions::new("observation", config_sessions.0, config_sessions.1).with_on_expire(
                 Box::new(
                     move |id, entry: &std::sync::Arc<parking_lot::Mutex<ObservationEntry>>| {
-                        observation::end_session(
-                            &queue,
-                            capacity,
-                            &model_id,
-                            id,
-                            &mut entry.lock(),
-                        );
+                        observe::end_session(&queue, capacity, &model_id, id, &mut entry.lock());
                     },
                 ),
             )
@@ -223,11 +217,11 @@ impl Engine {
         &self.inner.observations
     }
 
-    pub fn teaching(&self) -> &Sessions<teaching::TeachEntry> {
+    pub fn teaching(&self) -> &Sessions<teach::TeachEntry> {
         &self.inner.teaching
     }
 
-    pub fn counters(&self) -> &Counters {
+    pub fn counters(&self) -> &ServiceCounters {
         &self.inner.counters
     }
 
@@ -275,7 +269,7 @@ impl Engine {
         stats::collect(self)
     }
 
-    pub fn gauges(&self) -> stats::Gauges {
+    pub fn gauges(&self) -> crate::telemetry::Gauges {
         stats::gauges(self)
     }
 

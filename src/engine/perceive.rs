@@ -6,11 +6,11 @@ use std::time::Instant;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
-use crate::features::{fuse, FeatureError, FeatureService, Fusion};
+use crate::features::{fuse, FeatureService, Fusion};
 use crate::store::views::StoredImage;
 use crate::vision::{
-    self, augment_copies, AugmentOptions, ImageError, ImageInput, Limits, PrepareOptions,
-    PrepareReport, Prepared,
+    self, augment_copies, AugmentOptions, ImageInput, Limits, PrepareOptions, PrepareReport,
+    Prepared,
 };
 
 /// One RGB-D crop as a client sent it.
@@ -58,23 +58,6 @@ impl Perceived {
             Some(rgb) if !all_depth => rgb,
             _ => &self.vector,
         }
-    }
-}
-
-pub fn image_error(e: ImageError) -> Error {
-    let message = e.to_string();
-    match e.code() {
-        "image_too_large" => Error::PayloadTooLarge(message),
-        _ => Error::InvalidImage(message),
-    }
-}
-
-pub fn feature_error(e: FeatureError) -> Error {
-    match e {
-        FeatureError::Overloaded => Error::Overloaded(e.to_string()),
-        FeatureError::Shutdown => Error::ShuttingDown,
-        FeatureError::InvalidInput(m) => Error::InvalidImage(m),
-        other => Error::Model(other.to_string()),
     }
 }
 
@@ -140,10 +123,10 @@ impl Perceiver {
             crop.mask.as_ref(),
             &self.options.limits,
         )
-        .map_err(image_error)?;
+        .map_err(Error::from)?;
         let decode_ms = ms(t0);
         let t1 = Instant::now();
-        let prepared = vision::prepare(&decoded, &self.options).map_err(image_error)?;
+        let prepared = vision::prepare(&decoded, &self.options).map_err(Error::from)?;
         Ok((prepared, decode_ms, ms(t1)))
     }
 
@@ -166,7 +149,7 @@ impl Perceiver {
                 .map_err(|e| Error::Internal(format!("preprocessing task failed: {e}")))??;
         let t2 = Instant::now();
         let (images, report) = network_inputs(prepared);
-        let embeddings = self.features.embed(images).await.map_err(feature_error)?;
+        let embeddings = self.features.embed(images).await.map_err(Error::from)?;
         self.finish(
             &embeddings,
             report,
@@ -181,10 +164,7 @@ impl Perceiver {
         let (prepared, decode_ms, preprocess_ms) = self.prepare(crop)?;
         let t2 = Instant::now();
         let (images, report) = network_inputs(prepared);
-        let embeddings = self
-            .features
-            .embed_blocking(images)
-            .map_err(feature_error)?;
+        let embeddings = self.features.embed_blocking(images).map_err(Error::from)?;
         self.finish(
             &embeddings,
             report,
@@ -206,12 +186,12 @@ impl Perceiver {
             crop.mask.as_ref(),
             &self.options.limits,
         )
-        .map_err(image_error)?;
-        let copies = augment_copies(&decoded, augment, &self.options, seed).map_err(image_error)?;
+        .map_err(Error::from)?;
+        let copies = augment_copies(&decoded, augment, &self.options, seed).map_err(Error::from)?;
         copies
             .iter()
             .map(|c| {
-                let prepared = vision::prepare(c, &self.options).map_err(image_error)?;
+                let prepared = vision::prepare(c, &self.options).map_err(Error::from)?;
                 Ok(network_inputs(prepared).0)
             })
             .collect()
@@ -233,7 +213,7 @@ impl Perceiver {
                 .map_err(|e| Error::Internal(format!("augmentation task failed: {e}")))??;
         let mut vectors = Vec::with_capacity(inputs.len());
         for images in inputs {
-            let embeddings = self.features.embed(images).await.map_err(feature_error)?;
+            let embeddings = self.features.embed(images).await.map_err(Error::from)?;
             vectors.push(self.fuse(&embeddings)?);
         }
         Ok(vectors)
@@ -249,10 +229,7 @@ impl Perceiver {
         self.augmented_inputs(crop, augment, seed)?
             .into_iter()
             .map(|images| {
-                let embeddings = self
-                    .features
-                    .embed_blocking(images)
-                    .map_err(feature_error)?;
+                let embeddings = self.features.embed_blocking(images).map_err(Error::from)?;
                 self.fuse(&embeddings)
             })
             .collect()

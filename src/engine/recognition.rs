@@ -2,93 +2,13 @@
 
 use std::time::Instant;
 
-use serde::{Deserialize, Serialize};
-
-use super::learner::{validate_label, Forgotten, LearnItem, Learned};
-use super::perceive::{ms, step_names, CropInput, Timings};
+use super::answer::{Classification, LearnResult, DEFAULT_TOP_K, MAX_TOP_K};
+use super::learner::{validate_label, Forgotten, LearnItem};
+use super::perceive::{ms, step_names, CropInput};
 use super::Engine;
 use crate::error::{Error, Result};
-use crate::soinn::{Label, LearnAction};
+use crate::soinn::Label;
 use crate::store::views::{StoredView, ViewSource};
-
-pub const DEFAULT_TOP_K: usize = 5;
-pub const MAX_TOP_K: usize = 100;
-
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-pub struct ScoredClass {
-    pub category: String,
-    #[serde(skip_serializing_if = "Option::is_none", default)]
-    pub instance: Option<String>,
-    pub confidence: f64,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct Classification {
-    /// Best category (the top of `top_k`); empty when the learner knows nothing yet.
-    pub category: String,
-    /// The most probable learned instance of `category`, when its labels name instances.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub instance: Option<String>,
-    /// Probability of `category`, given that the object is of a learned category (calibrated on learned
-    /// views scored as new instances).
-    pub confidence: f64,
-    /// Probability that the object is `instance`: new instances taken into account, so a view of an object
-    /// never taught gets a low one (0 without an instance).
-    pub instance_confidence: f64,
-    /// The object belongs to no learned category.
-    pub unknown: bool,
-    /// Category novelty: 0 for a typical new instance of a learned category, above 1 beyond the threshold
-    /// that sets `unknown`; absent while the learner knows nothing.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub unknown_score: Option<f64>,
-    /// The object is none of the learned instances (a new instance of a learned category, or unknown).
-    pub new_instance: bool,
-    /// Instance novelty, on the same scale as `unknown_score` against new views of learned instances.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub new_instance_score: Option<f64>,
-    /// Ranked categories with their probabilities.
-    pub top_k: Vec<ScoredClass>,
-    /// Ranked finest labels (instances where known) with the probability of being that one.
-    pub top_k_instances: Vec<ScoredClass>,
-    /// The modalities the crop was compared on: `rgb_depth` when it came with depth and every learned view
-    /// did too, `rgb` otherwise.
-    pub compared_on: &'static str,
-    /// Id of the unknown-queue entry holding this crop, when it was queued.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub unknown_id: Option<u64>,
-    pub steps: Vec<String>,
-    pub timings: Timings,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct LearnResult {
-    /// `inserted`, `updated` or `conflict`.
-    pub outcome: &'static str,
-    pub node_id: u64,
-    pub nodes: u64,
-    pub view_id: Option<u64>,
-    pub new_class: bool,
-}
-
-fn action_name(action: LearnAction) -> &'static str {
-    match action {
-        LearnAction::Inserted => "inserted",
-        LearnAction::Updated => "updated",
-        LearnAction::Conflict => "conflict",
-    }
-}
-
-impl From<Learned> for LearnResult {
-    fn from(l: Learned) -> Self {
-        LearnResult {
-            outcome: action_name(l.outcome.action),
-            node_id: l.outcome.node,
-            nodes: l.nodes as u64,
-            view_id: l.view_id,
-            new_class: l.outcome.new_class,
-        }
-    }
-}
 
 /// Labels from the wire: trims nothing, rejects empty parts, treats an empty instance as "none given".
 pub fn make_label(category: &str, instance: Option<&str>) -> Result<Label> {
@@ -126,7 +46,7 @@ impl Engine {
             let pending = super::unknowns::Pending {
                 crop: crop.clone(),
                 vector: perceived.vector,
-                prediction: super::unknowns::prediction_of(&result),
+                prediction: result.stored_prediction(),
                 source: crate::store::unknowns::UnknownSource::Classify,
                 model_id: self.model_id().to_string(),
             };
@@ -172,9 +92,7 @@ impl Engine {
         if network.node_count() == 0 {
             return Ok(None);
         }
-        let hits = network
-            .label_hits(query)
-            .map_err(super::learner::soinn_error)?;
+        let hits = network.label_hits(query).map_err(Error::from)?;
         let nearest = hits
             .iter()
             .min_by(|a, b| a.distance.total_cmp(&b.distance))
@@ -199,72 +117,16 @@ impl Engine {
 
     /// Classification of an already extracted feature vector.
     pub fn classify_vector(&self, vector: &[f32], top_k: usize) -> Result<Classification> {
-        let Some(answer) = self.answer(vector)? else {
-            return Ok(Classification {
-                category: String::new(),
-                instance: None,
-                confidence: 0.0,
-                instance_confidence: 0.0,
-                unknown: true,
-                unknown_score: None,
-                new_instance: true,
-                new_instance_score: None,
-                top_k: Vec::new(),
-                top_k_instances: Vec::new(),
-                compared_on: "rgb",
-                unknown_id: None,
-                steps: Vec::new(),
-                timings: Timings::default(),
-            });
-        };
-        let top_k_categories = answer
-            .categories
-            .iter()
-            .take(top_k)
-            .map(|(category, p)| ScoredClass {
-                category: category.clone(),
-                instance: None,
-                confidence: *p,
-            })
-            .collect();
-        let top_k_instances = answer
-            .labels
-            .iter()
-            .take(top_k)
-            .map(|(label, p)| ScoredClass {
-                category: label.category.clone(),
-                instance: label.instance.clone(),
-                confidence: *p,
-            })
-            .collect();
-        let instance = answer.label.instance.clone();
-        Ok(Classification {
-            category: answer.category,
-            instance_confidence: if instance.is_some() {
-                answer.label_confidence
-            } else {
-                0.0
-            },
-            instance,
-            confidence: answer.confidence,
-            unknown: answer.unknown,
-            unknown_score: Some(answer.unknown_score),
-            new_instance: answer.new_instance,
-            new_instance_score: Some(answer.new_instance_score),
-            top_k: top_k_categories,
-            top_k_instances,
-            compared_on: "rgb",
-            unknown_id: None,
-            steps: Vec::new(),
-            timings: Timings::default(),
-        })
+        Ok(Classification::from_answer(
+            self.answer(vector)?.as_ref(),
+            top_k,
+        ))
     }
 
     /// Learns labelled crops immediately and keeps them in the view store.
     pub async fn learn_examples(
         &self,
         examples: Vec<(CropInput, Label)>,
-        source: ViewSource,
     ) -> Result<Vec<LearnResult>> {
         if examples.is_empty() {
             return Err(Error::InvalidRequest("no examples given".into()));
@@ -289,7 +151,7 @@ impl Engine {
                 label: label.clone(),
                 view: Some(StoredView {
                     label,
-                    source: source.clone(),
+                    source: ViewSource::Example,
                     rgb,
                     depth,
                     mask,

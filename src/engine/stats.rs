@@ -7,6 +7,7 @@ use serde::Serialize;
 use super::Engine;
 use crate::error::Result;
 use crate::store::counters::CounterReport;
+use crate::telemetry::Gauges;
 
 #[derive(Debug, Clone, Serialize)]
 pub struct StatsReport {
@@ -25,10 +26,10 @@ pub struct StatsReport {
     pub model_id: String,
     pub inputs_learned: u64,
     pub learner: LearnerCounters,
-    pub per_class: Vec<ClassStats>,
+    pub per_class: Vec<ClassStorage>,
     pub accuracy: CounterReport,
     pub unknowns: UnknownQueueStats,
-    pub calibration: super::calibrate::CalibrationReport,
+    pub calibration: super::calibration::CalibrationReport,
 }
 
 #[derive(Debug, Clone, Serialize, Default)]
@@ -49,7 +50,7 @@ pub struct LearnerCounters {
 }
 
 #[derive(Debug, Clone, Serialize, Default)]
-pub struct ClassStats {
+pub struct ClassStorage {
     pub category: String,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub instance: Option<String>,
@@ -74,16 +75,6 @@ pub struct InstanceInfo {
 
 type LabelKey = (String, Option<String>);
 
-/// The figures a metrics scrape reports, all read from running totals.
-#[derive(Debug, Clone, Copy)]
-pub struct Gauges {
-    pub bytes_on_disk: u64,
-    pub nodes: u64,
-    pub stored_views: u64,
-    pub unknowns_queued: u64,
-    pub calibration_evidence: u64,
-}
-
 pub(super) fn gauges(engine: &Engine) -> Gauges {
     Gauges {
         bytes_on_disk: engine.store().bytes_on_disk(),
@@ -97,18 +88,18 @@ pub(super) fn gauges(engine: &Engine) -> Gauges {
 pub(super) fn collect(engine: &Engine) -> Result<StatsReport> {
     let store = engine.store();
     let learner_stats = engine.learner().read().stats();
-    let mut per_class: BTreeMap<LabelKey, ClassStats> = learner_stats
+    let mut per_class: BTreeMap<LabelKey, ClassStorage> = learner_stats
         .classes
         .iter()
         .map(|c| {
             (
                 (c.label.category.clone(), c.label.instance.clone()),
-                ClassStats {
+                ClassStorage {
                     category: c.label.category.clone(),
                     instance: c.label.instance.clone(),
                     nodes: c.nodes as u64,
                     inputs: c.inputs,
-                    ..ClassStats::default()
+                    ..ClassStorage::default()
                 },
             )
         })
@@ -118,10 +109,10 @@ pub(super) fn collect(engine: &Engine) -> Result<StatsReport> {
     for ((category, instance), (views, bytes)) in totals.per_label {
         let entry = per_class
             .entry((category.clone(), instance.clone()))
-            .or_insert_with(|| ClassStats {
+            .or_insert_with(|| ClassStorage {
                 category,
                 instance,
-                ..ClassStats::default()
+                ..ClassStorage::default()
             });
         entry.views = views;
         entry.view_bytes = bytes;

@@ -9,9 +9,9 @@
 
 use serde::Serialize;
 
+use super::answer::LearnResult;
 use super::learner::{validate_label, LearnItem};
 use super::perceive::CropInput;
-use super::recognition::{Classification, LearnResult};
 use super::Engine;
 use crate::error::{Error, Result};
 use crate::soinn::Label;
@@ -19,8 +19,7 @@ use crate::store::counters::{CORRECTIONS_KEY, PREFIX_CORRECTED, UNKNOWNS_LABELLE
 use crate::store::evidence::EvidenceSource;
 use crate::store::learner::Alongside;
 use crate::store::unknowns::{
-    not_found, Queued, StoredPrediction, StoredScore, UnknownCrop, UnknownMeta, UnknownSource,
-    UnknownStore,
+    not_found, Queued, StoredPrediction, UnknownCrop, UnknownMeta, UnknownSource, UnknownStore,
 };
 use crate::store::views::{StoredView, ViewSource};
 
@@ -64,8 +63,6 @@ pub struct UnknownSummary {
     pub prediction: PredictionInfo,
     pub model_id: String,
     pub bytes: u64,
-    /// Where its PNG thumbnail is served.
-    pub crop: String,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -116,25 +113,6 @@ pub fn summary(id: u64, m: UnknownMeta) -> UnknownSummary {
         },
         model_id: m.model_id,
         bytes: m.bytes,
-        crop: format!("/v1/unknowns/{id}/crop"),
-    }
-}
-
-pub fn prediction_of(c: &Classification) -> StoredPrediction {
-    StoredPrediction {
-        category: c.category.clone(),
-        instance: c.instance.clone(),
-        confidence: c.confidence,
-        novelty: c.unknown_score,
-        top_k: c
-            .top_k
-            .iter()
-            .map(|s| StoredScore {
-                category: s.category.clone(),
-                instance: s.instance.clone(),
-                confidence: s.confidence,
-            })
-            .collect(),
     }
 }
 
@@ -155,7 +133,7 @@ pub fn enqueue(queue: &UnknownStore, capacity: usize, pending: Pending) -> Optio
         return None;
     }
     let (rgb, depth, mask) = pending.crop.stored();
-    let now = super::calibrate::unix_seconds();
+    let now = super::calibration::unix_seconds();
     let meta = UnknownMeta {
         created_at: now,
         last_seen: now,
@@ -174,7 +152,7 @@ pub fn enqueue(queue: &UnknownStore, capacity: usize, pending: Pending) -> Optio
     };
     match queue.push(meta, crop, capacity) {
         Ok(queued) => {
-            let metrics = crate::api::metrics::metrics();
+            let metrics = crate::telemetry::metrics();
             metrics.add_unknown_evictions(queued.evicted as u64);
             metrics.set_unknowns_queued(queue.len() as i64);
             Some(queued)
@@ -261,7 +239,7 @@ impl Engine {
                 mask: crop.mask,
                 features: vector,
                 model_id: self.model_id().to_string(),
-                created_at: super::calibrate::unix_seconds(),
+                created_at: super::calibration::unix_seconds(),
             }),
         };
         let alongside = Alongside {
@@ -275,7 +253,7 @@ impl Engine {
             ..Alongside::default()
         };
         let mut learned = self.learner().learn_with(vec![item], alongside).await?;
-        crate::api::metrics::metrics().set_unknowns_queued(queue.len() as i64);
+        crate::telemetry::metrics().set_unknowns_queued(queue.len() as i64);
         let learned = learned
             .pop()
             .ok_or_else(|| Error::Internal("the learner returned no result".into()))?;
@@ -288,7 +266,7 @@ impl Engine {
 
     pub fn dismiss_unknown(&self, id: u64) -> Result<UnknownSummary> {
         let meta = self.unknowns().dismiss(id)?;
-        crate::api::metrics::metrics().set_unknowns_queued(self.unknowns().len() as i64);
+        crate::telemetry::metrics().set_unknowns_queued(self.unknowns().len() as i64);
         Ok(summary(id, meta))
     }
 }

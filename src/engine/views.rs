@@ -19,7 +19,6 @@ pub struct ViewSummary {
     pub source: ViewSource,
     pub bytes: u64,
     pub created_at: u64,
-    pub thumbnail: String,
 }
 
 impl Engine {
@@ -40,7 +39,6 @@ impl Engine {
                 source: m.source,
                 bytes: m.bytes,
                 created_at: m.created_at,
-                thumbnail: format!("/v1/views/{id}/thumbnail"),
             })
             .collect();
         if views.is_empty() {

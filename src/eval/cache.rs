@@ -230,7 +230,7 @@ fn extract(perceiver: &Perceiver, b: ViewBytes) -> anyhow::Result<ViewFeatures> 
     let mut out = perceiver
         .features
         .embed_blocking(images)
-        .map_err(crate::engine::perceive::feature_error)?
+        .map_err(crate::error::Error::from)?
         .into_iter();
     let rgb = out.next().context("the model returned no output")?.features;
     let normals = if has_normals {

@@ -2,7 +2,7 @@
 //! the temperature.
 //!
 //! The probability of a class is `softmax(−distance / T)` over the distances of a view to each
-//! class's nearest node, as the service computes it ([`crate::engine::observe::calibration`]). In
+//! class's nearest node, as the service computes it ([`crate::calibration`]). In
 //! each `loo` run the test views are the held-out instances; `T` is fitted (minimum negative
 //! log-likelihood) on a nested split of the *training* data, one further instance per category held
 //! out of a second network taught the rest, so the test views never influence their own
@@ -14,15 +14,12 @@ use serde::Serialize;
 
 use super::cache::Preprocess;
 use super::protocols::Modality;
-use crate::config::DEFAULT_TEMPERATURE;
-use crate::engine::calibrate::{mistakes, MIN_FIT_MISTAKES};
-use crate::engine::observe::calibration::{
+use crate::calibration::{
     fit_temperature, negative_log_likelihood, reliability, softmax_distances, DistanceSample,
-    Reliability,
+    Reliability, RELIABILITY_BINS,
 };
-
-/// Bins of the reliability diagram.
-pub const BINS: usize = 10;
+use crate::config::DEFAULT_TEMPERATURE;
+use crate::engine::calibration::{mistakes, MIN_FIT_MISTAKES};
 
 /// Calibration of one preprocessing × protocol × modality, pooled over runs.
 #[derive(Debug, Clone, Serialize)]
@@ -100,8 +97,8 @@ pub fn calibrate<'a>(
         unfitted_runs,
         fit_views,
         test_views: n,
-        before: reliability(&conf[0], &right[0], BINS),
-        after: reliability(&conf[1], &right[1], BINS),
+        before: reliability(&conf[0], &right[0], RELIABILITY_BINS),
+        after: reliability(&conf[1], &right[1], RELIABILITY_BINS),
         nll_before: nll[0] / n.max(1) as f64,
         nll_after: nll[1] / n.max(1) as f64,
     }

@@ -28,7 +28,7 @@ pub struct View {
 
 /// Limits for quick runs on part of a dataset.
 #[derive(Debug, Clone, Copy, Default)]
-pub struct Selection {
+pub struct Subset {
     /// Keep the first categories (alphabetically).
     pub categories: Option<usize>,
     /// Keep the first instances (alphabetically) of each category.
@@ -135,7 +135,7 @@ fn instance_views(category: &str, instance: &str, dir: &Path) -> anyhow::Result<
 }
 
 /// Reads a dataset folder.
-pub fn scan(root: &Path, selection: Selection) -> anyhow::Result<Vec<View>> {
+pub fn scan(root: &Path, selection: Subset) -> anyhow::Result<Vec<View>> {
     let mut views = Vec::new();
     let categories = sorted_dirs(root)?;
     if categories.is_empty() {
@@ -238,7 +238,7 @@ mod tests {
         ] {
             std::fs::write(g.join(f), b"x").unwrap();
         }
-        let views = scan(dir.path(), Selection::default()).unwrap();
+        let views = scan(dir.path(), Subset::default()).unwrap();
         assert_eq!(views.len(), 5);
         let w: Vec<_> = views.iter().filter(|v| v.category == "cup").collect();
         assert_eq!(w[0].sequence.as_deref(), Some("1"));

@@ -12,11 +12,14 @@
 pub mod cache;
 pub mod calibration;
 pub mod dataset;
+pub mod feature_rows;
 mod output;
 pub mod plot;
 pub mod protocols;
 pub mod report;
 pub mod robot;
+pub mod sessions;
+pub mod split;
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -24,7 +27,7 @@ use std::time::Instant;
 use anyhow::Context;
 
 pub use cache::{FeatureCache, Preprocess, ViewFeatures};
-pub use dataset::{scan, Selection, View};
+pub use dataset::{scan, Subset, View};
 pub use protocols::{LearnerKind, LearnerParams, Modality, Protocol};
 pub use report::Report;
 
@@ -80,7 +83,7 @@ pub struct EvalArgs {
     pub max_instances: Option<usize>,
 
     /// Neighbours voting in the LB-SOINN's classification (the service's default top-k).
-    #[arg(long, default_value_t = crate::engine::recognition::DEFAULT_TOP_K)]
+    #[arg(long, default_value_t = crate::engine::answer::DEFAULT_TOP_K)]
     pub soinn_k: usize,
 
     /// Optional TOML file with LB-SOINN parameters (as the service's `--learner-config`).
@@ -166,7 +169,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
 /// `progress` is set.
 pub fn evaluate(args: &EvalArgs, progress: bool) -> anyhow::Result<Report> {
     let started = Instant::now();
-    let selection = Selection {
+    let selection = Subset {
         categories: args.max_categories,
         instances: args.max_instances,
     };

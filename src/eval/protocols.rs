@@ -1,5 +1,5 @@
 //! The evaluation protocols of the RGB-D Object Dataset literature, run on cached features for
-//! every learner behind [`crate::baselines::Learner`].
+//! every learner behind [`crate::baselines::OnlineClassifier`].
 //!
 //! Teaching order is always one object instance at a time, its views shuffled, instances in a
 //! random order; with several passes an instance's views are shown again (reshuffled) before the
@@ -12,18 +12,19 @@ use std::sync::Mutex;
 use std::time::Instant;
 
 use anyhow::{bail, Context};
-use rand::seq::{IndexedRandom, SliceRandom};
+use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use super::cache::ViewFeatures;
 use super::dataset::{subsample, View};
+use super::split::{teaching_order, InstanceGroups};
 use crate::baselines::{
-    LabelLevel, Learner, LogisticRegression, NearestClassMean, NearestNeighbour, SoinnLearner,
-    StreamingLda,
+    LabelLevel, LogisticRegression, NearestClassMean, NearestNeighbour, OnlineClassifier,
+    SoinnLearner, StreamingLda,
 };
-use crate::engine::observe::calibration::DistanceSample;
+use crate::calibration::DistanceSample;
 use crate::features::{fuse, l2_normalise, Fusion};
 use crate::soinn::{Label, SoinnConfig};
 
@@ -240,7 +241,7 @@ fn make_learner(
     kind: LearnerKind,
     dim: usize,
     p: &LearnerParams,
-) -> anyhow::Result<Box<dyn Learner>> {
+) -> anyhow::Result<Box<dyn OnlineClassifier>> {
     Ok(match kind {
         LearnerKind::LbSoinn => Box::new(SoinnLearner::new(
             dim,
@@ -314,67 +315,11 @@ pub fn held_out_sequence(views: &[View], pool: &[usize]) -> Option<String> {
     s.get(s.len() / 2).cloned()
 }
 
-type Instances<'a> = BTreeMap<(&'a str, &'a str), Vec<usize>>;
-
-fn instances<'a>(views: &'a [View], pool: &[usize]) -> Instances<'a> {
-    let mut m: Instances = BTreeMap::new();
-    for &i in pool {
-        m.entry((&views[i].category, &views[i].instance))
-            .or_default()
-            .push(i);
-    }
-    m
-}
-
-/// Appends one instance's views, `passes` times, reshuffled each time.
-fn teach(train: &mut Vec<usize>, rows: &[usize], passes: usize, rng: &mut ChaCha8Rng) {
-    let mut rows = rows.to_vec();
-    for _ in 0..passes {
-        rows.shuffle(rng);
-        train.extend(&rows);
-    }
-}
-
-/// Teaches `taught` instances one after another in a random order (see [`teach`]).
-fn teach_in_random_order<R: AsRef<[usize]>>(
-    train: &mut Vec<usize>,
-    mut taught: Vec<R>,
-    passes: usize,
-    rng: &mut ChaCha8Rng,
-) {
-    taught.shuffle(rng);
-    for rows in &taught {
-        teach(train, rows.as_ref(), passes, rng);
-    }
-}
-
-/// Instances grouped by category: `(instance, views)` in name order.
-type ByCategory<'a> = BTreeMap<&'a str, Vec<(&'a str, &'a Vec<usize>)>>;
-
-fn by_category<'a>(insts: &'a Instances) -> ByCategory<'a> {
-    let mut by_cat: ByCategory = BTreeMap::new();
-    for ((c, i), rows) in insts {
-        by_cat.entry(c).or_default().push((i, rows));
-    }
-    by_cat
-}
-
-/// Holds out one random instance of a category (its views go to `test`) and returns the others.
-fn hold_out_one<'a>(
-    list: &[(&str, &'a Vec<usize>)],
-    test: &mut Vec<usize>,
-    rng: &mut ChaCha8Rng,
-) -> Vec<&'a Vec<usize>> {
-    let held = list.choose(rng).map(|x| x.0);
-    let mut taught = Vec::new();
-    for &(name, rows) in list {
-        if Some(name) == held {
-            test.extend(rows.iter());
-        } else {
-            taught.push(rows);
-        }
-    }
-    taught
+fn groups<'a>(views: &'a [View], pool: &[usize]) -> InstanceGroups<'a> {
+    InstanceGroups::new(
+        pool.iter()
+            .map(|&i| (i, views[i].category.as_str(), views[i].instance.as_str())),
+    )
 }
 
 impl Plan {
@@ -406,27 +351,28 @@ pub fn plan(
         bail!("protocol {} does not apply: {why}", protocol.name());
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let insts = instances(views, &pool);
+    let groups = groups(views, &pool);
     let passes = protocol.passes;
     let mut train = Vec::new();
     let mut test = Vec::new();
     match protocol.split {
         SplitKind::Loo => {
             let mut taught = Vec::new();
-            for list in by_category(&insts).values() {
-                taught.extend(hold_out_one(list, &mut test, &mut rng));
+            for drawn in groups.draw(&mut rng) {
+                test.extend(drawn.instances[0].1);
+                taught.extend(drawn.rows_from(1));
             }
-            teach_in_random_order(&mut train, taught, passes, &mut rng);
+            train = teaching_order(taught, passes, &mut rng);
             Ok(Plan::single(train, test, false))
         }
         SplitKind::Incremental => {
-            let by_cat = by_category(&insts);
-            let mut cats: Vec<&str> = by_cat.keys().copied().collect();
-            cats.shuffle(&mut rng);
+            // Categories arrive one at a time; each one's held-out instance joins the test set with it.
+            let mut drawn = groups.draw(&mut rng);
+            drawn.shuffle(&mut rng);
             let mut checkpoints = Vec::new();
-            for c in cats {
-                let taught = hold_out_one(&by_cat[c], &mut test, &mut rng);
-                teach_in_random_order(&mut train, taught, passes, &mut rng);
+            for category in drawn {
+                test.extend(category.instances[0].1);
+                train.extend(teaching_order(category.rows_from(1), passes, &mut rng));
                 checkpoints.push((train.len(), test.clone()));
             }
             Ok(Plan {
@@ -437,8 +383,8 @@ pub fn plan(
         }
         SplitKind::Percent => {
             let mut taught = Vec::new();
-            for rows in insts.values() {
-                let mut rows = rows.clone();
+            for (_, _, rows) in groups.instances() {
+                let mut rows = rows.to_vec();
                 rows.shuffle(&mut rng);
                 let n_train = ((rows.len() as f64) * 0.6).round() as usize;
                 let n_train = n_train.clamp(1, rows.len());
@@ -446,13 +392,13 @@ pub fn plan(
                 rows.truncate(n_train);
                 taught.push(rows);
             }
-            teach_in_random_order(&mut train, taught, passes, &mut rng);
+            train = teaching_order(taught, passes, &mut rng);
             Ok(Plan::single(train, test, false))
         }
         SplitKind::Lso => {
             let held = held_out_sequence(views, &pool).context("no sequences")?;
             let mut taught = Vec::new();
-            for rows in insts.values() {
+            for (_, _, rows) in groups.instances() {
                 let (t, l): (Vec<usize>, Vec<usize>) = rows
                     .iter()
                     .partition(|&&i| views[i].sequence.as_deref() == Some(held.as_str()));
@@ -461,7 +407,7 @@ pub fn plan(
                     taught.push(l);
                 }
             }
-            teach_in_random_order(&mut train, taught, passes, &mut rng);
+            train = teaching_order(taught, passes, &mut rng);
             Ok(Plan::single(train, test, true))
         }
     }
@@ -496,7 +442,7 @@ fn class_of(v: &View, instance_level: bool) -> String {
 
 /// The class distances of `x` as a calibration sample: which classes share `truth`'s category.
 fn distance_sample(
-    learner: &dyn Learner,
+    learner: &dyn OnlineClassifier,
     x: &[f32],
     truth: &str,
 ) -> anyhow::Result<Option<DistanceSample>> {
@@ -595,11 +541,12 @@ pub fn calibration_split(
     let mut unique = plan.train.clone();
     unique.sort_unstable();
     unique.dedup();
-    let insts = instances(views, &unique);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut held = Vec::new();
-    for list in by_category(&insts).values().filter(|l| l.len() >= 2) {
-        hold_out_one(list, &mut held, &mut rng);
+    for drawn in groups(views, &unique).draw(&mut rng) {
+        if drawn.instances.len() >= 2 {
+            held.extend(drawn.instances[0].1);
+        }
     }
     if held.is_empty() {
         return None;

@@ -150,9 +150,9 @@ impl Report {
              `softmax(−distance / T)` over the distances to each class's nearest node; T fitted per run on \
              one further instance per category held out of the training views (a run whose fit split has fewer \
              than {} mistakes keeps the default T = {}); {} equal-width bins.\n",
-            crate::engine::calibrate::MIN_FIT_MISTAKES,
+            crate::engine::calibration::MIN_FIT_MISTAKES,
             crate::config::DEFAULT_TEMPERATURE,
-            super::calibration::BINS
+            crate::calibration::RELIABILITY_BINS
         );
         let _ = writeln!(
             o,
@@ -194,7 +194,7 @@ impl Report {
             );
             let _ = writeln!(o, "| confidence | T = 1 | fitted T |");
             let _ = writeln!(o, "|---|---|---|");
-            let cell = |b: &crate::engine::observe::calibration::ReliabilityBin| {
+            let cell = |b: &crate::calibration::ReliabilityBin| {
                 if b.count == 0 {
                     "–".to_string()
                 } else {

@@ -29,14 +29,12 @@
 //! it reads as unknown until a second one is taught. With no held-out samples at all the learner's own
 //! novelty test (distance over the nearest node's similarity threshold) stands in.
 
-pub mod calibration;
-
 use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
+use crate::calibration::{self, fit_temperature, DistanceSample};
 use crate::soinn::{HeldOutSet, Label};
-use calibration::{fit_temperature, DistanceSample};
 
 /// Settings of the held-out fit.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -16,7 +16,7 @@ pub const UNKNOWNS_DISMISSED: &str = "unknowns_dismissed";
 pub const UNKNOWNS_EVICTED: &str = "unknowns_evicted";
 
 #[derive(Clone)]
-pub struct Counters {
+pub struct ServiceCounters {
     tree: sled::Tree,
     store: Store,
 }
@@ -61,7 +61,7 @@ fn read(value: &[u8]) -> u64 {
     <[u8; 8]>::try_from(value).map_or(0, u64::from_be_bytes)
 }
 
-impl Counters {
+impl ServiceCounters {
     pub fn open(store: &Store) -> Result<Self> {
         Ok(Self {
             tree: store.tree(COUNTERS_TREE)?,

@@ -418,7 +418,7 @@ mod tests {
         assert!(learner.view(second).unwrap().is_none());
         assert_eq!(learner.view_totals(), learner.count_views().unwrap());
         assert_eq!(learner.view_totals().views, 1);
-        let counters = crate::store::counters::Counters::open(&store).unwrap();
+        let counters = crate::store::counters::ServiceCounters::open(&store).unwrap();
         assert_eq!(counters.report().unwrap().unknowns_labelled, 1);
         // The crop can be queued again once its entry was answered.
         assert!(

@@ -3,7 +3,7 @@
 
 use serde::Serialize;
 
-use crate::engine::observe::calibration::{reliability, Reliability};
+use crate::calibration::{reliability, Reliability, RELIABILITY_BINS};
 use crate::eval::protocols;
 
 /// Mean and sample standard deviation over runs; `None` figures (a field the server did not send)
@@ -132,9 +132,6 @@ pub fn roc_curve(positives: &[f64], negatives: &[f64], max_points: usize) -> Vec
     points
 }
 
-/// Bins of the reliability diagrams.
-pub const BINS: usize = 10;
-
 /// Confidence at or above which a wrong answer counts as overconfident.
 pub const OVERCONFIDENT: f64 = 0.999;
 
@@ -157,7 +154,7 @@ pub fn calibration(samples: &[(Option<f64>, bool)]) -> Calibration {
     let conf: Vec<f32> = present.iter().map(|p| p.0).collect();
     let right: Vec<bool> = present.iter().map(|p| p.1).collect();
     Calibration {
-        reliability: reliability(&conf, &right, BINS),
+        reliability: reliability(&conf, &right, RELIABILITY_BINS),
         overconfident_wrong: present
             .iter()
             .filter(|(c, ok)| !ok && f64::from(*c) >= OVERCONFIDENT)

@@ -29,7 +29,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use super::dataset::{self, Selection, View};
+use super::dataset::{self, Subset, View};
 use super::EvalArgs;
 use answer::AnswerChecks;
 use report::{Aggregates, RobotReport, ServerInfo};
@@ -225,7 +225,7 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<RobotReport> {
     let started = Instant::now();
     let mut views = dataset::scan(
         &args.dataset,
-        Selection {
+        Subset {
             categories: args.max_categories,
             instances: args.max_instances,
         },

@@ -10,11 +10,12 @@ use super::answer::AnswerChecks;
 use super::calibration::{CalibrationRun, VIEW_COUNTS};
 use super::instances::{InstancesRun, SeenViews};
 use super::loco::{LocoFold, VIEWS_PER_INSTANCE};
-use super::metrics::{auroc, calibration, roc_curve, Calibration, MeanStd, BINS, OVERCONFIDENT};
+use super::metrics::{auroc, calibration, roc_curve, Calibration, MeanStd, OVERCONFIDENT};
 use super::observe::{Group, ObserveRun, MAX_VIEWS};
 use super::split::Layout;
 use super::teach::TeachRun;
 use super::RobotProtocol;
+use crate::calibration::RELIABILITY_BINS;
 use crate::eval::dataset::Summary;
 
 /// Points kept of a pooled ROC curve.
@@ -572,7 +573,7 @@ impl RobotReport {
         }
         let _ = writeln!(
             o,
-            "### Calibration (`calibration`)\n\nPer run and view count V, a fresh server learns, for every category, all instances but one random held-out instance, V random views each, through `/v1/examples`. Category level: `confidence` on the held-out instances' views (right = `category` right). Instance level: `instance_confidence` on the held-out instances' views (never right) and on the not-learned views of learned instances (right = `instance` right). {BINS} equal-width bins, pooled over runs; \"overconfident\" counts wrong answers with confidence ≥ {OVERCONFIDENT}.\n"
+            "### Calibration (`calibration`)\n\nPer run and view count V, a fresh server learns, for every category, all instances but one random held-out instance, V random views each, through `/v1/examples`. Category level: `confidence` on the held-out instances' views (right = `category` right). Instance level: `instance_confidence` on the held-out instances' views (never right) and on the not-learned views of learned instances (right = `instance` right). {RELIABILITY_BINS} equal-width bins, pooled over runs; \"overconfident\" counts wrong answers with confidence ≥ {OVERCONFIDENT}.\n"
         );
         let _ = writeln!(
             o,

@@ -7,7 +7,6 @@
 //! classified at the end. The online figure comes from `lore eval --robot`,
 //! which makes the same calls through the running server.
 
-use std::collections::BTreeMap;
 use std::time::Instant;
 
 use rand::seq::SliceRandom;
@@ -15,9 +14,9 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::session::{StopReason, TeachSession};
-use super::{TeachError, TeachPolicy};
+use crate::eval::split::InstanceGroups;
 use crate::soinn::{Label, Soinn, SoinnConfig};
+use crate::teach::{TeachError, TeachPolicy, TeachSession, TeachingStop};
 
 /// Feature rows with their (category, instance).
 #[derive(Debug, Clone, Copy)]
@@ -47,7 +46,7 @@ pub enum Teacher {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ProtocolConfig {
+pub struct TeachProtocolConfig {
     pub seeds: Vec<u64>,
     pub soinn: SoinnConfig,
     /// Neighbours for classifying held-out views, as the engine classifies.
@@ -62,7 +61,7 @@ pub struct ProtocolConfig {
     pub all_at_once: bool,
 }
 
-impl Default for ProtocolConfig {
+impl Default for TeachProtocolConfig {
     fn default() -> Self {
         Self {
             seeds: (0..10).collect(),
@@ -105,10 +104,10 @@ pub struct StopCounts {
 }
 
 impl StopCounts {
-    fn count(&mut self, reason: Option<StopReason>) {
+    fn count(&mut self, reason: Option<TeachingStop>) {
         match reason {
-            Some(StopReason::Plateau) => self.plateau += 1,
-            Some(StopReason::MaxViews) => self.max_views += 1,
+            Some(TeachingStop::Plateau) => self.plateau += 1,
+            Some(TeachingStop::MaxViews) => self.max_views += 1,
             None => self.exhausted += 1,
         }
     }
@@ -139,7 +138,7 @@ fn mean_std(v: &[f64]) -> (f64, f64) {
 pub fn eth80_teach_protocol(
     data: LabelledViews<'_>,
     teacher: &Teacher,
-    cfg: &ProtocolConfig,
+    cfg: &TeachProtocolConfig,
 ) -> Result<ProtocolOutcome, TeachError> {
     if data.dim == 0 || data.features.len() != data.labels.len() * data.dim {
         return Err(TeachError::InvalidProtocol(
@@ -167,34 +166,29 @@ pub fn eth80_teach_protocol(
 fn run(
     data: LabelledViews<'_>,
     teacher: &Teacher,
-    cfg: &ProtocolConfig,
+    cfg: &TeachProtocolConfig,
     seed: u64,
 ) -> Result<RunOutcome, TeachError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    // Category → instance → rows, ordered so a seed fixes everything.
-    let mut groups: BTreeMap<&str, BTreeMap<&str, Vec<usize>>> = BTreeMap::new();
-    for (i, (c, inst)) in data.labels.iter().enumerate() {
-        groups
-            .entry(c.as_str())
-            .or_default()
-            .entry(inst.as_str())
-            .or_default()
-            .push(i);
-    }
+    let groups = InstanceGroups::new(
+        data.labels
+            .iter()
+            .enumerate()
+            .map(|(i, (c, inst))| (i, c.as_str(), inst.as_str())),
+    );
+    let taught = cfg.taught_per_category.unwrap_or(usize::MAX);
     let mut held_out: Vec<(&str, Vec<usize>)> = Vec::new();
     let mut train: Vec<(&str, &str, Vec<usize>)> = Vec::new();
-    for (c, instances) in &groups {
-        let mut order: Vec<usize> = (0..instances.len()).collect();
-        order.shuffle(&mut rng);
-        let held = order[0];
-        let taught = cfg.taught_per_category.unwrap_or(usize::MAX);
-        for (k, (inst, rows)) in instances.iter().enumerate() {
-            if k == held {
-                held_out.push((c, rows.clone()));
-            } else if order[1..].iter().take(taught).any(|&t| t == k) {
-                train.push((c, inst, rows.clone()));
-            }
-        }
+    for drawn in groups.draw(&mut rng) {
+        let Some(((_, held), rest)) = drawn.instances.split_first() else {
+            continue;
+        };
+        held_out.push((drawn.category, held.to_vec()));
+        train.extend(
+            rest.iter()
+                .take(taught)
+                .map(|(inst, rows)| (drawn.category, *inst, rows.to_vec())),
+        );
     }
     train.shuffle(&mut rng);
 

@@ -127,7 +127,7 @@ impl ViewEvidence {
 /// Why a session is done.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
-pub enum StopReason {
+pub enum ObservationStop {
     Confidence,
     Entropy,
     MaxViews,
@@ -168,7 +168,7 @@ pub struct BeliefReport {
     pub new_instance_score: Option<f32>,
     /// The stopping rule says enough evidence has been gathered.
     pub done: bool,
-    pub stop_reason: Option<StopReason>,
+    pub stop_reason: Option<ObservationStop>,
     /// Where to look next (only while not done and with viewpoints given).
     pub next_view: Option<Viewpoint>,
 }
@@ -388,11 +388,11 @@ impl ObservationSession {
         let stop_reason = if self.views == 0 {
             None
         } else if confidence >= f64::from(self.policy.confidence_threshold) {
-            Some(StopReason::Confidence)
+            Some(ObservationStop::Confidence)
         } else if !cats.is_empty() && h <= f64::from(self.policy.entropy_threshold) {
-            Some(StopReason::Entropy)
+            Some(ObservationStop::Entropy)
         } else if self.views >= self.policy.max_views {
-            Some(StopReason::MaxViews)
+            Some(ObservationStop::MaxViews)
         } else {
             None
         };
@@ -523,7 +523,7 @@ mod tests {
         // 0.64 / (0.64 + 0.04) ≈ 0.94: not yet.
         assert!(!r.done);
         let r = s.add_view(view(&[("cup", 0.8), ("car", 0.2)], false, None));
-        assert_eq!(r.stop_reason, Some(StopReason::Confidence));
+        assert_eq!(r.stop_reason, Some(ObservationStop::Confidence));
 
         let mut s = ObservationSession::new(ObservePolicy {
             confidence_threshold: 1.0,
@@ -533,7 +533,7 @@ mod tests {
         });
         s.add_view(view(&[("cup", 0.5), ("car", 0.5)], false, None));
         let r = s.add_view(view(&[("cup", 0.5), ("car", 0.5)], false, None));
-        assert_eq!(r.stop_reason, Some(StopReason::MaxViews));
+        assert_eq!(r.stop_reason, Some(ObservationStop::MaxViews));
 
         let mut s = ObservationSession::new(ObservePolicy {
             confidence_threshold: 1.0,
@@ -541,7 +541,7 @@ mod tests {
             ..ObservePolicy::default()
         });
         let r = s.add_view(view(&[("cup", 0.97), ("car", 0.03)], false, None));
-        assert_eq!(r.stop_reason, Some(StopReason::Entropy));
+        assert_eq!(r.stop_reason, Some(ObservationStop::Entropy));
     }
 
     #[test]

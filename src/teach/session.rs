@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use super::measure::Measure;
 use super::policy::{Selection, StopRule, TeachPolicy};
 use super::TeachError;
-use crate::engine::observe::{StepRule, ViewSphere, Viewpoint};
+use crate::observe::{StepRule, ViewSphere, Viewpoint};
 use crate::soinn::{Label, Soinn};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -32,7 +32,7 @@ pub enum SessionState {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
-pub enum StopReason {
+pub enum TeachingStop {
     /// `patience` arrivals in a row recognised on arrival (or, for the comparison rule, no improvement).
     Plateau,
     /// `max_views` learned.
@@ -71,7 +71,7 @@ pub struct TeachReport {
     pub selected: usize,
     /// Whether the robot should capture another view.
     pub capture_more: bool,
-    pub stop: Option<StopReason>,
+    pub stop: Option<TeachingStop>,
     /// Arrivals in a row recognised on arrival, and how many the policy wants.
     pub streak: usize,
     pub patience: usize,
@@ -139,7 +139,7 @@ pub struct TeachSession {
     since_best: usize,
     probe_before: Option<f32>,
     state: SessionState,
-    stop: Option<StopReason>,
+    stop: Option<TeachingStop>,
 }
 
 impl TeachSession {
@@ -190,7 +190,7 @@ impl TeachSession {
         self.state
     }
 
-    pub fn stop_reason(&self) -> Option<StopReason> {
+    pub fn stop_reason(&self) -> Option<TeachingStop> {
         self.stop
     }
 
@@ -425,9 +425,9 @@ impl TeachSession {
             }
         };
         let reason = if self.policy.max_views.is_some_and(|m| n >= m) {
-            Some(StopReason::MaxViews)
+            Some(TeachingStop::MaxViews)
         } else if enough && plateau {
-            Some(StopReason::Plateau)
+            Some(TeachingStop::Plateau)
         } else {
             None
         };

@@ -2,18 +2,16 @@
 //! next-view advice.
 //!
 //! The learner scores each view on its own ([`crate::soinn::Soinn::class_probabilities`] at a fitted
-//! temperature, [`calibration`]); a session multiplies those probabilities across views ([`fusion`]) and,
+//! temperature, [`crate::calibration`]); a session multiplies those probabilities across views ([`fusion`]) and,
 //! when the camera's direction is known, advises the unvisited direction farthest from every visited one
-//! ([`viewpoints`]). [`evaluation`] is the ETH-80 held-out-instance protocol the defaults were chosen from.
+//! ([`viewpoints`]). The ETH-80 held-out-instance protocol
+//! the defaults were chosen from is [`crate::eval::sessions::observe`].
 
-pub mod calibration;
-pub mod evaluation;
 pub mod fusion;
 pub mod viewpoints;
 
-pub use calibration::{fit_temperature, reliability, DistanceSample, Reliability, ReliabilityBin};
 pub use fusion::{
-    BeliefReport, Novelty, ObservationSession, ObservePolicy, StopReason, ViewEvidence,
+    BeliefReport, Novelty, ObservationSession, ObservationStop, ObservePolicy, ViewEvidence,
     PROBABILITY_FLOOR,
 };
 pub use viewpoints::{StepRule, ViewSphere, Viewpoint};

@@ -9,6 +9,10 @@
 
 use serde::{Deserialize, Serialize};
 
+/// Equal-width confidence bins of every reliability diagram lore reports, so the service's and the
+/// evaluations' diagrams line up bin for bin.
+pub const RELIABILITY_BINS: usize = 10;
+
 /// One held-out view: its distance to each class, and which classes are right for it (for category-level
 /// calibration, every instance label of the true category).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -213,4 +217,83 @@ pub fn mistakes(samples: &[DistanceSample]) -> usize {
                 .is_some_and(|(i, _)| !s.correct.get(i).copied().unwrap_or(false))
         })
         .count()
+}
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn softmax_matches_the_learner_and_survives_large_distances() {
+        let p = softmax_distances(&[1.0, 2.0, 3.0], 1.0);
+        let z = 1.0 + (-1.0f32).exp() + (-2.0f32).exp();
+        assert!((p[0] - 1.0 / z).abs() < 1e-6);
+        let logp = log_softmax_distances(&[10.0, 5000.0], 1.0);
+        assert!(logp[0].abs() < 1e-12);
+        assert!((logp[1] + 4990.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn fitted_temperature_recovers_the_generating_one() {
+        // Samples drawn from softmax(−d/T₀): the NLL minimiser is T₀ in expectation.
+        let t0 = 7.5f32;
+        let mut state = 12345u64;
+        let mut uniform = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64) as f32
+        };
+        let samples: Vec<DistanceSample> = (0..4000)
+            .map(|_| {
+                let distances: Vec<f32> = (0..6).map(|_| 20.0 + 30.0 * uniform()).collect();
+                let p = softmax_distances(&distances, t0);
+                let u = uniform();
+                let mut acc = 0.0;
+                let mut truth = p.len() - 1;
+                for (i, q) in p.iter().enumerate() {
+                    acc += q;
+                    if u < acc {
+                        truth = i;
+                        break;
+                    }
+                }
+                let correct = (0..6).map(|i| i == truth).collect();
+                DistanceSample { distances, correct }
+            })
+            .collect();
+        let t = fit_temperature(&samples);
+        assert!((t - t0).abs() / t0 < 0.1, "fitted {t}");
+        assert!(negative_log_likelihood(&samples, t) <= negative_log_likelihood(&samples, t0));
+    }
+
+    #[test]
+    fn uninformative_samples_keep_unit_temperature() {
+        assert_eq!(fit_temperature(&[]), 1.0);
+        let all_right = DistanceSample {
+            distances: vec![1.0, 2.0],
+            correct: vec![true, true],
+        };
+        assert_eq!(fit_temperature(&[all_right]), 1.0);
+    }
+
+    #[test]
+    fn reliability_bins_and_errors() {
+        let conf = [0.05, 0.95, 0.95, 1.0, 0.55, 0.55];
+        let ok = [false, true, false, true, true, false];
+        let r = reliability(&conf, &ok, 10);
+        assert_eq!(r.bins.len(), 10);
+        assert_eq!(r.bins[0].count, 1);
+        assert_eq!(r.bins[5].count, 2);
+        assert_eq!(r.bins[9].count, 3);
+        assert!((r.bins[9].accuracy - 2.0 / 3.0).abs() < 1e-6);
+        let gap9 = (2.0f32 / 3.0 - (0.95 + 0.95 + 1.0) / 3.0).abs();
+        let gap5 = (0.5f32 - 0.55).abs();
+        let gap0 = 0.05f32;
+        let ece = (gap0 + 2.0 * gap5 + 3.0 * gap9) / 6.0;
+        assert!((r.ece - ece).abs() < 1e-5);
+        assert!((r.mce - gap9.max(gap5).max(gap0)).abs() < 1e-5);
+        // Perfect calibration: confidence equals accuracy.
+        let r = reliability(&[1.0, 1.0], &[true, true], 10);
+        assert_eq!((r.ece, r.mce), (0.0, 0.0));
+    }
 }

@@ -7,13 +7,16 @@
 //! influence their own calibration. Sessions then start from every view of every held-out instance and
 //! follow each view policy; the fused category is scored after each view.
 
-use super::calibration::{
-    fit_temperature, held_out_samples, reliability, softmax_distances, Reliability,
+use crate::calibration::{
+    fit_temperature, reliability, softmax_distances, DistanceSample, Reliability,
 };
-use super::fusion::{ObservationSession, ObservePolicy, StopReason, ViewEvidence};
-use super::viewpoints::{StepRule, ViewSphere, Viewpoint};
+use crate::eval::split::{teaching_order, InstanceGroups};
+use crate::observe::{
+    ObservationSession, ObservationStop, ObservePolicy, StepRule, ViewEvidence, ViewSphere,
+    Viewpoint,
+};
 use crate::soinn::{Label, Soinn, SoinnConfig, SoinnError};
-use rand::seq::{IndexedRandom, SliceRandom};
+use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -54,7 +57,7 @@ impl ViewPolicy {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ProtocolConfig {
+pub struct ObserveProtocolConfig {
     pub seeds: Vec<u64>,
     pub soinn: SoinnConfig,
     /// Fused accuracy is reported after these numbers of views.
@@ -69,7 +72,7 @@ pub struct ProtocolConfig {
     pub classify_k: usize,
 }
 
-impl Default for ProtocolConfig {
+impl Default for ObserveProtocolConfig {
     fn default() -> Self {
         let stop = |confidence: f32, entropy: f32, step_rule: StepRule| ObservePolicy {
             confidence_threshold: confidence,
@@ -154,7 +157,7 @@ pub struct ProtocolReport {
 }
 
 #[derive(Debug, thiserror::Error)]
-pub enum ProtocolError {
+pub enum ObserveProtocolError {
     #[error("{rows} rows but {values} feature values for dimension {dim}")]
     Shape {
         rows: usize,
@@ -221,6 +224,33 @@ struct Confidences {
 struct HeldOut {
     category: String,
     views: Vec<Scored>,
+}
+
+/// Category-level samples for the views `held_out` selects, scored by a learner (built with `config`)
+/// taught every other view in the given order.
+fn held_out_samples(
+    dim: usize,
+    config: &SoinnConfig,
+    views: &[(&[f32], &Label)],
+    held_out: impl Fn(&Label) -> bool,
+) -> Result<Vec<DistanceSample>, SoinnError> {
+    let mut net = Soinn::new(dim, config.clone())?;
+    for (x, label) in views.iter().filter(|v| !held_out(v.1)) {
+        net.learn(x, label)?;
+    }
+    let mut samples = Vec::new();
+    for (x, label) in views.iter().filter(|v| held_out(v.1)) {
+        let (labels, distances): (Vec<Label>, Vec<f32>) =
+            net.class_distances(x)?.into_iter().unzip();
+        samples.push(DistanceSample {
+            distances,
+            correct: labels
+                .iter()
+                .map(|l| l.category == label.category)
+                .collect(),
+        });
+    }
+    Ok(samples)
 }
 
 fn teach(
@@ -308,32 +338,26 @@ pub fn run_protocol(
     features: &[f32],
     rows: &[ViewRow],
     dim: usize,
-    config: &ProtocolConfig,
-) -> Result<ProtocolReport, ProtocolError> {
+    config: &ObserveProtocolConfig,
+) -> Result<ProtocolReport, ObserveProtocolError> {
     if dim == 0 || features.len() != rows.len() * dim {
-        return Err(ProtocolError::Shape {
+        return Err(ObserveProtocolError::Shape {
             rows: rows.len(),
             values: features.len(),
             dim,
         });
     }
     if config.seeds.is_empty() || config.steps.is_empty() {
-        return Err(ProtocolError::Empty);
+        return Err(ObserveProtocolError::Empty);
     }
     let max_steps = config.steps.iter().copied().max().unwrap_or(1);
-    let mut by_cat: BTreeMap<&str, BTreeMap<&str, Vec<usize>>> = BTreeMap::new();
-    for (i, r) in rows.iter().enumerate() {
-        by_cat
-            .entry(&r.category)
-            .or_default()
-            .entry(&r.instance)
-            .or_default()
-            .push(i);
-    }
-    for (cat, insts) in &by_cat {
-        if insts.len() < 3 {
-            return Err(ProtocolError::TooFewInstances(cat.to_string()));
-        }
+    let groups = InstanceGroups::new(
+        rows.iter()
+            .enumerate()
+            .map(|(i, r)| (i, r.category.as_str(), r.instance.as_str())),
+    );
+    if let Some((cat, _)) = groups.instance_counts().find(|(_, n)| *n < 3) {
+        return Err(ObserveProtocolError::TooFewInstances(cat.to_string()));
     }
     // The sphere is the union of the cache's directions, so sessions step exactly between stored views.
     let mut directions: Vec<Viewpoint> = Vec::new();
@@ -373,32 +397,17 @@ pub fn run_protocol(
 
     for &seed in &config.seeds {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        // Per category: the first drawn instance is tested, the second taught but held out of the
+        // temperature's evidence, the rest taught.
         let mut test: Vec<(String, Vec<usize>)> = Vec::new();
-        let mut calibration: Vec<(String, Vec<usize>)> = Vec::new();
+        let mut calibration_instances: Vec<(&str, Option<&str>)> = Vec::new();
         let mut taught: Vec<Vec<usize>> = Vec::new();
-        for (cat, insts) in &by_cat {
-            let names: Vec<&str> = insts.keys().copied().collect();
-            let picked: Vec<&str> = names.choose_multiple(&mut rng, 2).copied().collect();
-            for (name, views) in insts {
-                if *name == picked[0] {
-                    test.push((cat.to_string(), views.clone()));
-                } else if *name == picked[1] {
-                    calibration.push((cat.to_string(), views.clone()));
-                    taught.push(views.clone());
-                } else {
-                    taught.push(views.clone());
-                }
-            }
+        for drawn in groups.draw(&mut rng) {
+            test.push((drawn.category.to_string(), drawn.instances[0].1.to_vec()));
+            calibration_instances.push((drawn.category, Some(drawn.instances[1].0)));
+            taught.extend(drawn.rows_from(1));
         }
-        taught.shuffle(&mut rng);
-        for views in &mut taught {
-            views.shuffle(&mut rng);
-        }
-        let calibration_instances: Vec<(&str, Option<&str>)> = calibration
-            .iter()
-            .map(|(c, views)| (c.as_str(), labels[views[0]].instance.as_deref()))
-            .collect();
-        let order: Vec<usize> = taught.iter().flatten().copied().collect();
+        let order = teaching_order(taught, 1, &mut rng);
 
         let teaching: Vec<(&[f32], &Label)> = order
             .iter()
@@ -503,7 +512,8 @@ pub fn run_protocol(
                     if let Some(r) = last {
                         stop_views[p] += r.views;
                         stop_right[p] += usize::from(r.category == h.category);
-                        stop_max[p] += usize::from(r.stop_reason == Some(StopReason::MaxViews));
+                        stop_max[p] +=
+                            usize::from(r.stop_reason == Some(ObservationStop::MaxViews));
                     }
                 }
             }

@@ -1,18 +1,18 @@
-//! The held-out-instance protocol: per run, one random instance per category is
-//! held out for testing; the remaining instances are taught one at a time in
-//! random order, with the views of each instance shuffled.
+//! The held-out-instance protocol on a plain feature file (rows of float32 with a JSON list of their labels),
+//! for learners compared outside the dataset scanner: per run, one random instance per category is held out
+//! for testing; the remaining instances are taught one at a time in random order, with the views of each
+//! instance shuffled ([`super::split`]).
 
-use super::Learner;
+use super::split::{teaching_order, InstanceGroups};
+use crate::baselines::OnlineClassifier;
 use crate::soinn::{Label, SoinnError};
-use rand::seq::{IndexedRandom, SliceRandom};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
 
 /// One row of the feature file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ViewMeta {
+pub struct FeatureRow {
     pub category: String,
     pub instance: String,
     #[serde(default)]
@@ -20,7 +20,7 @@ pub struct ViewMeta {
 }
 
 #[derive(Debug, thiserror::Error)]
-pub enum ProtocolError {
+pub enum FeatureRowsError {
     #[error("{rows} metadata rows but {values} feature values for dimension {dim}")]
     Shape {
         rows: usize,
@@ -41,41 +41,25 @@ pub struct Split {
     pub test: Vec<usize>,
 }
 
-pub fn split(meta: &[ViewMeta], seed: u64) -> Result<Split, ProtocolError> {
+pub fn split(rows: &[FeatureRow], seed: u64) -> Result<Split, FeatureRowsError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut by_cat: BTreeMap<&str, BTreeMap<&str, Vec<usize>>> = BTreeMap::new();
-    for (i, m) in meta.iter().enumerate() {
-        by_cat
-            .entry(&m.category)
-            .or_default()
-            .entry(&m.instance)
-            .or_default()
-            .push(i);
-    }
+    let groups = InstanceGroups::new(
+        rows.iter()
+            .enumerate()
+            .map(|(i, r)| (i, r.category.as_str(), r.instance.as_str())),
+    );
     let mut test = Vec::new();
-    let mut train_instances: Vec<Vec<usize>> = Vec::new();
-    for (cat, insts) in &by_cat {
-        if insts.len() < 2 {
-            return Err(ProtocolError::TooFewInstances(cat.to_string()));
+    let mut taught = Vec::new();
+    for drawn in groups.draw(&mut rng) {
+        if drawn.instances.len() < 2 {
+            return Err(FeatureRowsError::TooFewInstances(
+                drawn.category.to_string(),
+            ));
         }
-        let names: Vec<&&str> = insts.keys().collect();
-        let held = *names
-            .choose(&mut rng)
-            .ok_or_else(|| ProtocolError::TooFewInstances(cat.to_string()))?;
-        for (name, rows) in insts {
-            if name == held {
-                test.extend(rows);
-            } else {
-                train_instances.push(rows.clone());
-            }
-        }
+        test.extend(drawn.instances[0].1);
+        taught.extend(drawn.rows_from(1));
     }
-    train_instances.shuffle(&mut rng);
-    let mut train = Vec::new();
-    for mut rows in train_instances {
-        rows.shuffle(&mut rng);
-        train.extend(rows);
-    }
+    let train = teaching_order(taught, 1, &mut rng);
     Ok(Split { train, test })
 }
 
@@ -103,13 +87,13 @@ pub struct ProtocolSummary {
 /// Runs the protocol for `seeds`, building a fresh learner per run.
 pub fn evaluate(
     features: &[f32],
-    meta: &[ViewMeta],
+    meta: &[FeatureRow],
     dim: usize,
     seeds: std::ops::Range<u64>,
-    make: &dyn Fn() -> Result<Box<dyn Learner>, SoinnError>,
-) -> Result<ProtocolSummary, ProtocolError> {
+    make: &dyn Fn() -> Result<Box<dyn OnlineClassifier>, SoinnError>,
+) -> Result<ProtocolSummary, FeatureRowsError> {
     if dim == 0 || features.len() != meta.len() * dim {
-        return Err(ProtocolError::Shape {
+        return Err(FeatureRowsError::Shape {
             rows: meta.len(),
             values: features.len(),
             dim,
@@ -169,9 +153,9 @@ pub fn evaluate(
 pub fn load_feature_cache(
     features: &std::path::Path,
     meta: &std::path::Path,
-) -> Result<(Vec<f32>, Vec<ViewMeta>), std::io::Error> {
+) -> Result<(Vec<f32>, Vec<FeatureRow>), std::io::Error> {
     let bytes = std::fs::read(features)?;
-    let rows: Vec<ViewMeta> = serde_json::from_slice(&std::fs::read(meta)?)
+    let rows: Vec<FeatureRow> = serde_json::from_slice(&std::fs::read(meta)?)
         .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidData, e))?;
     if bytes.len() % 4 != 0 {
         return Err(std::io::Error::new(

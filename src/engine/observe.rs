@@ -3,14 +3,15 @@
 
 use serde::Serialize;
 
-use super::observe::{
-    BeliefReport, Novelty, ObservationSession, ObservePolicy, ViewEvidence, Viewpoint,
-};
+use super::answer::{Classification, DEFAULT_TOP_K};
 use super::perceive::{ms, CropInput};
 use super::unknowns::Pending;
 use super::Engine;
 use crate::error::{Error, Result};
-use crate::store::unknowns::{StoredPrediction, StoredScore, UnknownSource, UnknownStore};
+use crate::observe::{
+    BeliefReport, Novelty, ObservationSession, ObservePolicy, ViewEvidence, Viewpoint,
+};
+use crate::store::unknowns::{StoredPrediction, UnknownSource, UnknownStore};
 
 /// An open session: the fused belief, and the view a tutor would be asked about if it ends unsure.
 pub struct ObservationEntry {
@@ -129,23 +130,8 @@ impl Engine {
                 "nothing has been learned yet, so there is nothing to recognise".into(),
             ));
         };
-        let top: Vec<StoredScore> = answer
-            .categories
-            .iter()
-            .take(super::recognition::DEFAULT_TOP_K)
-            .map(|(c, p)| StoredScore {
-                category: c.clone(),
-                instance: None,
-                confidence: *p,
-            })
-            .collect();
-        let prediction = StoredPrediction {
-            category: answer.category.clone(),
-            instance: answer.label.instance.clone(),
-            confidence: answer.confidence,
-            novelty: Some(answer.unknown_score),
-            top_k: top,
-        };
+        let prediction =
+            Classification::from_answer(Some(&answer), DEFAULT_TOP_K).stored_prediction();
         let view_category = answer.category.clone();
         let view_unknown = answer.unknown;
         let view_new_instance = answer.new_instance;

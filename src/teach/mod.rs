@@ -15,15 +15,10 @@
 
 mod measure;
 pub mod policy;
-pub mod protocol;
 pub mod session;
 
 pub use policy::{Selection, StopRule, TeachPolicy};
-pub use protocol::{
-    eth80_teach_protocol, LabelledViews, ProtocolConfig, ProtocolOutcome, RunOutcome, StopCounts,
-    Teacher,
-};
-pub use session::{CommitPlan, CurvePoint, SessionState, StopReason, TeachReport, TeachSession};
+pub use session::{CommitPlan, CurvePoint, SessionState, TeachReport, TeachSession, TeachingStop};
 
 use crate::soinn::SoinnError;
 

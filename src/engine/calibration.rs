@@ -18,18 +18,16 @@
 use serde::Serialize;
 
 use super::Engine;
-use crate::error::{Error, Result};
-use crate::openset::calibration::{
+use crate::calibration::{
     fit_temperature, negative_log_likelihood, reliability, softmax_distances, DistanceSample,
-    Reliability, ReliabilityBin,
+    Reliability, ReliabilityBin, RELIABILITY_BINS,
 };
-pub use crate::openset::calibration::{informative, mistakes};
+pub use crate::calibration::{informative, mistakes};
+use crate::error::{Error, Result};
 use crate::soinn::Label;
 use crate::store::evidence::{AnswerRecord, EvidenceRecord, EvidenceSource};
 use crate::store::migrate::META_TREE;
 
-/// Bins of the reported reliability diagram.
-pub const BINS: usize = 10;
 /// Held-out samples below which `POST /v1/calibration/fit` refuses: fewer say little about a temperature.
 pub const MIN_FIT_EVIDENCE: usize = 20;
 /// Wrong answers among them the fit needs: without mistakes the likelihood keeps rising as the temperature
@@ -138,7 +136,7 @@ impl LevelSummary {
 
 fn answer_reliability(pairs: impl Iterator<Item = (f32, bool)>) -> AnswerReliability {
     let (confidences, correct): (Vec<f32>, Vec<bool>) = pairs.unzip();
-    let r = reliability(&confidences, &correct, BINS);
+    let r = reliability(&confidences, &correct, RELIABILITY_BINS);
     AnswerReliability {
         answers: confidences.len(),
         ece: r.ece,
@@ -172,7 +170,7 @@ pub fn reliability_at(samples: &[DistanceSample], temperature: f32) -> Reliabili
             correct.push(s.correct.get(best).copied().unwrap_or(false));
         }
     }
-    reliability(&confidences, &correct, BINS)
+    reliability(&confidences, &correct, RELIABILITY_BINS)
 }
 
 pub fn report(

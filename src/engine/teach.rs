@@ -19,14 +19,14 @@ use rand::SeedableRng;
 use serde::Serialize;
 use tokio::sync::watch;
 
-use super::learner::{soinn_error, LearnItem};
-use super::observe::Viewpoint;
+use super::learner::LearnItem;
 use super::perceive::CropInput;
-use super::teach::{SessionState, TeachError, TeachPolicy, TeachReport, TeachSession};
 use super::Engine;
 use crate::error::{Error, Result};
+use crate::observe::Viewpoint;
 use crate::soinn::Label;
 use crate::store::views::{StoredView, ViewSource};
+use crate::teach::{SessionState, TeachError, TeachPolicy, TeachReport, TeachSession};
 use crate::vision::AugmentOptions;
 
 /// Stored views of other classes sampled to measure how much a session disturbs them.
@@ -72,13 +72,16 @@ pub struct TeachCommitted {
     pub report: TeachReport,
 }
 
-pub fn teach_error(e: TeachError) -> Error {
-    match e {
-        TeachError::Network(e) => soinn_error(e),
-        TeachError::Closed(state) => Error::Conflict(format!("the session is {state:?}")),
-        TeachError::NoViews => Error::Conflict("no views captured yet".into()),
-        TeachError::InvalidPolicy(m) | TeachError::InvalidProtocol(m) => {
-            Error::InvalidRequest(format!("invalid teaching policy: {m}"))
+/// A session's refusal on the wire: closed sessions and empty commits conflict with the session's state.
+impl From<TeachError> for Error {
+    fn from(e: TeachError) -> Self {
+        match e {
+            TeachError::Network(e) => e.into(),
+            TeachError::Closed(state) => Error::Conflict(format!("the session is {state:?}")),
+            TeachError::NoViews => Error::Conflict("no views captured yet".into()),
+            TeachError::InvalidPolicy(m) | TeachError::InvalidProtocol(m) => {
+                Error::InvalidRequest(format!("invalid teaching policy: {m}"))
+            }
         }
     }
 }
@@ -123,10 +126,10 @@ impl Engine {
             .map_err(|e| Error::InvalidRequest(format!("invalid augmentation: {e}")))?;
         let policy = policy.unwrap_or_default();
         let mut session =
-            TeachSession::new(label.clone(), policy, self.config().seed).map_err(teach_error)?;
+            TeachSession::new(label.clone(), policy, self.config().seed).map_err(Error::from)?;
         session
             .set_probe(self.interference_probe(&label)?)
-            .map_err(teach_error)?;
+            .map_err(Error::from)?;
         let report = session.report();
         let (progress, _) = watch::channel(report.clone());
         let id = self.teaching().insert(TeachEntry {
@@ -260,7 +263,7 @@ impl Engine {
             if let Err(e) = &outcome {
                 tracing::warn!(session = %session_id, error = %e, "teaching views refused");
             }
-            outcome.map_err(teach_error)
+            outcome.map_err(Error::from)
         });
         if wait {
             work.await
@@ -324,7 +327,7 @@ impl Engine {
         }
         let (plan, crops, evidence, report) = {
             let mut guard = entry.lock();
-            let plan = guard.session.commit().map_err(teach_error)?;
+            let plan = guard.session.commit().map_err(Error::from)?;
             let report = guard.session.report();
             guard.progress.send_replace(report.clone());
             (
@@ -433,7 +436,7 @@ impl Engine {
     pub fn abort_teach(&self, id: &str) -> Result<TeachStatus> {
         let entry = self.teaching().remove(id)?;
         let mut guard = entry.lock();
-        guard.session.abort().map_err(teach_error)?;
+        guard.session.abort().map_err(Error::from)?;
         let report = guard.session.report();
         guard.progress.send_replace(report.clone());
         Ok(TeachStatus {

@@ -98,7 +98,7 @@ fn stops_once_arrivals_are_recognised_and_keeps_only_learned_views() {
     let policy = TeachPolicy::default();
     let s = run(policy.clone(), 3, &net, 60);
     assert_eq!(s.state(), SessionState::Plateaued);
-    assert_eq!(s.stop_reason(), Some(StopReason::Plateau));
+    assert_eq!(s.stop_reason(), Some(TeachingStop::Plateau));
     let curve = s.curve();
     assert!(curve.len() < 60, "stopped before the views ran out");
     let tail = &curve[curve.len() - policy.patience..];
@@ -186,11 +186,11 @@ fn max_views_and_the_comparison_rule() {
         30,
     );
     assert_eq!(capped.selected().len(), 2);
-    assert_eq!(capped.stop_reason(), Some(StopReason::MaxViews));
+    assert_eq!(capped.stop_reason(), Some(TeachingStop::MaxViews));
     // The comparison rule learns one view per arrival and stops when captured accuracy stops improving,
     // which happens almost at once.
     let paper = run(TeachPolicy::paper(), 1, &net, 30);
-    assert_eq!(paper.stop_reason(), Some(StopReason::Plateau));
+    assert_eq!(paper.stop_reason(), Some(TeachingStop::Plateau));
     assert!(paper.captured() <= 1 + TeachPolicy::paper().patience + 1);
 }
 

@@ -1,0 +1,161 @@
+//! The held-out-instance split that every offline protocol draws. Views are grouped by category and instance
+//! in name order, so a seed fixes every draw; a draw puts each category's instances in a random order, and a
+//! protocol holds out the first (and, where it needs calibration evidence, the second) of each. Holding out
+//! whole instances, not views, is what recognition faces: a new object of a known category.
+
+use std::collections::BTreeMap;
+
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+
+/// Row indices grouped by category, then instance, both in name order.
+#[derive(Debug, Clone, Default)]
+pub struct InstanceGroups<'a> {
+    categories: BTreeMap<&'a str, BTreeMap<&'a str, Vec<usize>>>,
+}
+
+/// One category's instances in a random order, with their rows.
+#[derive(Debug, Clone)]
+pub struct DrawnCategory<'a, 'g> {
+    pub category: &'a str,
+    pub instances: Vec<(&'a str, &'g [usize])>,
+}
+
+impl DrawnCategory<'_, '_> {
+    /// Rows of the instances from position `from` on, one list per instance.
+    pub fn rows_from(&self, from: usize) -> Vec<Vec<usize>> {
+        self.instances
+            .iter()
+            .skip(from)
+            .map(|(_, rows)| rows.to_vec())
+            .collect()
+    }
+}
+
+impl<'a> InstanceGroups<'a> {
+    /// Groups rows given as `(row, category, instance)`; rows keep their given order within an instance.
+    pub fn new(rows: impl IntoIterator<Item = (usize, &'a str, &'a str)>) -> Self {
+        let mut categories: BTreeMap<&str, BTreeMap<&str, Vec<usize>>> = BTreeMap::new();
+        for (row, category, instance) in rows {
+            categories
+                .entry(category)
+                .or_default()
+                .entry(instance)
+                .or_default()
+                .push(row);
+        }
+        Self { categories }
+    }
+
+    /// Every instance as `(category, instance, rows)`, in name order.
+    pub fn instances(&self) -> impl Iterator<Item = (&'a str, &'a str, &[usize])> + '_ {
+        self.categories.iter().flat_map(|(&c, instances)| {
+            instances
+                .iter()
+                .map(move |(&i, rows)| (c, i, rows.as_slice()))
+        })
+    }
+
+    /// Categories in name order with their number of instances.
+    pub fn instance_counts(&self) -> impl Iterator<Item = (&'a str, usize)> + '_ {
+        self.categories.iter().map(|(&c, i)| (c, i.len()))
+    }
+
+    /// Per category (in name order), its instances in an order drawn from `rng`.
+    pub fn draw(&self, rng: &mut ChaCha8Rng) -> Vec<DrawnCategory<'a, '_>> {
+        self.categories
+            .iter()
+            .map(|(&category, instances)| {
+                let mut instances: Vec<(&str, &[usize])> = instances
+                    .iter()
+                    .map(|(&name, rows)| (name, rows.as_slice()))
+                    .collect();
+                instances.shuffle(rng);
+                DrawnCategory {
+                    category,
+                    instances,
+                }
+            })
+            .collect()
+    }
+}
+
+/// The teaching stream of `instances`: one instance after another in a random order, each instance's views
+/// reshuffled on every one of `passes` passes, as a robot shown one object at a time would see them.
+pub fn teaching_order<R: AsRef<[usize]>>(
+    mut instances: Vec<R>,
+    passes: usize,
+    rng: &mut ChaCha8Rng,
+) -> Vec<usize> {
+    instances.shuffle(rng);
+    let mut order = Vec::new();
+    for rows in &instances {
+        let mut rows = rows.as_ref().to_vec();
+        for _ in 0..passes {
+            rows.shuffle(rng);
+            order.extend(&rows);
+        }
+    }
+    order
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn groups() -> InstanceGroups<'static> {
+        let labels = [
+            ("cup", "a"),
+            ("cup", "b"),
+            ("cup", "a"),
+            ("pear", "x"),
+            ("pear", "y"),
+            ("pear", "z"),
+            ("cup", "c"),
+        ];
+        InstanceGroups::new(labels.iter().enumerate().map(|(i, (c, n))| (i, *c, *n)))
+    }
+
+    #[test]
+    fn a_draw_is_a_permutation_of_each_category_fixed_by_the_seed() {
+        let g = groups();
+        let a = g.draw(&mut ChaCha8Rng::seed_from_u64(3));
+        let b = g.draw(&mut ChaCha8Rng::seed_from_u64(3));
+        assert_eq!(a.len(), 2);
+        for (x, y) in a.iter().zip(&b) {
+            assert_eq!(x.instances, y.instances);
+            let mut names: Vec<&str> = x.instances.iter().map(|(n, _)| *n).collect();
+            names.sort_unstable();
+            let expected: Vec<&str> = match x.category {
+                "cup" => vec!["a", "b", "c"],
+                _ => vec!["x", "y", "z"],
+            };
+            assert_eq!(names, expected);
+        }
+        let cup_a = a[0].instances.iter().find(|(n, _)| *n == "a").unwrap();
+        assert_eq!(cup_a.1, &[0, 2]);
+    }
+
+    #[test]
+    fn every_instance_is_held_out_under_some_seed() {
+        let g = groups();
+        let mut held: Vec<&str> = (0..64)
+            .map(|s| g.draw(&mut ChaCha8Rng::seed_from_u64(s))[0].instances[0].0)
+            .collect();
+        held.sort_unstable();
+        held.dedup();
+        assert_eq!(held, ["a", "b", "c"]);
+    }
+
+    #[test]
+    fn teaching_order_keeps_instances_together_and_repeats_passes() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let order = teaching_order(vec![vec![0, 1, 2], vec![10, 11]], 2, &mut rng);
+        assert_eq!(order.len(), 10);
+        let first_is_small = order[0] < 10;
+        let (head, tail) = order.split_at(if first_is_small { 6 } else { 4 });
+        assert!(head.iter().all(|&i| (i < 10) == first_is_small));
+        assert!(tail.iter().all(|&i| (i < 10) != first_is_small));
+    }
+}
