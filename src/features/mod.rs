@@ -10,6 +10,7 @@ pub mod candle;
 pub mod manifest;
 pub mod onnx;
 pub mod setup;
+pub mod synthetic;
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -24,6 +25,7 @@ use tokio::sync::oneshot;
 pub use manifest::{ManifestError, ModelManifest, Normalisation, MANIFEST_FILE};
 pub use onnx::OrtBackend;
 pub use setup::{find_onnxruntime_library, setup_model};
+pub use synthetic::{synthetic_service, SyntheticBackend};
 
 #[derive(Debug, Clone, thiserror::Error)]
 pub enum FeatureError {
