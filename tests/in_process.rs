@@ -6,7 +6,6 @@ mod engine {
     use lore::engine::{CropInput, Engine};
     use lore::features::synthetic_service;
     use lore::soinn::Label;
-    use lore::store::views::ViewSource;
     use lore::vision::ImageInput;
 
     const SIDE: u32 = 64;
@@ -69,10 +68,7 @@ mod engine {
             .into_iter()
             .flat_map(|c| [0, 2, 4, 6].map(|view| (crop(c, view), label(c))))
             .collect();
-        let learned = engine
-            .learn_examples(examples, ViewSource::Example)
-            .await
-            .unwrap();
+        let learned = engine.learn_examples(examples).await.unwrap();
         assert_eq!(learned.len(), 8);
 
         for category in ["ball", "stripes"] {
