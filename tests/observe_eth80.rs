@@ -9,6 +9,7 @@
 mod common;
 
 use lore::eval::feature_rows::load_feature_cache;
+use lore::eval::sessions::observation_markdown;
 use lore::eval::sessions::observe::{run_protocol, ObserveProtocolConfig, ViewPolicy, ViewRow};
 use lore::observe::{ObservePolicy, Viewpoint};
 
@@ -51,32 +52,11 @@ fn eth80_observation_sessions() {
     let report = run_protocol(&features, &rows, DIM, &config).expect("observation protocol");
 
     eprintln!(
-        "{} runs, {} sessions per policy, {:.1} % of held-out views unknown, temperatures {:?}",
+        "{} runs, temperatures {:?}\n{}",
         report.runs,
-        report.sessions_per_policy,
-        100.0 * report.unknown_rate,
-        report.temperatures
+        report.temperatures,
+        observation_markdown(&report)
     );
-    for p in &report.policies {
-        let row: Vec<String> = p
-            .accuracy
-            .iter()
-            .map(|(k, a)| format!("{k}: {:.2} %", 100.0 * a))
-            .collect();
-        eprintln!("{:?}: {}", p.policy, row.join(", "));
-    }
-    eprintln!(
-        "all views fused: {:.2} %",
-        100.0 * report.all_views_accuracy
-    );
-    for w in &report.unknown_weights {
-        let row: Vec<String> = w
-            .accuracy
-            .iter()
-            .map(|(k, a)| format!("{k}: {:.2} %", 100.0 * a))
-            .collect();
-        eprintln!("unknown weight {}: {}", w.unknown_weight, row.join(", "));
-    }
     for c in [&report.before, &report.after] {
         eprintln!(
             "T = {:.3}: single view ECE {:.4} MCE {:.4}; three fused views ECE {:.4} MCE {:.4}",
@@ -85,18 +65,6 @@ fn eth80_observation_sessions() {
             c.single_view.mce,
             c.fused_three_views.ece,
             c.fused_three_views.mce
-        );
-    }
-    for s in &report.stopping {
-        eprintln!(
-            "{:?}, stop at confidence {} / entropy {} / {} views: {:.2} views, {:.2} %, {:.1} % at the limit",
-            s.policy.step_rule,
-            s.policy.confidence_threshold,
-            s.policy.entropy_threshold,
-            s.policy.max_views,
-            s.mean_views,
-            100.0 * s.accuracy,
-            100.0 * s.hit_max_views
         );
     }
 

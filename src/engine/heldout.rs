@@ -39,7 +39,7 @@ pub struct Fitted {
 }
 
 /// Shared between the engine and the refitting thread.
-pub struct HeldOut {
+pub struct HeldOutModel {
     fitted: RwLock<Arc<Fitted>>,
     stop: AtomicBool,
     worker: Mutex<Option<std::thread::JoinHandle<()>>>,
@@ -146,7 +146,7 @@ impl Sources {
     }
 }
 
-impl HeldOut {
+impl HeldOutModel {
     /// Fits once now (so the first answers are already calibrated) and starts the refitting thread, which
     /// waits for `quiet` without changes before each fit.
     pub fn start(sources: Sources, quiet: Duration) -> Result<Arc<Self>> {

@@ -47,7 +47,7 @@ struct Inner {
     perceiver: Perceiver,
     model_id: String,
     learner: Learner,
-    held_out: Arc<heldout::HeldOut>,
+    held_out: Arc<heldout::HeldOutModel>,
     counters: ServiceCounters,
     observations: Sessions<ObservationEntry>,
     teaching: Sessions<teach::TeachEntry>,
@@ -123,7 +123,7 @@ impl Engine {
             let (network, generation) = learner.handles();
             let quiet =
                 config.idle_refresh().unwrap_or_default() + std::time::Duration::from_millis(250);
-            heldout::HeldOut::start(
+            heldout::HeldOutModel::start(
                 heldout::Sources {
                     network,
                     generation,
@@ -209,7 +209,7 @@ impl Engine {
     }
 
     /// The open-set and calibration model, refitted as the network grows.
-    pub fn held_out(&self) -> &heldout::HeldOut {
+    pub fn held_out(&self) -> &heldout::HeldOutModel {
         &self.inner.held_out
     }
 

@@ -137,6 +137,11 @@ pub struct EvalArgs {
     /// segmentation would; ETH-80's masks are only roughly aligned with its images.
     #[arg(long, requires = "robot")]
     pub robot_no_masks: bool,
+
+    /// Session mode: run the offline protocols of the session algorithms (teach, observe) on cached
+    /// features instead of the learner protocols.
+    #[arg(long, value_enum, value_delimiter = ',', conflicts_with = "robot")]
+    pub sessions: Vec<sessions::SessionProtocol>,
 }
 
 impl EvalArgs {
@@ -157,6 +162,9 @@ impl EvalArgs {
 pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     if args.robot {
         return robot::run(args);
+    }
+    if !args.sessions.is_empty() {
+        return sessions::run(args);
     }
     let report = evaluate(args, true)?;
     let json = serde_json::to_string_pretty(&report)?;
@@ -246,43 +254,10 @@ pub fn evaluate(args: &EvalArgs, progress: bool) -> anyhow::Result<Report> {
         calibration: Vec::new(),
         seconds: 0.0,
     };
-    let mut features_service = None;
+    let mut extractor = Extractor::new(&config, &mut cache, args.extract_workers, progress);
     let mut features_by_pre = Vec::new();
     for &pre in &args.preprocess {
-        // The model is loaded only when something is missing from the cache.
-        let (features, stats) = match cache::features_for(&views, pre, &mut cache, None, 1, false) {
-            Ok(r) => r,
-            Err(_) => {
-                if features_service.is_none() {
-                    let service = crate::engine::start_features(&config)?;
-                    let perceiver = crate::engine::Perceiver::new(
-                        service,
-                        config.fusion,
-                        config.seed,
-                        crate::engine::limits(&config),
-                    )?;
-                    features_service = Some(perceiver);
-                }
-                cache::features_for(
-                    &views,
-                    pre,
-                    &mut cache,
-                    features_service.as_ref(),
-                    args.extract_workers,
-                    progress,
-                )?
-            }
-        };
-        if progress {
-            eprintln!(
-                "{} views ({} cached, {} extracted in {:.1} s), preprocessing {}",
-                stats.views,
-                stats.from_cache,
-                stats.extracted,
-                stats.seconds,
-                pre.name()
-            );
-        }
+        let (features, stats) = extractor.features(&views, pre)?;
         report.extraction.push(stats);
         let vecs: Vec<(Modality, protocols::Vectors)> = modalities
             .iter()
@@ -290,9 +265,7 @@ pub fn evaluate(args: &EvalArgs, progress: bool) -> anyhow::Result<Report> {
             .collect::<anyhow::Result<_>>()?;
         features_by_pre.push((pre, vecs));
     }
-    if let Some(p) = features_service {
-        p.features.shutdown();
-    }
+    extractor.finish();
 
     // Every run of every protocol, preprocessing, modality and learner is an independent task; all
     // of them share one pool of threads, the longest first.
@@ -440,4 +413,77 @@ pub fn evaluate(args: &EvalArgs, progress: bool) -> anyhow::Result<Report> {
     }
     report.seconds = started.elapsed().as_secs_f64();
     Ok(report)
+}
+
+/// Features of a dataset's views from the cache, loading the model only when something is missing.
+pub struct Extractor<'a> {
+    config: &'a crate::config::Config,
+    cache: &'a mut FeatureCache,
+    perceiver: Option<crate::engine::Perceiver>,
+    workers: usize,
+    progress: bool,
+}
+
+impl<'a> Extractor<'a> {
+    pub fn new(
+        config: &'a crate::config::Config,
+        cache: &'a mut FeatureCache,
+        workers: usize,
+        progress: bool,
+    ) -> Self {
+        Self {
+            config,
+            cache,
+            perceiver: None,
+            workers,
+            progress,
+        }
+    }
+
+    pub fn features(
+        &mut self,
+        views: &[View],
+        pre: Preprocess,
+    ) -> anyhow::Result<(Vec<ViewFeatures>, cache::ExtractionStats)> {
+        let (features, stats) = match cache::features_for(views, pre, self.cache, None, 1, false) {
+            Ok(r) => r,
+            Err(_) => {
+                if self.perceiver.is_none() {
+                    let service = crate::engine::start_features(self.config)?;
+                    self.perceiver = Some(crate::engine::Perceiver::new(
+                        service,
+                        self.config.fusion,
+                        self.config.seed,
+                        crate::engine::limits(self.config),
+                    )?);
+                }
+                cache::features_for(
+                    views,
+                    pre,
+                    self.cache,
+                    self.perceiver.as_ref(),
+                    self.workers,
+                    self.progress,
+                )?
+            }
+        };
+        if self.progress {
+            eprintln!(
+                "{} views ({} cached, {} extracted in {:.1} s), preprocessing {}",
+                stats.views,
+                stats.from_cache,
+                stats.extracted,
+                stats.seconds,
+                pre.name()
+            );
+        }
+        Ok((features, stats))
+    }
+
+    /// Stops the feature model's thread, if it was started.
+    pub fn finish(self) {
+        if let Some(p) = self.perceiver {
+            p.features.shutdown();
+        }
+    }
 }

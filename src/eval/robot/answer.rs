@@ -8,7 +8,7 @@ use serde_json::Value;
 
 /// One `POST /v1/classify` answer, or one observation step (its fused belief).
 #[derive(Debug, Clone, Default, PartialEq)]
-pub struct Answer {
+pub struct ServedAnswer {
     pub category: Option<String>,
     pub confidence: Option<f64>,
     pub instance: Option<String>,
@@ -115,8 +115,8 @@ fn fused_categories(v: &Value) -> Option<Vec<(String, f64)>> {
     })
 }
 
-fn common(v: &Value) -> Answer {
-    Answer {
+fn common(v: &Value) -> ServedAnswer {
+    ServedAnswer {
         category: v["category"].as_str().map(str::to_string),
         confidence: v["confidence"].as_f64(),
         instance: v["instance"].as_str().map(str::to_string),
@@ -126,11 +126,11 @@ fn common(v: &Value) -> Answer {
         novelty: v["novelty"].as_f64(),
         new_instance: v["new_instance"].as_bool(),
         new_instance_score: v["new_instance_score"].as_f64(),
-        ..Answer::default()
+        ..ServedAnswer::default()
     }
 }
 
-impl Answer {
+impl ServedAnswer {
     pub fn classification(v: &Value) -> Self {
         let mut a = common(v);
         a.rank(top_k(v));
@@ -188,7 +188,7 @@ pub struct AnswerChecks {
 
 impl AnswerChecks {
     /// Counts `a`, the answer about `what` (a view's file).
-    pub fn add(&mut self, a: &Answer, what: &std::path::Path) {
+    pub fn add(&mut self, a: &ServedAnswer, what: &std::path::Path) {
         self.answers += 1;
         match a.top_consistent {
             Some(false) => {
@@ -250,7 +250,7 @@ mod tests {
             "unknown": false, "novelty": 0.4,
             "top_k": [{"category": "cup", "confidence": 0.9}, {"category": "pear", "confidence": 0.1}]
         });
-        let a = Answer::classification(&v);
+        let a = ServedAnswer::classification(&v);
         assert_eq!(a.top_consistent, Some(true));
         assert_eq!(a.category_score(), Some(0.4));
         assert_eq!(a.new_instance, None);
@@ -271,7 +271,7 @@ mod tests {
     fn a_category_below_the_top_is_a_violation() {
         let v = json!({"category": "pear",
             "top_k": [{"category": "cup", "confidence": 0.6}, {"category": "pear", "confidence": 0.4}]});
-        let wrong = Answer::classification(&v);
+        let wrong = ServedAnswer::classification(&v);
         assert_eq!(wrong.top_consistent, Some(false));
         let mut checks = AnswerChecks::default();
         checks.add(&wrong, std::path::Path::new("pear1.jpg"));
@@ -282,10 +282,13 @@ mod tests {
         );
         let tie = json!({"category": "pear",
             "top_k": [{"category": "cup", "confidence": 0.5}, {"category": "pear", "confidence": 0.5}]});
-        assert_eq!(Answer::classification(&tie).top_consistent, Some(true));
+        assert_eq!(
+            ServedAnswer::classification(&tie).top_consistent,
+            Some(true)
+        );
         let fused = json!({"category": "cup", "done": true, "views": 2,
             "categories": [["cup", 0.97], ["pear", 0.03]]});
-        let o = Answer::observation(&fused);
+        let o = ServedAnswer::observation(&fused);
         assert_eq!(
             (o.top_consistent, o.done, o.views),
             (Some(true), Some(true), Some(2))

@@ -7,7 +7,7 @@ use anyhow::{bail, Context};
 use reqwest::blocking::{multipart, Client};
 use serde_json::{json, Value};
 
-use super::answer::{Answer, AnswerChecks};
+use super::answer::{AnswerChecks, ServedAnswer};
 use crate::client::{add_crop, send, url};
 use crate::eval::dataset::View;
 
@@ -78,14 +78,14 @@ impl Api {
     }
 
     /// `POST /v1/classify` of one view.
-    pub fn classify(&self, view: &View) -> anyhow::Result<Answer> {
+    pub fn classify(&self, view: &View) -> anyhow::Result<ServedAnswer> {
         let body = send(
             self.http
                 .post(self.at("/v1/classify"))
                 .multipart(form(view)?),
         )
         .with_context(|| format!("classifying {}", view.rgb.display()))?;
-        Ok(Answer::classification(&body))
+        Ok(ServedAnswer::classification(&body))
     }
 
     /// Classifies `views` from `threads` clients at once; answers in the order of `views`, `None`
@@ -96,9 +96,9 @@ impl Api {
         views: &[&View],
         threads: usize,
         checks: &mut AnswerChecks,
-    ) -> Vec<Option<Answer>> {
+    ) -> Vec<Option<ServedAnswer>> {
         let next = AtomicUsize::new(0);
-        let mut slots: Vec<Option<Answer>> = vec![None; views.len()];
+        let mut slots: Vec<Option<ServedAnswer>> = vec![None; views.len()];
         let mut failures = Vec::new();
         std::thread::scope(|s| {
             let workers: Vec<_> = (0..threads.max(1))
@@ -277,14 +277,14 @@ impl Api {
             .context("the observation answer has no id")
     }
 
-    pub fn observe_view(&self, id: &str, view: &View) -> anyhow::Result<Answer> {
+    pub fn observe_view(&self, id: &str, view: &View) -> anyhow::Result<ServedAnswer> {
         let body = send(
             self.http
                 .post(self.at(&format!("/v1/observe/{id}/views")))
                 .multipart(form(view)?),
         )
         .with_context(|| format!("posting {} to observation {id}", view.rgb.display()))?;
-        Ok(Answer::observation(&body))
+        Ok(ServedAnswer::observation(&body))
     }
 
     pub fn observe_close(&self, id: &str) -> anyhow::Result<Value> {

@@ -73,13 +73,13 @@ pub fn instances(ctx: &Ctx, taught: &mut Taught, run: usize) -> InstancesRun {
     let mut ask = new.clone();
     ask.extend_from_slice(&seen);
     taught.answers_for(&ask, ctx.clients, ctx.views);
-    let answers = |vs: &[usize]| -> Vec<(usize, &super::answer::Answer)> {
+    let answers = |vs: &[usize]| -> Vec<(usize, &super::answer::ServedAnswer)> {
         vs.iter()
             .filter_map(|v| taught.answers.get(v).map(|a| (*v, a)))
             .collect()
     };
     let (a, b) = (answers(&new), answers(&seen));
-    let score = |xs: &[(usize, &super::answer::Answer)]| -> Vec<f64> {
+    let score = |xs: &[(usize, &super::answer::ServedAnswer)]| -> Vec<f64> {
         xs.iter()
             .filter_map(|(_, a)| a.new_instance_score)
             .collect()

@@ -7,7 +7,7 @@ use std::time::Instant;
 use rand::seq::SliceRandom;
 use serde::Serialize;
 
-use super::answer::{Answer, AnswerChecks};
+use super::answer::{AnswerChecks, ServedAnswer};
 use super::metrics::{auroc, rate, ratio};
 use super::split;
 use super::Ctx;
@@ -70,7 +70,7 @@ pub fn fold(
     // A tutor bulk-loading: instances in random order, categories mixed.
     learn.shuffle(&mut rng);
     let (server, api, learned) = ctx.bulk_loaded(seed, &learn)?;
-    let ask = |vs: &[usize], checks: &mut AnswerChecks| -> Vec<(usize, Answer)> {
+    let ask = |vs: &[usize], checks: &mut AnswerChecks| -> Vec<(usize, ServedAnswer)> {
         let refs: Vec<&View> = vs.iter().map(|&v| &ctx.views[v]).collect();
         vs.iter()
             .copied()
@@ -81,7 +81,7 @@ pub fn fold(
     let known = ask(&known_test, checks);
     let novel = ask(&novel_test, checks);
     server.stop()?;
-    let score = |xs: &[(usize, Answer)]| -> Vec<f64> {
+    let score = |xs: &[(usize, ServedAnswer)]| -> Vec<f64> {
         xs.iter().filter_map(|(_, a)| a.category_score()).collect()
     };
     let scores = (score(&novel), score(&known));

@@ -3,7 +3,7 @@
 
 use serde::Serialize;
 
-use super::answer::{Answer, AnswerChecks};
+use super::answer::{AnswerChecks, ServedAnswer};
 use super::metrics::{rate, ratio};
 use super::split::{self, Layout};
 use super::teach::Taught;
@@ -64,8 +64,8 @@ pub struct ObserveRun {
 
 struct Outcome {
     category: String,
-    first: Option<Answer>,
-    last: Option<Answer>,
+    first: Option<ServedAnswer>,
+    last: Option<ServedAnswer>,
     posted: usize,
 }
 
@@ -104,7 +104,7 @@ fn session(
 
 fn summarise(group: Group, outcomes: &[Outcome]) -> ObserveGroup {
     let known = group.known_category();
-    let right = |pick: fn(&Outcome) -> Option<&Answer>| {
+    let right = |pick: fn(&Outcome) -> Option<&ServedAnswer>| {
         known
             .then(|| {
                 ratio(

@@ -51,7 +51,7 @@ pub struct RobotReport {
     /// The `calibration` block of `/v1/stats` on each teaching network after its sessions, verbatim
     /// (teaching sessions are what gives the server held-out evidence).
     pub server_calibration: Vec<ServerCalibration>,
-    /// Answer consistency per protocol; `top_k_violations` must be 0 everywhere.
+    /// ServedAnswer consistency per protocol; `top_k_violations` must be 0 everywhere.
     pub checks: BTreeMap<String, AnswerChecks>,
     pub aggregates: Aggregates,
     pub seconds: f64,
@@ -613,7 +613,7 @@ impl RobotReport {
     fn checks_markdown(&self, o: &mut String) {
         let _ = writeln!(
             o,
-            "### Answer checks\n\nEvery answer's `category` must be the top of its ranked list (`top_k`; an observation's `categories`), ties allowed.\n"
+            "### ServedAnswer checks\n\nEvery answer's `category` must be the top of its ranked list (`top_k`; an observation's `categories`), ties allowed.\n"
         );
         let _ = writeln!(
             o,

@@ -8,7 +8,7 @@ use std::time::Instant;
 use rand::seq::SliceRandom;
 use serde::Serialize;
 
-use super::answer::{Answer, AnswerChecks};
+use super::answer::{AnswerChecks, ServedAnswer};
 use super::http::Api;
 use super::metrics::ratio;
 use super::server::Server;
@@ -152,7 +152,7 @@ pub struct Taught {
     /// Views posted to a session.
     pub captured: BTreeSet<usize>,
     /// Answers already given on this network, by view.
-    pub answers: HashMap<usize, Answer>,
+    pub answers: HashMap<usize, ServedAnswer>,
     pub checks: AnswerChecks,
 }
 
@@ -175,7 +175,7 @@ impl Taught {
 
     /// Category accuracy over `views` among those answered.
     pub fn accuracy(&self, views: &[usize], all: &[crate::eval::View]) -> Option<f64> {
-        let answered: Vec<(usize, &Answer)> = views
+        let answered: Vec<(usize, &ServedAnswer)> = views
             .iter()
             .filter_map(|v| self.answers.get(v).map(|a| (*v, a)))
             .collect();
@@ -293,7 +293,7 @@ pub fn all_views(
     super::settle(&api);
     let test: Vec<&crate::eval::View> = plan.test.iter().map(|&v| &ctx.views[v]).collect();
     let answers = api.classify_all(&test, ctx.clients, checks);
-    let answered: Vec<(&crate::eval::View, &Answer)> = test
+    let answered: Vec<(&crate::eval::View, &ServedAnswer)> = test
         .iter()
         .zip(&answers)
         .filter_map(|(v, a)| a.as_ref().map(|a| (*v, a)))

@@ -131,7 +131,7 @@ pub struct StoppingPoint {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Calibration {
+pub struct SessionCalibration {
     pub temperature: f32,
     /// Single held-out views.
     pub single_view: Reliability,
@@ -151,8 +151,8 @@ pub struct ProtocolReport {
     /// Accuracy of fusing every view of the instance.
     pub all_views_accuracy: f64,
     pub unknown_weights: Vec<UnknownWeightAccuracy>,
-    pub before: Calibration,
-    pub after: Calibration,
+    pub before: SessionCalibration,
+    pub after: SessionCalibration,
     pub stopping: Vec<StoppingPoint>,
 }
 
@@ -221,7 +221,7 @@ struct Confidences {
 }
 
 /// The held-out views of one instance, indexed like the view sphere's candidates.
-struct HeldOut {
+struct HeldOutInstance {
     category: String,
     views: Vec<Scored>,
 }
@@ -318,7 +318,7 @@ fn sequence(
 
 /// Fused category correctness after each view of `seq`.
 fn fused_correct(
-    held: &HeldOut,
+    held: &HeldOutInstance,
     sphere: &ViewSphere,
     seq: &[usize],
     temperature: f32,
@@ -434,7 +434,7 @@ pub fn run_protocol(
             }
             // Sessions need every direction; an instance with a missing view is scored on single views only.
             if let Some(views) = scored.into_iter().collect::<Option<Vec<Scored>>>() {
-                held.push(HeldOut {
+                held.push(HeldOutInstance {
                     category: cat.clone(),
                     views,
                 });
@@ -529,7 +529,7 @@ pub fn run_protocol(
             .map(|(&k, &c)| (k, c as f64 / n))
             .collect()
     };
-    let calibration = |c: usize, temperature: f32| Calibration {
+    let calibration = |c: usize, temperature: f32| SessionCalibration {
         temperature,
         single_view: calib[c].single.reliability(),
         fused_three_views: calib[c].fused.reliability(),
