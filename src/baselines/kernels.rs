@@ -5,28 +5,24 @@
 //! Callers pass whole blocks of work (a matrix against a vector, a full pass over a data set), so the
 //! feature check happens once per block and the inner loops inline into the wide copy.
 
-/// Lanes of the accumulators: two AVX registers, or four SSE ones.
-const LANES: usize = 16;
+use crate::soinn::distance::{lane_sum, LANES};
 
 #[inline(always)]
 pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0.0f32; LANES];
-    let ca = a.chunks_exact(LANES);
-    let cb = b.chunks_exact(LANES);
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for k in 0..LANES {
-            acc[k] += x[k] * y[k];
-        }
-    }
-    let mut s = 0.0f32;
-    for k in 0..LANES / 2 {
-        s += acc[k] + acc[k + LANES / 2];
-    }
-    for (x, y) in ra.iter().zip(rb) {
-        s += x * y;
-    }
-    s
+    // The network's lane accumulation; the lanes fold pairwise here (in order
+    // in the network), so each keeps its own numbers.
+    lane_sum(
+        a,
+        b,
+        |x, y| x * y,
+        |acc| {
+            let mut s = 0.0f32;
+            for k in 0..LANES / 2 {
+                s += acc[k] + acc[k + LANES / 2];
+            }
+            s
+        },
+    )
 }
 
 /// `y += a·x`.

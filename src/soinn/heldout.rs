@@ -23,8 +23,8 @@
 
 use std::collections::{BTreeMap, HashMap};
 
+use super::distance::{raw_distance, true_distance};
 use super::metric::{CovarianceLevel, Metric};
-use super::search::{raw_distance, true_distance};
 use super::{Label, NodeId, Soinn, SoinnError};
 
 /// One trained view scored as if it had not been learned.

@@ -33,79 +33,9 @@ pub(crate) struct Measure {
     probe_same: Vec<bool>,
 }
 
-fn check(net: &Soinn, x: &[f32]) -> Result<(), SoinnError> {
-    if x.len() != net.dim() {
-        return Err(SoinnError::DimensionMismatch {
-            expected: net.dim(),
-            got: x.len(),
-        });
-    }
-    Ok(())
-}
-
 /// Changes whenever the rows of existing nodes are recomputed.
 fn generation(net: &Soinn) -> u64 {
     net.metric_state().map_or(0, |w| w.refreshes)
-}
-
-fn to_row(net: &Soinn, x: &[f32]) -> Vec<f32> {
-    match net.config().metric {
-        Metric::Cosine => {
-            let n = x.iter().map(|v| v * v).sum::<f32>().sqrt();
-            let inv = if n > 0.0 { 1.0 / n } else { 0.0 };
-            x.iter().map(|v| v * inv).collect()
-        }
-        Metric::Whitened => {
-            let mut out = vec![0.0; x.len()];
-            if let Some(w) = net.metric_state() {
-                w.whiten(x, net.config().whiten.shrinkage, &mut out);
-            }
-            out
-        }
-    }
-}
-
-/// The same distance the network's thresholds and margins use.
-fn distance(metric: Metric, q: &[f32], r: &[f32]) -> f32 {
-    match metric {
-        Metric::Cosine => (1.0 - dot(q, r)).max(0.0),
-        Metric::Whitened => sq_l2(q, r).max(0.0).sqrt(),
-    }
-}
-
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let tail: f32 = ca
-        .remainder()
-        .iter()
-        .zip(cb.remainder())
-        .map(|(x, y)| x * y)
-        .sum();
-    for (x, y) in ca.zip(cb) {
-        for k in 0..8 {
-            acc[k] += x[k] * y[k];
-        }
-    }
-    acc.iter().sum::<f32>() + tail
-}
-
-fn sq_l2(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let tail: f32 = ca
-        .remainder()
-        .iter()
-        .zip(cb.remainder())
-        .map(|(x, y)| (x - y) * (x - y))
-        .sum();
-    for (x, y) in ca.zip(cb) {
-        for k in 0..8 {
-            let d = x[k] - y[k];
-            acc[k] += d * d;
-        }
-    }
-    acc.iter().sum::<f32>() + tail
 }
 
 /// `(d_other − d_own)/(d_other + d_own)`: the network's confidence formula,
@@ -123,7 +53,6 @@ pub(crate) fn margin(own: f32, other: f32) -> f32 {
 /// Rows of every node outside the taught label, with their categories.
 #[derive(Debug, Clone, Default)]
 struct Others {
-    dim: usize,
     rows: Vec<f32>,
     category: Vec<u32>,
     categories: Vec<String>,
@@ -131,10 +60,7 @@ struct Others {
 
 impl Others {
     fn collect(net: &Soinn, taught: &Label) -> Self {
-        let mut o = Others {
-            dim: net.dim(),
-            ..Others::default()
-        };
+        let mut o = Others::default();
         for id in net.node_ids() {
             let Some(label) = net.node_label(id) else {
                 continue;
@@ -158,22 +84,19 @@ impl Others {
         o
     }
 
-    fn fixed(&self, net: &Soinn, x: &[f32], category: &str) -> Fixed {
-        let row = to_row(net, x);
+    fn fixed(&self, net: &Soinn, x: &[f32], category: &str) -> Result<Fixed, SoinnError> {
+        let row = net.metric_row(x)?;
         let metric = net.config().metric;
         let own = self.categories.iter().position(|c| c == category);
         let (mut same, mut other) = (f32::INFINITY, f32::INFINITY);
-        if self.dim > 0 {
-            for (r, &c) in self.rows.chunks_exact(self.dim).zip(&self.category) {
-                let d = distance(metric, &row, r);
-                if Some(c as usize) == own {
-                    same = same.min(d);
-                } else {
-                    other = other.min(d);
-                }
+        for (d, &c) in metric.distances(&row, &self.rows).zip(&self.category) {
+            if Some(c as usize) == own {
+                same = same.min(d);
+            } else {
+                other = other.min(d);
             }
         }
-        Fixed { row, same, other }
+        Ok(Fixed { row, same, other })
     }
 }
 
@@ -199,8 +122,7 @@ impl Measure {
             self.others = Others::collect(net, taught);
         }
         for x in &views[self.views.len()..] {
-            check(net, x)?;
-            let f = self.others.fixed(net, x, &taught.category);
+            let f = self.others.fixed(net, x, &taught.category)?;
             self.views.push(f);
         }
         if self.probe.len() > probe.len() {
@@ -208,8 +130,7 @@ impl Measure {
             self.probe_same.clear();
         }
         for (x, label) in &probe[self.probe.len()..] {
-            check(net, x)?;
-            let f = self.others.fixed(net, x, &label.category);
+            let f = self.others.fixed(net, x, &label.category)?;
             self.probe.push(f);
             self.probe_same.push(label.category == taught.category);
         }
@@ -228,7 +149,7 @@ impl Measure {
 
     fn nearest_own(metric: Metric, own: &[Vec<f32>], q: &[f32]) -> f32 {
         own.iter()
-            .map(|r| distance(metric, q, r))
+            .map(|r| metric.distance(q, r))
             .fold(f32::INFINITY, f32::min)
     }
 
@@ -299,5 +220,52 @@ mod tests {
         assert_eq!(margin(f32::INFINITY, 1.0), -1.0);
         assert_eq!(margin(1.0, f32::INFINITY), 1.0);
         assert_eq!(margin(0.0, 0.0), 0.0);
+    }
+
+    /// The cached distances are the network's own, to the bit: a view's
+    /// nearest node of its category and of any other equal the network's
+    /// exact per-label distances.
+    #[test]
+    fn fixed_distances_are_the_networks() {
+        use crate::soinn::SoinnConfig;
+        let dim = 37;
+        let vector = |seed: usize| -> Vec<f32> {
+            (0..dim)
+                .map(|i| ((seed * 31 + i * 7) as f32 * 0.37).sin() + (seed % 3) as f32)
+                .collect()
+        };
+        for metric in [Metric::Cosine, Metric::Whitened] {
+            let cfg = SoinnConfig {
+                metric,
+                ..SoinnConfig::default()
+            };
+            let mut net = Soinn::new(dim, cfg).unwrap();
+            for k in 0..60 {
+                let label = Label::instance(format!("c{}", k % 3), format!("i{}", k % 6));
+                net.learn(&vector(k), &label).unwrap();
+            }
+            net.refresh_metric();
+            let taught = Label::instance("c0", "i0");
+            let views: Vec<Vec<f32>> = (100..110).map(vector).collect();
+            let mut m = Measure::default();
+            m.sync(&net, &taught, &views, &[]).unwrap();
+            for (x, f) in views.iter().zip(&m.views) {
+                let (mut same, mut other) = (f32::INFINITY, f32::INFINITY);
+                for (label, d) in net.class_distances(x).unwrap() {
+                    if label == taught {
+                        continue;
+                    }
+                    if label.category == taught.category {
+                        same = same.min(d);
+                    } else {
+                        other = other.min(d);
+                    }
+                }
+                assert_eq!(f.same.to_bits(), same.to_bits(), "{metric:?}");
+                assert_eq!(f.other.to_bits(), other.to_bits(), "{metric:?}");
+            }
+            let wrong = [vec![0.0; dim + 1]];
+            assert!(Measure::default().sync(&net, &taught, &wrong, &[]).is_err());
+        }
     }
 }
