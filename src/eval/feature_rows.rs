@@ -50,14 +50,14 @@ pub fn split(rows: &[FeatureRow], seed: u64) -> Result<Split, FeatureRowsError> 
     );
     let mut test = Vec::new();
     let mut taught = Vec::new();
-    for drawn in groups.draw(&mut rng) {
-        if drawn.instances.len() < 2 {
+    for drawn in groups.draw(1, &mut rng) {
+        if drawn.all.len() < 2 {
             return Err(FeatureRowsError::TooFewInstances(
                 drawn.category.to_string(),
             ));
         }
-        test.extend(drawn.instances[0].1);
-        taught.extend(drawn.rows_from(1));
+        test.extend(drawn.drawn[0].1);
+        taught.extend(drawn.rows_except(1));
     }
     let train = teaching_order(taught, 1, &mut rng);
     Ok(Split { train, test })

@@ -358,21 +358,22 @@ pub fn plan(
     match protocol.split {
         SplitKind::Loo => {
             let mut taught = Vec::new();
-            for drawn in groups.draw(&mut rng) {
-                test.extend(drawn.instances[0].1);
-                taught.extend(drawn.rows_from(1));
+            for drawn in groups.draw(1, &mut rng) {
+                test.extend(drawn.drawn[0].1);
+                taught.extend(drawn.rows_except(1));
             }
             train = teaching_order(taught, passes, &mut rng);
             Ok(Plan::single(train, test, false))
         }
         SplitKind::Incremental => {
             // Categories arrive one at a time; each one's held-out instance joins the test set with it.
-            let mut drawn = groups.draw(&mut rng);
-            drawn.shuffle(&mut rng);
+            let mut categories: Vec<&str> = groups.instance_counts().map(|(c, _)| c).collect();
+            categories.shuffle(&mut rng);
             let mut checkpoints = Vec::new();
-            for category in drawn {
-                test.extend(category.instances[0].1);
-                train.extend(teaching_order(category.rows_from(1), passes, &mut rng));
+            for category in categories {
+                let drawn = groups.draw_category(category, 1, &mut rng);
+                test.extend(drawn.drawn[0].1);
+                train.extend(teaching_order(drawn.rows_except(1), passes, &mut rng));
                 checkpoints.push((train.len(), test.clone()));
             }
             Ok(Plan {
@@ -543,10 +544,14 @@ pub fn calibration_split(
     unique.dedup();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut held = Vec::new();
-    for drawn in groups(views, &unique).draw(&mut rng) {
-        if drawn.instances.len() >= 2 {
-            held.extend(drawn.instances[0].1);
-        }
+    let groups = groups(views, &unique);
+    let categories: Vec<&str> = groups
+        .instance_counts()
+        .filter(|(_, n)| *n >= 2)
+        .map(|(c, _)| c)
+        .collect();
+    for category in categories {
+        held.extend(groups.draw_category(category, 1, &mut rng).drawn[0].1);
     }
     if held.is_empty() {
         return None;

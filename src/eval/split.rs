@@ -1,11 +1,11 @@
 //! The held-out-instance split that every offline protocol draws. Views are grouped by category and instance
-//! in name order, so a seed fixes every draw; a draw puts each category's instances in a random order, and a
-//! protocol holds out the first (and, where it needs calibration evidence, the second) of each. Holding out
+//! in name order, so a seed fixes every draw; a draw picks distinct instances of each category at random, and
+//! a protocol holds out the first (and, where it needs calibration evidence, the second). Holding out
 //! whole instances, not views, is what recognition faces: a new object of a known category.
 
 use std::collections::BTreeMap;
 
-use rand::seq::SliceRandom;
+use rand::seq::{IndexedRandom, SliceRandom};
 use rand_chacha::ChaCha8Rng;
 
 /// Row indices grouped by category, then instance, both in name order.
@@ -14,19 +14,23 @@ pub struct InstanceGroups<'a> {
     categories: BTreeMap<&'a str, BTreeMap<&'a str, Vec<usize>>>,
 }
 
-/// One category's instances in a random order, with their rows.
+/// Instances drawn from one category, with their rows.
 #[derive(Debug, Clone)]
 pub struct DrawnCategory<'a, 'g> {
     pub category: &'a str,
-    pub instances: Vec<(&'a str, &'g [usize])>,
+    /// The instances drawn, in the order drawn.
+    pub drawn: Vec<(&'a str, &'g [usize])>,
+    /// Every instance of the category, in name order.
+    pub all: Vec<(&'a str, &'g [usize])>,
 }
 
 impl DrawnCategory<'_, '_> {
-    /// Rows of the instances from position `from` on, one list per instance.
-    pub fn rows_from(&self, from: usize) -> Vec<Vec<usize>> {
-        self.instances
+    /// Rows of every instance but the first `held` drawn, one list per instance, in name order.
+    pub fn rows_except(&self, held: usize) -> Vec<Vec<usize>> {
+        let held: Vec<&str> = self.drawn.iter().take(held).map(|(n, _)| *n).collect();
+        self.all
             .iter()
-            .skip(from)
+            .filter(|(n, _)| !held.contains(n))
             .map(|(_, rows)| rows.to_vec())
             .collect()
     }
@@ -61,21 +65,42 @@ impl<'a> InstanceGroups<'a> {
         self.categories.iter().map(|(&c, i)| (c, i.len()))
     }
 
-    /// Per category (in name order), its instances in an order drawn from `rng`.
-    pub fn draw(&self, rng: &mut ChaCha8Rng) -> Vec<DrawnCategory<'a, '_>> {
-        self.categories
+    /// `count` distinct instances of `category` drawn from `rng` (fewer when it has fewer).
+    pub fn draw_category(
+        &self,
+        category: &str,
+        count: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> DrawnCategory<'a, '_> {
+        let Some((&name, instances)) = self.categories.get_key_value(category) else {
+            return DrawnCategory {
+                category: "",
+                drawn: Vec::new(),
+                all: Vec::new(),
+            };
+        };
+        let all: Vec<(&str, &[usize])> = instances
             .iter()
-            .map(|(&category, instances)| {
-                let mut instances: Vec<(&str, &[usize])> = instances
-                    .iter()
-                    .map(|(&name, rows)| (name, rows.as_slice()))
-                    .collect();
-                instances.shuffle(rng);
-                DrawnCategory {
-                    category,
-                    instances,
-                }
-            })
+            .map(|(&n, rows)| (n, rows.as_slice()))
+            .collect();
+        let drawn = if count == 1 {
+            all.choose(rng).copied().into_iter().collect()
+        } else {
+            all.choose_multiple(rng, count).copied().collect()
+        };
+        DrawnCategory {
+            category: name,
+            drawn,
+            all,
+        }
+    }
+
+    /// [`Self::draw_category`] for every category, in name order.
+    pub fn draw(&self, count: usize, rng: &mut ChaCha8Rng) -> Vec<DrawnCategory<'a, '_>> {
+        let names: Vec<&str> = self.categories.keys().copied().collect();
+        names
+            .into_iter()
+            .map(|c| self.draw_category(c, count, rng))
             .collect()
     }
 }
@@ -118,30 +143,29 @@ mod tests {
     }
 
     #[test]
-    fn a_draw_is_a_permutation_of_each_category_fixed_by_the_seed() {
+    fn a_draw_holds_out_distinct_instances_fixed_by_the_seed() {
         let g = groups();
-        let a = g.draw(&mut ChaCha8Rng::seed_from_u64(3));
-        let b = g.draw(&mut ChaCha8Rng::seed_from_u64(3));
+        let a = g.draw(2, &mut ChaCha8Rng::seed_from_u64(3));
+        let b = g.draw(2, &mut ChaCha8Rng::seed_from_u64(3));
         assert_eq!(a.len(), 2);
         for (x, y) in a.iter().zip(&b) {
-            assert_eq!(x.instances, y.instances);
-            let mut names: Vec<&str> = x.instances.iter().map(|(n, _)| *n).collect();
-            names.sort_unstable();
-            let expected: Vec<&str> = match x.category {
-                "cup" => vec!["a", "b", "c"],
-                _ => vec!["x", "y", "z"],
-            };
-            assert_eq!(names, expected);
+            assert_eq!(x.drawn, y.drawn);
+            assert_eq!(x.drawn.len(), 2);
+            assert_ne!(x.drawn[0].0, x.drawn[1].0);
+            let rest = x.rows_except(1);
+            assert_eq!(rest.len(), 2);
+            assert!(!rest.contains(&x.drawn[0].1.to_vec()));
         }
-        let cup_a = a[0].instances.iter().find(|(n, _)| *n == "a").unwrap();
-        assert_eq!(cup_a.1, &[0, 2]);
+        let cup = &a[0];
+        assert_eq!(cup.category, "cup");
+        assert_eq!(cup.all[0], ("a", &[0, 2][..]));
     }
 
     #[test]
     fn every_instance_is_held_out_under_some_seed() {
         let g = groups();
         let mut held: Vec<&str> = (0..64)
-            .map(|s| g.draw(&mut ChaCha8Rng::seed_from_u64(s))[0].instances[0].0)
+            .map(|s| g.draw(1, &mut ChaCha8Rng::seed_from_u64(s))[0].drawn[0].0)
             .collect();
         held.sort_unstable();
         held.dedup();

@@ -402,10 +402,10 @@ pub fn run_protocol(
         let mut test: Vec<(String, Vec<usize>)> = Vec::new();
         let mut calibration_instances: Vec<(&str, Option<&str>)> = Vec::new();
         let mut taught: Vec<Vec<usize>> = Vec::new();
-        for drawn in groups.draw(&mut rng) {
-            test.push((drawn.category.to_string(), drawn.instances[0].1.to_vec()));
-            calibration_instances.push((drawn.category, Some(drawn.instances[1].0)));
-            taught.extend(drawn.rows_from(1));
+        for drawn in groups.draw(2, &mut rng) {
+            test.push((drawn.category.to_string(), drawn.drawn[0].1.to_vec()));
+            calibration_instances.push((drawn.category, Some(drawn.drawn[1].0)));
+            taught.extend(drawn.rows_except(1));
         }
         let order = teaching_order(taught, 1, &mut rng);
 

@@ -176,18 +176,29 @@ fn run(
             .enumerate()
             .map(|(i, (c, inst))| (i, c.as_str(), inst.as_str())),
     );
-    let taught = cfg.taught_per_category.unwrap_or(usize::MAX);
     let mut held_out: Vec<(&str, Vec<usize>)> = Vec::new();
     let mut train: Vec<(&str, &str, Vec<usize>)> = Vec::new();
-    for drawn in groups.draw(&mut rng) {
-        let Some(((_, held), rest)) = drawn.instances.split_first() else {
+    // One held-out instance per category; every other one taught, or `taught_per_category` drawn at random.
+    let count = cfg.taught_per_category.map_or(1, |t| t.saturating_add(1));
+    for drawn in groups.draw(count, &mut rng) {
+        let Some(&(_, held)) = drawn.drawn.first() else {
             continue;
         };
         held_out.push((drawn.category, held.to_vec()));
+        let taught: Vec<(&str, &[usize])> = if cfg.taught_per_category.is_some() {
+            drawn.drawn[1..].to_vec()
+        } else {
+            drawn
+                .all
+                .iter()
+                .filter(|(_, rows)| *rows != held)
+                .copied()
+                .collect()
+        };
         train.extend(
-            rest.iter()
-                .take(taught)
-                .map(|(inst, rows)| (drawn.category, *inst, rows.to_vec())),
+            taught
+                .into_iter()
+                .map(|(inst, rows)| (drawn.category, inst, rows.to_vec())),
         );
     }
     train.shuffle(&mut rng);
