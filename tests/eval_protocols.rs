@@ -251,3 +251,25 @@ const FLOOR_LSO_RGB: f64 = 0.97;
 const FLOOR_LSO_DEPTH: f64 = 0.90;
 const FLOOR_LSO_AVERAGE: f64 = 0.97;
 const FLOOR_PERCENT_WASHINGTON: f64 = 0.97;
+
+/// `lore eval --sessions`: both session protocols run on the cached subset, and what they report is
+/// consistent with what a session does (it stores fewer views than teaching every view, and the
+/// observation curve covers every configured step).
+#[test]
+fn eth80_subset_session_protocols() {
+    use lore::eval::sessions::{evaluate as sessions, SessionProtocol};
+    let Some(data) = shared_data() else { return };
+    let mut a = eth80_subset(&data, 1, &[]);
+    a.sessions = vec![SessionProtocol::Teach, SessionProtocol::Observe];
+    let r = sessions(&a).expect("session protocols");
+    assert_eq!(r.teach.len(), 3);
+    let every = &r.teach[0].outcome;
+    let session = &r.teach[1].outcome;
+    assert!((every.stored_fraction - 1.0).abs() < 1e-9, "{every:?}");
+    assert!(session.stored_fraction < every.stored_fraction);
+    assert!(session.accuracy_mean > 0.5, "{session:?}");
+    let observe = r.observe.as_ref().expect("ETH-80 names carry viewpoints");
+    assert!(observe.policies.iter().all(|p| p.accuracy.len() == 4));
+    assert!(observe.all_views_accuracy > 0.5);
+    assert!(r.markdown().contains("## Teaching") && r.markdown().contains("## Observation"));
+}

@@ -95,6 +95,27 @@ impl<'a> InstanceGroups<'a> {
         }
     }
 
+    /// Every category (in name order) with all its instances in an order drawn from `rng`: for protocols
+    /// that hold out the first and teach some of the rest.
+    pub fn shuffle(&self, rng: &mut ChaCha8Rng) -> Vec<DrawnCategory<'a, '_>> {
+        self.categories
+            .iter()
+            .map(|(&category, instances)| {
+                let all: Vec<(&str, &[usize])> = instances
+                    .iter()
+                    .map(|(&n, rows)| (n, rows.as_slice()))
+                    .collect();
+                let mut drawn = all.clone();
+                drawn.shuffle(rng);
+                DrawnCategory {
+                    category,
+                    drawn,
+                    all,
+                }
+            })
+            .collect()
+    }
+
     /// [`Self::draw_category`] for every category, in name order.
     pub fn draw(&self, count: usize, rng: &mut ChaCha8Rng) -> Vec<DrawnCategory<'a, '_>> {
         let names: Vec<&str> = self.categories.keys().copied().collect();
@@ -170,6 +191,17 @@ mod tests {
         held.sort_unstable();
         held.dedup();
         assert_eq!(held, ["a", "b", "c"]);
+    }
+
+    #[test]
+    fn a_shuffle_orders_every_instance_of_each_category() {
+        let g = groups();
+        for drawn in g.shuffle(&mut ChaCha8Rng::seed_from_u64(5)) {
+            let mut names: Vec<&str> = drawn.drawn.iter().map(|(n, _)| *n).collect();
+            names.sort_unstable();
+            let all: Vec<&str> = drawn.all.iter().map(|(n, _)| *n).collect();
+            assert_eq!(names, all);
+        }
     }
 
     #[test]

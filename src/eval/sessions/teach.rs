@@ -178,27 +178,24 @@ fn run(
     );
     let mut held_out: Vec<(&str, Vec<usize>)> = Vec::new();
     let mut train: Vec<(&str, &str, Vec<usize>)> = Vec::new();
-    // One held-out instance per category; every other one taught, or `taught_per_category` drawn at random.
-    let count = cfg.taught_per_category.map_or(1, |t| t.saturating_add(1));
-    for drawn in groups.draw(count, &mut rng) {
+    // Per category, its instances in a random order: the first held out, the next ones taught.
+    let taught = cfg.taught_per_category.unwrap_or(usize::MAX);
+    for drawn in groups.shuffle(&mut rng) {
         let Some(&(_, held)) = drawn.drawn.first() else {
             continue;
         };
         held_out.push((drawn.category, held.to_vec()));
-        let taught: Vec<(&str, &[usize])> = if cfg.taught_per_category.is_some() {
-            drawn.drawn[1..].to_vec()
-        } else {
+        let chosen: Vec<&str> = drawn.drawn[1..]
+            .iter()
+            .take(taught)
+            .map(|(n, _)| *n)
+            .collect();
+        train.extend(
             drawn
                 .all
                 .iter()
-                .filter(|(_, rows)| *rows != held)
-                .copied()
-                .collect()
-        };
-        train.extend(
-            taught
-                .into_iter()
-                .map(|(inst, rows)| (drawn.category, inst, rows.to_vec())),
+                .filter(|(n, _)| chosen.contains(n))
+                .map(|&(inst, rows)| (drawn.category, inst, rows.to_vec())),
         );
     }
     train.shuffle(&mut rng);
