@@ -157,9 +157,9 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
     std::thread::sleep(Duration::from_millis(1000));
     let answered = answers(&http, &server, &probes);
 
-    // gRPC: a malformed augmentation is INVALID_ARGUMENT.
+    // gRPC: an out-of-range augmentation is INVALID_ARGUMENT with the same stable code as over HTTP.
     let runtime = tokio::runtime::Runtime::new().unwrap();
-    let code = runtime.block_on(async {
+    let refused = runtime.block_on(async {
         let mut client = RecognitionClient::connect(server.grpc_url()).await.unwrap();
         client
             .open_teach(pb::OpenTeachRequest {
@@ -167,14 +167,20 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
                     category: "horse".into(),
                     instance: String::new(),
                 }),
-                policy_json: String::new(),
-                augment_json: r#"{"copies": 100}"#.into(),
+                policy: None,
+                augment: Some(pb::AugmentOptions {
+                    copies: Some(100),
+                    ..Default::default()
+                }),
             })
             .await
             .unwrap_err()
-            .code()
     });
-    assert_eq!(code, tonic::Code::InvalidArgument);
+    assert_eq!(refused.code(), tonic::Code::InvalidArgument);
+    assert_eq!(
+        refused.metadata().get("lore-error-code").unwrap(),
+        "invalid_request"
+    );
 
     // A crash: the restarted server rebuilds the network from checkpoint and journal, copies included.
     server.kill();

@@ -233,12 +233,23 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
                     category: "cow".into(),
                     instance: String::new(),
                 }),
-                policy_json: String::new(),
-                augment_json: String::new(),
+                policy: None,
+                augment: None,
             })
             .await
             .unwrap()
             .into_inner();
+        // Without a policy the session runs with the defaults, reported in full.
+        let policy = opened.policy.unwrap();
+        assert_eq!(policy.margin, Some(0.12), "{policy:?}");
+        assert_eq!(policy.patience, Some(5));
+        assert_eq!(policy.max_views, None);
+        assert_eq!(
+            policy.selection(),
+            pb::teach_policy::Selection::HardestFirst
+        );
+        assert_eq!(policy.stop(), pb::teach_policy::StopRule::Arrivals);
+        assert_eq!(opened.augment.unwrap().copies, Some(0));
         let mut watch = client
             .watch_teach(pb::TeachRef {
                 id: opened.id.clone(),
@@ -374,4 +385,251 @@ fn a_crash_mid_session_leaves_nothing_and_a_committed_session_survives() {
         .unwrap();
     assert_eq!(status.status().as_u16(), 404);
     assert!(restarted.terminate());
+}
+
+/// The gRPC contract as a client without the .proto file sees it (server reflection), and the typed teaching
+/// and observation settings: reported in full, checked like the HTTP API's, refused with the same codes.
+#[test]
+fn grpc_reflection_and_typed_settings() {
+    use prost::Message as _;
+    use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
+    use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
+    use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
+    use tonic_reflection::pb::v1::ServerReflectionRequest;
+
+    let data = tempfile::tempdir().unwrap();
+    let server = LoreProcess::start(data.path(), &[]);
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    let grpc_url = server.grpc_url();
+    runtime.block_on(async move {
+        let channel = tonic::transport::Endpoint::from_shared(grpc_url)
+            .unwrap()
+            .connect()
+            .await
+            .unwrap();
+
+        // Reflection: the services, then the file that defines the recognition service.
+        let mut reflection = ServerReflectionClient::new(channel.clone());
+        let ask = |request: MessageRequest| ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(request),
+        };
+        let requests = vec![
+            ask(MessageRequest::ListServices(String::new())),
+            ask(MessageRequest::FileContainingSymbol(
+                "lore.v1.Recognition".into(),
+            )),
+        ];
+        let mut answers = reflection
+            .server_reflection_info(tokio_stream::iter(requests))
+            .await
+            .unwrap()
+            .into_inner();
+        let Some(MessageResponse::ListServicesResponse(listed)) =
+            answers.message().await.unwrap().unwrap().message_response
+        else {
+            panic!("no service list");
+        };
+        let services: Vec<&str> = listed.service.iter().map(|s| s.name.as_str()).collect();
+        for expected in [
+            "lore.v1.Recognition",
+            "grpc.health.v1.Health",
+            "grpc.reflection.v1.ServerReflection",
+        ] {
+            assert!(services.contains(&expected), "{services:?}");
+        }
+        let Some(MessageResponse::FileDescriptorResponse(files)) =
+            answers.message().await.unwrap().unwrap().message_response
+        else {
+            panic!("no file descriptor");
+        };
+        let file = files
+            .file_descriptor_proto
+            .iter()
+            .map(|bytes| prost_types::FileDescriptorProto::decode(bytes.as_slice()).unwrap())
+            .find(|f| f.package() == "lore.v1")
+            .expect("the lore.v1 file");
+        assert_eq!(file.name(), "lore/v1/lore.proto");
+        let recognition = file
+            .service
+            .iter()
+            .find(|s| s.name() == "Recognition")
+            .unwrap();
+        assert!(recognition.method.iter().any(|m| m.name() == "OpenTeach"));
+        let message = |name: &str| {
+            file.message_type
+                .iter()
+                .find(|m| m.name() == name)
+                .unwrap_or_else(|| panic!("no message {name}"))
+        };
+        let fields = |name: &str| -> Vec<String> {
+            message(name)
+                .field
+                .iter()
+                .map(|f| f.name().to_string())
+                .collect()
+        };
+        for field in ["selection", "stop", "margin", "patience", "max_views"] {
+            assert!(fields("TeachPolicy").contains(&field.to_string()));
+        }
+        assert!(fields("AugmentOptions").contains(&"copies".to_string()));
+        assert!(message("OpenTeachRequest")
+            .reserved_name
+            .contains(&"policy_json".to_string()));
+        // Comments travel with the descriptor, so a reflecting client shows the documentation too.
+        let documented = file.source_code_info.as_ref().is_some_and(|info| {
+            info.location
+                .iter()
+                .any(|l| l.leading_comments().contains("default 0.12"))
+        });
+        assert!(documented, "the descriptor carries the .proto comments");
+
+        // Typed settings: what is set is used, the rest takes the defaults, and the status reports all.
+        let mut client = RecognitionClient::new(channel);
+        let label = || {
+            Some(pb::Label {
+                category: "cup".into(),
+                instance: String::new(),
+            })
+        };
+        let opened = client
+            .open_teach(pb::OpenTeachRequest {
+                label: label(),
+                policy: Some(pb::TeachPolicy {
+                    selection: pb::teach_policy::Selection::Random.into(),
+                    patience: Some(3),
+                    max_views: Some(7),
+                    ..Default::default()
+                }),
+                augment: Some(pb::AugmentOptions {
+                    copies: Some(2),
+                    lighting: Some(false),
+                    ..Default::default()
+                }),
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let policy = opened.policy.unwrap();
+        assert_eq!(policy.selection(), pb::teach_policy::Selection::Random);
+        assert_eq!(policy.stop(), pb::teach_policy::StopRule::Arrivals);
+        assert_eq!(
+            (policy.patience, policy.max_views, policy.margin),
+            (Some(3), Some(7), Some(0.12))
+        );
+        assert_eq!(opened.patience, 3);
+        let augment = opened.augment.unwrap();
+        assert_eq!(
+            (augment.copies, augment.lighting, augment.background),
+            (Some(2), Some(false), Some(true))
+        );
+        assert_eq!(augment.lightness_range, Some(25.0));
+        let watched = client
+            .watch_teach(pb::TeachRef {
+                id: opened.id.clone(),
+            })
+            .await
+            .unwrap()
+            .into_inner()
+            .message()
+            .await
+            .unwrap()
+            .unwrap();
+        assert_eq!(watched.policy, opened.policy);
+        assert_eq!(watched.augment, opened.augment);
+        client
+            .abort_teach(pb::TeachRef { id: opened.id })
+            .await
+            .unwrap();
+
+        // Refusals: a policy the engine rejects, an enum value this server does not know, an augmentation out
+        // of range; all INVALID_ARGUMENT with the HTTP API's stable code.
+        let refusals = [
+            (
+                Some(pb::TeachPolicy {
+                    patience: Some(0),
+                    ..Default::default()
+                }),
+                None,
+                "patience",
+            ),
+            (
+                Some(pb::TeachPolicy {
+                    stop: 9,
+                    ..Default::default()
+                }),
+                None,
+                "policy.stop",
+            ),
+            (
+                Some(pb::TeachPolicy {
+                    min_views: Some(4),
+                    max_views: Some(2),
+                    ..Default::default()
+                }),
+                None,
+                "max_views",
+            ),
+            (
+                None,
+                Some(pb::AugmentOptions {
+                    copies: Some(1),
+                    feather_px: Some(40.0),
+                    ..Default::default()
+                }),
+                "feather_px",
+            ),
+        ];
+        for (policy, augment, mentioned) in refusals {
+            let refused = client
+                .open_teach(pb::OpenTeachRequest {
+                    label: label(),
+                    policy,
+                    augment,
+                })
+                .await
+                .unwrap_err();
+            assert_eq!(refused.code(), tonic::Code::InvalidArgument, "{refused:?}");
+            assert_eq!(
+                refused.metadata().get("lore-error-code").unwrap(),
+                "invalid_request"
+            );
+            assert!(refused.message().contains(mentioned), "{refused:?}");
+        }
+
+        // Observation policies: explicit values, zero included, are used; the session reports the policy.
+        let opened = client
+            .open_observation(pb::OpenObservationRequest {
+                policy: Some(pb::ObservePolicy {
+                    entropy_threshold: Some(0.0),
+                    max_views: Some(3),
+                    step_rule: pb::observe_policy::StepRule::SmallStep.into(),
+                    ..Default::default()
+                }),
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let policy = opened.policy.unwrap();
+        assert_eq!(
+            (
+                policy.entropy_threshold,
+                policy.max_views,
+                policy.confidence_threshold
+            ),
+            (Some(0.0), Some(3), Some(0.99))
+        );
+        assert_eq!(policy.step_rule(), pb::observe_policy::StepRule::SmallStep);
+        let refused = client
+            .open_observation(pb::OpenObservationRequest {
+                policy: Some(pb::ObservePolicy {
+                    max_views: Some(0),
+                    ..Default::default()
+                }),
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(refused.code(), tonic::Code::InvalidArgument);
+    });
+    assert!(server.terminate());
 }

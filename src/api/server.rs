@@ -10,7 +10,7 @@ use tokio::sync::watch;
 use tokio_stream::wrappers::TcpListenerStream;
 use tower_http::timeout::TimeoutLayer;
 
-use super::grpc::{RecognitionServer, RecognitionService};
+use super::grpc::{pb, RecognitionServer, RecognitionService};
 use super::http;
 use crate::engine::Engine;
 use crate::error::{Error, Result};
@@ -86,12 +86,24 @@ pub async fn serve(
     let recognition = RecognitionServer::new(RecognitionService::new(engine.clone()))
         .max_decoding_message_size(config.max_body_bytes)
         .max_encoding_message_size(config.max_body_bytes);
+    // Reflection lets generic clients (grpcurl, grpcui) list and describe the services without the .proto files;
+    // v1alpha too, for clients that predate v1.
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let reflection_error = |e| Error::Internal(format!("gRPC reflection: {e}"));
+    let reflection_v1 = reflection().build_v1().map_err(reflection_error)?;
+    let reflection_v1alpha = reflection().build_v1alpha().map_err(reflection_error)?;
     let mut grpc_stop = stop_rx.clone();
     let grpc_task = tokio::spawn(async move {
         tonic::transport::Server::builder()
             .timeout(timeout)
             .add_service(health_service)
             .add_service(recognition)
+            .add_service(reflection_v1)
+            .add_service(reflection_v1alpha)
             .serve_with_incoming_shutdown(TcpListenerStream::new(grpc_listener), async move {
                 let _ = grpc_stop.wait_for(|stop| *stop).await;
             })

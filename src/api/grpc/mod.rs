@@ -1,0 +1,409 @@
+//! gRPC front-end (tonic), generated from `proto/lore/v1/lore.proto`. Like the HTTP front-end it only converts
+//! messages (`convert`) and errors (`status`); the engine does the work.
+
+mod convert;
+mod status;
+
+use std::future::Future;
+use std::time::Instant;
+
+use tonic::{Request, Response, Status};
+
+use super::blocking;
+use crate::engine::Engine;
+use crate::error::Error;
+use crate::teach::SessionState;
+use crate::telemetry::metrics;
+
+pub use status::status_of;
+
+pub mod pb {
+    tonic::include_proto!("lore.v1");
+
+    /// The encoded descriptor set of the contract, comments included, for the reflection service.
+    pub const FILE_DESCRIPTOR_SET: &[u8] =
+        include_bytes!(concat!(env!("OUT_DIR"), "/lore_descriptor.bin"));
+}
+
+pub use pb::recognition_client::RecognitionClient;
+pub use pb::recognition_server::{Recognition, RecognitionServer};
+
+pub struct RecognitionService {
+    engine: Engine,
+}
+
+impl RecognitionService {
+    pub fn new(engine: Engine) -> Self {
+        Self { engine }
+    }
+}
+
+/// Times one call and counts its outcome by status code.
+async fn observed<T>(
+    rpc: &'static str,
+    work: impl Future<Output = Result<T, Error>>,
+) -> Result<Response<T>, Status> {
+    let started = Instant::now();
+    let result = work.await.map_err(|e| status_of(&e));
+    let code = match &result {
+        Ok(_) => tonic::Code::Ok,
+        Err(status) => status.code(),
+    };
+    metrics().observe_grpc(rpc, &format!("{code:?}"), started.elapsed());
+    result.map(Response::new)
+}
+
+#[tonic::async_trait]
+impl Recognition for RecognitionService {
+    async fn get_stats(
+        &self,
+        _request: Request<pb::GetStatsRequest>,
+    ) -> Result<Response<pb::Stats>, Status> {
+        let engine = self.engine.clone();
+        observed("GetStats", async move {
+            Ok(blocking(move || engine.stats()).await?.into())
+        })
+        .await
+    }
+
+    async fn list_classes(
+        &self,
+        _request: Request<pb::ListClassesRequest>,
+    ) -> Result<Response<pb::ListClassesResponse>, Status> {
+        let engine = self.engine.clone();
+        observed("ListClasses", async move {
+            let classes = blocking(move || engine.classes()).await?;
+            Ok(pb::ListClassesResponse {
+                classes: classes.into_iter().map(Into::into).collect(),
+            })
+        })
+        .await
+    }
+
+    async fn classify(
+        &self,
+        request: Request<pb::ClassifyRequest>,
+    ) -> Result<Response<pb::ClassifyResponse>, Status> {
+        let engine = self.engine.clone();
+        observed("Classify", async move {
+            let request = request.into_inner();
+            let crop = convert::crop(request.crop)?;
+            let top_k = convert::nonzero(request.top_k);
+            Ok(engine.classify(&crop, top_k).await?.into())
+        })
+        .await
+    }
+
+    async fn learn_examples(
+        &self,
+        request: Request<pb::LearnExamplesRequest>,
+    ) -> Result<Response<pb::LearnExamplesResponse>, Status> {
+        let engine = self.engine.clone();
+        observed("LearnExamples", async move {
+            let examples = request
+                .into_inner()
+                .examples
+                .into_iter()
+                .map(|e| Ok((convert::crop(e.crop)?, convert::label(e.label, "label")?)))
+                .collect::<Result<Vec<_>, Error>>()?;
+            let results = engine.learn_examples(examples).await?;
+            Ok(pb::LearnExamplesResponse {
+                results: results.into_iter().map(Into::into).collect(),
+            })
+        })
+        .await
+    }
+
+    async fn correct(
+        &self,
+        request: Request<pb::CorrectRequest>,
+    ) -> Result<Response<pb::LearnResponse>, Status> {
+        let engine = self.engine.clone();
+        observed("Correct", async move {
+            let request = request.into_inner();
+            let crop = convert::crop(request.crop)?;
+            let label = convert::label(request.label, "label")?;
+            let predicted = convert::predicted_label(request.predicted)?;
+            Ok(engine.correct(crop, label, predicted).await?.into())
+        })
+        .await
+    }
+
+    async fn forget(
+        &self,
+        request: Request<pb::ForgetRequest>,
+    ) -> Result<Response<pb::ForgetResponse>, Status> {
+        let engine = self.engine.clone();
+        observed("Forget", async move {
+            let request = request.into_inner();
+            let instance = (!request.instance.is_empty()).then_some(request.instance.as_str());
+            Ok(engine.forget(&request.category, instance).await?.into())
+        })
+        .await
+    }
+
+    async fn open_observation(
+        &self,
+        request: Request<pb::OpenObservationRequest>,
+    ) -> Result<Response<pb::OpenObservationResponse>, Status> {
+        let engine = self.engine.clone();
+        observed("OpenObservation", async move {
+            let policy = request
+                .into_inner()
+                .policy
+                .map(TryInto::try_into)
+                .transpose()?;
+            Ok(engine.open_observation(policy)?.into())
+        })
+        .await
+    }
+
+    async fn add_observation_view(
+        &self,
+        request: Request<pb::ObservationViewRequest>,
+    ) -> Result<Response<pb::Belief>, Status> {
+        let engine = self.engine.clone();
+        observed("AddObservationView", async move {
+            let request = request.into_inner();
+            let crop = convert::crop(request.crop)?;
+            let viewpoint = request.viewpoint.map(Into::into);
+            let step = engine.observe_view(&request.id, &crop, viewpoint).await?;
+            Ok(convert::belief(&step.id, step.belief))
+        })
+        .await
+    }
+
+    async fn get_observation(
+        &self,
+        request: Request<pb::ObservationRef>,
+    ) -> Result<Response<pb::Belief>, Status> {
+        let engine = self.engine.clone();
+        observed("GetObservation", async move {
+            let id = request.into_inner().id;
+            Ok(convert::belief(&id, engine.observation(&id)?))
+        })
+        .await
+    }
+
+    async fn close_observation(
+        &self,
+        request: Request<pb::ObservationRef>,
+    ) -> Result<Response<pb::Belief>, Status> {
+        let engine = self.engine.clone();
+        observed("CloseObservation", async move {
+            let id = request.into_inner().id;
+            Ok(convert::closed_belief(&id, engine.close_observation(&id)?))
+        })
+        .await
+    }
+
+    type ObserveStream =
+        std::pin::Pin<Box<dyn futures::Stream<Item = Result<pb::Belief, Status>> + Send>>;
+
+    async fn observe(
+        &self,
+        request: Request<tonic::Streaming<pb::ObservationViewRequest>>,
+    ) -> Result<Response<Self::ObserveStream>, Status> {
+        let engine = self.engine.clone();
+        let mut views = request.into_inner();
+        let started = Instant::now();
+        let stream = async_stream::try_stream! {
+            let mut session: Option<String> = None;
+            while let Some(message) = views.message().await? {
+                let id = match (&session, message.id.is_empty()) {
+                    (Some(id), _) => id.clone(),
+                    (None, true) => {
+                        let opened = engine.open_observation(None).map_err(|e| status_of(&e))?;
+                        session = Some(opened.id.clone());
+                        opened.id
+                    }
+                    (None, false) => {
+                        session = Some(message.id.clone());
+                        message.id.clone()
+                    }
+                };
+                let crop = convert::crop(message.crop).map_err(|e| status_of(&e))?;
+                let step = engine
+                    .observe_view(&id, &crop, message.viewpoint.map(Into::into))
+                    .await
+                    .map_err(|e| status_of(&e))?;
+                yield convert::belief(&step.id, step.belief);
+            }
+            if let Some(id) = session {
+                let _ = engine.close_observation(&id);
+            }
+            metrics().observe_grpc("Observe", "Ok", started.elapsed());
+        };
+        Ok(Response::new(Box::pin(stream)))
+    }
+
+    async fn open_teach(
+        &self,
+        request: Request<pb::OpenTeachRequest>,
+    ) -> Result<Response<pb::TeachStatus>, Status> {
+        let engine = self.engine.clone();
+        observed("OpenTeach", async move {
+            let request = request.into_inner();
+            let label = convert::label(request.label, "label")?;
+            let policy = request.policy.map(TryInto::try_into).transpose()?;
+            let augment = request.augment.map(Into::into);
+            Ok(engine.open_teach(label, policy, augment)?.into())
+        })
+        .await
+    }
+
+    async fn add_teach_views(
+        &self,
+        request: Request<pb::TeachViewsRequest>,
+    ) -> Result<Response<pb::TeachStatus>, Status> {
+        let engine = self.engine.clone();
+        observed("AddTeachViews", async move {
+            let request = request.into_inner();
+            let views = convert::teach_views(request.crops, request.viewpoints)?;
+            let wait = !request.no_wait;
+            Ok(engine
+                .add_teach_views(&request.id, views, wait)
+                .await?
+                .into())
+        })
+        .await
+    }
+
+    async fn get_teach(
+        &self,
+        request: Request<pb::TeachRef>,
+    ) -> Result<Response<pb::TeachStatus>, Status> {
+        let engine = self.engine.clone();
+        observed("GetTeach", async move {
+            Ok(engine.teach_status(&request.into_inner().id)?.into())
+        })
+        .await
+    }
+
+    async fn commit_teach(
+        &self,
+        request: Request<pb::TeachRef>,
+    ) -> Result<Response<pb::TeachCommitted>, Status> {
+        let engine = self.engine.clone();
+        observed("CommitTeach", async move {
+            Ok(engine.commit_teach(&request.into_inner().id).await?.into())
+        })
+        .await
+    }
+
+    async fn abort_teach(
+        &self,
+        request: Request<pb::TeachRef>,
+    ) -> Result<Response<pb::TeachStatus>, Status> {
+        let engine = self.engine.clone();
+        observed("AbortTeach", async move {
+            Ok(engine.abort_teach(&request.into_inner().id)?.into())
+        })
+        .await
+    }
+
+    type WatchTeachStream =
+        std::pin::Pin<Box<dyn futures::Stream<Item = Result<pb::TeachStatus, Status>> + Send>>;
+
+    async fn watch_teach(
+        &self,
+        request: Request<pb::TeachRef>,
+    ) -> Result<Response<Self::WatchTeachStream>, Status> {
+        let id = request.into_inner().id;
+        // A session's augmentation is fixed when it opens; progress updates carry only the report.
+        let augment = self
+            .engine
+            .teach_status(&id)
+            .map_err(|e| status_of(&e))?
+            .augment;
+        let mut progress = self.engine.watch_teach(&id).map_err(|e| status_of(&e))?;
+        let stream = async_stream::stream! {
+            loop {
+                let report = progress.borrow_and_update().clone();
+                let finished = !matches!(report.state, SessionState::Capturing | SessionState::Training);
+                yield Ok(convert::teach_progress(&id, &augment, report));
+                if finished || progress.changed().await.is_err() {
+                    break;
+                }
+            }
+        };
+        Ok(Response::new(Box::pin(stream)))
+    }
+
+    async fn list_unknowns(
+        &self,
+        request: Request<pb::ListUnknownsRequest>,
+    ) -> Result<Response<pb::ListUnknownsResponse>, Status> {
+        let engine = self.engine.clone();
+        observed("ListUnknowns", async move {
+            let request = request.into_inner();
+            let limit = convert::nonzero(request.limit);
+            let before = (request.before > 0).then_some(request.before);
+            Ok(blocking(move || engine.list_unknowns(limit, before))
+                .await?
+                .into())
+        })
+        .await
+    }
+
+    async fn get_unknown(
+        &self,
+        request: Request<pb::UnknownRef>,
+    ) -> Result<Response<pb::Unknown>, Status> {
+        let engine = self.engine.clone();
+        observed("GetUnknown", async move {
+            let id = request.into_inner().id;
+            Ok(blocking(move || engine.unknown(id)).await?.into())
+        })
+        .await
+    }
+
+    async fn get_unknown_crop(
+        &self,
+        request: Request<pb::UnknownRef>,
+    ) -> Result<Response<pb::UnknownCrop>, Status> {
+        let engine = self.engine.clone();
+        observed("GetUnknownCrop", async move {
+            let id = request.into_inner().id;
+            let png = blocking(move || engine.unknown_crop_png(id)).await?;
+            Ok(pb::UnknownCrop { id, png })
+        })
+        .await
+    }
+
+    async fn label_unknown(
+        &self,
+        request: Request<pb::LabelUnknownRequest>,
+    ) -> Result<Response<pb::LabelUnknownResponse>, Status> {
+        let engine = self.engine.clone();
+        observed("LabelUnknown", async move {
+            let request = request.into_inner();
+            let label = convert::label(request.label, "label")?;
+            Ok(engine.label_unknown(request.id, label).await?.into())
+        })
+        .await
+    }
+
+    async fn dismiss_unknown(
+        &self,
+        request: Request<pb::UnknownRef>,
+    ) -> Result<Response<pb::Unknown>, Status> {
+        let engine = self.engine.clone();
+        observed("DismissUnknown", async move {
+            let id = request.into_inner().id;
+            Ok(blocking(move || engine.dismiss_unknown(id)).await?.into())
+        })
+        .await
+    }
+
+    async fn fit_calibration(
+        &self,
+        _request: Request<pb::FitCalibrationRequest>,
+    ) -> Result<Response<pb::CalibrationFit>, Status> {
+        let engine = self.engine.clone();
+        observed("FitCalibration", async move {
+            Ok(blocking(move || engine.fit_calibration()).await?.into())
+        })
+        .await
+    }
+}
