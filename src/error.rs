@@ -1,6 +1,6 @@
 //! The one error type the engine returns. Each variant has a stable string code that clients can match on;
 //! the HTTP and gRPC front-ends map it to their wire forms in exactly one place each (`api::error`,
-//! `api::grpc`). The errors of the libraries below convert into it here, variant by variant and without a
+//! `api::grpc::status`). The errors of the libraries below convert into it here, variant by variant and without a
 //! catch-all, so a new inner variant does not compile until someone decides what it means on the wire.
 
 use std::path::PathBuf;
