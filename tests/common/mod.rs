@@ -217,6 +217,12 @@ pub fn eth80_feature_cache() -> Option<PathBuf> {
         return None;
     }
     let path = Path::new(env!("CARGO_TARGET_TMPDIR")).join("eth80-lite0.f32");
+    // Tests of one binary run on parallel threads: one extracts while the others wait for its file
+    // instead of writing the same file at the same time.
+    static EXTRACTION: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _extracting = EXTRACTION
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     if path.is_file() && path.with_extension("json").is_file() {
         return Some(path);
     }

@@ -3,7 +3,7 @@
 //! reliability bins over it; a fit is refused on too little evidence, applied on enough, and survives a
 //! restart.
 
-mod common;
+use crate::common;
 
 use common::{eth80_present, eth80_views, rgb_form, LoreProcess};
 use lore::api::grpc::{pb, RecognitionClient};

@@ -1,7 +1,7 @@
 //! Observation sessions through the real servers: views of an unseen instance fused into one belief, next-view
 //! advice, typed errors that leave a session unchanged, and the bidirectional gRPC stream.
 
-mod common;
+use crate::common;
 
 use std::path::PathBuf;
 

@@ -6,7 +6,7 @@
 //! Needs the cached features (`LORE_FEATURE_CACHE`, the `.f32` matrix with its
 //! `.json` row list beside it); skipped without them.
 
-mod common;
+use crate::common;
 
 use lore::eval::sessions::teach::{
     eth80_teach_protocol, LabelledViews, ProtocolOutcome, TeachProtocolConfig, Teacher,

@@ -8,7 +8,7 @@
 //! L2-normalised); the augmented ones are extracted once per build into `CARGO_TARGET_TMPDIR`.
 //! `cargo test --release --test augment_eth80 -- --nocapture` prints the table of `docs/evaluation.md`.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;

@@ -3,7 +3,7 @@
 //! the reverse, against asking in the modality they were learned in. Every answer's category is the top of
 //! its own ranking.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 

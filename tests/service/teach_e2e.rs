@@ -2,7 +2,7 @@
 //! whether to capture more; a plateau reached, only the learned views kept on commit; abort and bad input leave
 //! no trace.
 
-mod common;
+use crate::common;
 
 use common::{eth80_present, eth80_views, rgb_form, LoreProcess};
 

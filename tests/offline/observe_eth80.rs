@@ -6,7 +6,7 @@
 //! Without it the test is skipped. Run in release mode: each run teaches two learners ~2,800 views each.
 //! `LORE_ETH80_RUNS` lowers the number of runs for a quick check.
 
-mod common;
+use crate::common;
 
 use lore::eval::feature_rows::load_feature_cache;
 use lore::eval::sessions::observe::{run_protocol, ObserveProtocolConfig, ViewPolicy, ViewRow};

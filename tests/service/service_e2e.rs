@@ -1,6 +1,6 @@
 //! The real binary, real HTTP and gRPC servers, a real sled store on disk.
 
-mod common;
+use crate::common;
 
 use common::LoreProcess;
 use lore::api::grpc::{pb, RecognitionClient};

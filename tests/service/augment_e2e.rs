@@ -2,7 +2,7 @@
 //! only the captured views it selected are stored, the copies are learned but not stored, and a crash and
 //! restart (journal replay) gives back exactly the same network.
 
-mod common;
+use crate::common;
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};

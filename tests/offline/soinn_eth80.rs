@@ -6,7 +6,7 @@
 //! Run in release mode: 10 runs learn ~3,000 views each, with a 1280² covariance.
 //! `LORE_ETH80_RUNS` lowers the number of runs for a quick check.
 
-mod common;
+use crate::common;
 
 use lore::baselines::{LabelLevel, OnlineClassifier, SoinnLearner, StreamingLda};
 use lore::eval::feature_rows::{evaluate, load_feature_cache};

@@ -6,7 +6,7 @@
 //! views stored and 22 % captured; leaving one category out gave AUROC 1.000, `unknown` on 100 % of
 //! new-category views and 1.6 % of known-category views.
 
-mod common;
+use crate::common;
 
 use std::process::Command;
 

@@ -3,7 +3,7 @@
 //! over HTTP and gRPC; the queue is bounded; bad input changes nothing; an acknowledged label survives a
 //! crash and is applied exactly once.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 

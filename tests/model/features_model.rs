@@ -5,7 +5,7 @@
 //! The model must be installed (`cargo run --release -- setup-model`); its absence is a failure, not a
 //! skip. The datasets are read from `../shared/data` (or `LORE_SHARED_DATA`) and tests skip without them.
 
-mod common;
+use crate::common;
 
 use common::{argmax, cosine, data, load_square, model_dir, softmax};
 

@@ -1,7 +1,7 @@
 //! Robots' calls end to end: the real binary with the real model and store, ETH-80 and RGB-D crops over HTTP
 //! and gRPC; bad input is refused with typed errors and changes nothing; acknowledged learning survives a crash.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 

@@ -6,7 +6,7 @@
 //! skip. The datasets are read from `../shared/data` (or `LORE_SHARED_DATA`) and tests skip without them;
 //! the comparison with ONNX Runtime also skips where that runtime is not installed.
 
-mod common;
+use crate::common;
 
 use common::{argmax, cosine, data, load_square, model_dir, softmax};
 
