@@ -304,7 +304,10 @@ async fn refused_calls_carry_their_codes() {
     let bad_policy = service
         .open_teach(Request::new(pb::OpenTeachRequest {
             label: Some(pb_label(NOVEL)),
-            policy_json: "{\"patience\": 0}".into(),
+            policy: Some(pb::TeachPolicy {
+                patience: Some(0),
+                ..Default::default()
+            }),
             ..Default::default()
         }))
         .await;
@@ -312,15 +315,19 @@ async fn refused_calls_carry_their_codes() {
         expect_err(bad_policy),
         (Code::InvalidArgument, "invalid_request".into())
     );
-    let not_json = service
+    // An enum value this server does not know is refused, not taken for the default.
+    let unknown_rule = service
         .open_teach(Request::new(pb::OpenTeachRequest {
             label: Some(pb_label(NOVEL)),
-            policy_json: "patience".into(),
+            policy: Some(pb::TeachPolicy {
+                stop: 99,
+                ..Default::default()
+            }),
             ..Default::default()
         }))
         .await;
     assert_eq!(
-        expect_err(not_json),
+        expect_err(unknown_rule),
         (Code::InvalidArgument, "invalid_request".into())
     );
 
@@ -415,7 +422,10 @@ async fn teaching_over_grpc() {
     let opened = service
         .open_teach(Request::new(pb::OpenTeachRequest {
             label: Some(pb_label(NOVEL)),
-            policy_json: "{\"patience\": 2}".into(),
+            policy: Some(pb::TeachPolicy {
+                patience: Some(2),
+                ..Default::default()
+            }),
             ..Default::default()
         }))
         .await

@@ -15,3 +15,4 @@ mod engine_teach;
 mod engine_unknowns;
 mod grpc;
 mod http;
+mod store_fixtures;

@@ -4,7 +4,7 @@
 //! the unknown queue, calibration evidence) and `expected.json` beside it says what opening it must show.
 //!
 //! The fixtures are built on the synthetic feature backend, so opening them needs no model files. When a
-//! schema version is added, `cargo test --release --test store_fixtures -- --ignored regenerate` writes
+//! schema version is added, `cargo test --release --test in_process -- --ignored regenerate` writes
 //! its fixture with the code of that version and leaves the older ones as they are. Versions 1 to 3 predate
 //! the synthetic backend (their binaries bound a real feature model), so their fixtures were written from
 //! the version-4 store by undoing each later migration: the schema-3 view records without the depth flag,
@@ -14,14 +14,14 @@ use std::path::{Path, PathBuf};
 
 use lore::config::Config;
 use lore::engine::{CropInput, Engine};
+
+use crate::support::crop as view;
 use lore::features::synthetic_service;
 use lore::soinn::Label;
 use lore::store::migrate::{latest_version, META_TREE, SCHEMA_VERSION_KEY};
-use lore::vision::ImageInput;
 use serde::{Deserialize, Serialize};
 
 const FEATURE_DIM: usize = 64;
-const SIDE: u32 = 48;
 
 /// What opening a fixture must show.
 #[derive(Debug, Serialize, Deserialize, PartialEq)]
@@ -39,32 +39,6 @@ struct Expected {
 
 fn fixtures() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/store")
-}
-
-/// A view of a generated object: a colour ramp whose direction and hue name the object, nudged per view.
-fn view(object: &str, n: u32) -> CropInput {
-    let (base, horizontal): ([u8; 3], bool) = match object {
-        "apple" => ([200, 40, 30], true),
-        "pear" => ([60, 190, 40], false),
-        _ => ([40, 60, 200], true),
-    };
-    let mut data = Vec::with_capacity((SIDE * SIDE * 3) as usize);
-    for y in 0..SIDE {
-        for x in 0..SIDE {
-            let t = if horizontal { x } else { y } as u8 * 3 + (n % 5) as u8;
-            data.extend(base.map(|c| c.saturating_add(t)));
-        }
-    }
-    CropInput {
-        rgb: ImageInput::Raw {
-            width: SIDE,
-            height: SIDE,
-            channels: 3,
-            data,
-        },
-        depth: None,
-        mask: None,
-    }
 }
 
 fn open(dir: &Path) -> Engine {
@@ -108,7 +82,7 @@ fn observe(engine: &Engine, rt: &tokio::runtime::Runtime) -> Expected {
         })
         .collect();
     classes.sort();
-    let answers = ["apple", "pear"]
+    let answers = ["ball", "stripes"]
         .iter()
         .map(|o| {
             let answer = rt
@@ -189,18 +163,20 @@ fn write_latest(target: &Path) {
     let rt = runtime();
     let dir = tempfile::tempdir().expect("tempdir");
     let engine = open(dir.path());
-    let taught: Vec<(CropInput, Label)> =
-        [("apple", "a1", 0), ("pear", "p1", 0), ("pear", "p2", 2)]
-            .iter()
-            .flat_map(|&(c, i, offset)| {
-                (0..4).map(move |n| (view(c, n + offset), Label::instance(c, i)))
-            })
-            .collect();
-    rt.block_on(engine.learn_examples(taught)).expect("learn");
-    // A class never taught goes to the unknown queue; a correction leaves calibration evidence.
-    rt.block_on(engine.classify(&view("plum", 1), None))
+    let taught: Vec<(CropInput, Label)> = [
+        ("ball", "b1", 0),
+        ("stripes", "s1", 0),
+        ("stripes", "s2", 1),
+    ]
+    .iter()
+    .flat_map(|&(c, i, offset)| (0..4).map(move |n| (view(c, n + offset), Label::instance(c, i))))
+    .collect();
+    // A learner that knows nothing calls every crop unknown: the queue gets an entry. A correction leaves
+    // calibration evidence.
+    rt.block_on(engine.classify(&view(crate::support::NOVEL, 1), None))
         .expect("classify");
-    rt.block_on(engine.correct(view("apple", 9), Label::instance("apple", "a1"), None))
+    rt.block_on(engine.learn_examples(taught)).expect("learn");
+    rt.block_on(engine.correct(view("ball", 9), Label::instance("ball", "b1"), None))
         .expect("correct");
     let queued = engine.stats().expect("stats").unknowns.queued;
     let expected = Expected {
