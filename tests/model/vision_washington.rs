@@ -144,7 +144,7 @@ fn every_washington_frame_goes_through_the_pipeline() {
 }
 
 /// Regenerates the example figures of `docs/pipeline.md`:
-/// `cargo test --release --test vision_washington -- --ignored regenerate_doc_images`.
+/// `cargo test --release --test model vision_washington -- --ignored regenerate_doc_images`.
 /// Each figure has one row per foreground source (dataset mask, then mask derived from depth)
 /// and one 80×80 tile per step: input RGB, raw depth, filled depth, normals, foreground, squared
 /// and resized RGB, squared and resized normals, faded RGB, faded normals.

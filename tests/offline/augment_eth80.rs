@@ -6,7 +6,7 @@
 //!
 //! Features follow `common::eth80_feature_cache()` (whole view resized to 224, EfficientNet-Lite0,
 //! L2-normalised); the augmented ones are extracted once per build into `CARGO_TARGET_TMPDIR`.
-//! `cargo test --release --test augment_eth80 -- --nocapture` prints the table of `docs/evaluation.md`.
+//! `cargo test --release --test offline augment_eth80 -- --nocapture` prints the table of `docs/evaluation.md`.
 
 use crate::common;
 
@@ -449,7 +449,7 @@ fn augmentation_helps_in_another_setting() {
 
 /// `docs/images/augment_eth80.png`: one ETH-80 view, its mask, two training copies, three "other setting"
 /// versions and one photo-background version of the same view, as the measurement above draws them.
-/// `cargo test --release --test augment_eth80 -- --ignored regenerate_doc_image`.
+/// `cargo test --release --test offline augment_eth80 -- --ignored regenerate_doc_image`.
 #[test]
 #[ignore = "writes a documentation image"]
 fn regenerate_doc_image() {

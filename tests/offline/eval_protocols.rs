@@ -5,7 +5,7 @@
 //! Data is read from `../shared/data` (or `$LORE_SHARED_DATA`); without it the test is skipped.
 //! The model must be installed in `./models` (or `$LORE_MODEL_DIR`). Features are cached under the
 //! test's target tmp dir, so only the first run pays for extraction (about 30 s). Run in release
-//! mode for speed: `cargo test --release --test eval_protocols`.
+//! mode for speed: `cargo test --release --test offline eval_protocols`.
 
 use std::path::PathBuf;
 

@@ -176,7 +176,7 @@ fn a_hundred_view_session_stops_on_its_own() {
 }
 
 /// The table of teaching policies behind the default (a few minutes in
-/// release): `cargo test --release --test teach_eth80 -- --ignored --nocapture`.
+/// release): `cargo test --release --test offline teach_eth80 -- --ignored --nocapture`.
 #[test]
 #[ignore = "the candidate table takes minutes; run on demand"]
 fn candidate_table() {
