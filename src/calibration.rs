@@ -129,7 +129,7 @@ pub fn fit_temperature(samples: &[DistanceSample]) -> f32 {
 
 /// One bin of a reliability diagram: predictions whose confidence lies in `(lower, upper]` (the first bin
 /// also takes confidence 0).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ReliabilityBin {
     pub lower: f32,
     pub upper: f32,

@@ -40,15 +40,19 @@ pub fn status_of(error: &Error) -> StatusCode {
     }
 }
 
-#[derive(Serialize)]
-struct ErrorBody<'a> {
-    error: ErrorDetail<'a>,
+/// Every failure's body.
+#[derive(Serialize, utoipa::ToSchema)]
+#[schema(as = Error)]
+pub struct ErrorBody<'a> {
+    pub error: ErrorDetail<'a>,
 }
 
-#[derive(Serialize)]
-struct ErrorDetail<'a> {
-    code: &'a str,
-    message: String,
+#[derive(Serialize, utoipa::ToSchema)]
+pub struct ErrorDetail<'a> {
+    /// Stable machine-readable code, e.g. `invalid_image`, `not_found`, `overloaded`.
+    pub code: &'a str,
+    /// What went wrong, for people.
+    pub message: String,
 }
 
 /// The error body with `status`, for failures that arise in the router rather than the engine.

@@ -1,6 +1,11 @@
 //! HTTP front-end (axum). Handlers only translate between JSON/multipart and engine calls; all behaviour lives
 //! in [`crate::engine`]. Every failure leaves as `{"error": {"code", "message"}}` with a fitting status.
+//!
+//! Each handler carries its OpenAPI description (`#[utoipa::path]`), and [`api_routes`] registers handlers
+//! only through `routes!`, which takes method and path from that description: the router and
+//! `/openapi.json` are built from the same list and cannot disagree.
 
+use std::sync::LazyLock;
 use std::time::Instant;
 
 use axum::extract::Path;
@@ -8,55 +13,69 @@ use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
 use axum::http::{header, StatusCode};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
-use axum::routing::{delete, get, post};
 use axum::{Json, Router};
 use serde::Serialize;
+use utoipa::ToSchema;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
 
-use super::error::{error_response, ApiError, ApiJson, ApiResult};
+use super::error::{error_response, ApiError, ApiJson, ApiResult, ErrorBody};
 use super::wire::{self, JsonOrForm};
 use super::{blocking, openapi};
 use crate::engine::{Classification, Engine, LearnResult};
 use crate::error::Error;
 use crate::telemetry::metrics;
 
+/// Every route with its handler; the document and the router are both made from this.
+pub fn api_routes() -> OpenApiRouter<Engine> {
+    OpenApiRouter::with_openapi(openapi::base())
+        .routes(routes!(healthz))
+        .routes(routes!(readyz))
+        .routes(routes!(metrics_text))
+        .routes(routes!(openapi_document))
+        .routes(routes!(stats))
+        .routes(routes!(list_classes))
+        .routes(routes!(forget_category))
+        .routes(routes!(forget_instance))
+        .routes(routes!(classify))
+        .routes(routes!(learn_examples))
+        .routes(routes!(correct))
+        .routes(routes!(open_observation))
+        .routes(routes!(get_observation, close_observation))
+        .routes(routes!(observe_view))
+        .routes(routes!(open_teach))
+        .routes(routes!(teach_status, abort_teach))
+        .routes(routes!(add_teach_views))
+        .routes(routes!(commit_teach))
+        .routes(routes!(category_views))
+        .routes(routes!(instance_views))
+        .routes(routes!(view_thumbnail))
+        .routes(routes!(list_unknowns))
+        .routes(routes!(get_unknown, dismiss_unknown))
+        .routes(routes!(unknown_crop))
+        .routes(routes!(label_unknown))
+        .routes(routes!(fit_calibration))
+}
+
+/// The whole OpenAPI document.
+pub fn document() -> utoipa::openapi::OpenApi {
+    api_routes().into_openapi()
+}
+
+/// The document as served, rendered once.
+fn document_json() -> &'static str {
+    static JSON: LazyLock<String> = LazyLock::new(|| {
+        // Serialising plain data into a String cannot fail; an empty object keeps the route answering if
+        // it ever did.
+        document().to_json().unwrap_or_else(|_| "{}".to_owned())
+    });
+    &JSON
+}
+
 pub fn router(engine: Engine) -> Router {
     let body_limit = engine.config().max_body_bytes;
-    Router::new()
-        .route("/healthz", get(healthz))
-        .route("/readyz", get(readyz))
-        .route("/metrics", get(metrics_text))
-        .route("/openapi.json", get(openapi_document))
-        .route("/v1/stats", get(stats))
-        .route("/v1/classes", get(list_classes))
-        .route("/v1/classes/{category}", delete(forget_category))
-        .route("/v1/classes/{category}/{instance}", delete(forget_instance))
-        .route("/v1/classify", post(classify))
-        .route("/v1/examples", post(learn_examples))
-        .route("/v1/corrections", post(correct))
-        .route("/v1/observe", post(open_observation))
-        .route(
-            "/v1/observe/{id}",
-            get(get_observation).delete(close_observation),
-        )
-        .route("/v1/observe/{id}/views", post(observe_view))
-        .route("/v1/teach", post(open_teach))
-        .route("/v1/teach/{id}", get(teach_status).delete(abort_teach))
-        .route("/v1/teach/{id}/views", post(add_teach_views))
-        .route("/v1/teach/{id}/commit", post(commit_teach))
-        .route("/v1/classes/{category}/views", get(category_views))
-        .route(
-            "/v1/classes/{category}/{instance}/views",
-            get(instance_views),
-        )
-        .route("/v1/views/{id}/thumbnail", get(view_thumbnail))
-        .route("/v1/unknowns", get(list_unknowns))
-        .route(
-            "/v1/unknowns/{id}",
-            get(get_unknown).delete(dismiss_unknown),
-        )
-        .route("/v1/unknowns/{id}/crop", get(unknown_crop))
-        .route("/v1/unknowns/{id}/label", post(label_unknown))
-        .route("/v1/calibration/fit", post(fit_calibration))
+    let (routes, _) = api_routes().split_for_parts();
+    routes
         .fallback(unknown_route)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(body_limit))
@@ -103,22 +122,35 @@ async fn method_not_allowed(request: Request) -> Response {
     )
 }
 
-#[derive(Serialize)]
+#[derive(Serialize, ToSchema)]
 struct Health {
+    /// Always `ok`.
     status: &'static str,
 }
 
+/// Process liveness.
+#[utoipa::path(get, path = "/healthz", tag = "service", operation_id = "healthz",
+    responses((status = 200, description = "The process is alive", body = Health)))]
 async fn healthz() -> ApiJson<Health> {
     ApiJson(Health { status: "ok" })
 }
 
-#[derive(Serialize)]
+#[derive(Serialize, ToSchema)]
 struct Readiness {
+    /// `ready` or `not_ready`.
     status: &'static str,
+    /// Why not, while not ready.
     #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(nullable = false)]
     reason: Option<String>,
 }
 
+/// Readiness: store open and feature model loaded.
+#[utoipa::path(get, path = "/readyz", tag = "service", operation_id = "readyz",
+    responses(
+        (status = 200, description = "Ready to serve", body = Readiness),
+        (status = 503, description = "Not ready yet", body = Readiness),
+    ))]
 async fn readyz(State(engine): State<Engine>) -> Response {
     match engine.readiness() {
         Ok(()) => ApiJson(Readiness {
@@ -137,6 +169,10 @@ async fn readyz(State(engine): State<Engine>) -> Response {
     }
 }
 
+/// Prometheus metrics.
+#[utoipa::path(get, path = "/metrics", tag = "service", operation_id = "metrics",
+    responses((status = 200, description = "Prometheus text exposition format 0.0.4",
+        content_type = "text/plain", body = String)))]
 async fn metrics_text(State(engine): State<Engine>) -> Response {
     (
         [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
@@ -145,24 +181,58 @@ async fn metrics_text(State(engine): State<Engine>) -> Response {
         .into_response()
 }
 
-async fn openapi_document() -> Json<serde_json::Value> {
-    Json(openapi::document())
+/// This document.
+#[utoipa::path(get, path = "/openapi.json", tag = "service", operation_id = "openapi",
+    responses((status = 200, description = "The OpenAPI description of this API", body = Object)))]
+async fn openapi_document() -> Response {
+    (
+        [(header::CONTENT_TYPE, "application/json")],
+        document_json(),
+    )
+        .into_response()
 }
 
+/// Storage, learner, accuracy and calibration statistics.
+#[utoipa::path(get, path = "/v1/stats", tag = "service", operation_id = "getStats",
+    responses(
+        (status = 200, description = "Current figures", body = crate::engine::StatsReport),
+        (status = 500, description = "Storage failure", body = ErrorBody),
+    ))]
 async fn stats(State(engine): State<Engine>) -> ApiResult<crate::engine::StatsReport> {
     Ok(ApiJson(blocking(move || engine.stats()).await?))
 }
 
-#[derive(Serialize)]
+#[derive(Serialize, ToSchema)]
 struct ClassList {
     classes: Vec<crate::engine::ClassInfo>,
 }
 
+/// Known categories with their instances and node counts.
+#[utoipa::path(get, path = "/v1/classes", tag = "classes", operation_id = "listClasses",
+    responses(
+        (status = 200, description = "Known classes", body = ClassList),
+        (status = 500, description = "Storage failure", body = ErrorBody),
+    ))]
 async fn list_classes(State(engine): State<Engine>) -> ApiResult<ClassList> {
     let classes = blocking(move || engine.classes()).await?;
     Ok(ApiJson(ClassList { classes }))
 }
 
+/// Label one RGB-D crop, or call it unknown (then it joins the unknown queue).
+#[utoipa::path(post, path = "/v1/classify", tag = "recognition", operation_id = "classify",
+    request_body(content(
+        (wire::ClassifyJson = "application/json"),
+        (wire::ClassifyForm = "multipart/form-data"),
+    )),
+    responses(
+        (status = 200, description = "The answer", body = Classification),
+        (status = 400, description = "`invalid_image` or `invalid_request` (bad body, `top_k` outside 1..=100)", body = ErrorBody),
+        (status = 413, description = "`payload_too_large`: body or image too large", body = ErrorBody),
+        (status = 415, description = "`unsupported_media_type`: neither JSON nor multipart", body = ErrorBody),
+        (status = 429, description = "`overloaded`: the inference queue is full", body = ErrorBody),
+        (status = 503, description = "`not_ready` or `shutting_down`", body = ErrorBody),
+        (status = 500, description = "Model or storage failure", body = ErrorBody),
+    ))]
 async fn classify(
     State(engine): State<Engine>,
     body: JsonOrForm<wire::ClassifyJson>,
@@ -177,11 +247,27 @@ async fn classify(
     Ok(ApiJson(engine.classify(&crop, top_k).await?))
 }
 
-#[derive(Serialize)]
+#[derive(Serialize, ToSchema)]
 struct LearnResults {
+    /// One per example, in order.
     results: Vec<LearnResult>,
 }
 
+/// Learn labelled crops immediately (bulk import); each is kept as a representative view.
+#[utoipa::path(post, path = "/v1/examples", tag = "recognition", operation_id = "learnExamples",
+    request_body(content(
+        (wire::ExamplesJson = "application/json"),
+        (wire::ExamplesForm = "multipart/form-data"),
+    )),
+    responses(
+        (status = 200, description = "One result per example", body = LearnResults),
+        (status = 400, description = "`invalid_image`, `invalid_label` or `invalid_request`", body = ErrorBody),
+        (status = 413, description = "`payload_too_large`", body = ErrorBody),
+        (status = 415, description = "`unsupported_media_type`", body = ErrorBody),
+        (status = 429, description = "`overloaded`: inference or learner queue full", body = ErrorBody),
+        (status = 503, description = "`not_ready` or `shutting_down`", body = ErrorBody),
+        (status = 500, description = "Model or storage failure", body = ErrorBody),
+    ))]
 async fn learn_examples(
     State(engine): State<Engine>,
     body: JsonOrForm<wire::ExamplesJson>,
@@ -206,6 +292,21 @@ async fn learn_examples(
     Ok(ApiJson(LearnResults { results }))
 }
 
+/// A crop the robot got wrong, with the right label: learned, kept and counted.
+#[utoipa::path(post, path = "/v1/corrections", tag = "recognition", operation_id = "correct",
+    request_body(content(
+        (wire::CorrectionJson = "application/json"),
+        (wire::CorrectionForm = "multipart/form-data"),
+    )),
+    responses(
+        (status = 200, description = "Learned", body = LearnResult),
+        (status = 400, description = "`invalid_image`, `invalid_label` or `invalid_request`", body = ErrorBody),
+        (status = 413, description = "`payload_too_large`", body = ErrorBody),
+        (status = 415, description = "`unsupported_media_type`", body = ErrorBody),
+        (status = 429, description = "`overloaded`: inference or learner queue full", body = ErrorBody),
+        (status = 503, description = "`not_ready` or `shutting_down`", body = ErrorBody),
+        (status = 500, description = "Model or storage failure", body = ErrorBody),
+    ))]
 async fn correct(
     State(engine): State<Engine>,
     body: JsonOrForm<wire::CorrectionJson>,
@@ -226,12 +327,24 @@ async fn correct(
     Ok(ApiJson(engine.correct(crop, label, predicted).await?))
 }
 
-#[derive(Serialize)]
+#[derive(Serialize, ToSchema)]
+#[schema(as = Forgotten)]
 struct ForgetResult {
     nodes_removed: usize,
     views_removed: usize,
 }
 
+/// Forget a category: its nodes and stored views.
+#[utoipa::path(delete, path = "/v1/classes/{category}", tag = "classes", operation_id = "forgetCategory",
+    params(("category" = String, Path, pattern = "[^\\t-\\r \\u0085\\u00a0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000]", description = "The category to forget (not blank)")),
+    responses(
+        (status = 200, description = "What was removed", body = ForgetResult),
+        (status = 400, description = "`invalid_label`: a blank category", body = ErrorBody),
+        (status = 404, description = "`not_found`: no such category", body = ErrorBody),
+        (status = 429, description = "`overloaded`: the learner queue is full", body = ErrorBody),
+        (status = 503, description = "`shutting_down`", body = ErrorBody),
+        (status = 500, description = "Storage failure", body = ErrorBody),
+    ))]
 async fn forget_category(
     State(engine): State<Engine>,
     Path(category): Path<String>,
@@ -243,6 +356,20 @@ async fn forget_category(
     }))
 }
 
+/// Forget one instance of a category: its nodes and stored views.
+#[utoipa::path(delete, path = "/v1/classes/{category}/{instance}", tag = "classes", operation_id = "forgetInstance",
+    params(
+        ("category" = String, Path, pattern = "[^\\t-\\r \\u0085\\u00a0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000]", description = "The instance's category (not blank)"),
+        ("instance" = String, Path, pattern = "[^\\t-\\r \\u0085\\u00a0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000]", description = "The instance to forget (not blank)"),
+    ),
+    responses(
+        (status = 200, description = "What was removed", body = ForgetResult),
+        (status = 400, description = "`invalid_label`: a blank category or instance", body = ErrorBody),
+        (status = 404, description = "`not_found`: no such instance", body = ErrorBody),
+        (status = 429, description = "`overloaded`: the learner queue is full", body = ErrorBody),
+        (status = 503, description = "`shutting_down`", body = ErrorBody),
+        (status = 500, description = "Storage failure", body = ErrorBody),
+    ))]
 async fn forget_instance(
     State(engine): State<Engine>,
     Path((category, instance)): Path<(String, String)>,
@@ -254,14 +381,47 @@ async fn forget_instance(
     }))
 }
 
+/// Open a multi-view observation session. The body is optional: empty means the default policy.
+#[utoipa::path(post, path = "/v1/observe", tag = "observation", operation_id = "openObservation",
+    request_body(content = Option<wire::OpenObservationJson>, content_type = "application/json"),
+    responses(
+        (status = 200, description = "Session id and policy", body = crate::engine::observe::ObservationOpened),
+        (status = 400, description = "`invalid_request`: bad JSON or policy", body = ErrorBody),
+        (status = 413, description = "`payload_too_large`", body = ErrorBody),
+        (status = 429, description = "`overloaded`: too many open sessions", body = ErrorBody),
+    ))]
 async fn open_observation(
     State(engine): State<Engine>,
-    body: axum::body::Bytes,
+    body: Result<axum::body::Bytes, axum::extract::rejection::BytesRejection>,
 ) -> ApiResult<crate::engine::observe::ObservationOpened> {
+    let body = body.map_err(|e| {
+        if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+            Error::PayloadTooLarge(e.body_text())
+        } else {
+            Error::InvalidRequest(e.body_text())
+        }
+    })?;
     let request: wire::OpenObservationJson = wire::optional_json(&body)?;
     Ok(ApiJson(engine.open_observation(request.policy)?))
 }
 
+/// Add a view (optionally with its viewpoint) and get the fused belief.
+#[utoipa::path(post, path = "/v1/observe/{id}/views", tag = "observation", operation_id = "observeView",
+    params(("id" = String, Path, description = "Session id from `POST /v1/observe`")),
+    request_body(content(
+        (wire::ObserveViewJson = "application/json"),
+        (wire::ObserveViewForm = "multipart/form-data"),
+    )),
+    responses(
+        (status = 200, description = "Fused belief after this view", body = crate::engine::observe::ObservationStep),
+        (status = 400, description = "`invalid_image` or `invalid_request` (bad body or viewpoint)", body = ErrorBody),
+        (status = 404, description = "`not_found`: no open session with this id", body = ErrorBody),
+        (status = 413, description = "`payload_too_large`", body = ErrorBody),
+        (status = 415, description = "`unsupported_media_type`", body = ErrorBody),
+        (status = 429, description = "`overloaded`: the inference queue is full", body = ErrorBody),
+        (status = 503, description = "`not_ready` or `shutting_down`", body = ErrorBody),
+        (status = 500, description = "Model failure", body = ErrorBody),
+    ))]
 async fn observe_view(
     State(engine): State<Engine>,
     Path(id): Path<String>,
@@ -277,6 +437,13 @@ async fn observe_view(
     Ok(ApiJson(engine.observe_view(&id, &crop, viewpoint).await?))
 }
 
+/// The session's current belief.
+#[utoipa::path(get, path = "/v1/observe/{id}", tag = "observation", operation_id = "getObservation",
+    params(("id" = String, Path, description = "Session id")),
+    responses(
+        (status = 200, description = "The fused belief", body = crate::observe::BeliefReport),
+        (status = 404, description = "`not_found`: no open session with this id", body = ErrorBody),
+    ))]
 async fn get_observation(
     State(engine): State<Engine>,
     Path(id): Path<String>,
@@ -284,6 +451,13 @@ async fn get_observation(
     Ok(ApiJson(engine.observation(&id)?))
 }
 
+/// Close the session; one that ends unsure queues its most informative view (`unknown_id`).
+#[utoipa::path(delete, path = "/v1/observe/{id}", tag = "observation", operation_id = "closeObservation",
+    params(("id" = String, Path, description = "Session id")),
+    responses(
+        (status = 200, description = "The final belief", body = crate::engine::observe::ObservationClosed),
+        (status = 404, description = "`not_found`: no open session with this id", body = ErrorBody),
+    ))]
 async fn close_observation(
     State(engine): State<Engine>,
     Path(id): Path<String>,
@@ -293,6 +467,17 @@ async fn close_observation(
 
 use crate::engine::teach::{TeachCommitted, TeachStatus};
 
+/// Open a teaching session for one label.
+#[utoipa::path(post, path = "/v1/teach", tag = "teaching", operation_id = "openTeach",
+    request_body(content = wire::OpenTeachJson, content_type = "application/json"),
+    responses(
+        (status = 200, description = "The new session", body = TeachStatus),
+        (status = 400, description = "`invalid_label` or `invalid_request` (bad JSON, policy or augmentation)", body = ErrorBody),
+        (status = 413, description = "`payload_too_large`", body = ErrorBody),
+        (status = 415, description = "`unsupported_media_type`: not JSON", body = ErrorBody),
+        (status = 429, description = "`overloaded`: too many open sessions", body = ErrorBody),
+        (status = 500, description = "Storage failure", body = ErrorBody),
+    ))]
 async fn open_teach(
     State(engine): State<Engine>,
     ApiJson(request): ApiJson<wire::OpenTeachJson>,
@@ -304,6 +489,28 @@ async fn open_teach(
     )?))
 }
 
+/// Offer captured views (one at a time, as the robot captures them). The answer is the state after the
+/// session processed them: whether to capture more, and where.
+#[utoipa::path(post, path = "/v1/teach/{id}/views", tag = "teaching", operation_id = "addTeachViews",
+    params(
+        ("id" = String, Path, description = "Session id from `POST /v1/teach`"),
+        ("wait" = Option<bool>, Query, description = "false: answer once the views are accepted, before they are processed (default true)"),
+    ),
+    request_body(content(
+        (wire::TeachViewsJson = "application/json"),
+        (wire::TeachViewsForm = "multipart/form-data"),
+    )),
+    responses(
+        (status = 200, description = "Status after the views", body = TeachStatus),
+        (status = 400, description = "`invalid_image` or `invalid_request` (bad body, query or viewpoints)", body = ErrorBody),
+        (status = 404, description = "`not_found`: no open session with this id", body = ErrorBody),
+        (status = 409, description = "`conflict`: the session is closed", body = ErrorBody),
+        (status = 413, description = "`payload_too_large`: body too large, or too many views in one session", body = ErrorBody),
+        (status = 415, description = "`unsupported_media_type`", body = ErrorBody),
+        (status = 429, description = "`overloaded`: the inference queue is full", body = ErrorBody),
+        (status = 503, description = "`not_ready` or `shutting_down`", body = ErrorBody),
+        (status = 500, description = "Model failure", body = ErrorBody),
+    ))]
 async fn add_teach_views(
     State(engine): State<Engine>,
     Path(id): Path<String>,
@@ -334,6 +541,13 @@ async fn add_teach_views(
     Ok(ApiJson(engine.add_teach_views(&id, views, wait).await?))
 }
 
+/// The session's state, learning curve and whether to capture more.
+#[utoipa::path(get, path = "/v1/teach/{id}", tag = "teaching", operation_id = "getTeach",
+    params(("id" = String, Path, description = "Session id")),
+    responses(
+        (status = 200, description = "Status", body = TeachStatus),
+        (status = 404, description = "`not_found`: no open session with this id", body = ErrorBody),
+    ))]
 async fn teach_status(
     State(engine): State<Engine>,
     Path(id): Path<String>,
@@ -341,6 +555,17 @@ async fn teach_status(
     Ok(ApiJson(engine.teach_status(&id)?))
 }
 
+/// Learn the selected views into the live network and keep them (and only them).
+#[utoipa::path(post, path = "/v1/teach/{id}/commit", tag = "teaching", operation_id = "commitTeach",
+    params(("id" = String, Path, description = "Session id")),
+    responses(
+        (status = 200, description = "What was stored and discarded", body = TeachCommitted),
+        (status = 404, description = "`not_found`: no open session with this id", body = ErrorBody),
+        (status = 409, description = "`conflict`: closed, without views, or still processing", body = ErrorBody),
+        (status = 429, description = "`overloaded`: the learner queue is full", body = ErrorBody),
+        (status = 503, description = "`shutting_down`", body = ErrorBody),
+        (status = 500, description = "Storage failure", body = ErrorBody),
+    ))]
 async fn commit_teach(
     State(engine): State<Engine>,
     Path(id): Path<String>,
@@ -348,6 +573,14 @@ async fn commit_teach(
     Ok(ApiJson(engine.commit_teach(&id).await?))
 }
 
+/// Abort the session: nothing is learned or kept.
+#[utoipa::path(delete, path = "/v1/teach/{id}", tag = "teaching", operation_id = "abortTeach",
+    params(("id" = String, Path, description = "Session id")),
+    responses(
+        (status = 200, description = "The final status", body = TeachStatus),
+        (status = 404, description = "`not_found`: no open session with this id", body = ErrorBody),
+        (status = 409, description = "`conflict`: the session is already closed", body = ErrorBody),
+    ))]
 async fn abort_teach(
     State(engine): State<Engine>,
     Path(id): Path<String>,
@@ -355,11 +588,19 @@ async fn abort_teach(
     Ok(ApiJson(engine.abort_teach(&id)?))
 }
 
-#[derive(Serialize)]
+#[derive(Serialize, ToSchema)]
 struct ViewList {
     views: Vec<wire::ViewJson>,
 }
 
+/// Stored views of a category, each with its thumbnail's address.
+#[utoipa::path(get, path = "/v1/classes/{category}/views", tag = "views", operation_id = "categoryViews",
+    params(("category" = String, Path, description = "The category")),
+    responses(
+        (status = 200, description = "The views", body = ViewList),
+        (status = 404, description = "`not_found`: no stored view of this category", body = ErrorBody),
+        (status = 500, description = "Storage failure", body = ErrorBody),
+    ))]
 async fn category_views(
     State(engine): State<Engine>,
     Path(category): Path<String>,
@@ -370,6 +611,17 @@ async fn category_views(
     }))
 }
 
+/// Stored views of one instance, each with its thumbnail's address.
+#[utoipa::path(get, path = "/v1/classes/{category}/{instance}/views", tag = "views", operation_id = "instanceViews",
+    params(
+        ("category" = String, Path, description = "The instance's category"),
+        ("instance" = String, Path, description = "The instance"),
+    ),
+    responses(
+        (status = 200, description = "The views", body = ViewList),
+        (status = 404, description = "`not_found`: no stored view of this instance", body = ErrorBody),
+        (status = 500, description = "Storage failure", body = ErrorBody),
+    ))]
 async fn instance_views(
     State(engine): State<Engine>,
     Path((category, instance)): Path<(String, String)>,
@@ -380,10 +632,39 @@ async fn instance_views(
     }))
 }
 
+/// A PNG image.
+#[derive(ToSchema)]
+#[schema(value_type = String, format = Binary)]
+struct Png(#[allow(dead_code)] Vec<u8>);
+
+/// A non-negative integer of the path or query. The document types them as int64, the widest integer
+/// every client has, so larger ones are refused like any other malformed number.
+fn int64_number(text: &str) -> Option<u64> {
+    text.parse::<u64>()
+        .ok()
+        .filter(|n| i64::try_from(*n).is_ok())
+}
+
+/// A numeric id from the path; a malformed one is `invalid_request`, like every other bad input.
+fn numeric_id(what: &str, text: &str) -> Result<u64, Error> {
+    int64_number(text)
+        .ok_or_else(|| Error::InvalidRequest(format!("`{text}` is not {what} id (a number)")))
+}
+
+/// PNG thumbnail of a stored view.
+#[utoipa::path(get, path = "/v1/views/{id}/thumbnail", tag = "views", operation_id = "viewThumbnail",
+    params(("id" = u64, Path, description = "View id, as in a view list or a learn result")),
+    responses(
+        (status = 200, description = "The thumbnail", content_type = "image/png", body = Png),
+        (status = 400, description = "`invalid_request`: the id is not a number", body = ErrorBody),
+        (status = 404, description = "`not_found`: no stored view with this id", body = ErrorBody),
+        (status = 500, description = "Storage failure", body = ErrorBody),
+    ))]
 async fn view_thumbnail(
     State(engine): State<Engine>,
-    Path(id): Path<u64>,
+    Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
+    let id = numeric_id("a view", &id)?;
     let png = blocking(move || engine.view_thumbnail(id)).await?;
     Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
 }
@@ -391,10 +672,20 @@ async fn view_thumbnail(
 use crate::engine::unknowns::LabelledUnknown;
 
 fn unknown_id(text: &str) -> Result<u64, Error> {
-    text.parse()
-        .map_err(|_| Error::InvalidRequest(format!("`{text}` is not an unknown id (a number)")))
+    numeric_id("an unknown", text)
 }
 
+/// The unknown queue, newest first: crops the learner called unknown, waiting for a tutor.
+#[utoipa::path(get, path = "/v1/unknowns", tag = "unknowns", operation_id = "listUnknowns",
+    params(
+        ("limit" = Option<u64>, Query, minimum = 1, maximum = 500, description = "Entries per page (default 50)"),
+        ("before" = Option<u64>, Query, description = "Only entries older than this id: the previous page's `next_cursor`"),
+    ),
+    responses(
+        (status = 200, description = "One page", body = wire::UnknownPageJson),
+        (status = 400, description = "`invalid_request`: bad `limit`, `before` or an unknown parameter", body = ErrorBody),
+        (status = 500, description = "Storage failure", body = ErrorBody),
+    ))]
 async fn list_unknowns(
     State(engine): State<Engine>,
     axum::extract::RawQuery(query): axum::extract::RawQuery,
@@ -409,7 +700,7 @@ async fn list_unknowns(
     {
         let (key, value) = pair.split_once('=').unwrap_or((pair, ""));
         let number = || {
-            value.parse::<u64>().map_err(|_| {
+            int64_number(value).ok_or_else(|| {
                 Error::InvalidRequest(format!("`{key}` must be a non-negative integer"))
             })
         };
@@ -427,6 +718,15 @@ async fn list_unknowns(
     Ok(ApiJson(page.into()))
 }
 
+/// One queued unknown: when, where from, what the learner answered.
+#[utoipa::path(get, path = "/v1/unknowns/{id}", tag = "unknowns", operation_id = "getUnknown",
+    params(("id" = u64, Path, description = "Unknown id")),
+    responses(
+        (status = 200, description = "The entry", body = wire::UnknownJson),
+        (status = 400, description = "`invalid_request`: the id is not a number", body = ErrorBody),
+        (status = 404, description = "`unknown_not_found`", body = ErrorBody),
+        (status = 500, description = "Storage failure", body = ErrorBody),
+    ))]
 async fn get_unknown(
     State(engine): State<Engine>,
     Path(id): Path<String>,
@@ -435,6 +735,15 @@ async fn get_unknown(
     Ok(ApiJson(blocking(move || engine.unknown(id)).await?.into()))
 }
 
+/// PNG thumbnail of the queued crop.
+#[utoipa::path(get, path = "/v1/unknowns/{id}/crop", tag = "unknowns", operation_id = "getUnknownCrop",
+    params(("id" = u64, Path, description = "Unknown id")),
+    responses(
+        (status = 200, description = "The crop", content_type = "image/png", body = Png),
+        (status = 400, description = "`invalid_request`: the id is not a number", body = ErrorBody),
+        (status = 404, description = "`unknown_not_found`", body = ErrorBody),
+        (status = 500, description = "Storage failure", body = ErrorBody),
+    ))]
 async fn unknown_crop(
     State(engine): State<Engine>,
     Path(id): Path<String>,
@@ -444,6 +753,21 @@ async fn unknown_crop(
     Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
 }
 
+/// Learn the queued crop under a label (exactly once) and remove it from the queue; counted as a
+/// correction.
+#[utoipa::path(post, path = "/v1/unknowns/{id}/label", tag = "unknowns", operation_id = "labelUnknown",
+    params(("id" = u64, Path, description = "Unknown id")),
+    request_body(content = wire::LabelJson, content_type = "application/json"),
+    responses(
+        (status = 200, description = "Learned", body = LabelledUnknown),
+        (status = 400, description = "`invalid_label` or `invalid_request` (bad id or JSON)", body = ErrorBody),
+        (status = 404, description = "`unknown_not_found`", body = ErrorBody),
+        (status = 413, description = "`payload_too_large`", body = ErrorBody),
+        (status = 415, description = "`unsupported_media_type`: not JSON", body = ErrorBody),
+        (status = 429, description = "`overloaded`: the learner queue is full", body = ErrorBody),
+        (status = 503, description = "`shutting_down`", body = ErrorBody),
+        (status = 500, description = "Storage failure", body = ErrorBody),
+    ))]
 async fn label_unknown(
     State(engine): State<Engine>,
     Path(id): Path<String>,
@@ -453,6 +777,15 @@ async fn label_unknown(
     Ok(ApiJson(engine.label_unknown(id, label.to_label()?).await?))
 }
 
+/// Dismiss a queued unknown without learning it.
+#[utoipa::path(delete, path = "/v1/unknowns/{id}", tag = "unknowns", operation_id = "dismissUnknown",
+    params(("id" = u64, Path, description = "Unknown id")),
+    responses(
+        (status = 200, description = "The dismissed entry", body = wire::UnknownJson),
+        (status = 400, description = "`invalid_request`: the id is not a number", body = ErrorBody),
+        (status = 404, description = "`unknown_not_found`", body = ErrorBody),
+        (status = 500, description = "Storage failure", body = ErrorBody),
+    ))]
 async fn dismiss_unknown(
     State(engine): State<Engine>,
     Path(id): Path<String>,
@@ -463,8 +796,144 @@ async fn dismiss_unknown(
     ))
 }
 
+/// Fit the softmax temperature on the held-out evidence and apply it (persisted).
+#[utoipa::path(post, path = "/v1/calibration/fit", tag = "calibration", operation_id = "fitCalibration",
+    responses(
+        (status = 200, description = "Previous and new temperature, with the calibration at the new one",
+            body = crate::engine::calibration::CalibrationFit),
+        (status = 409, description = "`conflict`: too little evidence, or too few mistakes in it", body = ErrorBody),
+        (status = 500, description = "Storage failure", body = ErrorBody),
+    ))]
 async fn fit_calibration(
     State(engine): State<Engine>,
 ) -> ApiResult<crate::engine::calibration::CalibrationFit> {
     Ok(ApiJson(blocking(move || engine.fit_calibration()).await?))
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeSet;
+
+    use axum::body::Body;
+    use axum::http::Method;
+    use tower::ServiceExt;
+
+    use super::*;
+
+    const METHODS: [Method; 5] = [
+        Method::GET,
+        Method::POST,
+        Method::PUT,
+        Method::PATCH,
+        Method::DELETE,
+    ];
+
+    /// Every (path template, method) the document lists.
+    fn documented() -> BTreeSet<(String, Method)> {
+        let document = document();
+        let mut operations = BTreeSet::new();
+        for (path, item) in document.paths.paths {
+            for (method, operation) in [
+                (Method::GET, &item.get),
+                (Method::POST, &item.post),
+                (Method::PUT, &item.put),
+                (Method::PATCH, &item.patch),
+                (Method::DELETE, &item.delete),
+                (Method::HEAD, &item.head),
+                (Method::OPTIONS, &item.options),
+                (Method::TRACE, &item.trace),
+            ] {
+                if operation.is_some() {
+                    operations.insert((path.clone(), method));
+                }
+            }
+        }
+        operations
+    }
+
+    /// A concrete path for a template: every parameter `0`, which parses as any id.
+    fn concrete(template: &str) -> String {
+        template
+            .split('/')
+            .map(|segment| {
+                if segment.starts_with('{') {
+                    "0"
+                } else {
+                    segment
+                }
+            })
+            .collect::<Vec<_>>()
+            .join("/")
+    }
+
+    async fn call(router: &Router, method: Method, path: &str) -> (StatusCode, String) {
+        let request = Request::builder()
+            .method(method)
+            .uri(path)
+            .body(Body::empty())
+            .unwrap();
+        let response = router.clone().oneshot(request).await.unwrap();
+        let status = response.status();
+        let body = axum::body::to_bytes(response.into_body(), usize::MAX)
+            .await
+            .unwrap();
+        (status, String::from_utf8_lossy(&body).into_owned())
+    }
+
+    /// The router's own refusals, as opposed to a handler's answer.
+    fn unrouted(status: StatusCode, body: &str) -> bool {
+        status == StatusCode::METHOD_NOT_ALLOWED
+            || (status == StatusCode::NOT_FOUND && body.contains("no route for"))
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn the_router_serves_exactly_the_documented_operations() {
+        let dir = tempfile::tempdir().unwrap();
+        let config = crate::config::Config::with_data_dir(dir.path());
+        let engine =
+            Engine::open_with_features(config, crate::features::synthetic_service(16).unwrap())
+                .unwrap();
+        let router = router(engine.clone());
+
+        let documented = documented();
+        assert!(documented.len() >= 28, "{documented:?}");
+        for (template, method) in &documented {
+            let path = concrete(template);
+            let (status, body) = call(&router, method.clone(), &path).await;
+            assert!(
+                !unrouted(status, &body),
+                "{method} {template} is documented but not routed: {status} {body}"
+            );
+        }
+
+        // Every other method on a documented path is refused by the router, so the router serves no
+        // operation on these paths that the document leaves out.
+        let paths: BTreeSet<&String> = documented.iter().map(|(path, _)| path).collect();
+        for template in paths {
+            for method in METHODS {
+                if documented.contains(&(template.clone(), method.clone())) {
+                    continue;
+                }
+                let (status, body) = call(&router, method.clone(), &concrete(template)).await;
+                assert_eq!(
+                    status,
+                    StatusCode::METHOD_NOT_ALLOWED,
+                    "{method} {template} is served but not documented: {body}"
+                );
+            }
+        }
+
+        let (status, body) = call(&router, Method::GET, "/v2/nothing").await;
+        assert!(unrouted(status, &body), "{status} {body}");
+
+        // The served document is the generated one.
+        let (status, body) = call(&router, Method::GET, "/openapi.json").await;
+        assert_eq!(status, StatusCode::OK);
+        assert_eq!(body, document_json());
+
+        tokio::task::spawn_blocking(move || engine.shutdown())
+            .await
+            .unwrap()
+            .unwrap();
+    }
 }

@@ -5,6 +5,7 @@ use axum::extract::{FromRequest, Multipart, Request};
 use axum::http::header::CONTENT_TYPE;
 use base64::Engine as _;
 use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
 
 use super::error::{ApiError, ApiJson};
 use crate::engine::unknowns::{UnknownPage, UnknownSummary};
@@ -15,26 +16,41 @@ use crate::soinn::Label;
 use crate::vision::ImageInput;
 
 /// An image in JSON: a base64 string of a PNG/JPEG file, `{"encoded": base64}`, or raw pixels.
-#[derive(Debug, Deserialize)]
-#[serde(untagged)]
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(untagged, deny_unknown_fields)]
+#[schema(as = Image)]
 pub enum ImageJson {
+    /// Base64 of a PNG or JPEG file.
+    #[schema(format = Byte)]
     Base64(String),
-    Encoded { encoded: String },
-    Raw { raw: RawJson },
+    Encoded {
+        /// Base64 of a PNG or JPEG file.
+        #[schema(format = Byte)]
+        encoded: String,
+    },
+    Raw {
+        raw: RawJson,
+    },
 }
 
-#[derive(Debug, Deserialize)]
+/// Raw pixels: colour takes 1 (grey), 3 or 4 (alpha dropped) channels of u8; depth 1 channel of
+/// little-endian u16 (millimetres); a mask 1 channel of u8.
+#[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = RawImage)]
 pub struct RawJson {
     pub width: u32,
     pub height: u32,
     pub channels: u8,
     /// Base64 of the row-major pixel bytes (depth: little-endian u16).
+    #[schema(format = Byte)]
     pub data: String,
 }
 
-#[derive(Debug, Deserialize)]
+/// One RGB-D crop: the colour image, and optionally depth and a foreground mask of the same size.
+#[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = Crop)]
 pub struct CropJson {
     pub rgb: ImageJson,
     #[serde(default)]
@@ -43,11 +59,19 @@ pub struct CropJson {
     pub mask: Option<ImageJson>,
 }
 
-#[derive(Debug, Deserialize)]
+/// A label to learn or correct to: a category, optionally refined by an instance (empty: none).
+#[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = LabelRequest)]
 pub struct LabelJson {
+    #[schema(
+        pattern = "[^\\t-\\r \\u0085\\u00a0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000]"
+    )]
     pub category: String,
     #[serde(default)]
+    #[schema(
+        pattern = "^$|[^\\t-\\r \\u0085\\u00a0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000]"
+    )]
     pub instance: Option<String>,
 }
 
@@ -221,32 +245,41 @@ where
 
 // Request bodies of each endpoint, JSON form.
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = ClassifyRequest)]
 pub struct ClassifyJson {
     pub crop: CropJson,
+    /// Categories and finest labels to rank (default 5).
     #[serde(default)]
+    #[schema(minimum = 1, maximum = 100)]
     pub top_k: Option<usize>,
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = Example)]
 pub struct ExampleJson {
     pub crop: CropJson,
     pub label: LabelJson,
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = ExamplesRequest)]
 pub struct ExamplesJson {
+    #[schema(min_items = 1)]
     pub examples: Vec<ExampleJson>,
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = CorrectionRequest)]
 pub struct CorrectionJson {
     pub crop: CropJson,
+    /// The right label.
     pub label: LabelJson,
+    /// What the robot answered, when it named a category.
     #[serde(default)]
     pub predicted: Option<LabelJson>,
 }
@@ -273,17 +306,21 @@ pub fn form_usize(form: &MultipartBody, name: &str) -> Result<Option<usize>, Err
         .transpose()
 }
 
-#[derive(Debug, Deserialize, Default)]
+#[derive(Debug, Deserialize, Default, ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = OpenObservationRequest)]
 pub struct OpenObservationJson {
+    /// Stopping rule and fusion settings; absent: the defaults.
     #[serde(default)]
     pub policy: Option<crate::observe::ObservePolicy>,
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = ObserveViewRequest)]
 pub struct ObserveViewJson {
     pub crop: CropJson,
+    /// Where the camera was, for next-view advice.
     #[serde(default)]
     pub viewpoint: Option<crate::observe::Viewpoint>,
 }
@@ -314,19 +351,25 @@ pub fn form_viewpoint(form: &MultipartBody) -> Result<Option<crate::observe::Vie
     }
 }
 
-/// An optional JSON body: empty means all defaults.
+/// An optional JSON object: an empty body (or `null`) means all defaults.
 pub fn optional_json<T: serde::de::DeserializeOwned + Default>(body: &[u8]) -> Result<T, Error> {
-    if body.iter().all(u8::is_ascii_whitespace) {
-        return Ok(T::default());
+    let invalid = |e: serde_json::Error| Error::InvalidRequest(format!("invalid JSON body: {e}"));
+    match body.iter().find(|b| !b.is_ascii_whitespace()) {
+        None => Ok(T::default()),
+        // serde would also read a struct from an array of its fields; the document promises an object.
+        Some(b'{') => serde_json::from_slice(body).map_err(invalid),
+        Some(_) => serde_json::from_slice::<()>(body)
+            .map(|()| T::default())
+            .map_err(|_| Error::InvalidRequest("the body must be a JSON object or null".into())),
     }
-    serde_json::from_slice(body)
-        .map_err(|e| Error::InvalidRequest(format!("invalid JSON body: {e}")))
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = OpenTeachRequest)]
 pub struct OpenTeachJson {
     pub label: LabelJson,
+    /// View selection and stopping rule; absent: the defaults.
     #[serde(default)]
     pub policy: Option<crate::teach::TeachPolicy>,
     /// Augmented copies learned with each kept view; absent: the server's `--teach-augment-copies`.
@@ -334,9 +377,11 @@ pub struct OpenTeachJson {
     pub augment: Option<crate::vision::AugmentOptions>,
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = TeachViewsRequest)]
 pub struct TeachViewsJson {
+    #[schema(min_items = 1)]
     pub crops: Vec<CropJson>,
     /// One per crop when given: where the camera was.
     #[serde(default)]
@@ -398,7 +443,8 @@ pub struct TeachViewsQuery {
 }
 
 /// A queued unknown with the address its crop is served at.
-#[derive(Debug, Serialize)]
+#[derive(Debug, Serialize, ToSchema)]
+#[schema(as = Unknown)]
 pub struct UnknownJson {
     #[serde(flatten)]
     pub unknown: UnknownSummary,
@@ -414,12 +460,16 @@ impl From<UnknownSummary> for UnknownJson {
 }
 
 /// One page of the unknown queue, newest first.
-#[derive(Debug, Serialize)]
+#[derive(Debug, Serialize, ToSchema)]
+#[schema(as = UnknownPage)]
 pub struct UnknownPageJson {
     pub unknowns: Vec<UnknownJson>,
+    /// Entries queued in all.
     pub total: u64,
     pub capacity: u64,
+    /// Pass as `before` for the next (older) page; absent on the last page.
     #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(nullable = false)]
     pub next_cursor: Option<u64>,
 }
 
@@ -435,7 +485,8 @@ impl From<UnknownPage> for UnknownPageJson {
 }
 
 /// A stored view with the address its thumbnail is served at.
-#[derive(Debug, Serialize)]
+#[derive(Debug, Serialize, ToSchema)]
+#[schema(as = View)]
 pub struct ViewJson {
     #[serde(flatten)]
     pub view: ViewSummary,
@@ -447,5 +498,151 @@ impl From<ViewSummary> for ViewJson {
     fn from(view: ViewSummary) -> Self {
         let thumbnail = format!("/v1/views/{}/thumbnail", view.id);
         Self { view, thumbnail }
+    }
+}
+
+// The multipart forms each endpoint reads, as the OpenAPI document describes them. `read_multipart` takes
+// the parts in order: each `rgb` file part starts a crop, and the `depth` and `mask` parts after it belong
+// to that crop.
+
+/// One crop as multipart parts, with the text fields of `POST /v1/classify`.
+#[derive(ToSchema)]
+#[schema(as = ClassifyForm)]
+pub struct ClassifyForm {
+    /// PNG or JPEG colour image.
+    #[schema(value_type = String, format = Binary)]
+    pub rgb: Vec<u8>,
+    /// 16-bit PNG depth image (millimetres), after `rgb`.
+    #[schema(value_type = Option<String>, format = Binary, nullable = false)]
+    pub depth: Option<Vec<u8>>,
+    /// Foreground mask (PNG), after `rgb`.
+    #[schema(value_type = Option<String>, format = Binary, nullable = false)]
+    pub mask: Option<Vec<u8>>,
+    /// Categories and finest labels to rank (default 5).
+    #[schema(minimum = 1, maximum = 100, nullable = false)]
+    pub top_k: Option<usize>,
+}
+
+/// Crops of one label as multipart parts (`POST /v1/examples`): one `rgb` part per example, each followed
+/// by its optional `depth` and `mask` parts.
+#[derive(ToSchema)]
+#[schema(as = ExamplesForm)]
+pub struct ExamplesForm {
+    #[schema(value_type = Vec<String>, format = Binary, min_items = 1)]
+    pub rgb: Vec<Vec<u8>>,
+    #[schema(value_type = Option<Vec<String>>, format = Binary, nullable = false)]
+    pub depth: Option<Vec<Vec<u8>>>,
+    #[schema(value_type = Option<Vec<String>>, format = Binary, nullable = false)]
+    pub mask: Option<Vec<Vec<u8>>>,
+    /// The label of every crop in the form.
+    #[schema(
+        pattern = "[^\\t-\\r \\u0085\\u00a0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000]"
+    )]
+    pub category: String,
+    #[schema(
+        pattern = "^$|[^\\t-\\r \\u0085\\u00a0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000]",
+        nullable = false
+    )]
+    pub instance: Option<String>,
+}
+
+/// A crop the robot got wrong, as multipart parts (`POST /v1/corrections`).
+#[derive(ToSchema)]
+#[schema(as = CorrectionForm)]
+pub struct CorrectionForm {
+    #[schema(value_type = String, format = Binary)]
+    pub rgb: Vec<u8>,
+    #[schema(value_type = Option<String>, format = Binary, nullable = false)]
+    pub depth: Option<Vec<u8>>,
+    #[schema(value_type = Option<String>, format = Binary, nullable = false)]
+    pub mask: Option<Vec<u8>>,
+    /// The right label.
+    #[schema(
+        pattern = "[^\\t-\\r \\u0085\\u00a0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000]"
+    )]
+    pub category: String,
+    #[schema(
+        pattern = "^$|[^\\t-\\r \\u0085\\u00a0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000]",
+        nullable = false
+    )]
+    pub instance: Option<String>,
+    /// What the robot answered.
+    #[schema(
+        pattern = "[^\\t-\\r \\u0085\\u00a0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000]",
+        nullable = false
+    )]
+    pub predicted_category: Option<String>,
+    /// Needs `predicted_category`.
+    #[schema(
+        pattern = "^$|[^\\t-\\r \\u0085\\u00a0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000]",
+        nullable = false
+    )]
+    pub predicted_instance: Option<String>,
+}
+
+/// One view of an observation session as multipart parts (`POST /v1/observe/{id}/views`).
+#[derive(ToSchema)]
+#[schema(as = ObserveViewForm)]
+pub struct ObserveViewForm {
+    #[schema(value_type = String, format = Binary)]
+    pub rgb: Vec<u8>,
+    #[schema(value_type = Option<String>, format = Binary, nullable = false)]
+    pub depth: Option<Vec<u8>>,
+    #[schema(value_type = Option<String>, format = Binary, nullable = false)]
+    pub mask: Option<Vec<u8>>,
+    /// Camera azimuth in degrees; with `elevation_deg` or not at all.
+    #[schema(nullable = false)]
+    pub azimuth_deg: Option<f32>,
+    /// Camera elevation in degrees (-90..=90); with `azimuth_deg` or not at all.
+    #[schema(minimum = -90, maximum = 90, nullable = false)]
+    pub elevation_deg: Option<f32>,
+}
+
+/// Captured views of a teaching session as multipart parts (`POST /v1/teach/{id}/views`): `rgb` parts, each
+/// followed by its optional `depth` and `mask`, and one `azimuth_deg`/`elevation_deg` pair per crop or none.
+#[derive(ToSchema)]
+#[schema(as = TeachViewsForm)]
+pub struct TeachViewsForm {
+    #[schema(value_type = Vec<String>, format = Binary, min_items = 1)]
+    pub rgb: Vec<Vec<u8>>,
+    #[schema(value_type = Option<Vec<String>>, format = Binary, nullable = false)]
+    pub depth: Option<Vec<Vec<u8>>>,
+    #[schema(value_type = Option<Vec<String>>, format = Binary, nullable = false)]
+    pub mask: Option<Vec<Vec<u8>>>,
+    #[schema(nullable = false)]
+    pub azimuth_deg: Option<Vec<f32>>,
+    #[schema(nullable = false)]
+    pub elevation_deg: Option<Vec<f32>>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn image_objects_take_no_unknown_fields() {
+        // The document's image variants exclude each other only if extra fields are refused.
+        for bad in [
+            r#"{"encoded": "AAAA", "raw": {"width": 1, "height": 1, "channels": 1, "data": "AA=="}}"#,
+            r#"{"encoded": "AAAA", "extra": 1}"#,
+        ] {
+            assert!(serde_json::from_str::<ImageJson>(bad).is_err(), "{bad}");
+        }
+        assert!(serde_json::from_str::<ImageJson>(r#"{"encoded": "AAAA"}"#).is_ok());
+        assert!(serde_json::from_str::<ImageJson>(r#""AAAA""#).is_ok());
+    }
+
+    #[test]
+    fn an_absent_or_null_optional_body_is_the_default() {
+        for body in ["", "  ", "null", " null ", "{}"] {
+            let parsed: OpenObservationJson = optional_json(body.as_bytes()).unwrap();
+            assert!(parsed.policy.is_none(), "{body}");
+        }
+        for bad in ["[]", "[null]", r#""policy""#, "1", "nul", "{"] {
+            assert!(
+                optional_json::<OpenObservationJson>(bad.as_bytes()).is_err(),
+                "{bad}"
+            );
+        }
     }
 }

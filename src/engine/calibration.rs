@@ -36,14 +36,14 @@ pub const MIN_FIT_MISTAKES: usize = 3;
 /// Key in the `meta` tree of the fitted temperature (f32, big-endian bits).
 const TEMPERATURE_KEY: &[u8] = b"temperature";
 
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, PartialEq, utoipa::ToSchema)]
 pub struct EvidenceCounts {
     pub corrections: usize,
     pub unknowns: usize,
     pub teaching: usize,
 }
 
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, PartialEq, utoipa::ToSchema)]
 pub struct CalibrationReport {
     /// Held-out samples in the ring (each has a right and a wrong class among the learner's classes).
     pub evidence: usize,
@@ -62,14 +62,19 @@ pub struct CalibrationReport {
     pub bins: Vec<ReliabilityBin>,
     /// The temperature minimising the samples' NLL; absent while the evidence holds no mistake.
     #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(nullable = false)]
     pub fitted_temperature: Option<f32>,
     #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(nullable = false)]
     pub fitted_ece: Option<f32>,
     #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(nullable = false)]
     pub fitted_mce: Option<f32>,
     #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(nullable = false)]
     pub fitted_nll: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(nullable = false)]
     pub fitted_bins: Option<Vec<ReliabilityBin>>,
     /// Reliability of the category `confidence` classify returned for the held-out views.
     pub category: AnswerReliability,
@@ -81,7 +86,7 @@ pub struct CalibrationReport {
 }
 
 /// Reliability of answers as they were given.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, PartialEq, utoipa::ToSchema)]
 pub struct AnswerReliability {
     pub answers: usize,
     pub ece: f32,
@@ -92,7 +97,7 @@ pub struct AnswerReliability {
 }
 
 /// What the held-out model was fitted on and what it set.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, PartialEq, utoipa::ToSchema)]
 pub struct HeldOutSummary {
     /// Whether it describes the network as it is now (it is refitted shortly after the learner goes quiet).
     pub current: bool,
@@ -104,7 +109,7 @@ pub struct HeldOutSummary {
     pub instance: LevelSummary,
 }
 
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, PartialEq, utoipa::ToSchema)]
 pub struct LevelSummary {
     pub temperature: f32,
     /// `held_out` (fitted on the learned views) or `fallback` (too few of them, or no mistakes).
@@ -151,7 +156,7 @@ fn answer_reliability(pairs: impl Iterator<Item = (f32, bool)>) -> AnswerReliabi
 }
 
 /// The answer to a fit: what was in use, what is now.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct CalibrationFit {
     pub previous_temperature: f32,
     pub temperature: f32,

@@ -73,22 +73,23 @@ pub fn end_session(
     Some(queued.id)
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct ObservationClosed {
     #[serde(flatten)]
     pub belief: BeliefReport,
     /// The unknown-queue entry of the session's most informative view, when it ended unsure.
     #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(nullable = false)]
     pub unknown_id: Option<u64>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct ObservationOpened {
     pub id: String,
     pub policy: ObservePolicy,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct ObservationStep {
     pub id: String,
     #[serde(flatten)]

@@ -31,7 +31,7 @@ impl CropInput {
     }
 }
 
-#[derive(Debug, Clone, Copy, Default, Serialize)]
+#[derive(Debug, Clone, Copy, Default, Serialize, utoipa::ToSchema)]
 pub struct Timings {
     pub decode_ms: f64,
     pub preprocess_ms: f64,

@@ -9,7 +9,7 @@ use crate::error::Result;
 use crate::store::counters::CounterReport;
 use crate::telemetry::Gauges;
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct StatsReport {
     /// Categories known to the learner.
     pub classes: u64,
@@ -32,13 +32,13 @@ pub struct StatsReport {
     pub calibration: super::calibration::CalibrationReport,
 }
 
-#[derive(Debug, Clone, Serialize, Default)]
+#[derive(Debug, Clone, Serialize, Default, utoipa::ToSchema)]
 pub struct UnknownQueueStats {
     pub queued: u64,
     pub capacity: u64,
 }
 
-#[derive(Debug, Clone, Serialize, Default)]
+#[derive(Debug, Clone, Serialize, Default, utoipa::ToSchema)]
 pub struct LearnerCounters {
     pub inserted: u64,
     pub updated: u64,
@@ -49,10 +49,11 @@ pub struct LearnerCounters {
     pub index_active: bool,
 }
 
-#[derive(Debug, Clone, Serialize, Default)]
+#[derive(Debug, Clone, Serialize, Default, utoipa::ToSchema)]
 pub struct ClassStorage {
     pub category: String,
     #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(nullable = false)]
     pub instance: Option<String>,
     pub nodes: u64,
     pub inputs: u64,
@@ -60,14 +61,14 @@ pub struct ClassStorage {
     pub view_bytes: u64,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct ClassInfo {
     pub category: String,
     pub nodes: u64,
     pub instances: Vec<InstanceInfo>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct InstanceInfo {
     pub instance: String,
     pub nodes: u64,

@@ -47,7 +47,7 @@ pub struct TeachEntry {
     pending: Arc<watch::Sender<usize>>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct TeachStatus {
     pub id: String,
     /// Augmented copies commit learns with each kept view (`copies` 0: none).
@@ -56,7 +56,7 @@ pub struct TeachStatus {
     pub report: TeachReport,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct TeachCommitted {
     pub id: String,
     pub label: Label,

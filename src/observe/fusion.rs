@@ -34,16 +34,20 @@ pub const PROBABILITY_FLOOR: f64 = 1e-30;
 /// 99.05 % for always taking five; 0.999 buys 0.03 points for 0.3 more views. The entropy threshold is a
 /// second, class-count-independent trigger for sharply peaked beliefs; with eight categories it is implied
 /// by the confidence threshold.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default)]
 pub struct ObservePolicy {
     /// Stop once the fused top-category probability reaches this.
+    #[schema(minimum = 0, maximum = 1)]
     pub confidence_threshold: f32,
     /// Stop once the fused category entropy (nats) falls to this.
+    #[schema(minimum = 0)]
     pub entropy_threshold: f32,
     /// Stop after this many views whatever the belief.
+    #[schema(minimum = 1)]
     pub max_views: usize,
     /// Weight of a view the learner calls unknown, in (0, 1].
+    #[schema(exclusive_minimum = 0, maximum = 1)]
     pub unknown_weight: f32,
     /// Number of categories listed in a report.
     pub top_k: usize,
@@ -125,7 +129,7 @@ impl ViewEvidence {
 }
 
 /// Why a session is done.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ObservationStop {
     Confidence,
@@ -134,7 +138,7 @@ pub enum ObservationStop {
 }
 
 /// The fused belief after a view.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct BeliefReport {
     /// Views fused so far.
     pub views: usize,

@@ -8,9 +8,10 @@ use serde::{Deserialize, Serialize};
 
 /// A camera direction on the view sphere around the object, in degrees. Elevation 90 looks straight down,
 /// 0 is level with the object.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Viewpoint {
     pub azimuth_deg: f32,
+    #[schema(minimum = -90, maximum = 90)]
     pub elevation_deg: f32,
 }
 
@@ -72,7 +73,7 @@ impl Viewpoint {
 }
 
 /// How the next direction is chosen from the unvisited candidates.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum StepRule {
     /// Farthest from all visited directions (maximises the smallest angle to any of them).

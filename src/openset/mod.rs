@@ -73,7 +73,7 @@ const MIN_FIT_MISTAKES: usize = 3;
 const MIN_LOGISTIC_SAMPLES: usize = 5;
 
 /// Where a level's temperature came from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum TemperatureSource {
     /// Fitted on the held-out samples.
@@ -180,7 +180,7 @@ pub struct OpenSetModel {
     pub samples: SampleCounts,
 }
 
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct SampleCounts {
     /// Learned views scored without themselves.
     pub new_views: usize,

@@ -36,6 +36,7 @@ use std::collections::{BTreeMap, BTreeSet};
 /// Version of the serialised layout.
 pub const STATE_FORMAT: u32 = 1;
 
+#[derive(utoipa::ToSchema)]
 /// Hierarchical label: a category, optionally refined by an instance.
 #[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub struct Label {

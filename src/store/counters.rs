@@ -21,7 +21,7 @@ pub struct ServiceCounters {
     store: Store,
 }
 
-#[derive(Debug, Clone, Default, serde::Serialize)]
+#[derive(Debug, Clone, Default, serde::Serialize, utoipa::ToSchema)]
 pub struct CounterReport {
     pub classifications: u64,
     pub corrections: u64,

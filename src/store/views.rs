@@ -72,7 +72,7 @@ impl From<&ImageInput> for StoredImage {
 }
 
 /// How a view came to be learned.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ViewSource {
     Example,
