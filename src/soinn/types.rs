@@ -5,7 +5,9 @@ use super::graph::NodeId;
 use serde::{Deserialize, Serialize};
 
 /// Hierarchical label: a category, optionally refined by an instance.
-#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, utoipa::ToSchema,
+)]
 pub struct Label {
     pub category: String,
     pub instance: Option<String>,
