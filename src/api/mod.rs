@@ -3,6 +3,7 @@
 pub mod error;
 pub mod grpc;
 pub mod http;
+pub mod identity;
 pub mod metrics;
 pub mod openapi;
 pub mod server;
