@@ -101,6 +101,12 @@ enum Command {
     },
     /// Re-extract every stored view with the configured model and rebuild the network (server stopped).
     Rebuild(Box<Config>),
+    /// Rewrite the store into a fresh database, freeing the space of forgotten and superseded records (server
+    /// stopped: a store a server holds is refused).
+    Compact {
+        #[arg(long, env = "LORE_DATA_DIR", default_value = "./lore-data")]
+        data_dir: PathBuf,
+    },
     /// Evaluate lore and baseline learners on a dataset folder with the papers' protocols.
     Eval(Box<lore::eval::EvalArgs>),
     /// Exit 0 when a running server is ready (for container health checks).
@@ -258,6 +264,13 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Rebuild(config) => {
             lore::logging::init(&config.log, config.log_format);
             print_json(&lore::engine::rebuild::rebuild(&config)?)?;
+        }
+        Command::Compact { data_dir } => {
+            lore::logging::init("info", config::LogFormat::Text);
+            if !data_dir.join("conf").exists() {
+                anyhow::bail!("no lore store at {}", data_dir.display());
+            }
+            print_json(&lore::store::compact::compact(&data_dir)?)?;
         }
         Command::Eval(args) => {
             lore::logging::init("warn", config::LogFormat::Text);

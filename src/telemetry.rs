@@ -14,6 +14,8 @@ use prometheus::{
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Gauges {
     pub bytes_on_disk: u64,
+    pub store_live_bytes: u64,
+    pub store_reclaimable_bytes: u64,
     pub nodes: u64,
     pub stored_views: u64,
     pub unknowns_queued: u64,
@@ -27,6 +29,8 @@ pub struct Metrics {
     grpc_requests: IntCounterVec,
     grpc_latency: HistogramVec,
     store_bytes: IntGauge,
+    store_live_bytes: IntGauge,
+    store_reclaimable_bytes: IntGauge,
     nodes: IntGauge,
     stored_views: IntGauge,
     model_info: IntGaugeVec,
@@ -79,6 +83,16 @@ impl Metrics {
         .expect("static metric definition");
         let store_bytes = IntGauge::new("store_bytes_on_disk", "Bytes the sled store occupies")
             .expect("static metric definition");
+        let store_live_bytes = IntGauge::new(
+            "store_live_bytes",
+            "Key and value bytes of the store's live records",
+        )
+        .expect("static metric definition");
+        let store_reclaimable_bytes = IntGauge::new(
+            "store_reclaimable_bytes",
+            "Bytes on disk beyond the live records (freed by `lore compact`)",
+        )
+        .expect("static metric definition");
         let nodes = IntGauge::new("learner_nodes", "Nodes in the learner's topology")
             .expect("static metric definition");
         let stored_views = IntGauge::new("stored_views", "Representative views kept")
@@ -115,6 +129,8 @@ impl Metrics {
             Box::new(grpc_requests.clone()),
             Box::new(grpc_latency.clone()),
             Box::new(store_bytes.clone()),
+            Box::new(store_live_bytes.clone()),
+            Box::new(store_reclaimable_bytes.clone()),
             Box::new(nodes.clone()),
             Box::new(stored_views.clone()),
             Box::new(build_info),
@@ -134,6 +150,8 @@ impl Metrics {
             grpc_requests,
             grpc_latency,
             store_bytes,
+            store_live_bytes,
+            store_reclaimable_bytes,
             nodes,
             stored_views,
             model_info,
@@ -178,6 +196,9 @@ impl Metrics {
     /// Prometheus text exposition, with the gauges read at scrape time.
     pub fn render(&self, gauges: &Gauges) -> String {
         self.store_bytes.set(gauges.bytes_on_disk as i64);
+        self.store_live_bytes.set(gauges.store_live_bytes as i64);
+        self.store_reclaimable_bytes
+            .set(gauges.store_reclaimable_bytes as i64);
         self.nodes.set(gauges.nodes as i64);
         self.stored_views.set(gauges.stored_views as i64);
         self.unknowns_queued.set(gauges.unknowns_queued as i64);

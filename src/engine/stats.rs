@@ -7,6 +7,7 @@ use serde::Serialize;
 use super::Engine;
 use crate::error::Result;
 use crate::store::counters::CounterReport;
+use crate::store::StorageUsage;
 use crate::telemetry::Gauges;
 
 #[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
@@ -21,6 +22,8 @@ pub struct StatsReport {
     /// Bytes of the stored crops and their features.
     pub view_bytes: u64,
     pub bytes_on_disk: u64,
+    /// How much of the store is live and how much `lore compact` would free.
+    pub storage: StorageUsage,
     pub schema_version: u32,
     pub uptime_seconds: f64,
     pub model_id: String,
@@ -77,8 +80,14 @@ pub struct InstanceInfo {
 type LabelKey = (String, Option<String>);
 
 pub(super) fn gauges(engine: &Engine) -> Gauges {
+    let storage = engine.store().usage().unwrap_or_else(|e| {
+        tracing::warn!(error = %e, "cannot measure the store's live bytes");
+        StorageUsage::default()
+    });
     Gauges {
         bytes_on_disk: engine.store().bytes_on_disk(),
+        store_live_bytes: storage.live_bytes,
+        store_reclaimable_bytes: storage.reclaimable_bytes,
         nodes: engine.learner().read().node_count() as u64,
         stored_views: engine.learner().store().stored_views(),
         unknowns_queued: engine.unknowns().len() as u64,
@@ -132,6 +141,7 @@ pub(super) fn collect(engine: &Engine) -> Result<StatsReport> {
         stored_views: totals.views,
         view_bytes: totals.bytes,
         bytes_on_disk: store.bytes_on_disk(),
+        storage: store.usage()?,
         schema_version: store.schema_version(),
         uptime_seconds: engine.uptime_seconds(),
         model_id: engine.model_id().to_string(),

@@ -192,7 +192,7 @@ impl LearnerStore {
 
     /// A fresh id for a view; unique across restarts.
     pub fn new_view_id(&self) -> Result<u64> {
-        Ok(self.store.db().generate_id()?)
+        self.store.generate_id()
     }
 
     /// Writes journal entries, new views and everything `alongside` atomically, then flushes. Returns the
@@ -206,7 +206,7 @@ impl LearnerStore {
         let mut seqs = Vec::with_capacity(entries.len());
         let mut encoded = Vec::with_capacity(entries.len());
         for entry in entries {
-            seqs.push(self.store.db().generate_id()?);
+            seqs.push(self.store.generate_id()?);
             encoded.push(encode(entry)?);
         }
         let views = new_views
@@ -226,7 +226,7 @@ impl LearnerStore {
         let evicted = evidence_ring.evictions(added.len());
         let mut evidence = Vec::with_capacity(added.len());
         for record in added {
-            evidence.push((self.store.db().generate_id()?, encode(record)?));
+            evidence.push((self.store.generate_id()?, encode(record)?));
         }
         let answered: Vec<UnknownMeta> = (
             &self.journal,

@@ -1,6 +1,7 @@
 //! Durable state in sled. Every write a client is told succeeded has been flushed to disk first
 //! (sled on its own only fsyncs every 500 ms).
 
+pub mod compact;
 pub mod counters;
 pub mod evidence;
 pub mod learner;
@@ -9,35 +10,86 @@ pub mod unknowns;
 pub mod views;
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use parking_lot::Mutex;
+use serde::Serialize;
 
 use crate::error::{Error, Result};
 
 /// Key in the `meta` tree naming the feature model whose vectors the learner holds.
 const MODEL_ID_KEY: &[u8] = b"model_id";
 
+/// Start-up compaction runs when at least this much is reclaimable...
+const COMPACT_AT_START_MIN_BYTES: u64 = 64 << 20;
+/// ...and the store takes more than this many times its live bytes. A fresh copy still takes about 2.3 times
+/// the live bytes when most of them are crops of 10-20 KB (sled rewrites a leaf of up to 16 records on
+/// consolidation and keeps the freed log segments in its file), so a lower bound would compact again on every
+/// start.
+const COMPACT_AT_START_MIN_AMPLIFICATION: f64 = 3.0;
+/// How long a measured live size is reused: measuring reads every record.
+const USAGE_TTL: Duration = Duration::from_secs(30);
+
+/// How the bytes on disk divide into live records and garbage sled has not reclaimed.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+pub struct StorageUsage {
+    /// sled's files (the log, its snapshots and blobs).
+    pub on_disk_bytes: u64,
+    /// Key plus value bytes of every record in every tree (measured at most every 30 seconds).
+    pub live_bytes: u64,
+    /// On-disk bytes beyond the live ones: an upper bound of what `lore compact` frees, since sled's fresh copy
+    /// of a store takes more than its live bytes too.
+    pub reclaimable_bytes: u64,
+}
+
 #[derive(Clone)]
 pub struct Store {
     db: sled::Db,
     path: PathBuf,
     schema_version: u32,
+    live: Arc<Mutex<Option<(Instant, u64)>>>,
 }
 
 impl Store {
-    /// Opens (creating if needed) the store at `path` and applies pending migrations.
+    /// Opens (creating if needed) the store at `path`, finishing an interrupted compaction, and applies pending
+    /// migrations. A store that is mostly garbage is compacted first (see [`compact`]).
     pub fn open(path: &Path) -> Result<Self> {
         std::fs::create_dir_all(path).map_err(|e| {
             Error::Storage(format!("cannot create data dir {}: {e}", path.display()))
         })?;
-        let db = sled::Config::new()
-            .path(path)
-            .mode(sled::Mode::HighThroughput)
-            .open()
-            .map_err(|e| Error::Storage(format!("cannot open store at {}: {e}", path.display())))?;
+        compact::recover(path)?;
+        let store = Self::open_db(path)?;
+        if store.bytes_on_disk() < COMPACT_AT_START_MIN_BYTES {
+            return Ok(store);
+        }
+        let usage = store.measure_usage()?;
+        if !worth_compacting(&usage) {
+            return Ok(store);
+        }
+        drop(store);
+        tracing::info!(
+            on_disk_bytes = usage.on_disk_bytes,
+            live_bytes = usage.live_bytes,
+            "compacting the store before start-up"
+        );
+        let report = compact::compact(path)?;
+        tracing::info!(
+            before_bytes = report.before_bytes,
+            after_bytes = report.after_bytes,
+            "store compacted"
+        );
+        Self::open_db(path)
+    }
+
+    fn open_db(path: &Path) -> Result<Self> {
+        let db = compact::open_db(compact::sled_config(path), path)?;
         let schema_version = migrate::migrate_to(&db, path, migrate::latest_version())?;
         Ok(Self {
             db,
             path: path.to_path_buf(),
             schema_version,
+            live: Arc::new(Mutex::new(None)),
         })
     }
 
@@ -60,6 +112,45 @@ impl Store {
     /// Bytes the store occupies on disk (sled's own accounting of its files).
     pub fn bytes_on_disk(&self) -> u64 {
         self.db.size_on_disk().unwrap_or(0)
+    }
+
+    /// On-disk, live and reclaimable bytes. The live figure reads every record, so it is measured at most every
+    /// [`USAGE_TTL`]; statistics calls and metric scrapes in between reuse it.
+    pub fn usage(&self) -> Result<StorageUsage> {
+        let on_disk = self.bytes_on_disk();
+        let mut cached = self.live.lock();
+        let live = match *cached {
+            Some((at, live)) if at.elapsed() < USAGE_TTL => live,
+            _ => {
+                let live = self.live_bytes()?;
+                *cached = Some((Instant::now(), live));
+                live
+            }
+        };
+        Ok(usage_of(on_disk, live))
+    }
+
+    /// As [`Store::usage`], measured now.
+    pub fn measure_usage(&self) -> Result<StorageUsage> {
+        let live = self.live_bytes()?;
+        *self.live.lock() = Some((Instant::now(), live));
+        Ok(usage_of(self.bytes_on_disk(), live))
+    }
+
+    fn live_bytes(&self) -> Result<u64> {
+        let mut live = 0u64;
+        for name in self.db.tree_names() {
+            for entry in self.db.open_tree(name)?.iter() {
+                let (key, value) = entry?;
+                live += (key.len() + value.len()) as u64;
+            }
+        }
+        Ok(live)
+    }
+
+    /// A fresh id, above every id handed out before (across restarts and compactions).
+    pub fn generate_id(&self) -> Result<u64> {
+        Ok(self.db.generate_id()?)
     }
 
     /// Makes everything written so far durable. Call before acknowledging a write.
@@ -105,9 +196,34 @@ impl Store {
     }
 }
 
+/// Whether start-up compaction would free a lot, both absolutely and relative to what a fresh copy takes.
+fn worth_compacting(usage: &StorageUsage) -> bool {
+    usage.reclaimable_bytes >= COMPACT_AT_START_MIN_BYTES
+        && usage.on_disk_bytes as f64
+            >= COMPACT_AT_START_MIN_AMPLIFICATION * usage.live_bytes as f64
+}
+
+fn usage_of(on_disk_bytes: u64, live_bytes: u64) -> StorageUsage {
+    StorageUsage {
+        on_disk_bytes,
+        live_bytes,
+        reclaimable_bytes: on_disk_bytes.saturating_sub(live_bytes),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn start_up_compaction_needs_much_garbage_in_bytes_and_in_share() {
+        const MB: u64 = 1 << 20;
+        assert!(worth_compacting(&usage_of(100 * MB, 20 * MB)));
+        // Mostly garbage, but little of it.
+        assert!(!worth_compacting(&usage_of(60 * MB, 5 * MB)));
+        // Much garbage, but no more than a fresh copy would keep.
+        assert!(!worth_compacting(&usage_of(500 * MB, 200 * MB)));
+    }
 
     #[test]
     fn model_binding_is_recorded_and_enforced() {

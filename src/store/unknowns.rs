@@ -213,7 +213,7 @@ impl UnknownStore {
                 Ok((k, decode(&v)?))
             })
             .collect::<Result<_>>()?;
-        let id = self.store.db().generate_id()?;
+        let id = self.store.generate_id()?;
         let meta_bytes = encode(&meta)?;
         let crop_bytes = encode(&crop)?;
         (&self.meta, &self.crops, &self.counters)

@@ -15,4 +15,5 @@ mod engine_teach;
 mod engine_unknowns;
 mod grpc;
 mod http;
+mod store_disk;
 mod store_fixtures;
