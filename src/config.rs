@@ -128,6 +128,11 @@ pub struct Config {
     #[arg(long, env = "LORE_SESSION_IDLE_SECS", default_value_t = 900)]
     pub session_idle_secs: u64,
 
+    /// Bytes all open sessions together may hold (teaching captures and probes, observation views: crops and
+    /// their features); a view beyond it is refused until a session closes.
+    #[arg(long, env = "LORE_SESSION_MEMORY_BYTES", default_value_t = 512 * 1024 * 1024)]
+    pub session_memory_bytes: u64,
+
     /// Augmented copies (lighting and background) learned with each view a teaching session keeps, unless the
     /// session asks otherwise; 0 is off, at most 8.
     #[arg(long, env = "LORE_TEACH_AUGMENT_COPIES", default_value_t = 0)]

@@ -32,6 +32,14 @@ pub enum Error {
     UnsupportedMediaType(String),
     #[error("server is overloaded: {0}")]
     Overloaded(String),
+    /// Open sessions hold all the memory they may; retry once one closes or expires.
+    #[error("open sessions hold {held} of their {budget} bytes; {needed} more do not fit until a session closes")]
+    SessionMemoryExhausted {
+        needed: u64,
+        held: u64,
+        budget: u64,
+        retry_after_secs: u64,
+    },
     #[error("{0}")]
     Conflict(String),
     #[error("not ready: {0}")]
@@ -69,6 +77,7 @@ impl Error {
             Error::PayloadTooLarge(_) => "payload_too_large",
             Error::UnsupportedMediaType(_) => "unsupported_media_type",
             Error::Overloaded(_) => "overloaded",
+            Error::SessionMemoryExhausted { .. } => "session_memory_exhausted",
             Error::Conflict(_) => "conflict",
             Error::NotReady(_) => "not_ready",
             Error::Model(_) => "model_error",

@@ -18,6 +18,11 @@ pub struct Gauges {
     pub stored_views: u64,
     pub unknowns_queued: u64,
     pub calibration_evidence: u64,
+    /// Bytes open sessions hold, against `--session-memory-bytes`.
+    pub session_memory_bytes: u64,
+    pub session_memory_budget_bytes: u64,
+    pub teaching_sessions: u64,
+    pub observation_sessions: u64,
 }
 
 pub struct Metrics {
@@ -33,6 +38,9 @@ pub struct Metrics {
     unknowns_queued: IntGauge,
     unknown_evictions: IntCounter,
     calibration_evidence: IntGauge,
+    session_memory: IntGauge,
+    session_memory_budget: IntGauge,
+    sessions_open: IntGaugeVec,
 }
 
 const LATENCY_BUCKETS: &[f64] = &[
@@ -98,6 +106,21 @@ impl Metrics {
             "Held-out samples the calibration report is computed on",
         )
         .expect("static metric definition");
+        let session_memory = IntGauge::new(
+            "session_memory_bytes",
+            "Bytes open teaching and observation sessions hold (crops, features, private networks)",
+        )
+        .expect("static metric definition");
+        let session_memory_budget = IntGauge::new(
+            "session_memory_budget_bytes",
+            "Bytes open sessions may hold together (--session-memory-bytes)",
+        )
+        .expect("static metric definition");
+        let sessions_open = IntGaugeVec::new(
+            Opts::new("sessions_open", "Open sessions by kind"),
+            &["kind"],
+        )
+        .expect("static metric definition");
         let build_info =
             IntGaugeVec::new(Opts::new("build_info", "Build information"), &["version"])
                 .expect("static metric definition");
@@ -122,6 +145,9 @@ impl Metrics {
             Box::new(unknowns_queued.clone()),
             Box::new(unknown_evictions.clone()),
             Box::new(calibration_evidence.clone()),
+            Box::new(session_memory.clone()),
+            Box::new(session_memory_budget.clone()),
+            Box::new(sessions_open.clone()),
         ] {
             registry
                 .register(collector)
@@ -140,6 +166,9 @@ impl Metrics {
             unknowns_queued,
             unknown_evictions,
             calibration_evidence,
+            session_memory,
+            session_memory_budget,
+            sessions_open,
         }
     }
 
@@ -183,6 +212,15 @@ impl Metrics {
         self.unknowns_queued.set(gauges.unknowns_queued as i64);
         self.calibration_evidence
             .set(gauges.calibration_evidence as i64);
+        self.session_memory.set(gauges.session_memory_bytes as i64);
+        self.session_memory_budget
+            .set(gauges.session_memory_budget_bytes as i64);
+        self.sessions_open
+            .with_label_values(&["teaching"])
+            .set(gauges.teaching_sessions as i64);
+        self.sessions_open
+            .with_label_values(&["observation"])
+            .set(gauges.observation_sessions as i64);
         let mut out = Vec::new();
         let encoder = TextEncoder::new();
         if let Err(e) = encoder.encode(&self.registry.gather(), &mut out) {

@@ -29,7 +29,9 @@ pub fn status_of(error: &Error) -> StatusCode {
         Error::NotFound(_) | Error::UnknownNotFound(_) => StatusCode::NOT_FOUND,
         Error::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
         Error::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
-        Error::Overloaded(_) => StatusCode::TOO_MANY_REQUESTS,
+        Error::Overloaded(_) | Error::SessionMemoryExhausted { .. } => {
+            StatusCode::TOO_MANY_REQUESTS
+        }
         Error::Conflict(_) | Error::ModelMismatch { .. } => StatusCode::CONFLICT,
         Error::NotReady(_) | Error::ShuttingDown => StatusCode::SERVICE_UNAVAILABLE,
         Error::Model(_)
@@ -69,7 +71,17 @@ impl IntoResponse for ApiError {
         if status.is_server_error() {
             tracing::error!(code = self.0.code(), error = %self.0, "request failed");
         }
-        error_response(status, self.0.code(), self.0.to_string())
+        let mut response = error_response(status, self.0.code(), self.0.to_string());
+        if let Error::SessionMemoryExhausted {
+            retry_after_secs, ..
+        } = &self.0
+        {
+            response.headers_mut().insert(
+                axum::http::header::RETRY_AFTER,
+                axum::http::HeaderValue::from(*retry_after_secs),
+            );
+        }
+        response
     }
 }
 

@@ -418,7 +418,7 @@ async fn open_observation(
         (status = 404, description = "`not_found`: no open session with this id", body = ErrorBody),
         (status = 413, description = "`payload_too_large`", body = ErrorBody),
         (status = 415, description = "`unsupported_media_type`", body = ErrorBody),
-        (status = 429, description = "`overloaded`: the inference queue is full", body = ErrorBody),
+        (status = 429, description = "`overloaded`: the inference queue is full; `session_memory_exhausted` (with `Retry-After`): open sessions hold all the memory they may", body = ErrorBody),
         (status = 503, description = "`not_ready` or `shutting_down`", body = ErrorBody),
         (status = 500, description = "Model failure", body = ErrorBody),
     ))]
@@ -475,7 +475,7 @@ use crate::engine::teach::{TeachCommitted, TeachStatus};
         (status = 400, description = "`invalid_label` or `invalid_request` (bad JSON, policy or augmentation)", body = ErrorBody),
         (status = 413, description = "`payload_too_large`", body = ErrorBody),
         (status = 415, description = "`unsupported_media_type`: not JSON", body = ErrorBody),
-        (status = 429, description = "`overloaded`: too many open sessions", body = ErrorBody),
+        (status = 429, description = "`overloaded`: too many open sessions; `session_memory_exhausted` (with `Retry-After`): open sessions hold all the memory they may", body = ErrorBody),
         (status = 500, description = "Storage failure", body = ErrorBody),
     ))]
 async fn open_teach(
@@ -505,9 +505,9 @@ async fn open_teach(
         (status = 400, description = "`invalid_image` or `invalid_request` (bad body, query or viewpoints)", body = ErrorBody),
         (status = 404, description = "`not_found`: no open session with this id", body = ErrorBody),
         (status = 409, description = "`conflict`: the session is closed", body = ErrorBody),
-        (status = 413, description = "`payload_too_large`: body too large, or too many views in one session", body = ErrorBody),
+        (status = 413, description = "`payload_too_large`: body too large, too many views in one session, or more than the whole session memory budget", body = ErrorBody),
         (status = 415, description = "`unsupported_media_type`", body = ErrorBody),
-        (status = 429, description = "`overloaded`: the inference queue is full", body = ErrorBody),
+        (status = 429, description = "`overloaded`: the inference queue is full; `session_memory_exhausted` (with `Retry-After`): open sessions hold all the memory they may", body = ErrorBody),
         (status = 503, description = "`not_ready` or `shutting_down`", body = ErrorBody),
         (status = 500, description = "Model failure", body = ErrorBody),
     ))]

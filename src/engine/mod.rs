@@ -26,7 +26,7 @@ use crate::store::learner::LearnerStore;
 use crate::store::Store;
 use crate::vision::Limits;
 use observe::ObservationEntry;
-use sessions::Sessions;
+use sessions::{SessionMemory, Sessions};
 
 pub use answer::{Classification, LearnResult, ScoredClass};
 pub use learner::{Forgotten, Learner};
@@ -51,6 +51,8 @@ struct Inner {
     counters: ServiceCounters,
     observations: Sessions<ObservationEntry>,
     teaching: Sessions<teach::TeachEntry>,
+    /// What open sessions of both kinds hold, against `--session-memory-bytes`.
+    session_memory: Arc<SessionMemory>,
     /// Softmax temperature of per-view probabilities (f32 bits): `--temperature` until a fit is applied.
     temperature: std::sync::atomic::AtomicU32,
     temperature_fitted: std::sync::atomic::AtomicBool,
@@ -165,6 +167,7 @@ impl Engine {
             )
         };
         tracing::info!(model = %model_id, backend = backend_name(config.backend), "feature model loaded");
+        let session_memory = SessionMemory::new(config.session_memory_bytes);
         Ok(Self {
             inner: Arc::new(Inner {
                 config,
@@ -177,6 +180,7 @@ impl Engine {
                 counters,
                 observations,
                 teaching: Sessions::new("teaching", config_sessions.0, config_sessions.1),
+                session_memory,
                 temperature: std::sync::atomic::AtomicU32::new(temperature.to_bits()),
                 temperature_fitted: std::sync::atomic::AtomicBool::new(fitted.is_some()),
                 calibration_cache: parking_lot::Mutex::new(None),
@@ -219,6 +223,10 @@ impl Engine {
 
     pub fn teaching(&self) -> &Sessions<teach::TeachEntry> {
         &self.inner.teaching
+    }
+
+    pub fn session_memory(&self) -> &Arc<SessionMemory> {
+        &self.inner.session_memory
     }
 
     pub fn counters(&self) -> &ServiceCounters {

@@ -5,6 +5,7 @@ use serde::Serialize;
 
 use super::answer::{Classification, DEFAULT_TOP_K};
 use super::perceive::{ms, CropInput};
+use super::sessions::{self, Held, SessionMemory};
 use super::unknowns::Pending;
 use super::Engine;
 use crate::error::{Error, Result};
@@ -18,7 +19,12 @@ pub struct ObservationEntry {
     pub session: ObservationSession,
     views: u32,
     candidate: Option<Candidate>,
+    /// The session memory the views' bookkeeping takes (the candidate holds its own).
+    held: Held,
 }
+
+/// What the fused belief keeps of each view besides the candidate: its top category and viewpoint.
+const VIEW_BOOKKEEPING_BYTES: u64 = 64;
 
 /// The most informative view so far: views the learner called unknown first, then the least confident.
 struct Candidate {
@@ -27,14 +33,18 @@ struct Candidate {
     crop: CropInput,
     vector: Vec<f32>,
     prediction: StoredPrediction,
+    /// The session memory its crop and vector take, given back (dropped) when a more informative view
+    /// replaces it.
+    _held: Held,
 }
 
 impl ObservationEntry {
-    fn new(policy: ObservePolicy) -> Self {
+    fn new(policy: ObservePolicy, memory: &std::sync::Arc<SessionMemory>) -> Self {
         Self {
             session: ObservationSession::new(policy),
             views: 0,
             candidate: None,
+            held: memory.none(),
         }
     }
 
@@ -57,14 +67,20 @@ pub fn end_session(
     if !entry.unsure() {
         return None;
     }
-    let candidate = entry.candidate.take()?;
+    let Candidate {
+        view,
+        crop,
+        vector,
+        prediction,
+        ..
+    } = entry.candidate.take()?;
     let pending = Pending {
-        crop: candidate.crop,
-        vector: candidate.vector,
-        prediction: candidate.prediction,
+        crop,
+        vector,
+        prediction,
         source: UnknownSource::Observation {
             session: id.to_string(),
-            view: candidate.view,
+            view,
         },
         model_id: model_id.to_string(),
     };
@@ -107,7 +123,7 @@ impl Engine {
         policy.validate().map_err(Error::InvalidRequest)?;
         let id = self
             .observations()
-            .insert(ObservationEntry::new(policy.clone()))?;
+            .insert(ObservationEntry::new(policy.clone(), self.session_memory()))?;
         Ok(ObservationOpened { id, policy })
     }
 
@@ -122,8 +138,16 @@ impl Engine {
         if let Some(v) = &viewpoint {
             v.validate().map_err(Error::InvalidRequest)?;
         }
-        // Fail fast on an unknown id before spending inference on the crop.
+        // Fail fast on an unknown id, or on a view the session memory cannot take, before spending inference
+        // on the crop. The view may become the session's candidate, so its crop and vector are reserved; the
+        // reservation is given back unless it does.
         self.observations().get(id)?;
+        let view_bytes = {
+            let dim = self.learner().read().dim();
+            sessions::crop_bytes(crop) + sessions::vector_bytes(dim)
+        };
+        let bookkeeping = self.session_memory().reserve(VIEW_BOOKKEEPING_BYTES)?;
+        let reservation = self.session_memory().reserve(view_bytes)?;
         let perceived = self.perceive(crop).await?;
         let query = perceived.query(self.compare_with_depth());
         let Some(answer) = self.answer(query)? else {
@@ -161,6 +185,7 @@ impl Engine {
             let informativeness = (view_unknown, 1.0 - prediction.confidence);
             let view = entry.views;
             entry.views += 1;
+            entry.held.absorb(bookkeeping);
             if entry
                 .candidate
                 .as_ref()
@@ -172,6 +197,7 @@ impl Engine {
                     crop: crop.clone(),
                     vector: perceived.vector,
                     prediction,
+                    _held: reservation,
                 });
             }
             entry.session.add_view(evidence)

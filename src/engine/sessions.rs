@@ -1,12 +1,16 @@
-//! Open sessions (teaching, observation) by id, bounded in number, dropped after an idle time.
+//! Open sessions (teaching, observation) by id, bounded in number, dropped after an idle time, and together
+//! bounded in the memory they hold ([`SessionMemory`]).
 
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use parking_lot::Mutex;
 
+use super::perceive::CropInput;
 use crate::error::{Error, Result};
+use crate::vision::ImageInput;
 
 struct Entry<T> {
     session: Arc<Mutex<T>>,
@@ -112,9 +116,132 @@ impl<T> Sessions<T> {
     }
 }
 
+/// Bytes a session keeps of a crop: the uploaded images as they came.
+pub fn crop_bytes(crop: &CropInput) -> u64 {
+    let image = |i: &ImageInput| match i {
+        ImageInput::Encoded(bytes) => bytes.len() as u64,
+        ImageInput::Raw { data, .. } => data.len() as u64,
+    };
+    image(&crop.rgb) + crop.depth.as_ref().map_or(0, image) + crop.mask.as_ref().map_or(0, image)
+}
+
+/// Bytes of one feature vector of `dim` floats.
+pub fn vector_bytes(dim: usize) -> u64 {
+    (dim * std::mem::size_of::<f32>()) as u64
+}
+
+/// Seconds a client refused for session memory is told to wait: sessions free memory when they close,
+/// which a robot's loop does within seconds.
+const MEMORY_RETRY_AFTER_SECS: u64 = 5;
+
+/// The budget of bytes all open sessions may hold together, and what they hold now. Sessions hold
+/// [`Held`] reservations, released when dropped (commit, abort, close, expiry), so an accounting leak
+/// cannot outlive the session that holds it.
+#[derive(Debug)]
+pub struct SessionMemory {
+    budget: u64,
+    held: AtomicU64,
+}
+
+impl SessionMemory {
+    pub fn new(budget: u64) -> Arc<Self> {
+        Arc::new(Self {
+            budget,
+            held: AtomicU64::new(0),
+        })
+    }
+
+    pub fn budget(&self) -> u64 {
+        self.budget
+    }
+
+    /// Bytes held by all open sessions (and by requests being admitted).
+    pub fn held(&self) -> u64 {
+        self.held.load(Ordering::Relaxed)
+    }
+
+    /// Reserves `bytes`, or says why not: more than the whole budget can never fit (413), more than is
+    /// left fits once sessions close (429). A refusal reserves nothing.
+    pub fn reserve(self: &Arc<Self>, bytes: u64) -> Result<Held> {
+        if bytes > self.budget {
+            return Err(Error::PayloadTooLarge(format!(
+                "{bytes} bytes of session data exceed the whole session memory budget of {} bytes",
+                self.budget
+            )));
+        }
+        self.held
+            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |held| {
+                (held + bytes <= self.budget).then_some(held + bytes)
+            })
+            .map_err(|held| Error::SessionMemoryExhausted {
+                needed: bytes,
+                held,
+                budget: self.budget,
+                retry_after_secs: MEMORY_RETRY_AFTER_SECS,
+            })?;
+        Ok(Held {
+            memory: self.clone(),
+            bytes,
+        })
+    }
+
+    /// An empty reservation, to absorb others into.
+    pub fn none(self: &Arc<Self>) -> Held {
+        Held {
+            memory: self.clone(),
+            bytes: 0,
+        }
+    }
+}
+
+/// Bytes reserved in a [`SessionMemory`], given back when dropped.
+#[derive(Debug)]
+pub struct Held {
+    memory: Arc<SessionMemory>,
+    bytes: u64,
+}
+
+impl Held {
+    pub fn bytes(&self) -> u64 {
+        self.bytes
+    }
+
+    /// Takes over `other`'s bytes (of the same budget), so they are released with these.
+    pub fn absorb(&mut self, mut other: Held) {
+        debug_assert!(Arc::ptr_eq(&self.memory, &other.memory));
+        self.bytes += std::mem::take(&mut other.bytes);
+    }
+}
+
+impl Drop for Held {
+    fn drop(&mut self) {
+        if self.bytes > 0 {
+            self.memory.held.fetch_sub(self.bytes, Ordering::AcqRel);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn session_memory_is_reserved_refused_and_released() {
+        let memory = SessionMemory::new(100);
+        let a = memory.reserve(60).unwrap();
+        assert_eq!(memory.held(), 60);
+        let refused = memory.reserve(50).unwrap_err();
+        assert_eq!(refused.code(), "session_memory_exhausted");
+        assert_eq!(memory.held(), 60, "a refusal reserves nothing");
+        assert_eq!(memory.reserve(101).unwrap_err().code(), "payload_too_large");
+        let mut b = memory.none();
+        b.absorb(memory.reserve(40).unwrap());
+        assert_eq!((b.bytes(), memory.held()), (40, 100));
+        drop(a);
+        assert_eq!(memory.held(), 40);
+        drop(b);
+        assert_eq!(memory.held(), 0);
+    }
 
     #[test]
     fn sessions_expire_and_are_bounded() {

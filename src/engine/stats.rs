@@ -30,6 +30,18 @@ pub struct StatsReport {
     pub accuracy: CounterReport,
     pub unknowns: UnknownQueueStats,
     pub calibration: super::calibration::CalibrationReport,
+    pub sessions: SessionStats,
+}
+
+/// Open sessions and the memory they hold.
+#[derive(Debug, Clone, Serialize, Default, utoipa::ToSchema)]
+pub struct SessionStats {
+    pub teaching: u64,
+    pub observation: u64,
+    /// Bytes they hold: crops, features, private networks.
+    pub memory_bytes: u64,
+    /// `--session-memory-bytes`.
+    pub memory_budget_bytes: u64,
 }
 
 #[derive(Debug, Clone, Serialize, Default, utoipa::ToSchema)]
@@ -83,6 +95,10 @@ pub(super) fn gauges(engine: &Engine) -> Gauges {
         stored_views: engine.learner().store().stored_views(),
         unknowns_queued: engine.unknowns().len() as u64,
         calibration_evidence: engine.learner().store().evidence().len() as u64,
+        session_memory_bytes: engine.session_memory().held(),
+        session_memory_budget_bytes: engine.session_memory().budget(),
+        teaching_sessions: engine.teaching().len() as u64,
+        observation_sessions: engine.observations().len() as u64,
     }
 }
 
@@ -152,6 +168,12 @@ pub(super) fn collect(engine: &Engine) -> Result<StatsReport> {
             capacity: engine.config().unknown_capacity as u64,
         },
         calibration: engine.calibration(),
+        sessions: SessionStats {
+            teaching: engine.teaching().len() as u64,
+            observation: engine.observations().len() as u64,
+            memory_bytes: engine.session_memory().held(),
+            memory_budget_bytes: engine.session_memory().budget(),
+        },
     })
 }
 

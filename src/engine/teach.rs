@@ -21,6 +21,7 @@ use tokio::sync::watch;
 
 use super::learner::LearnItem;
 use super::perceive::CropInput;
+use super::sessions::{self, Held};
 use super::Engine;
 use crate::error::{Error, Result};
 use crate::observe::Viewpoint;
@@ -33,6 +34,21 @@ use crate::vision::AugmentOptions;
 const PROBE_SIZE: usize = 200;
 /// Captured views one session may hold.
 pub const MAX_CAPTURED_VIEWS: usize = 2000;
+/// A session's bookkeeping per captured view besides its crop and vectors: rank, margin, curve point and
+/// held-out evidence.
+const VIEW_BOOKKEEPING_BYTES: u64 = 256;
+
+/// What a session holds for one captured view: the crop, its feature vector and the vector's row in the
+/// network's metric (the session's margin cache), and the bookkeeping.
+fn captured_view_bytes(crop: &CropInput, dim: usize) -> u64 {
+    sessions::crop_bytes(crop) + 2 * sessions::vector_bytes(dim) + VIEW_BOOKKEEPING_BYTES
+}
+
+/// What the private network adds over the live one it shares the whitening statistics with: each node's
+/// weight, its row and the row's int8 code.
+fn fork_bytes(live: &crate::soinn::Soinn) -> u64 {
+    (live.node_count() * (2 * std::mem::size_of::<f32>() + 1) * live.dim()) as u64
+}
 
 pub struct TeachEntry {
     session: TeachSession,
@@ -45,6 +61,8 @@ pub struct TeachEntry {
     /// Uploads accepted but not yet processed (only `wait=false` uploads are answered before); commit waits
     /// for them.
     pending: Arc<watch::Sender<usize>>,
+    /// The session memory the crops, vectors, probe and private network take, given back with the entry.
+    held: Held,
 }
 
 #[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
@@ -127,9 +145,14 @@ impl Engine {
         let policy = policy.unwrap_or_default();
         let mut session =
             TeachSession::new(label.clone(), policy, self.config().seed).map_err(Error::from)?;
-        session
-            .set_probe(self.interference_probe(&label)?)
-            .map_err(Error::from)?;
+        let probe = self.interference_probe(&label)?;
+        // Each probe item is kept as a vector and as its row in the session's metric.
+        let probe_bytes: u64 = probe
+            .iter()
+            .map(|(v, _)| 2 * sessions::vector_bytes(v.len()) + VIEW_BOOKKEEPING_BYTES)
+            .sum();
+        let held = self.session_memory().reserve(probe_bytes)?;
+        session.set_probe(probe).map_err(Error::from)?;
         let report = session.report();
         let (progress, _) = watch::channel(report.clone());
         let id = self.teaching().insert(TeachEntry {
@@ -139,6 +162,7 @@ impl Engine {
             evidence: Vec::new(),
             progress,
             pending: Arc::new(watch::channel(0).0),
+            held,
         })?;
         Ok(TeachStatus {
             id,
@@ -205,8 +229,22 @@ impl Engine {
             }
             entry.pending.clone()
         };
+        // Reserved before the views are perceived, so a refusal costs no inference and changes nothing;
+        // given back if the views are refused later.
+        let first = entry.lock().session.network().is_none();
+        let reservation = {
+            let live = self.learner().read();
+            let views_bytes: u64 = views
+                .iter()
+                .map(|(crop, _)| captured_view_bytes(crop, live.dim()))
+                .sum();
+            let network_bytes = if first { fork_bytes(&live) } else { 0 };
+            self.session_memory().reserve(views_bytes + network_bytes)?
+        };
         pending.send_modify(|n| *n += 1);
-        let accepted = self.accept_teach_views(id, &entry, views, wait).await;
+        let accepted = self
+            .accept_teach_views(id, &entry, views, reservation, wait)
+            .await;
         if accepted.is_err() {
             pending.send_modify(|n| *n = n.saturating_sub(1));
         }
@@ -218,6 +256,7 @@ impl Engine {
         id: &str,
         entry: &Arc<Mutex<TeachEntry>>,
         views: Vec<(CropInput, Option<Viewpoint>)>,
+        reservation: Held,
         wait: bool,
     ) -> Result<TeachStatus> {
         // Every crop is perceived before any is offered, so a bad one leaves the session unchanged.
@@ -256,6 +295,7 @@ impl Engine {
             let outcome = offered.map(|()| {
                 guard.crops.extend(crops);
                 guard.evidence.extend(evidence);
+                guard.held.absorb(reservation);
             });
             let report = guard.session.report();
             guard.progress.send_replace(report);

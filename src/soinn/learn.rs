@@ -47,14 +47,14 @@ impl Soinn {
         self.changes.global = true;
         let (c, new_class) = self.class_for(label);
         self.classes[c as usize].inputs += 1;
-        if let Some(w) = &mut self.whiten {
+        if self.whiten.is_some() {
             let key = match self.config.whiten.level {
                 CovarianceLevel::Category => label.category.clone(),
                 CovarianceLevel::Finest => label.key(),
             };
-            w.observe(x, &key);
+            self.observe_metric(x, key);
             self.changes.metric = true;
-            if w.refresh_due(&self.config.whiten) {
+            if self.metric_refresh_due() {
                 self.refresh_metric_now();
             }
         }
@@ -225,5 +225,60 @@ impl Soinn {
         }
         let pruned = self.graph.prune_edges(a1, self.config.age_max);
         self.changes.upserted.extend(pruned);
+    }
+}
+
+/// Covariance updates a fork defers, sharing the statistics instead of copying them.
+impl Soinn {
+    /// A copy to learn into privately (a teaching session's): it shares the whitening statistics with
+    /// `self` and defers its own covariance updates until a refresh needs them, so it costs the nodes, not
+    /// the two d×d triangles. Learning into it gives exactly the network a clone would become.
+    pub fn fork(&self) -> Self {
+        let mut fork = self.clone();
+        fork.fold_deferred();
+        fork.deferred = fork.whiten.is_some().then(Vec::new);
+        fork
+    }
+
+    /// Folds one input into the covariance statistics, or, in a fork, notes it for later. A fork that
+    /// deferred as many bytes as half the covariance holds takes its own copy instead.
+    pub(super) fn observe_metric(&mut self, x: &[f32], key: String) {
+        if let Some(pending) = &mut self.deferred {
+            if pending.len() < self.dim / 2 {
+                pending.push((x.to_vec(), key));
+                return;
+            }
+            self.fold_deferred();
+        }
+        if let Some(w) = self.whiten.as_mut() {
+            std::sync::Arc::make_mut(w).observe(x, &key);
+        }
+    }
+
+    /// The refresh schedule, counting deferred inputs.
+    pub(super) fn metric_refresh_due(&self) -> bool {
+        let deferred = self.deferred.as_ref().map_or(0, Vec::len) as u64;
+        self.whiten.as_ref().is_some_and(|w| {
+            w.count + deferred >= w.next_refresh
+                && w.next_refresh <= self.config.whiten.freeze_after
+        })
+    }
+
+    /// Applies the deferred covariance updates, in order, to a copy of the statistics this network owns
+    /// from then on (a fork stops deferring).
+    pub(super) fn fold_deferred(&mut self) {
+        let Some(pending) = self.deferred.take() else {
+            return;
+        };
+        if pending.is_empty() {
+            self.deferred = Some(pending);
+            return;
+        }
+        if let Some(w) = self.whiten.as_mut() {
+            let w = std::sync::Arc::make_mut(w);
+            for (x, key) in &pending {
+                w.observe(x, key);
+            }
+        }
     }
 }

@@ -69,7 +69,12 @@ pub struct Soinn {
     members: Vec<BTreeSet<NodeId>>,
     inputs: u64,
     counters: Counters,
-    whiten: Option<WhitenState>,
+    /// Shared with clones until one of them changes it: at 1280 dimensions the statistics are two packed
+    /// d×d triangles, 13 MB, which a teaching session's private copy must not duplicate.
+    whiten: Option<std::sync::Arc<WhitenState>>,
+    /// In a [`Soinn::fork`], the inputs whose covariance update is not yet folded into `whiten` (each with
+    /// its class key), so the fork keeps sharing the statistics until a refresh needs them.
+    deferred: Option<Vec<(Vec<f32>, String)>>,
     space: Space,
     index: Option<AnnIndex>,
     changes: ChangeLog,
@@ -88,6 +93,7 @@ impl Clone for Soinn {
             inputs: self.inputs,
             counters: self.counters.clone(),
             whiten: self.whiten.clone(),
+            deferred: self.deferred.clone(),
             space: self.space.clone(),
             index: None,
             changes: self.changes.clone(),
@@ -102,7 +108,7 @@ impl Soinn {
         }
         config.validate()?;
         let whiten = match config.metric {
-            Metric::Whitened => Some(WhitenState::new(dim, &config.whiten)),
+            Metric::Whitened => Some(std::sync::Arc::new(WhitenState::new(dim, &config.whiten))),
             Metric::Cosine => None,
         };
         Ok(Self {
@@ -116,6 +122,7 @@ impl Soinn {
             inputs: 0,
             counters: Counters::default(),
             whiten,
+            deferred: None,
             index: None,
             changes: ChangeLog::default(),
         })

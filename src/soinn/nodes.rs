@@ -133,7 +133,8 @@ impl Soinn {
             entry.active = false;
             let label = entry.label.clone();
             self.class_ids.remove(&label);
-            if let Some(w) = &mut self.whiten {
+            self.fold_deferred();
+            if let Some(w) = self.whiten.as_mut().map(std::sync::Arc::make_mut) {
                 match self.config.whiten.level {
                     CovarianceLevel::Finest => w.forget_key(&label.key()),
                     CovarianceLevel::Category if instance.is_none() => {
@@ -193,7 +194,11 @@ impl Soinn {
 
     pub(super) fn refresh_metric_now(&mut self) -> bool {
         let cfg = self.config.whiten.clone();
-        let ok = self.whiten.as_mut().is_some_and(|w| w.refresh(&cfg));
+        self.fold_deferred();
+        let ok = self
+            .whiten
+            .as_mut()
+            .is_some_and(|w| std::sync::Arc::make_mut(w).refresh(&cfg));
         self.changes.metric = true;
         if !ok {
             return false;

@@ -134,14 +134,22 @@ impl Soinn {
         }
     }
 
+    /// The whitening statistics. Of a [`Soinn::fork`], the covariance and means may lag the inputs learned
+    /// since the fork (the factor and refresh count never do); [`Soinn::snapshot`] is always exact.
     pub fn metric_state(&self) -> Option<&WhitenState> {
-        self.whiten.as_ref()
+        self.whiten.as_deref()
     }
 
     pub fn snapshot(&self) -> Snapshot {
         Snapshot {
             global: self.global_state(),
-            metric: self.whiten.clone(),
+            metric: self.whiten.as_deref().map(|w| {
+                let mut w = w.clone();
+                for (x, key) in self.deferred.iter().flatten() {
+                    w.observe(x, key);
+                }
+                w
+            }),
             nodes: self
                 .graph
                 .nodes
@@ -172,7 +180,7 @@ impl Soinn {
             (None, None) => {}
             _ => return corrupt("metric state does not match the configured metric".into()),
         }
-        s.whiten = metric;
+        s.whiten = metric.map(std::sync::Arc::new);
         s.inputs = global.inputs;
         s.counters = global.counters;
         s.classes = global.classes;

@@ -409,3 +409,39 @@ fn index_answers_match_exact_scan() {
         assert!(recall >= 0.99, "{metric:?}: winner recall {recall}");
     }
 }
+
+/// A fork shares the whitening statistics instead of copying them, yet learning into it, across scheduled
+/// refreshes and a forgotten label, gives exactly what learning into a clone gives; the original is untouched.
+#[test]
+fn a_fork_learns_exactly_like_a_clone_without_copying_the_covariance() {
+    let data = dataset(7, 3, 2, 30);
+    let live = train(Metric::Whitened, &data[..40]);
+    let before = live.snapshot();
+    let mut fork = live.fork();
+    let mut clone = live.clone();
+    assert!(std::sync::Arc::ptr_eq(
+        fork.whiten.as_ref().unwrap(),
+        live.whiten.as_ref().unwrap()
+    ));
+    // A few inputs stay deferred: the statistics are still shared.
+    for (x, l) in &data[40..43] {
+        fork.learn(x, l).unwrap();
+        clone.learn(x, l).unwrap();
+    }
+    assert!(std::sync::Arc::ptr_eq(
+        fork.whiten.as_ref().unwrap(),
+        live.whiten.as_ref().unwrap()
+    ));
+    assert_eq!(fork.snapshot(), clone.snapshot());
+    // Past the next scheduled refresh (and the deferral bound) and through a forgotten label.
+    for (x, l) in &data[43..] {
+        fork.learn(x, l).unwrap();
+        clone.learn(x, l).unwrap();
+    }
+    assert_eq!(fork.snapshot(), clone.snapshot());
+    let label = data[0].1.clone();
+    fork.forget(&label.category, None).unwrap();
+    clone.forget(&label.category, None).unwrap();
+    assert_eq!(fork.snapshot(), clone.snapshot());
+    assert_eq!(live.snapshot(), before);
+}

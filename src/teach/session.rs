@@ -256,7 +256,7 @@ impl TeachSession {
             check_vector(v, live.dim())?;
         }
         if self.network.is_none() && !views.is_empty() {
-            self.network = Some(live.clone());
+            self.network = Some(live.fork());
             self.measure.invalidate();
         }
         for (vector, viewpoint) in views {

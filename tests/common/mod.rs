@@ -175,6 +175,18 @@ impl LoreProcess {
         }
     }
 
+    /// The server's resident memory (`VmRSS` of `/proc/<pid>/status`), in bytes.
+    pub fn resident_bytes(&self) -> u64 {
+        let pid = self.child.as_ref().expect("the server runs").id();
+        let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+        let kib: u64 = status
+            .lines()
+            .find_map(|l| l.strip_prefix("VmRSS:"))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+            .expect("VmRSS in /proc/<pid>/status");
+        kib * 1024
+    }
+
     /// Graceful stop (SIGTERM) and wait; returns whether the process exited successfully.
     pub fn terminate(mut self) -> bool {
         let mut child = self.child.take().unwrap();

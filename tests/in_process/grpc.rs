@@ -62,6 +62,7 @@ fn every_error_class_maps_to_one_grpc_code_and_keeps_its_stable_code() {
             Code::ResourceExhausted,
         ),
         (Error::Overloaded(String::new()), Code::ResourceExhausted),
+        (session_memory_exhausted(), Code::ResourceExhausted),
         (Error::Conflict(String::new()), Code::FailedPrecondition),
         (
             Error::ModelMismatch {
@@ -92,6 +93,26 @@ fn every_error_class_maps_to_one_grpc_code_and_keeps_its_stable_code() {
     }
 }
 
+fn session_memory_exhausted() -> Error {
+    Error::SessionMemoryExhausted {
+        needed: 10,
+        held: 95,
+        budget: 100,
+        retry_after_secs: 5,
+    }
+}
+
+/// A client refused for session memory is told when to come back.
+#[test]
+fn session_memory_refusals_say_when_to_retry() {
+    use axum::response::IntoResponse;
+    let response = lore::api::error::ApiError(session_memory_exhausted()).into_response();
+    assert_eq!(response.status().as_u16(), 429);
+    assert_eq!(response.headers()["retry-after"], "5");
+    let response = lore::api::error::ApiError(Error::Overloaded(String::new())).into_response();
+    assert!(response.headers().get("retry-after").is_none());
+}
+
 #[test]
 fn every_error_class_maps_to_one_http_status() {
     use axum::http::StatusCode;
@@ -103,6 +124,7 @@ fn every_error_class_maps_to_one_http_status() {
             Error::Overloaded(String::new()),
             StatusCode::TOO_MANY_REQUESTS,
         ),
+        (session_memory_exhausted(), StatusCode::TOO_MANY_REQUESTS),
         (
             Error::ModelMismatch {
                 stored: "a".into(),

@@ -13,5 +13,6 @@ mod observe_e2e;
 mod recognition_e2e;
 mod robot_eval;
 mod service_e2e;
+mod session_memory_e2e;
 mod teach_e2e;
 mod unknowns_e2e;

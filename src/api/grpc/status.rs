@@ -14,7 +14,9 @@ pub fn status_of(error: &Error) -> Status {
         | Error::InvalidVector(_)
         | Error::UnsupportedMediaType(_) => Code::InvalidArgument,
         Error::NotFound(_) | Error::UnknownNotFound(_) => Code::NotFound,
-        Error::PayloadTooLarge(_) | Error::Overloaded(_) => Code::ResourceExhausted,
+        Error::PayloadTooLarge(_) | Error::Overloaded(_) | Error::SessionMemoryExhausted { .. } => {
+            Code::ResourceExhausted
+        }
         Error::Conflict(_) | Error::ModelMismatch { .. } => Code::FailedPrecondition,
         Error::NotReady(_) | Error::ShuttingDown => Code::Unavailable,
         Error::Model(_)
