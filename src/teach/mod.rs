@@ -2,10 +2,11 @@
 //! views, and the session learns as few of them as it needs, keeping only
 //! those.
 //!
-//! A session trains a private clone of the live network, so classification
-//! never sees a half-taught label; commit hands the engine the exact learning
-//! sequence to replay into the live network through its single writer, abort
-//! drops the clone. Views arrive one at a time as the robot captures them; each
+//! A session trains a private fork of the live network (`Soinn::fork`: its
+//! own nodes, the whitening statistics shared until it needs its own), so
+//! classification never sees a half-taught label; commit hands the engine the
+//! exact learning sequence to replay into the live network through its single
+//! writer, abort drops the fork. Views arrive one at a time as the robot captures them; each
 //! is scored before anything is learned from it (test, then train), the hardest
 //! views not yet recognised are learned, and the session stops once several
 //! arrivals in a row were recognised on arrival. Judging on views already
