@@ -153,8 +153,9 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
             eth80_views(category, i).into_iter().step_by(10)
         })
         .collect();
-    // The idle metric refresh (journaled too) folds the commit into the metric; answers are compared after it.
-    std::thread::sleep(Duration::from_millis(1000));
+    // The idle metric refresh (journaled too) folds the commit into the metric, and the held-out model is
+    // refitted after it; answers are compared once both are done.
+    server.settle(&http);
     let answered = answers(&http, &server, &probes);
 
     // gRPC: an out-of-range augmentation is INVALID_ARGUMENT with the same stable code as over HTTP.
@@ -192,6 +193,7 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
     assert_eq!(replayed["nodes"], after["nodes"]);
     assert_eq!(replayed["stored_views"], after["stored_views"]);
     assert_eq!(replayed["labels"], after["labels"]);
+    restarted.settle(&http);
     assert_eq!(answers(&http, &restarted, &probes), answered);
 
     // The server default applies to sessions that do not ask.
