@@ -18,6 +18,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     tonic_prost_build::configure()
         .build_server(true)
         .build_client(true)
+        // Undecodable requests are the client's error, not an internal one (see the codec's comment).
+        .codec_path("crate::api::grpc::codec::LoreCodec")
         .compile_fds(compiler.file_descriptor_set())?;
     Ok(())
 }

@@ -8,7 +8,7 @@
 use std::sync::LazyLock;
 use std::time::Instant;
 
-use axum::extract::Path;
+use super::error::ApiPath as Path;
 use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
 use axum::http::{header, StatusCode};
 use axum::middleware::{self, Next};
@@ -37,6 +37,7 @@ pub fn api_routes() -> OpenApiRouter<Engine> {
         .routes(routes!(list_classes))
         .routes(routes!(forget_category))
         .routes(routes!(forget_instance))
+        .routes(routes!(forget_label))
         .routes(routes!(classify))
         .routes(routes!(learn_examples))
         .routes(routes!(correct))
@@ -47,7 +48,7 @@ pub fn api_routes() -> OpenApiRouter<Engine> {
         .routes(routes!(teach_status, abort_teach))
         .routes(routes!(add_teach_views))
         .routes(routes!(commit_teach))
-        .routes(routes!(category_views))
+        .routes(routes!(category_views, forget_instance_named_views))
         .routes(routes!(instance_views))
         .routes(routes!(view_thumbnail))
         .routes(routes!(list_unknowns))
@@ -79,8 +80,31 @@ pub fn router(engine: Engine) -> Router {
         .fallback(unknown_route)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(body_limit))
+        .layer(middleware::from_fn(refuse_long_uris))
         .layer(middleware::from_fn(record_metrics))
         .with_state(engine)
+}
+
+/// Longest request target (path and query) served. Every label fits in far less, even percent-encoded;
+/// this is below the server library's own limit, which answers with an empty body.
+pub const MAX_URI_BYTES: usize = 8 * 1024;
+
+async fn refuse_long_uris(request: Request, next: Next) -> Response {
+    let length = request
+        .uri()
+        .path_and_query()
+        .map_or(0, |p| p.as_str().len());
+    if length > MAX_URI_BYTES {
+        return error_response(
+            StatusCode::URI_TOO_LONG,
+            "uri_too_long",
+            format!(
+                "the request target is {length} bytes long; at most {MAX_URI_BYTES} (name a long label \
+                 in a body, e.g. `POST /v1/classes:forget`)"
+            ),
+        );
+    }
+    next.run(request).await
 }
 
 async fn record_metrics(request: Request, next: Next) -> Response {
@@ -145,14 +169,15 @@ struct Readiness {
     reason: Option<String>,
 }
 
-/// Readiness: store open and feature model loaded.
+/// Readiness: the feature model and the learner running, the store taking writes.
 #[utoipa::path(get, path = "/readyz", tag = "service", operation_id = "readyz",
     responses(
         (status = 200, description = "Ready to serve", body = Readiness),
-        (status = 503, description = "Not ready yet", body = Readiness),
+        (status = 503, description = "Not ready: starting, or the feature model, the learner or the store is unusable (`reason` says which)", body = Readiness),
     ))]
 async fn readyz(State(engine): State<Engine>) -> Response {
-    match engine.readiness() {
+    let readiness = tokio::task::spawn_blocking(move || engine.readiness()).await;
+    match readiness.unwrap_or_else(|_| Err("the readiness check failed".into())) {
         Ok(()) => ApiJson(Readiness {
             status: "ready",
             reason: None,
@@ -315,7 +340,10 @@ async fn correct(
         JsonOrForm::Json(json) => (
             json.crop.to_input()?,
             json.label.to_label()?,
-            json.predicted.as_ref().map(|p| p.to_label()).transpose()?,
+            json.predicted
+                .as_ref()
+                .map(|p| p.to_existing_label())
+                .transpose()?,
         ),
         JsonOrForm::Form(form) => {
             let label = wire::form_label(&form, "")?
@@ -375,6 +403,56 @@ async fn forget_instance(
     Path((category, instance)): Path<(String, String)>,
 ) -> ApiResult<ForgetResult> {
     let done = engine.forget(&category, Some(&instance)).await?;
+    Ok(ApiJson(ForgetResult {
+        nodes_removed: done.nodes_removed,
+        views_removed: done.views_removed,
+    }))
+}
+
+/// Forget an instance named `views`, whose `DELETE` path is the same as the category's view list.
+#[utoipa::path(delete, path = "/v1/classes/{category}/views", tag = "classes", operation_id = "forgetInstanceNamedViews",
+    params(("category" = String, Path, pattern = "[^\\t-\\r \\u0085\\u00a0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000]", description = "The instance's category (not blank)")),
+    responses(
+        (status = 200, description = "What was removed", body = ForgetResult),
+        (status = 400, description = "`invalid_label`: a blank category", body = ErrorBody),
+        (status = 404, description = "`not_found`: no such instance", body = ErrorBody),
+        (status = 429, description = "`overloaded`: the learner queue is full", body = ErrorBody),
+        (status = 503, description = "`shutting_down`", body = ErrorBody),
+        (status = 500, description = "Storage failure", body = ErrorBody),
+    ))]
+async fn forget_instance_named_views(
+    State(engine): State<Engine>,
+    Path(category): Path<String>,
+) -> ApiResult<ForgetResult> {
+    let done = engine.forget(&category, Some("views")).await?;
+    Ok(ApiJson(ForgetResult {
+        nodes_removed: done.nodes_removed,
+        views_removed: done.views_removed,
+    }))
+}
+
+/// Forget a category, or one instance of it, named in the body: for labels that do not fit in a URL (such
+/// as ones learned before labels were limited to 128 bytes). Any existing label is accepted.
+#[utoipa::path(post, path = "/v1/classes:forget", tag = "classes", operation_id = "forgetLabel",
+    request_body(content = wire::LabelJson, content_type = "application/json"),
+    responses(
+        (status = 200, description = "What was removed", body = ForgetResult),
+        (status = 400, description = "`invalid_label` (a blank category or instance) or `invalid_request` (bad JSON)", body = ErrorBody),
+        (status = 404, description = "`not_found`: no such category or instance", body = ErrorBody),
+        (status = 413, description = "`payload_too_large`", body = ErrorBody),
+        (status = 415, description = "`unsupported_media_type`: not JSON", body = ErrorBody),
+        (status = 429, description = "`overloaded`: the learner queue is full", body = ErrorBody),
+        (status = 503, description = "`shutting_down`", body = ErrorBody),
+        (status = 500, description = "Storage failure", body = ErrorBody),
+    ))]
+async fn forget_label(
+    State(engine): State<Engine>,
+    ApiJson(label): ApiJson<wire::LabelJson>,
+) -> ApiResult<ForgetResult> {
+    let label = label.to_existing_label()?;
+    let done = engine
+        .forget(&label.category, label.instance.as_deref())
+        .await?;
     Ok(ApiJson(ForgetResult {
         nodes_removed: done.nodes_removed,
         views_removed: done.views_removed,

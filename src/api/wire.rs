@@ -7,10 +7,11 @@ use base64::Engine as _;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
+use super::error::quote;
 use super::error::{ApiError, ApiJson};
 use crate::engine::unknowns::{UnknownPage, UnknownSummary};
 use crate::engine::views::ViewSummary;
-use crate::engine::{make_label, CropInput};
+use crate::engine::{existing_label, make_label, CropInput};
 use crate::error::Error;
 use crate::soinn::Label;
 use crate::vision::ImageInput;
@@ -64,6 +65,7 @@ pub struct CropJson {
 #[serde(deny_unknown_fields)]
 #[schema(as = LabelRequest)]
 pub struct LabelJson {
+    /// At most 128 bytes of UTF-8 when learned (see `invalid_label`); any existing label when forgotten.
     #[schema(
         pattern = "[^\\t-\\r \\u0085\\u00a0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000]"
     )]
@@ -76,8 +78,14 @@ pub struct LabelJson {
 }
 
 impl LabelJson {
+    /// A label to learn.
     pub fn to_label(&self) -> Result<Label, Error> {
         make_label(&self.category, self.instance.as_deref())
+    }
+
+    /// A label naming something already learned: what to forget, what the robot answered.
+    pub fn to_existing_label(&self) -> Result<Label, Error> {
+        existing_label(&self.category, self.instance.as_deref())
     }
 }
 
@@ -194,12 +202,28 @@ pub async fn read_multipart(mut multipart: Multipart) -> Result<MultipartBody, E
             }
             "" => return Err(Error::InvalidRequest("a multipart part has no name".into())),
             _ => {
-                let text = field.text().await.map_err(multipart_error)?;
+                // Strictly: a lossy decode would learn a label nobody sent.
+                let bytes = field.bytes().await.map_err(multipart_error)?;
+                let text = String::from_utf8(bytes.to_vec()).map_err(|_| {
+                    let message = format!("the `{}` field is not valid UTF-8", quote(&name));
+                    if is_label_field(&name) {
+                        Error::InvalidLabel(message)
+                    } else {
+                        Error::InvalidRequest(message)
+                    }
+                })?;
                 body.fields.push((name, text));
             }
         }
     }
     Ok(body)
+}
+
+fn is_label_field(name: &str) -> bool {
+    matches!(
+        name.strip_prefix("predicted_").unwrap_or(name),
+        "category" | "instance"
+    )
 }
 
 /// A body that is either JSON (`T`) or multipart form data; anything else is `unsupported_media_type`.
@@ -292,6 +316,8 @@ pub fn form_label(form: &MultipartBody, prefix: &str) -> Result<Option<Label>, E
         None => Err(Error::InvalidLabel(format!(
             "`{prefix}instance` given without `{prefix}category`"
         ))),
+        // A predicted label names one already learned, perhaps before today's label rules.
+        Some(category) if prefix == "predicted_" => Ok(Some(existing_label(category, instance)?)),
         Some(category) => Ok(Some(make_label(category, instance)?)),
     }
 }

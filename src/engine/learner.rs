@@ -84,24 +84,12 @@ fn validate(network: &Soinn, vector: &[f32], label: &Label) -> Result<()> {
     if vector.iter().all(|v| *v == 0.0) {
         return Err(Error::InvalidVector("vector has zero norm".into()));
     }
-    validate_label(label)
+    // New labels were held to `validate_label` where they entered; here only what the network needs, so a
+    // rebuild relearns labels stored before today's rules.
+    super::labels::validate_existing_label(label)
 }
 
-pub fn validate_label(label: &Label) -> Result<()> {
-    if label.category.trim().is_empty() {
-        return Err(Error::InvalidLabel("category must not be empty".into()));
-    }
-    if label
-        .instance
-        .as_deref()
-        .is_some_and(|i| i.trim().is_empty())
-    {
-        return Err(Error::InvalidLabel(
-            "instance, when given, must not be empty".into(),
-        ));
-    }
-    Ok(())
-}
+pub use super::labels::validate_label;
 
 impl Learner {
     /// Recovers the network from the store (checkpoint plus journal replay) and starts the writer thread.
@@ -156,6 +144,17 @@ impl Learner {
             worker: Mutex::new(Some(worker)),
             store,
         })
+    }
+
+    /// Why the learner cannot take changes now, if it cannot: shut down, or its thread has stopped.
+    pub fn health(&self) -> std::result::Result<(), String> {
+        if self.sender.lock().is_none() {
+            return Err("the learner is shut down".into());
+        }
+        match self.worker.lock().as_ref() {
+            Some(worker) if !worker.is_finished() => Ok(()),
+            _ => Err("the learner thread has stopped".into()),
+        }
     }
 
     /// Read access for classification; hold it only for one query.

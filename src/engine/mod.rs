@@ -4,6 +4,7 @@
 pub mod answer;
 pub mod calibration;
 pub mod heldout;
+pub mod labels;
 pub mod learner;
 pub mod observe;
 pub mod perceive;
@@ -31,7 +32,7 @@ use sessions::Sessions;
 pub use answer::{Classification, LearnResult, ScoredClass};
 pub use learner::{Forgotten, Learner};
 pub use perceive::{CropInput, Perceived, Perceiver, Timings};
-pub use recognition::make_label;
+pub use recognition::{existing_label, make_label};
 pub use stats::{ClassInfo, InstanceInfo, StatsReport};
 
 /// Cheap to clone; all state lives behind one `Arc`.
@@ -261,8 +262,12 @@ impl Engine {
     }
 
     /// Whether every part needed to answer requests is up; the reason when not.
+    /// Why the engine cannot serve now, if it cannot: the feature model, the learner or the store is
+    /// unusable. Blocks for the store's write probe.
     pub fn readiness(&self) -> std::result::Result<(), String> {
-        Ok(())
+        self.inner.perceiver.features.health()?;
+        self.inner.learner.health()?;
+        self.inner.store.probe_write()
     }
 
     pub fn stats(&self) -> Result<StatsReport> {

@@ -10,14 +10,27 @@ use crate::error::{Error, Result};
 use crate::soinn::Label;
 use crate::store::views::{StoredView, ViewSource};
 
-/// Labels from the wire: trims nothing, rejects empty parts, treats an empty instance as "none given".
+/// A label to learn, from the wire: trims nothing, treats an empty instance as "none given", and refuses
+/// what [`validate_label`] refuses.
 pub fn make_label(category: &str, instance: Option<&str>) -> Result<Label> {
-    let label = Label {
-        category: category.to_string(),
-        instance: instance.filter(|i| !i.is_empty()).map(str::to_string),
-    };
+    let label = wire_label(category, instance);
     validate_label(&label)?;
     Ok(label)
+}
+
+/// A label naming something already learned (to forget it): any non-blank label, so one learned before
+/// the rules of [`validate_label`] existed can still be named.
+pub fn existing_label(category: &str, instance: Option<&str>) -> Result<Label> {
+    let label = wire_label(category, instance);
+    super::labels::validate_existing_label(&label)?;
+    Ok(label)
+}
+
+fn wire_label(category: &str, instance: Option<&str>) -> Label {
+    Label {
+        category: category.to_string(),
+        instance: instance.filter(|i| !i.is_empty()).map(str::to_string),
+    }
 }
 
 fn unix_seconds() -> u64 {
@@ -225,7 +238,7 @@ impl Engine {
     }
 
     pub async fn forget(&self, category: &str, instance: Option<&str>) -> Result<Forgotten> {
-        let label = make_label(category, instance)?;
+        let label = existing_label(category, instance)?;
         self.learner().forget(label.category, label.instance).await
     }
 }

@@ -202,6 +202,18 @@ impl FeatureService {
         self.inner.config
     }
 
+    /// Why the service cannot embed anything now, if it cannot: shut down, or its thread has stopped (a
+    /// panic in the backend).
+    pub fn health(&self) -> Result<(), String> {
+        if self.inner.sender.read().is_none() {
+            return Err("the feature model is shut down".into());
+        }
+        match self.inner.worker.lock().as_ref() {
+            Some(worker) if !worker.is_finished() => Ok(()),
+            _ => Err("the feature-extraction thread has stopped".into()),
+        }
+    }
+
     /// Requests waiting for the worker (for metrics).
     pub fn queue_len(&self) -> usize {
         self.inner.sender.read().as_ref().map_or(0, Sender::len)

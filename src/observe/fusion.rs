@@ -35,7 +35,7 @@ pub const PROBABILITY_FLOOR: f64 = 1e-30;
 /// second, class-count-independent trigger for sharply peaked beliefs; with eight categories it is implied
 /// by the confidence threshold.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct ObservePolicy {
     /// Stop once the fused top-category probability reaches this.
     #[schema(minimum = 0, maximum = 1)]
@@ -44,12 +44,13 @@ pub struct ObservePolicy {
     #[schema(minimum = 0)]
     pub entropy_threshold: f32,
     /// Stop after this many views whatever the belief.
-    #[schema(minimum = 1)]
+    #[schema(minimum = 1, maximum = 1000)]
     pub max_views: usize,
     /// Weight of a view the learner calls unknown, in (0, 1].
     #[schema(exclusive_minimum = 0, maximum = 1)]
     pub unknown_weight: f32,
     /// Number of categories listed in a report.
+    #[schema(minimum = 1, maximum = 100)]
     pub top_k: usize,
     /// How next-view advice is chosen.
     pub step_rule: StepRule,
@@ -76,8 +77,13 @@ impl ObservePolicy {
         if !(self.entropy_threshold >= 0.0 && self.entropy_threshold.is_finite()) {
             return Err("entropy_threshold must be a non-negative number".into());
         }
-        if self.max_views == 0 {
-            return Err("max_views must be at least 1".into());
+        // Upper bounds far beyond any real session: a count in the billions is a client's bug (or a negative
+        // number wrapped around on its way here).
+        if self.max_views == 0 || self.max_views > 1000 {
+            return Err("max_views must lie in 1..=1000".into());
+        }
+        if self.top_k == 0 || self.top_k > 100 {
+            return Err("top_k must lie in 1..=100".into());
         }
         // A zero weight would leave a session of unknown views with no evidence at all.
         if !(self.unknown_weight > 0.0 && self.unknown_weight <= 1.0) {

@@ -15,11 +15,20 @@ use crate::error::{Error, Result};
 /// Key in the `meta` tree naming the feature model whose vectors the learner holds.
 const MODEL_ID_KEY: &[u8] = b"model_id";
 
+/// Key in the `meta` tree that readiness probes write.
+const HEALTH_KEY: &[u8] = b"health_probe";
+/// How long a write probe's answer stands, so frequent readiness checks cost one flush per period.
+const PROBE_PERIOD: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// When a write probe ran, and its answer.
+type Probe = (std::time::Instant, Result<(), String>);
+
 #[derive(Clone)]
 pub struct Store {
     db: sled::Db,
     path: PathBuf,
     schema_version: u32,
+    last_probe: std::sync::Arc<parking_lot::Mutex<Option<Probe>>>,
 }
 
 impl Store {
@@ -38,7 +47,34 @@ impl Store {
             db,
             path: path.to_path_buf(),
             schema_version,
+            last_probe: Default::default(),
         })
+    }
+
+    /// Whether the store still takes durable writes: a small write to the `meta` tree, flushed, answered
+    /// from the last probe within [`PROBE_PERIOD`]. Blocks for the flush.
+    pub fn probe_write(&self) -> Result<(), String> {
+        let mut last = self.last_probe.lock();
+        if let Some((at, answer)) = last.as_ref() {
+            if at.elapsed() < PROBE_PERIOD {
+                return answer.clone();
+            }
+        }
+        let answer = self
+            .write_probe()
+            .map_err(|e| format!("the store cannot be written: {e}"));
+        *last = Some((std::time::Instant::now(), answer.clone()));
+        answer
+    }
+
+    fn write_probe(&self) -> Result<()> {
+        let meta = self.tree(migrate::META_TREE)?;
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_millis() as u64)
+            .unwrap_or(0);
+        meta.insert(HEALTH_KEY, &now.to_le_bytes())?;
+        self.flush()
     }
 
     pub fn path(&self) -> &Path {

@@ -31,9 +31,14 @@ pub enum StopRule {
     CapturedAccuracy,
 }
 
+/// Largest patience, view count or per-arrival count a policy may ask for.
+pub const MAX_COUNT: usize = 1000;
+/// Most replay passes a policy may ask for.
+pub const MAX_REPLAY_PASSES: usize = 100;
+
 /// Settings of a teaching session. `Default` is the setting measured in `docs/evaluation.md`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct TeachPolicy {
     pub selection: Selection,
     pub stop: StopRule,
@@ -44,17 +49,19 @@ pub struct TeachPolicy {
     pub margin: f32,
     /// Arrivals in a row recognised on arrival (`Arrivals`), or additions without improvement
     /// (`CapturedAccuracy`), before the session stops.
-    #[schema(minimum = 1)]
+    #[schema(minimum = 1, maximum = 1000)]
     pub patience: usize,
     /// Never stop with fewer learned views than this.
+    #[schema(minimum = 0, maximum = 1000)]
     pub min_views: usize,
     /// Upper bound on learned views, at least `min_views`; `None` allows every captured view.
-    #[schema(minimum = 1)]
+    #[schema(minimum = 1, maximum = 1000)]
     pub max_views: Option<usize>,
     /// Views learned per arrival at most (the hardest first); the rest wait for later arrivals.
-    #[schema(minimum = 1)]
+    #[schema(minimum = 1, maximum = 1000)]
     pub per_arrival: usize,
     /// Passes over the learned set after each addition (the paper retrains on its growing set).
+    #[schema(minimum = 0, maximum = 100)]
     pub replay_passes: usize,
 }
 
@@ -90,8 +97,22 @@ impl TeachPolicy {
 
     pub fn validate(&self) -> Result<(), TeachError> {
         let bad = |m: &str| Err(TeachError::InvalidPolicy(m.to_string()));
-        if self.patience == 0 {
-            return bad("patience must be at least 1");
+        // Upper bounds far beyond any real session: a count in the billions is a client's bug (or a negative
+        // number wrapped around on its way here), and would pin the session's thread replaying.
+        if self.patience == 0 || self.patience > MAX_COUNT {
+            return bad("patience must lie in 1..=1000");
+        }
+        if self.min_views > MAX_COUNT {
+            return bad("min_views must lie in 0..=1000");
+        }
+        if self.max_views.is_some_and(|m| m > MAX_COUNT) {
+            return bad("max_views must lie in 1..=1000");
+        }
+        if self.per_arrival > MAX_COUNT {
+            return bad("per_arrival must lie in 1..=1000");
+        }
+        if self.replay_passes > MAX_REPLAY_PASSES {
+            return bad("replay_passes must lie in 0..=100");
         }
         if !(self.margin >= 0.0 && self.margin < 1.0) {
             return bad("margin must lie in [0, 1)");
@@ -134,8 +155,32 @@ mod tests {
                 per_arrival: 0,
                 ..TeachPolicy::default()
             },
+            TeachPolicy {
+                min_views: u32::MAX as usize,
+                ..TeachPolicy::default()
+            },
+            TeachPolicy {
+                replay_passes: MAX_REPLAY_PASSES + 1,
+                ..TeachPolicy::default()
+            },
+            TeachPolicy {
+                patience: MAX_COUNT + 1,
+                ..TeachPolicy::default()
+            },
         ] {
             assert!(bad.validate().is_err(), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn unknown_policy_fields_are_refused() {
+        assert!(serde_json::from_str::<TeachPolicy>(r#"{"patience": 3}"#).is_ok());
+        for bad in [
+            r#"{"patiense": 3}"#,
+            r#"{"min_views": -3}"#,
+            r#"{"confidence_threshold": 0.5}"#,
+        ] {
+            assert!(serde_json::from_str::<TeachPolicy>(bad).is_err(), "{bad}");
         }
     }
 }

@@ -464,6 +464,10 @@ impl TeachSession {
     /// learned). The private network is dropped.
     pub fn commit(&mut self) -> Result<CommitPlan, TeachError> {
         self.open()?;
+        // Committing nothing would report success for a session that taught nothing.
+        if self.views.is_empty() {
+            return Err(TeachError::NoViews);
+        }
         let position: std::collections::BTreeMap<usize, usize> = self
             .selected
             .iter()

@@ -376,20 +376,28 @@ pub fn decode_depth(input: &ImageInput, limits: &Limits) -> Result<DepthImage, I
     Ok(img)
 }
 
-/// Decodes a mask: non-zero is object. Grey PNG (any bit depth); for colour PNGs any non-zero
-/// colour channel counts, alpha is ignored.
+/// Decodes a mask: non-zero is object. A PNG of 8-bit (or fewer, e.g. 1-bit) channels; for colour PNGs any
+/// non-zero colour channel counts, alpha is ignored. A 16-bit PNG is refused: it is what a depth image
+/// looks like, so one posted as a mask is most likely a mix-up, and binarising it would hide that.
 pub fn decode_mask(input: &ImageInput, limits: &Limits) -> Result<GrayImage, ImageError> {
     let role = ImageRole::Mask;
     match input {
         ImageInput::Encoded(bytes) => {
-            let img = decode_encoded(role, bytes, &[ImageFormat::Png], limits, |_| true, "")?;
+            let eight_bit = |c: ColorType| c.bits_per_pixel() == 8 * u16::from(c.channel_count());
+            let img = decode_encoded(
+                role,
+                bytes,
+                &[ImageFormat::Png],
+                limits,
+                eight_bit,
+                "an 8-bit or 1-bit PNG",
+            )?;
             let (w, h) = (img.width(), img.height());
             let bin: Vec<u8> = match &img {
                 DynamicImage::ImageLuma8(i) => i.as_raw().iter().map(|&v| nz(v != 0)).collect(),
                 DynamicImage::ImageLumaA8(i) => {
                     i.as_raw().chunks_exact(2).map(|p| nz(p[0] != 0)).collect()
                 }
-                DynamicImage::ImageLuma16(i) => i.as_raw().iter().map(|&v| nz(v != 0)).collect(),
                 DynamicImage::ImageRgb8(i) => i
                     .as_raw()
                     .chunks_exact(3)
@@ -401,7 +409,7 @@ pub fn decode_mask(input: &ImageInput, limits: &Limits) -> Result<GrayImage, Ima
                     .map(|p| nz(p[..3].iter().any(|&v| v != 0)))
                     .collect(),
                 other => other
-                    .to_rgb16()
+                    .to_rgb8()
                     .as_raw()
                     .chunks_exact(3)
                     .map(|p| nz(p.iter().any(|&v| v != 0)))
@@ -774,6 +782,19 @@ mod tests {
             code(decode_crop(&enc(png_rgb(10, 10)), None, Some(&m), &l)),
             "empty_mask"
         );
+    }
+
+    #[test]
+    fn a_sixteen_bit_mask_is_refused_not_binarised() {
+        let l = Limits::default();
+        let rgb = enc(png_rgb(10, 10));
+        let sixteen = enc(png_gray16(10, 10, |x, _| 1000 * u16::from(x > 4)));
+        let refused = decode_crop(&rgb, None, Some(&sixteen), &l).expect_err("16-bit mask");
+        assert_eq!(refused.code(), "invalid_image");
+        assert!(refused.to_string().contains("8-bit"), "{refused}");
+        // Depth keeps its 16 bits, and an 8-bit mask is still a mask.
+        let eight = enc(png_gray8(10, 10, |x, _| u8::from(x > 4)));
+        assert!(decode_crop(&rgb, Some(&sixteen), Some(&eight), &l).is_ok());
     }
 
     #[test]

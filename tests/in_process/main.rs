@@ -6,6 +6,7 @@
 
 mod support;
 
+mod edges;
 mod engine_calibration;
 mod engine_observe;
 mod engine_recognition;

@@ -11,8 +11,8 @@ use crate::engine::observe::{ObservationClosed, ObservationOpened};
 use crate::engine::teach::{TeachCommitted, TeachStatus};
 use crate::engine::unknowns::{LabelledUnknown, SourceInfo, UnknownPage, UnknownSummary};
 use crate::engine::{
-    make_label, ClassInfo, Classification, CropInput, Forgotten, LearnResult, ScoredClass,
-    StatsReport,
+    existing_label, make_label, ClassInfo, Classification, CropInput, Forgotten, LearnResult,
+    ScoredClass, StatsReport,
 };
 use crate::error::Error;
 use crate::observe::{BeliefReport, ObservationStop, ObservePolicy, StepRule, Viewpoint};
@@ -66,7 +66,11 @@ pub fn label(label: Option<pb::Label>, field: &str) -> Result<Label, Error> {
 /// What the robot had answered: absent, or a label without category, means unknown.
 pub fn predicted_label(label: Option<pb::Label>) -> Result<Option<Label>, Error> {
     match label {
-        Some(p) if !p.category.is_empty() => self::label(Some(p), "predicted").map(Some),
+        // It names a label already learned, perhaps before today's label rules.
+        Some(p) if !p.category.is_empty() => {
+            let instance = (!p.instance.is_empty()).then_some(p.instance.as_str());
+            existing_label(&p.category, instance).map(Some)
+        }
         _ => Ok(None),
     }
 }

@@ -1,6 +1,7 @@
 //! gRPC front-end (tonic), generated from `proto/lore/v1/lore.proto`. Like the HTTP front-end it only converts
 //! messages (`convert`) and errors (`status`); the engine does the work.
 
+mod codec;
 mod convert;
 mod status;
 
