@@ -42,6 +42,13 @@ pub struct StorageUsage {
     /// of a store takes more than its live bytes too.
     pub reclaimable_bytes: u64,
 }
+/// Key in the `meta` tree that readiness probes write.
+const HEALTH_KEY: &[u8] = b"health_probe";
+/// How long a write probe's answer stands, so frequent readiness checks cost one flush per period.
+const PROBE_PERIOD: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// When a write probe ran, and its answer.
+type Probe = (std::time::Instant, Result<(), String>);
 
 #[derive(Clone)]
 pub struct Store {
@@ -49,6 +56,7 @@ pub struct Store {
     path: PathBuf,
     schema_version: u32,
     live: Arc<Mutex<Option<(Instant, u64)>>>,
+    last_probe: std::sync::Arc<parking_lot::Mutex<Option<Probe>>>,
 }
 
 impl Store {
@@ -90,7 +98,34 @@ impl Store {
             path: path.to_path_buf(),
             schema_version,
             live: Arc::new(Mutex::new(None)),
+            last_probe: Default::default(),
         })
+    }
+
+    /// Whether the store still takes durable writes: a small write to the `meta` tree, flushed, answered
+    /// from the last probe within [`PROBE_PERIOD`]. Blocks for the flush.
+    pub fn probe_write(&self) -> Result<(), String> {
+        let mut last = self.last_probe.lock();
+        if let Some((at, answer)) = last.as_ref() {
+            if at.elapsed() < PROBE_PERIOD {
+                return answer.clone();
+            }
+        }
+        let answer = self
+            .write_probe()
+            .map_err(|e| format!("the store cannot be written: {e}"));
+        *last = Some((std::time::Instant::now(), answer.clone()));
+        answer
+    }
+
+    fn write_probe(&self) -> Result<()> {
+        let meta = self.tree(migrate::META_TREE)?;
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_millis() as u64)
+            .unwrap_or(0);
+        meta.insert(HEALTH_KEY, &now.to_le_bytes())?;
+        self.flush()
     }
 
     pub fn path(&self) -> &Path {
