@@ -44,6 +44,9 @@ pub struct CompactReport {
     pub live_bytes: u64,
     pub trees: usize,
     pub records: u64,
+    /// False when the copy was no smaller than the store (small stores, where sled's fixed overhead
+    /// dominates): the copy is then discarded and the store left as it was.
+    pub swapped: bool,
 }
 
 /// How sled is configured for the store; compaction writes its copy with the same settings.
@@ -76,9 +79,15 @@ pub(super) fn open_db(config: sled::Config, path: &Path) -> Result<sled::Db> {
 /// holds it.
 pub fn compact(dir: &Path) -> Result<CompactReport> {
     let report = build(dir)?;
+    let temp = dir.join(TEMP_DIR);
+    if dir_bytes(&temp) >= report.before_bytes {
+        remove_dir(&temp)?;
+        return Ok(report);
+    }
     swap_in(dir, None)?;
     Ok(CompactReport {
         after_bytes: dir_bytes(dir),
+        swapped: true,
         ..report
     })
 }
@@ -99,6 +108,7 @@ fn build(dir: &Path) -> Result<CompactReport> {
         live_bytes,
         trees,
         records,
+        swapped: false,
     })
 }
 
@@ -356,7 +366,10 @@ mod tests {
         let last_id = fill(dir.path());
         let before = contents(dir.path());
         let report = compact(dir.path()).unwrap();
-        assert!(report.after_bytes < report.before_bytes, "{report:?}");
+        assert!(
+            report.swapped && report.after_bytes < report.before_bytes,
+            "{report:?}"
+        );
         assert_eq!(contents(dir.path()), before);
         assert!(!dir.path().join(TEMP_DIR).exists());
         assert!(!dir.path().join(OLD_DIR).exists());
@@ -364,6 +377,23 @@ mod tests {
             let db = sled_config(dir.path()).open().unwrap();
             assert!(db.generate_id().unwrap() > last_id);
         }
+    }
+
+    /// A store with nothing to reclaim would grow by sled's fixed overhead; it is left as it was.
+    #[test]
+    fn a_copy_no_smaller_than_the_store_is_discarded() {
+        let dir = tempfile::tempdir().unwrap();
+        {
+            let db = sled_config(dir.path()).open().unwrap();
+            db.insert(b"k", b"v").unwrap();
+            db.flush().unwrap();
+        }
+        let before = contents(dir.path());
+        let report = compact(dir.path()).unwrap();
+        assert!(!report.swapped, "{report:?}");
+        assert_eq!(report.after_bytes, report.before_bytes);
+        assert!(!dir.path().join(TEMP_DIR).exists());
+        assert_eq!(contents(dir.path()), before);
     }
 
     #[test]

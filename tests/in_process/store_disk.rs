@@ -169,7 +169,7 @@ async fn compaction_frees_what_forgetting_left_and_keeps_the_network() {
     let dir = engine.shutdown().await;
     let report = lore::store::compact::compact(dir.path()).expect("compacted");
     assert!(
-        report.after_bytes < report.before_bytes,
+        report.swapped && report.after_bytes < report.before_bytes,
         "compaction did not shrink the store: {report:?}"
     );
     let engine = support::wrap(support::reopen(&dir, |c| c.checkpoint_every = 32), dir);
