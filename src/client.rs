@@ -1,16 +1,75 @@
-//! The command-line client: talks to a running lore over HTTP, as a robot or tutor would.
+//! The command-line client: talks to a running lore over HTTP or HTTPS, as a robot or tutor would.
 
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 use std::time::Duration;
 
 use anyhow::{bail, Context};
-use reqwest::blocking::{multipart, Client};
+use reqwest::blocking::{multipart, Client, ClientBuilder};
 use serde_json::Value;
 
+/// Files for talking to a server over HTTPS: the CA that signed its certificate (no built-in roots are
+/// trusted) and, for mutual TLS, this client's certificate and key.
+#[derive(Debug, Clone, Default)]
+pub struct TlsFiles {
+    pub ca_cert: Option<PathBuf>,
+    pub client_cert: Option<PathBuf>,
+    pub client_key: Option<PathBuf>,
+}
+
+/// Set once from the command line before the first request; every request of a command goes to one server.
+static TLS: OnceLock<TlsFiles> = OnceLock::new();
+
+/// Uses `files` for every later request, after checking that they can be read.
+pub fn use_tls(files: TlsFiles) -> anyhow::Result<()> {
+    if files.ca_cert.is_some() || files.client_cert.is_some() || files.client_key.is_some() {
+        // Building a client reads and parses every file, so a bad one fails before any request.
+        with_tls(Client::builder(), &files)?.build()?;
+    }
+    TLS.set(files)
+        .map_err(|_| anyhow::anyhow!("TLS files are already set"))
+}
+
+fn with_tls(mut builder: ClientBuilder, files: &TlsFiles) -> anyhow::Result<ClientBuilder> {
+    let read = |path: &Path| {
+        std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))
+    };
+    if let Some(ca) = &files.ca_cert {
+        for root in reqwest::Certificate::from_pem_bundle(&read(ca)?)
+            .with_context(|| format!("{} is not a PEM certificate bundle", ca.display()))?
+        {
+            builder = builder.add_root_certificate(root);
+        }
+    }
+    match (&files.client_cert, &files.client_key) {
+        (Some(cert), Some(key)) => {
+            let mut pem = read(cert)?;
+            pem.push(b'\n');
+            pem.extend(read(key)?);
+            let identity = reqwest::Identity::from_pem(&pem).with_context(|| {
+                format!(
+                    "{} and {} are not a PEM certificate and key",
+                    cert.display(),
+                    key.display()
+                )
+            })?;
+            builder = builder.identity(identity);
+        }
+        (None, None) => {}
+        _ => bail!("--client-cert and --client-key go together"),
+    }
+    Ok(builder)
+}
+
+fn builder() -> anyhow::Result<ClientBuilder> {
+    match TLS.get() {
+        Some(files) => with_tls(Client::builder(), files),
+        None => Ok(Client::builder()),
+    }
+}
+
 pub fn client() -> anyhow::Result<Client> {
-    Ok(Client::builder()
-        .timeout(Duration::from_secs(300))
-        .build()?)
+    Ok(builder()?.timeout(Duration::from_secs(300)).build()?)
 }
 
 fn file_part(path: &Path) -> anyhow::Result<multipart::Part> {
@@ -198,10 +257,9 @@ pub fn fit_calibration(server: &str) -> anyhow::Result<Value> {
 
 /// True when the server answers `/readyz` with 200.
 pub fn probe(server: &str) -> bool {
-    Client::builder()
-        .timeout(Duration::from_secs(3))
-        .build()
+    builder()
         .ok()
+        .and_then(|b| b.timeout(Duration::from_secs(3)).build().ok())
         .and_then(|c| c.get(url(server, "/readyz")).send().ok())
         .is_some_and(|r| r.status().is_success())
 }

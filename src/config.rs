@@ -26,6 +26,25 @@ pub enum Backend {
     Candle,
 }
 
+/// Whether a server with a client CA insists on a client certificate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ClientAuth {
+    /// A connection without a certificate verified against the client CA is refused.
+    Required,
+    /// A certificate is verified when one is presented; connections without one are served anonymously.
+    Optional,
+}
+
+/// The certificate files of a TLS-serving configuration, checked for completeness.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TlsFiles {
+    pub cert: PathBuf,
+    pub key: PathBuf,
+    /// CA bundle client certificates are verified against, and whether one is required.
+    pub client_ca: Option<(PathBuf, ClientAuth)>,
+}
+
 #[derive(Debug, Clone, Args, Serialize)]
 pub struct Config {
     /// Directory holding the sled store.
@@ -160,6 +179,22 @@ pub struct Config {
     #[arg(long, env = "LORE_CALIBRATION_CAPACITY", default_value_t = 2048)]
     pub calibration_capacity: usize,
 
+    /// PEM certificate chain (leaf first) to serve HTTPS and gRPC over TLS with; needs `--tls-key`.
+    #[arg(long, env = "LORE_TLS_CERT")]
+    pub tls_cert: Option<PathBuf>,
+
+    /// PEM private key of `--tls-cert`.
+    #[arg(long, env = "LORE_TLS_KEY")]
+    pub tls_key: Option<PathBuf>,
+
+    /// PEM bundle of the CAs client certificates are verified against (mutual TLS); needs `--tls-cert`.
+    #[arg(long, env = "LORE_TLS_CLIENT_CA")]
+    pub tls_client_ca: Option<PathBuf>,
+
+    /// Whether a client certificate is required once `--tls-client-ca` is given (default: required).
+    #[arg(long, env = "LORE_TLS_CLIENT_AUTH", value_enum)]
+    pub tls_client_auth: Option<ClientAuth>,
+
     /// Seed for every randomised step (hole-filling order, learner), so runs are reproducible.
     #[arg(long, env = "LORE_SEED", default_value_t = 0)]
     pub seed: u64,
@@ -206,6 +241,40 @@ impl Config {
             new_instance_prior: self.new_instance_prior,
             ..crate::openset::OpenSetConfig::default()
         })
+    }
+
+    /// The TLS files to serve with, or `None` for plain TCP; a partial set is refused rather than guessed at.
+    pub fn tls(&self) -> Result<Option<TlsFiles>> {
+        let client_ca = match (&self.tls_client_ca, self.tls_client_auth) {
+            (Some(ca), auth) => Some((ca.clone(), auth.unwrap_or(ClientAuth::Required))),
+            (None, None) => None,
+            (None, Some(_)) => {
+                return Err(Error::Config(
+                    "--tls-client-auth needs --tls-client-ca (the CA client certificates are verified against)"
+                        .into(),
+                ))
+            }
+        };
+        match (&self.tls_cert, &self.tls_key) {
+            (Some(cert), Some(key)) => Ok(Some(TlsFiles {
+                cert: cert.clone(),
+                key: key.clone(),
+                client_ca,
+            })),
+            (None, None) if client_ca.is_none() => Ok(None),
+            (None, None) => Err(Error::Config(
+                "--tls-client-ca needs --tls-cert and --tls-key (client certificates are only asked for over TLS)"
+                    .into(),
+            )),
+            (Some(cert), None) => Err(Error::Config(format!(
+                "--tls-cert {} given without --tls-key: TLS needs both",
+                cert.display()
+            ))),
+            (None, Some(key)) => Err(Error::Config(format!(
+                "--tls-key {} given without --tls-cert: TLS needs both",
+                key.display()
+            ))),
+        }
     }
 
     pub fn idle_refresh(&self) -> Option<std::time::Duration> {
@@ -302,5 +371,60 @@ fn collect_env_names(command: &clap::Command, out: &mut Vec<(String, String)>) {
     }
     for sub in command.get_subcommands() {
         collect_env_names(sub, out);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn with_tls(
+        cert: Option<&str>,
+        key: Option<&str>,
+        ca: Option<&str>,
+        auth: Option<ClientAuth>,
+    ) -> Result<Option<TlsFiles>> {
+        let mut config = Config::with_data_dir(Path::new("unused"));
+        config.tls_cert = cert.map(PathBuf::from);
+        config.tls_key = key.map(PathBuf::from);
+        config.tls_client_ca = ca.map(PathBuf::from);
+        config.tls_client_auth = auth;
+        config.tls()
+    }
+
+    #[test]
+    fn tls_needs_both_certificate_and_key_and_a_client_ca_needs_tls() {
+        assert_eq!(with_tls(None, None, None, None).unwrap(), None);
+        let message = |r: Result<Option<TlsFiles>>| r.unwrap_err().to_string();
+        assert!(message(with_tls(Some("c.pem"), None, None, None)).contains("without --tls-key"));
+        assert!(message(with_tls(None, Some("k.pem"), None, None)).contains("without --tls-cert"));
+        assert!(
+            message(with_tls(None, None, Some("ca.pem"), None)).contains("--tls-client-ca needs")
+        );
+        assert!(message(with_tls(
+            Some("c"),
+            Some("k"),
+            None,
+            Some(ClientAuth::Optional)
+        ))
+        .contains("--tls-client-auth needs"));
+    }
+
+    #[test]
+    fn a_client_ca_requires_client_certificates_unless_told_otherwise() {
+        let files = with_tls(Some("c"), Some("k"), Some("ca"), None)
+            .unwrap()
+            .unwrap();
+        assert_eq!(
+            files.client_ca,
+            Some((PathBuf::from("ca"), ClientAuth::Required))
+        );
+        let files = with_tls(Some("c"), Some("k"), Some("ca"), Some(ClientAuth::Optional))
+            .unwrap()
+            .unwrap();
+        assert_eq!(
+            files.client_ca,
+            Some((PathBuf::from("ca"), ClientAuth::Optional))
+        );
     }
 }

@@ -14,6 +14,22 @@ use lore::vision::ImageInput;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    #[command(flatten)]
+    tls: ClientTls,
+}
+
+/// How the subcommands that call a server reach one over HTTPS (`--server https://...`).
+#[derive(Args)]
+struct ClientTls {
+    /// PEM CA bundle to trust for the server's certificate (no built-in roots are trusted).
+    #[arg(long, global = true, env = "LORE_CA_CERT")]
+    ca_cert: Option<PathBuf>,
+    /// PEM client certificate, for a server that verifies clients (mutual TLS); needs `--client-key`.
+    #[arg(long, global = true, env = "LORE_CLIENT_CERT")]
+    client_cert: Option<PathBuf>,
+    /// PEM private key of `--client-cert`.
+    #[arg(long, global = true, env = "LORE_CLIENT_KEY")]
+    client_key: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -192,6 +208,11 @@ fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
 }
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    lore::client::use_tls(lore::client::TlsFiles {
+        ca_cert: cli.tls.ca_cert,
+        client_cert: cli.tls.client_cert,
+        client_key: cli.tls.client_key,
+    })?;
     match cli.command {
         Command::Serve(config) => serve(*config)?,
         Command::SetupModel { model_dir } => {

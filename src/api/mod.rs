@@ -7,6 +7,7 @@ pub mod identity;
 pub mod metrics;
 pub mod openapi;
 pub mod server;
+pub mod tls;
 pub mod wire;
 
 /// Runs store-touching engine work off the async workers.

@@ -12,6 +12,7 @@ use tower_http::timeout::TimeoutLayer;
 
 use super::grpc::{pb, RecognitionServer, RecognitionService};
 use super::http;
+use super::tls::{self, FrontEnd, GrpcIdentityLayer, TlsServer};
 use crate::engine::Engine;
 use crate::error::{Error, Result};
 
@@ -29,6 +30,8 @@ pub async fn serve(
     on_bound: impl FnOnce(BoundAddrs) + Send,
 ) -> Result<()> {
     let config = engine.config().clone();
+    // Certificates first: a bad file stops start-up before any port is taken.
+    let tls = config.tls()?.map(TlsServer::load).transpose()?;
     let http_listener = TcpListener::bind(config.http_addr)
         .await
         .map_err(|e| Error::Config(format!("cannot bind HTTP on {}: {e}", config.http_addr)))?;
@@ -39,8 +42,10 @@ pub async fn serve(
         http: http_listener.local_addr()?,
         grpc: grpc_listener.local_addr()?,
     };
-    tracing::info!(addr = %bound.http, "lore http listening on {}", bound.http);
-    tracing::info!(addr = %bound.grpc, "lore grpc listening on {}", bound.grpc);
+    let over_tls = tls.is_some();
+    let mutual_tls = tls.as_ref().is_some_and(|tls| tls.verifies_clients());
+    tracing::info!(addr = %bound.http, tls = over_tls, mutual_tls, "lore http listening on {}", bound.http);
+    tracing::info!(addr = %bound.grpc, tls = over_tls, mutual_tls, "lore grpc listening on {}", bound.grpc);
     on_bound(bound);
 
     let (stop_tx, stop_rx) = watch::channel(false);
@@ -71,12 +76,21 @@ pub async fn serve(
         timeout,
     ));
     let mut http_stop = stop_rx.clone();
+    let http_tls = tls.clone();
     let http_task = tokio::spawn(async move {
-        axum::serve(http_listener, app)
-            .with_graceful_shutdown(async move {
-                let _ = http_stop.wait_for(|stop| *stop).await;
-            })
-            .await
+        let stopped = async move {
+            let _ = http_stop.wait_for(|stop| *stop).await;
+        };
+        match http_tls {
+            Some(tls) => {
+                tls::serve_http(tls.incoming(http_listener, FrontEnd::Http), app, stopped).await
+            }
+            None => {
+                axum::serve(http_listener, app)
+                    .with_graceful_shutdown(stopped)
+                    .await
+            }
+        }
     });
 
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
@@ -97,17 +111,33 @@ pub async fn serve(
     let reflection_v1 = reflection().build_v1().map_err(reflection_error)?;
     let reflection_v1alpha = reflection().build_v1alpha().map_err(reflection_error)?;
     let mut grpc_stop = stop_rx.clone();
+    let grpc_tls = tls.clone();
     let grpc_task = tokio::spawn(async move {
-        tonic::transport::Server::builder()
+        let stopped = async move {
+            let _ = grpc_stop.wait_for(|stop| *stop).await;
+        };
+        let router = tonic::transport::Server::builder()
             .timeout(timeout)
+            .layer(GrpcIdentityLayer)
             .add_service(health_service)
             .add_service(recognition)
             .add_service(reflection_v1)
-            .add_service(reflection_v1alpha)
-            .serve_with_incoming_shutdown(TcpListenerStream::new(grpc_listener), async move {
-                let _ = grpc_stop.wait_for(|stop| *stop).await;
-            })
-            .await
+            .add_service(reflection_v1alpha);
+        match grpc_tls {
+            Some(tls) => {
+                router
+                    .serve_with_incoming_shutdown(
+                        tls.incoming(grpc_listener, FrontEnd::Grpc),
+                        stopped,
+                    )
+                    .await
+            }
+            None => {
+                router
+                    .serve_with_incoming_shutdown(TcpListenerStream::new(grpc_listener), stopped)
+                    .await
+            }
+        }
     });
 
     let mut grace_rx = stop_rx;

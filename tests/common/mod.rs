@@ -1,6 +1,8 @@
 //! Shared helpers for end-to-end tests: the real `lore` binary on ephemeral ports over a temporary data dir.
 #![allow(dead_code)]
 
+pub mod pki;
+
 use std::io::{BufRead, BufReader};
 
 use image::imageops::FilterType;

@@ -4,6 +4,8 @@
 //! Every test opens its own engine over its own temporary store. The process-wide metrics registry is
 //! shared by all of them, so no test asserts on exact metric values.
 
+#[path = "../common/pki.rs"]
+mod pki;
 mod support;
 
 mod engine_calibration;
@@ -16,3 +18,4 @@ mod engine_unknowns;
 mod grpc;
 mod http;
 mod store_fixtures;
+mod tls;

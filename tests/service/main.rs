@@ -14,4 +14,5 @@ mod recognition_e2e;
 mod robot_eval;
 mod service_e2e;
 mod teach_e2e;
+mod tls_e2e;
 mod unknowns_e2e;
