@@ -4,6 +4,8 @@
 //! Every test opens its own engine over its own temporary store. The process-wide metrics registry is
 //! shared by all of them, so no test asserts on exact metric values.
 
+#[path = "../common/pki.rs"]
+mod pki;
 mod support;
 
 mod edges;
@@ -18,3 +20,4 @@ mod grpc;
 mod http;
 mod store_disk;
 mod store_fixtures;
+mod tls;

@@ -15,4 +15,5 @@ mod robot_eval;
 mod service_e2e;
 mod session_memory_e2e;
 mod teach_e2e;
+mod tls_e2e;
 mod unknowns_e2e;
