@@ -20,6 +20,8 @@ RUN apt-get update && apt-get install -y --no-install-recommends ca-certificates
 COPY --from=build /src/target/release/lore /usr/local/bin/lore
 COPY --from=model /opt/lore/models /opt/lore/models
 USER lore
+# Binding 0.0.0.0 needs API keys (LORE_API_KEYS, a file passed as a secret: see compose.yaml and
+# docs/security.md); without them lore refuses to start rather than serve an open port.
 ENV LORE_DATA_DIR=/var/lib/lore/data \
     LORE_MODEL_DIR=/opt/lore/models \
     LORE_HTTP_ADDR=0.0.0.0:8080 \

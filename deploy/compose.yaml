@@ -1,4 +1,7 @@
 # docker compose up -d   (see deploy/README.md)
+# The service binds all interfaces inside the container, so it refuses to start without API keys: create
+# deploy/secrets/api-keys.toml first (`lore keys new --name NAME --role ROLE` prints a key once and the line to
+# add; see docs/security.md). The file reaches the container as a secret, never as an image layer or variable.
 services:
   lore:
     build:
@@ -11,14 +14,20 @@ services:
     environment:
       RUST_LOG: info
       LORE_LOG_FORMAT: json
-      # TLS (docs/security.md): mount the certificates read-only and name them, e.g.
-      # LORE_TLS_CERT: /run/secrets/lore/server.pem
-      # LORE_TLS_KEY: /run/secrets/lore/server-key.pem
-      # LORE_TLS_CLIENT_CA: /run/secrets/lore/client-ca.pem   # mutual TLS
+      LORE_API_KEYS: /run/secrets/lore-api-keys
+      # TLS (docs/security.md): add the certificate and key (and a client CA for mutual TLS) as secrets below
+      # and name them:
+      # LORE_TLS_CERT: /run/secrets/lore-tls-cert
+      # LORE_TLS_KEY: /run/secrets/lore-tls-key
+      # LORE_TLS_CLIENT_CA: /run/secrets/lore-tls-client-ca
+    secrets:
+      - lore-api-keys
     volumes:
       - lore-data:/var/lib/lore
-      # - ./certs:/run/secrets/lore:ro
     stop_grace_period: 30s
     restart: unless-stopped
+secrets:
+  lore-api-keys:
+    file: ./secrets/api-keys.toml
 volumes:
   lore-data:
