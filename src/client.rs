@@ -7,9 +7,25 @@ use anyhow::{bail, Context};
 use reqwest::blocking::{multipart, Client};
 use serde_json::Value;
 
+static API_KEY: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+
+/// The key every later request sends as `authorization: Bearer <key>` (`--api-key`, `LORE_API_KEY`).
+pub fn set_api_key(key: String) {
+    let _ = API_KEY.set(key);
+}
+
 pub fn client() -> anyhow::Result<Client> {
+    let mut headers = reqwest::header::HeaderMap::new();
+    if let Some(key) = API_KEY.get() {
+        let mut value = reqwest::header::HeaderValue::from_str(&format!("Bearer {key}"))
+            .context("the API key is not a valid header value")?;
+        // Kept out of debug output.
+        value.set_sensitive(true);
+        headers.insert(reqwest::header::AUTHORIZATION, value);
+    }
     Ok(Client::builder()
         .timeout(Duration::from_secs(300))
+        .default_headers(headers)
         .build()?)
 }
 

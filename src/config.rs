@@ -163,6 +163,39 @@ pub struct Config {
     /// Seed for every randomised step (hole-filling order, learner), so runs are reproducible.
     #[arg(long, env = "LORE_SEED", default_value_t = 0)]
     pub seed: u64,
+
+    #[command(flatten)]
+    pub access: AccessConfig,
+}
+
+/// Access control: API keys, and how fast each role's keys may call. See docs/security.md.
+#[derive(Debug, Clone, Args, Serialize)]
+pub struct AccessConfig {
+    /// TOML file of accepted API keys (`[[key]] name, role, sha256`) and client certificate subjects
+    /// (`[[client]] subject, role`); reloaded on SIGHUP and when it changes. Without it (and without
+    /// `LORE_API_KEY_<NAME>` variables) every caller is `anonymous` and only loopback addresses may be bound.
+    #[arg(long, env = "LORE_API_KEYS")]
+    pub api_keys: Option<PathBuf>,
+
+    /// Serve without keys on a non-loopback address (anyone who reaches the port may do anything).
+    #[arg(long, env = "LORE_ALLOW_UNAUTHENTICATED", default_value_t = false)]
+    pub allow_unauthenticated: bool,
+
+    /// Requests per second each robot key may make (burst: two seconds' worth); 0 is unlimited.
+    #[arg(long, env = "LORE_RATE_LIMIT_ROBOT", default_value_t = 200.0)]
+    pub rate_limit_robot: f64,
+
+    /// Requests per second each tutor key may make; 0 is unlimited.
+    #[arg(long, env = "LORE_RATE_LIMIT_TUTOR", default_value_t = 200.0)]
+    pub rate_limit_tutor: f64,
+
+    /// Requests per second each operator key may make; 0 is unlimited.
+    #[arg(long, env = "LORE_RATE_LIMIT_OPERATOR", default_value_t = 100.0)]
+    pub rate_limit_operator: f64,
+
+    /// Requests per second each monitor (metrics scrape) key may make; 0 is unlimited.
+    #[arg(long, env = "LORE_RATE_LIMIT_MONITOR", default_value_t = 10.0)]
+    pub rate_limit_monitor: f64,
 }
 
 /// Softmax temperature over the learner's distances; see docs/evaluation.md for how it was chosen.

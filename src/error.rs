@@ -34,6 +34,18 @@ pub enum Error {
     Overloaded(String),
     #[error("{0}")]
     Conflict(String),
+    /// No key, a malformed one, or one that is not configured.
+    #[error("{0}")]
+    Unauthenticated(String),
+    /// A valid key whose role does not allow the operation; the message names the role needed.
+    #[error("{0}")]
+    Forbidden(String),
+    /// The key's token bucket is empty.
+    #[error("{message}")]
+    RateLimited {
+        message: String,
+        retry_after_secs: u64,
+    },
     #[error("not ready: {0}")]
     NotReady(String),
     #[error("model error: {0}")]
@@ -57,6 +69,18 @@ pub enum Error {
 }
 
 impl Error {
+    /// Seconds a client should wait before trying again, for refusals that pass with time.
+    pub fn retry_after_secs(&self) -> Option<u64> {
+        match self {
+            Error::RateLimited {
+                retry_after_secs, ..
+            } => Some(*retry_after_secs),
+            // A full inference or learner queue drains within about a second.
+            Error::Overloaded(_) => Some(1),
+            _ => None,
+        }
+    }
+
     /// The stable machine-readable code, part of the wire contract.
     pub fn code(&self) -> &'static str {
         match self {
@@ -70,6 +94,9 @@ impl Error {
             Error::UnsupportedMediaType(_) => "unsupported_media_type",
             Error::Overloaded(_) => "overloaded",
             Error::Conflict(_) => "conflict",
+            Error::Unauthenticated(_) => "unauthenticated",
+            Error::Forbidden(_) => "forbidden",
+            Error::RateLimited { .. } => "rate_limited",
             Error::NotReady(_) => "not_ready",
             Error::Model(_) => "model_error",
             Error::Storage(_) => "storage_error",

@@ -4,6 +4,7 @@
 //! an RGB and a surface-normals image (`vision`), described by CNN features (`features`), and learned one at a
 //! time by a supervised LB-SOINN (`soinn`). One [`engine::Engine`] serves both front-ends in [`api`].
 
+pub mod access;
 pub mod api;
 pub mod baselines;
 pub mod calibration;

@@ -14,6 +14,9 @@ use lore::vision::ImageInput;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// API key the client commands send (`authorization: Bearer`); see `lore keys new`.
+    #[arg(long, env = "LORE_API_KEY", global = true, hide_env_values = true)]
+    api_key: Option<String>,
 }
 
 #[derive(Subcommand)]
@@ -103,10 +106,28 @@ enum Command {
     Rebuild(Box<Config>),
     /// Evaluate lore and baseline learners on a dataset folder with the papers' protocols.
     Eval(Box<lore::eval::EvalArgs>),
+    /// Manage API keys.
+    Keys {
+        #[command(subcommand)]
+        action: KeysAction,
+    },
     /// Exit 0 when a running server is ready (for container health checks).
     Probe {
         #[arg(long, env = "LORE_SERVER", default_value = "http://127.0.0.1:8080")]
         server: String,
+    },
+}
+
+#[derive(Subcommand)]
+enum KeysAction {
+    /// Print a fresh random key (once: it is not stored anywhere) and the keys-file entry with its hash.
+    New {
+        /// The key's name: the actor in logs and the audit trail.
+        #[arg(long)]
+        name: String,
+        /// monitor, robot, tutor or operator.
+        #[arg(long)]
+        role: String,
     },
 }
 
@@ -192,7 +213,27 @@ fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
 }
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    if let Some(key) = cli.api_key {
+        lore::client::set_api_key(key);
+    }
     match cli.command {
+        Command::Keys {
+            action: KeysAction::New { name, role },
+        } => {
+            let role = lore::access::Role::parse(&role).with_context(|| {
+                format!("unknown role `{role}`; known: monitor, robot, tutor, operator")
+            })?;
+            let key = lore::access::keys::generate_key();
+            let entry = lore::access::keys::toml_entry(&name, role, &key);
+            // Validate the entry as the server will read it.
+            lore::access::keys::KeySet::parse(&entry, "the new entry")?;
+            eprintln!(
+                "API key for `{name}` ({role}); shown once, give it to the client (LORE_API_KEY):"
+            );
+            println!("{key}");
+            eprintln!("\nAdd to the keys file (--api-keys); the server reloads it by itself:\n");
+            println!("{entry}");
+        }
         Command::Serve(config) => serve(*config)?,
         Command::SetupModel { model_dir } => {
             lore::logging::init("info", config::LogFormat::Text);
@@ -322,7 +363,16 @@ fn serve(config: Config) -> anyhow::Result<()> {
         .enable_all()
         .thread_name("lore-io")
         .build()?;
+    let gate = lore::access::Gate::from_config(&config.access, std::env::vars())?;
+    lore::api::auth::check_binding(&config, gate.enforced())?;
+    drop(gate);
     let engine = lore::Engine::open(config)?;
+    if engine.gate().enforced() {
+        tracing::info!(keys = engine.gate().key_count(), "API keys required");
+        runtime.spawn(lore::api::auth::watch_keys(engine.clone()));
+    } else {
+        tracing::info!("no API keys configured: every caller is `anonymous`");
+    }
     runtime.block_on(lore::api::server::serve(
         engine,
         lore::api::server::shutdown_signal(),

@@ -33,6 +33,8 @@ pub struct Metrics {
     unknowns_queued: IntGauge,
     unknown_evictions: IntCounter,
     calibration_evidence: IntGauge,
+    auth_refusals: IntCounterVec,
+    rate_limited: IntCounterVec,
 }
 
 const LATENCY_BUCKETS: &[f64] = &[
@@ -98,6 +100,22 @@ impl Metrics {
             "Held-out samples the calibration report is computed on",
         )
         .expect("static metric definition");
+        let auth_refusals = IntCounterVec::new(
+            Opts::new(
+                "auth_refusals_total",
+                "Requests refused by access control, by reason",
+            ),
+            &["reason"],
+        )
+        .expect("static metric definition");
+        let rate_limited = IntCounterVec::new(
+            Opts::new(
+                "rate_limited_total",
+                "Requests refused because the key's rate limit was reached, by role",
+            ),
+            &["role"],
+        )
+        .expect("static metric definition");
         let build_info =
             IntGaugeVec::new(Opts::new("build_info", "Build information"), &["version"])
                 .expect("static metric definition");
@@ -122,6 +140,8 @@ impl Metrics {
             Box::new(unknowns_queued.clone()),
             Box::new(unknown_evictions.clone()),
             Box::new(calibration_evidence.clone()),
+            Box::new(auth_refusals.clone()),
+            Box::new(rate_limited.clone()),
         ] {
             registry
                 .register(collector)
@@ -140,7 +160,18 @@ impl Metrics {
             unknowns_queued,
             unknown_evictions,
             calibration_evidence,
+            auth_refusals,
+            rate_limited,
         }
+    }
+
+    /// `reason`: `missing_key`, `malformed`, `unknown_key`, `unknown_client`, `forbidden`, `rate_limited`.
+    pub fn count_auth_refusal(&self, reason: &str) {
+        self.auth_refusals.with_label_values(&[reason]).inc();
+    }
+
+    pub fn count_rate_limited(&self, role: &str) {
+        self.rate_limited.with_label_values(&[role]).inc();
     }
 
     pub fn set_unknowns_queued(&self, queued: i64) {

@@ -27,6 +27,8 @@ const LAYERS: &[&[&str]] = &[
     // Teaching sessions (they advise viewpoints) and durable state.
     &["teach", "store"],
     &["config"],
+    // Who may do what: keys, roles, rate limits (read from the configuration).
+    &["access"],
     &["engine", "logging"],
     // Front-ends and the research harness, which drive the engine.
     &["api", "eval"],

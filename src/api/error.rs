@@ -29,7 +29,9 @@ pub fn status_of(error: &Error) -> StatusCode {
         Error::NotFound(_) | Error::UnknownNotFound(_) => StatusCode::NOT_FOUND,
         Error::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
         Error::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
-        Error::Overloaded(_) => StatusCode::TOO_MANY_REQUESTS,
+        Error::Overloaded(_) | Error::RateLimited { .. } => StatusCode::TOO_MANY_REQUESTS,
+        Error::Unauthenticated(_) => StatusCode::UNAUTHORIZED,
+        Error::Forbidden(_) => StatusCode::FORBIDDEN,
         Error::Conflict(_) | Error::ModelMismatch { .. } => StatusCode::CONFLICT,
         Error::NotReady(_) | Error::ShuttingDown => StatusCode::SERVICE_UNAVAILABLE,
         Error::Model(_)
@@ -69,7 +71,18 @@ impl IntoResponse for ApiError {
         if status.is_server_error() {
             tracing::error!(code = self.0.code(), error = %self.0, "request failed");
         }
-        error_response(status, self.0.code(), self.0.to_string())
+        let mut response = error_response(status, self.0.code(), self.0.to_string());
+        let headers = response.headers_mut();
+        if let Some(secs) = self.0.retry_after_secs() {
+            headers.insert(axum::http::header::RETRY_AFTER, secs.into());
+        }
+        if matches!(self.0, Error::Unauthenticated(_)) {
+            headers.insert(
+                axum::http::header::WWW_AUTHENTICATE,
+                axum::http::HeaderValue::from_static("Bearer realm=\"lore\""),
+            );
+        }
+        response
     }
 }
 

@@ -19,6 +19,7 @@ use utoipa::ToSchema;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
+use super::auth::Acting;
 use super::error::{error_response, ApiError, ApiJson, ApiResult, ErrorBody};
 use super::wire::{self, JsonOrForm};
 use super::{blocking, openapi};
@@ -34,6 +35,7 @@ pub fn api_routes() -> OpenApiRouter<Engine> {
         .routes(routes!(metrics_text))
         .routes(routes!(openapi_document))
         .routes(routes!(stats))
+        .routes(routes!(audit))
         .routes(routes!(list_classes))
         .routes(routes!(forget_category))
         .routes(routes!(forget_instance))
@@ -76,6 +78,10 @@ pub fn router(engine: Engine) -> Router {
     let body_limit = engine.config().max_body_bytes;
     let (routes, _) = api_routes().split_for_parts();
     routes
+        .route_layer(middleware::from_fn_with_state(
+            engine.clone(),
+            super::auth::gate,
+        ))
         .fallback(unknown_route)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(body_limit))
@@ -203,6 +209,46 @@ async fn stats(State(engine): State<Engine>) -> ApiResult<crate::engine::StatsRe
 }
 
 #[derive(Serialize, ToSchema)]
+struct AuditList {
+    /// Newest first.
+    mutations: Vec<crate::engine::audit::AuditEntry>,
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct AuditQuery {
+    actor: Option<String>,
+    limit: Option<u64>,
+    before: Option<u64>,
+}
+
+/// The audit trail: recent mutations with their actors, newest first (the newest 10,000 are kept).
+#[utoipa::path(get, path = "/v1/audit", tag = "service", operation_id = "listAudit",
+    params(
+        ("actor" = Option<String>, Query, description = "Only this actor's mutations (a key name, certificate subject or `anonymous`)"),
+        ("limit" = Option<u64>, Query, minimum = 1, maximum = 1000, description = "Most entries (default 100)"),
+        ("before" = Option<u64>, Query, description = "Only entries older than this id (the last id of the previous page)"),
+    ),
+    responses(
+        (status = 200, description = "Recent mutations", body = AuditList),
+        (status = 400, description = "`invalid_request`: bad `limit` or `before`, or an unknown parameter", body = ErrorBody),
+        (status = 500, description = "Storage failure", body = ErrorBody),
+    ))]
+async fn audit(
+    State(engine): State<Engine>,
+    query: Result<axum::extract::Query<AuditQuery>, axum::extract::rejection::QueryRejection>,
+) -> ApiResult<AuditList> {
+    let axum::extract::Query(query) =
+        query.map_err(|e| ApiError(Error::InvalidRequest(e.body_text())))?;
+    let limit = query
+        .limit
+        .map(|l| usize::try_from(l).unwrap_or(usize::MAX));
+    let mutations =
+        blocking(move || engine.audit(query.actor.as_deref(), query.before, limit)).await?;
+    Ok(ApiJson(AuditList { mutations }))
+}
+
+#[derive(Serialize, ToSchema)]
 struct ClassList {
     classes: Vec<crate::engine::ClassInfo>,
 }
@@ -269,7 +315,7 @@ struct LearnResults {
         (status = 500, description = "Model or storage failure", body = ErrorBody),
     ))]
 async fn learn_examples(
-    State(engine): State<Engine>,
+    Acting(engine): Acting,
     body: JsonOrForm<wire::ExamplesJson>,
 ) -> ApiResult<LearnResults> {
     let examples = match body {
@@ -308,7 +354,7 @@ async fn learn_examples(
         (status = 500, description = "Model or storage failure", body = ErrorBody),
     ))]
 async fn correct(
-    State(engine): State<Engine>,
+    Acting(engine): Acting,
     body: JsonOrForm<wire::CorrectionJson>,
 ) -> ApiResult<LearnResult> {
     let (crop, label, predicted) = match body {
@@ -346,7 +392,7 @@ struct ForgetResult {
         (status = 500, description = "Storage failure", body = ErrorBody),
     ))]
 async fn forget_category(
-    State(engine): State<Engine>,
+    Acting(engine): Acting,
     Path(category): Path<String>,
 ) -> ApiResult<ForgetResult> {
     let done = engine.forget(&category, None).await?;
@@ -371,7 +417,7 @@ async fn forget_category(
         (status = 500, description = "Storage failure", body = ErrorBody),
     ))]
 async fn forget_instance(
-    State(engine): State<Engine>,
+    Acting(engine): Acting,
     Path((category, instance)): Path<(String, String)>,
 ) -> ApiResult<ForgetResult> {
     let done = engine.forget(&category, Some(&instance)).await?;
@@ -391,7 +437,7 @@ async fn forget_instance(
         (status = 429, description = "`overloaded`: too many open sessions", body = ErrorBody),
     ))]
 async fn open_observation(
-    State(engine): State<Engine>,
+    Acting(engine): Acting,
     body: Result<axum::body::Bytes, axum::extract::rejection::BytesRejection>,
 ) -> ApiResult<crate::engine::observe::ObservationOpened> {
     let body = body.map_err(|e| {
@@ -423,7 +469,7 @@ async fn open_observation(
         (status = 500, description = "Model failure", body = ErrorBody),
     ))]
 async fn observe_view(
-    State(engine): State<Engine>,
+    Acting(engine): Acting,
     Path(id): Path<String>,
     body: JsonOrForm<wire::ObserveViewJson>,
 ) -> ApiResult<crate::engine::observe::ObservationStep> {
@@ -445,7 +491,7 @@ async fn observe_view(
         (status = 404, description = "`not_found`: no open session with this id", body = ErrorBody),
     ))]
 async fn get_observation(
-    State(engine): State<Engine>,
+    Acting(engine): Acting,
     Path(id): Path<String>,
 ) -> ApiResult<crate::observe::BeliefReport> {
     Ok(ApiJson(engine.observation(&id)?))
@@ -459,7 +505,7 @@ async fn get_observation(
         (status = 404, description = "`not_found`: no open session with this id", body = ErrorBody),
     ))]
 async fn close_observation(
-    State(engine): State<Engine>,
+    Acting(engine): Acting,
     Path(id): Path<String>,
 ) -> ApiResult<crate::engine::observe::ObservationClosed> {
     Ok(ApiJson(engine.close_observation(&id)?))
@@ -479,7 +525,7 @@ use crate::engine::teach::{TeachCommitted, TeachStatus};
         (status = 500, description = "Storage failure", body = ErrorBody),
     ))]
 async fn open_teach(
-    State(engine): State<Engine>,
+    Acting(engine): Acting,
     ApiJson(request): ApiJson<wire::OpenTeachJson>,
 ) -> ApiResult<TeachStatus> {
     Ok(ApiJson(engine.open_teach(
@@ -512,7 +558,7 @@ async fn open_teach(
         (status = 500, description = "Model failure", body = ErrorBody),
     ))]
 async fn add_teach_views(
-    State(engine): State<Engine>,
+    Acting(engine): Acting,
     Path(id): Path<String>,
     query: Result<
         axum::extract::Query<wire::TeachViewsQuery>,
@@ -548,10 +594,7 @@ async fn add_teach_views(
         (status = 200, description = "Status", body = TeachStatus),
         (status = 404, description = "`not_found`: no open session with this id", body = ErrorBody),
     ))]
-async fn teach_status(
-    State(engine): State<Engine>,
-    Path(id): Path<String>,
-) -> ApiResult<TeachStatus> {
+async fn teach_status(Acting(engine): Acting, Path(id): Path<String>) -> ApiResult<TeachStatus> {
     Ok(ApiJson(engine.teach_status(&id)?))
 }
 
@@ -566,10 +609,7 @@ async fn teach_status(
         (status = 503, description = "`shutting_down`", body = ErrorBody),
         (status = 500, description = "Storage failure", body = ErrorBody),
     ))]
-async fn commit_teach(
-    State(engine): State<Engine>,
-    Path(id): Path<String>,
-) -> ApiResult<TeachCommitted> {
+async fn commit_teach(Acting(engine): Acting, Path(id): Path<String>) -> ApiResult<TeachCommitted> {
     Ok(ApiJson(engine.commit_teach(&id).await?))
 }
 
@@ -581,10 +621,7 @@ async fn commit_teach(
         (status = 404, description = "`not_found`: no open session with this id", body = ErrorBody),
         (status = 409, description = "`conflict`: the session is already closed", body = ErrorBody),
     ))]
-async fn abort_teach(
-    State(engine): State<Engine>,
-    Path(id): Path<String>,
-) -> ApiResult<TeachStatus> {
+async fn abort_teach(Acting(engine): Acting, Path(id): Path<String>) -> ApiResult<TeachStatus> {
     Ok(ApiJson(engine.abort_teach(&id)?))
 }
 
@@ -769,7 +806,7 @@ async fn unknown_crop(
         (status = 500, description = "Storage failure", body = ErrorBody),
     ))]
 async fn label_unknown(
-    State(engine): State<Engine>,
+    Acting(engine): Acting,
     Path(id): Path<String>,
     ApiJson(label): ApiJson<wire::LabelJson>,
 ) -> ApiResult<LabelledUnknown> {
@@ -787,7 +824,7 @@ async fn label_unknown(
         (status = 500, description = "Storage failure", body = ErrorBody),
     ))]
 async fn dismiss_unknown(
-    State(engine): State<Engine>,
+    Acting(engine): Acting,
     Path(id): Path<String>,
 ) -> ApiResult<wire::UnknownJson> {
     let id = unknown_id(&id)?;
@@ -805,7 +842,7 @@ async fn dismiss_unknown(
         (status = 500, description = "Storage failure", body = ErrorBody),
     ))]
 async fn fit_calibration(
-    State(engine): State<Engine>,
+    Acting(engine): Acting,
 ) -> ApiResult<crate::engine::calibration::CalibrationFit> {
     Ok(ApiJson(blocking(move || engine.fit_calibration()).await?))
 }

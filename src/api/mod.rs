@@ -1,5 +1,6 @@
 //! Wire front-ends over the shared [`crate::engine::Engine`].
 
+pub mod auth;
 pub mod error;
 pub mod grpc;
 pub mod http;

@@ -376,6 +376,10 @@ impl Engine {
         self.store()
             .tree(META_TREE)?
             .insert(TEMPERATURE_KEY, &temperature.to_be_bytes())?;
+        self.audit_after(
+            "fit_calibration",
+            format!("temperature {previous} -> {temperature}"),
+        );
         self.store().flush()?;
         self.set_temperature(temperature, true);
         tracing::info!(

@@ -12,6 +12,7 @@ use tokio::sync::oneshot;
 use crate::error::{Error, Result};
 use crate::soinn::Label;
 use crate::soinn::{LearnOutcome, Soinn, SoinnConfig, SoinnError};
+use crate::store::audit::AuditNote;
 use crate::store::learner::{Alongside, JournalEntry, LearnerStore, NewView};
 use crate::store::views::StoredView;
 
@@ -47,6 +48,7 @@ enum Command {
     Forget {
         category: String,
         instance: Option<String>,
+        audit: Option<AuditNote>,
         reply: oneshot::Sender<Result<Forgotten>>,
     },
     Checkpoint {
@@ -208,10 +210,21 @@ impl Learner {
     }
 
     pub async fn forget(&self, category: String, instance: Option<String>) -> Result<Forgotten> {
+        self.forget_with(category, instance, None).await
+    }
+
+    /// Forgets, writing `audit` in the journal entry's transaction.
+    pub async fn forget_with(
+        &self,
+        category: String,
+        instance: Option<String>,
+        audit: Option<AuditNote>,
+    ) -> Result<Forgotten> {
         let (reply, rx) = oneshot::channel();
         self.send(Command::Forget {
             category,
             instance,
+            audit,
             reply,
         })?;
         rx.await.map_err(|_| Error::ShuttingDown)?
@@ -307,9 +320,10 @@ impl Writer {
                 Command::Forget {
                     category,
                     instance,
+                    audit,
                     reply,
                 } => {
-                    let _ = reply.send(self.forget(category, instance));
+                    let _ = reply.send(self.forget(category, instance, audit));
                 }
                 Command::Checkpoint { reply } => {
                     let _ = reply.send(self.checkpoint());
@@ -429,7 +443,12 @@ impl Writer {
         }
     }
 
-    fn forget(&mut self, category: String, instance: Option<String>) -> Result<Forgotten> {
+    fn forget(
+        &mut self,
+        category: String,
+        instance: Option<String>,
+        audit: Option<AuditNote>,
+    ) -> Result<Forgotten> {
         let known = self.network.read().classes().iter().any(|label| {
             label.category == category
                 && instance
@@ -461,6 +480,7 @@ impl Writer {
             &[],
             &Alongside {
                 removed_views,
+                audit,
                 ..Alongside::default()
             },
         )?;

@@ -2,6 +2,7 @@
 //! types into these calls and [`crate::error::Error`] back into wire errors.
 
 pub mod answer;
+pub mod audit;
 pub mod calibration;
 pub mod heldout;
 pub mod learner;
@@ -34,14 +35,26 @@ pub use perceive::{CropInput, Perceived, Perceiver, Timings};
 pub use recognition::make_label;
 pub use stats::{ClassInfo, InstanceInfo, StatsReport};
 
-/// Cheap to clone; all state lives behind one `Arc`.
+/// Cheap to clone; all state lives behind one `Arc`. A handle also says on whose behalf it acts
+/// ([`Engine::acting_as`]): mutations record that actor in logs and the audit trail.
 #[derive(Clone)]
 pub struct Engine {
     inner: Arc<Inner>,
+    actor: Actor,
+}
+
+/// Who a handle acts for.
+#[derive(Clone)]
+struct Actor {
+    name: Arc<str>,
+    /// Whether sessions other actors opened are visible (tutors and operators, and everyone while no keys are
+    /// configured).
+    sees_all: bool,
 }
 
 struct Inner {
     config: Config,
+    gate: crate::access::Gate,
     store: Store,
     started: Instant,
     perceiver: Perceiver,
@@ -101,6 +114,7 @@ impl Engine {
 
     /// As [`Engine::open`], with an already running feature service (shared by tools that open several engines).
     pub fn open_with_features(config: Config, features: FeatureService) -> Result<Self> {
+        let gate = crate::access::Gate::from_config(&config.access, std::env::vars())?;
         let store = Store::open(&config.data_dir)?;
         tracing::info!(
             data_dir = %config.data_dir.display(),
@@ -166,8 +180,13 @@ impl Engine {
         };
         tracing::info!(model = %model_id, backend = backend_name(config.backend), "feature model loaded");
         Ok(Self {
+            actor: Actor {
+                name: Arc::from(crate::access::ANONYMOUS),
+                sees_all: true,
+            },
             inner: Arc::new(Inner {
                 config,
+                gate,
                 store,
                 started: Instant::now(),
                 perceiver,
@@ -186,6 +205,32 @@ impl Engine {
 
     pub fn config(&self) -> &Config {
         &self.inner.config
+    }
+
+    /// Who may call, as configured; the front-ends ask it about every request.
+    pub fn gate(&self) -> &crate::access::Gate {
+        &self.inner.gate
+    }
+
+    /// A handle acting for `caller`.
+    pub fn acting_as(&self, caller: &crate::access::Caller) -> Engine {
+        Engine {
+            inner: self.inner.clone(),
+            actor: Actor {
+                name: Arc::from(caller.actor.as_str()),
+                sees_all: caller.role.sees_all_sessions(),
+            },
+        }
+    }
+
+    /// The actor this handle acts for (`anonymous` unless [`Engine::acting_as`] said otherwise).
+    pub fn actor(&self) -> &str {
+        &self.actor.name
+    }
+
+    /// Whether this handle may see a session `opener` opened.
+    fn may_see(&self, opener: &str) -> bool {
+        self.actor.sees_all || *self.actor.name == *opener
     }
 
     pub fn store(&self) -> &Store {

@@ -16,6 +16,8 @@ use crate::store::unknowns::{StoredPrediction, UnknownSource, UnknownStore};
 /// An open session: the fused belief, and the view a tutor would be asked about if it ends unsure.
 pub struct ObservationEntry {
     pub session: ObservationSession,
+    /// The actor who opened the session; only they (and tutors, operators) may see it.
+    opener: String,
     views: u32,
     candidate: Option<Candidate>,
 }
@@ -30,9 +32,10 @@ struct Candidate {
 }
 
 impl ObservationEntry {
-    fn new(policy: ObservePolicy) -> Self {
+    fn new(policy: ObservePolicy, opener: &str) -> Self {
         Self {
             session: ObservationSession::new(policy),
+            opener: opener.to_owned(),
             views: 0,
             candidate: None,
         }
@@ -107,8 +110,24 @@ impl Engine {
         policy.validate().map_err(Error::InvalidRequest)?;
         let id = self
             .observations()
-            .insert(ObservationEntry::new(policy.clone()))?;
+            .insert(ObservationEntry::new(policy.clone(), self.actor()))?;
+        self.audit_after("open_observation", format!("session {id}"));
         Ok(ObservationOpened { id, policy })
+    }
+
+    /// The session `id`, when this handle may see it. Another robot's session is as absent as a missing one,
+    /// so ids cannot be probed.
+    fn own_observation(
+        &self,
+        id: &str,
+    ) -> Result<std::sync::Arc<parking_lot::Mutex<ObservationEntry>>> {
+        let session = self.observations().get(id)?;
+        let visible = self.may_see(&session.lock().opener);
+        if visible {
+            Ok(session)
+        } else {
+            Err(Error::NotFound(format!("no open observation session {id}")))
+        }
     }
 
     /// Adds one view to a session. A refused view (bad image, bad viewpoint) leaves the session as it was.
@@ -122,8 +141,8 @@ impl Engine {
         if let Some(v) = &viewpoint {
             v.validate().map_err(Error::InvalidRequest)?;
         }
-        // Fail fast on an unknown id before spending inference on the crop.
-        self.observations().get(id)?;
+        // Fail fast on an unknown (or someone else's) id before spending inference on the crop.
+        self.own_observation(id)?;
         let perceived = self.perceive(crop).await?;
         let query = perceived.query(self.compare_with_depth());
         let Some(answer) = self.answer(query)? else {
@@ -187,13 +206,15 @@ impl Engine {
     }
 
     pub fn observation(&self, id: &str) -> Result<BeliefReport> {
-        Ok(self.observations().get(id)?.lock().session.report())
+        Ok(self.own_observation(id)?.lock().session.report())
     }
 
     /// Closes the session; one that ends unsure leaves its most informative view in the unknown queue.
     pub fn close_observation(&self, id: &str) -> Result<ObservationClosed> {
+        self.own_observation(id)?;
         let entry = self.observations().remove(id)?;
         let mut entry = entry.lock();
+        self.audit_after("close_observation", format!("session {id}"));
         let unknown_id = end_session(
             self.unknowns(),
             self.config().unknown_capacity,

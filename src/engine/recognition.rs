@@ -161,7 +161,15 @@ impl Engine {
                 }),
             });
         }
-        let learned = self.learner().learn(items).await?;
+        let labels: Vec<String> = items
+            .iter()
+            .map(|i| super::audit::label_text(&i.label))
+            .collect();
+        let alongside = crate::store::learner::Alongside {
+            audit: Some(self.audit_note("learn_examples", labels.join(","))),
+            ..Default::default()
+        };
+        let learned = self.learner().learn_with(items, alongside).await?;
         Ok(learned.into_iter().map(LearnResult::from).collect())
     }
 
@@ -196,6 +204,7 @@ impl Engine {
                 p.category
             ));
         }
+        let audit = Some(self.audit_note("correct", super::audit::label_text(&label)));
         let (rgb, depth, mask) = crop.stored();
         let item = LearnItem {
             vector: perceived.vector.clone(),
@@ -214,6 +223,7 @@ impl Engine {
         let alongside = crate::store::learner::Alongside {
             counters,
             evidence: evidence.into_iter().collect(),
+            audit,
             ..Default::default()
         };
         self.learner()
@@ -226,6 +236,9 @@ impl Engine {
 
     pub async fn forget(&self, category: &str, instance: Option<&str>) -> Result<Forgotten> {
         let label = make_label(category, instance)?;
-        self.learner().forget(label.category, label.instance).await
+        let note = self.audit_note("forget", super::audit::label_text(&label));
+        self.learner()
+            .forget_with(label.category, label.instance, Some(note))
+            .await
     }
 }

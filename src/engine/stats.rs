@@ -30,6 +30,8 @@ pub struct StatsReport {
     pub accuracy: CounterReport,
     pub unknowns: UnknownQueueStats,
     pub calibration: super::calibration::CalibrationReport,
+    /// Recent mutations and who made them.
+    pub mutations: super::audit::AuditSummary,
 }
 
 #[derive(Debug, Clone, Serialize, Default, utoipa::ToSchema)]
@@ -152,6 +154,7 @@ pub(super) fn collect(engine: &Engine) -> Result<StatsReport> {
             capacity: engine.config().unknown_capacity as u64,
         },
         calibration: engine.calibration(),
+        mutations: engine.audit_summary()?,
     })
 }
 

@@ -132,6 +132,7 @@ impl Engine {
             .map_err(Error::from)?;
         let report = session.report();
         let (progress, _) = watch::channel(report.clone());
+        let target = super::audit::label_text(&label);
         let id = self.teaching().insert(TeachEntry {
             session,
             crops: Vec::new(),
@@ -140,6 +141,7 @@ impl Engine {
             progress,
             pending: Arc::new(watch::channel(0).0),
         })?;
+        self.audit_after("open_teach", format!("session {id} for {target}"));
         Ok(TeachStatus {
             id,
             augment,
@@ -411,6 +413,10 @@ impl Engine {
         } else {
             let alongside = crate::store::learner::Alongside {
                 evidence,
+                audit: Some(self.audit_note(
+                    "commit_teach",
+                    format!("session {id} for {}", super::audit::label_text(&plan.label)),
+                )),
                 ..Default::default()
             };
             let learned = self.learner().learn_with(items, alongside).await?;
@@ -439,6 +445,7 @@ impl Engine {
         guard.session.abort().map_err(Error::from)?;
         let report = guard.session.report();
         guard.progress.send_replace(report.clone());
+        self.audit_after("abort_teach", format!("session {id}"));
         Ok(TeachStatus {
             id: id.to_string(),
             augment: guard.augment.clone(),

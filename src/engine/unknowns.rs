@@ -253,6 +253,10 @@ impl Engine {
                 UNKNOWNS_LABELLED.to_string(),
             ],
             evidence: evidence.into_iter().collect(),
+            audit: Some(self.audit_note(
+                "label_unknown",
+                format!("unknown {id} as {}", super::audit::label_text(&label)),
+            )),
             ..Alongside::default()
         };
         let mut learned = self.learner().learn_with(vec![item], alongside).await?;
@@ -269,6 +273,7 @@ impl Engine {
 
     pub fn dismiss_unknown(&self, id: u64) -> Result<UnknownSummary> {
         let meta = self.unknowns().dismiss(id)?;
+        self.audit_after("dismiss_unknown", format!("unknown {id}"));
         crate::telemetry::metrics().set_unknowns_queued(self.unknowns().len() as i64);
         Ok(summary(id, meta))
     }

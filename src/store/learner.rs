@@ -6,6 +6,7 @@
 use serde::{Deserialize, Serialize};
 use sled::transaction::{ConflictableTransactionError, TransactionError, Transactional};
 
+use super::audit::{AuditNote, AuditStore};
 use super::counters::{bump_in, COUNTERS_TREE};
 use super::evidence::{EvidenceRecord, EvidenceStore};
 use super::unknowns::{not_found, UnknownMeta, UnknownStore};
@@ -58,6 +59,8 @@ pub struct Alongside {
     pub counters: Vec<String>,
     /// Held-out evidence the learning came with.
     pub evidence: Vec<EvidenceRecord>,
+    /// Who asked for the entries, recorded in the audit trail with the first entry's sequence number.
+    pub audit: Option<AuditNote>,
 }
 
 /// Running view totals, rebuilt from the view metadata at open and maintained on every write, so statistics
@@ -114,6 +117,7 @@ pub struct LearnerStore {
     counters: sled::Tree,
     unknowns: UnknownStore,
     evidence: EvidenceStore,
+    audit: AuditStore,
     totals: std::sync::Arc<parking_lot::Mutex<ViewTotals>>,
 }
 
@@ -153,6 +157,7 @@ impl LearnerStore {
             counters: store.tree(COUNTERS_TREE)?,
             unknowns: UnknownStore::open(store)?,
             evidence: EvidenceStore::open(store, evidence_capacity)?,
+            audit: AuditStore::open(store)?,
             totals: std::sync::Arc::new(parking_lot::Mutex::new(totals)),
         })
     }
@@ -163,6 +168,10 @@ impl LearnerStore {
 
     pub fn evidence(&self) -> &EvidenceStore {
         &self.evidence
+    }
+
+    pub fn audit(&self) -> &AuditStore {
+        &self.audit
     }
 
     /// Stored views in total and per label, without reading the store.
@@ -228,6 +237,10 @@ impl LearnerStore {
         for record in added {
             evidence.push((self.store.db().generate_id()?, encode(record)?));
         }
+        let audit = match &alongside.audit {
+            Some(note) => Some(self.audit.prepare(note, seqs.first().copied())?),
+            None => None,
+        };
         let answered: Vec<UnknownMeta> = (
             &self.journal,
             &self.views,
@@ -236,6 +249,7 @@ impl LearnerStore {
             self.unknowns.crops_tree(),
             &self.counters,
             self.evidence.tree(),
+            self.audit.tree(),
         )
             .transaction(
                 |(
@@ -246,6 +260,7 @@ impl LearnerStore {
                     unknown_crops,
                     counters,
                     evidence_tx,
+                    audit_tx,
                 )| {
                     let mut answered = Vec::with_capacity(alongside.answered_unknowns.len());
                     for id in &alongside.answered_unknowns {
@@ -275,6 +290,9 @@ impl LearnerStore {
                     for (key, bytes) in &evidence {
                         evidence_tx.insert(&view_key(*key), bytes.as_slice())?;
                     }
+                    if let Some((key, bytes)) = &audit {
+                        audit_tx.insert(key, bytes.as_slice())?;
+                    }
                     Ok::<_, ConflictableTransactionError<Error>>(answered)
                 },
             )
@@ -283,6 +301,7 @@ impl LearnerStore {
             .map(|raw| decode(raw))
             .collect::<Result<_>>()?;
         self.store.flush()?;
+        self.audit.inserted(usize::from(audit.is_some()))?;
         evidence_ring.apply(
             &evicted,
             evidence

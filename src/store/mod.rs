@@ -1,6 +1,7 @@
 //! Durable state in sled. Every write a client is told succeeded has been flushed to disk first
 //! (sled on its own only fsyncs every 500 ms).
 
+pub mod audit;
 pub mod counters;
 pub mod evidence;
 pub mod learner;

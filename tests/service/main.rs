@@ -7,6 +7,7 @@
 mod common;
 
 mod augment_e2e;
+mod auth_e2e;
 mod calibration_e2e;
 mod modality_e2e;
 mod observe_e2e;

@@ -17,6 +17,11 @@ use crate::telemetry::metrics;
 
 pub use status::status_of;
 
+/// The engine acting for the caller, or the refusal as a status.
+fn acting<T>(engine: &Engine, request: &Request<T>, rpc: &str) -> Result<Engine, Status> {
+    super::auth::acting(engine, request, rpc).map_err(|e| status_of(&e))
+}
+
 pub mod pb {
     tonic::include_proto!("lore.v1");
 
@@ -57,9 +62,9 @@ async fn observed<T>(
 impl Recognition for RecognitionService {
     async fn get_stats(
         &self,
-        _request: Request<pb::GetStatsRequest>,
+        request: Request<pb::GetStatsRequest>,
     ) -> Result<Response<pb::Stats>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "GetStats")?;
         observed("GetStats", async move {
             Ok(blocking(move || engine.stats()).await?.into())
         })
@@ -68,9 +73,9 @@ impl Recognition for RecognitionService {
 
     async fn list_classes(
         &self,
-        _request: Request<pb::ListClassesRequest>,
+        request: Request<pb::ListClassesRequest>,
     ) -> Result<Response<pb::ListClassesResponse>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "ListClasses")?;
         observed("ListClasses", async move {
             let classes = blocking(move || engine.classes()).await?;
             Ok(pb::ListClassesResponse {
@@ -84,7 +89,7 @@ impl Recognition for RecognitionService {
         &self,
         request: Request<pb::ClassifyRequest>,
     ) -> Result<Response<pb::ClassifyResponse>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "Classify")?;
         observed("Classify", async move {
             let request = request.into_inner();
             let crop = convert::crop(request.crop)?;
@@ -98,7 +103,7 @@ impl Recognition for RecognitionService {
         &self,
         request: Request<pb::LearnExamplesRequest>,
     ) -> Result<Response<pb::LearnExamplesResponse>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "LearnExamples")?;
         observed("LearnExamples", async move {
             let examples = request
                 .into_inner()
@@ -118,7 +123,7 @@ impl Recognition for RecognitionService {
         &self,
         request: Request<pb::CorrectRequest>,
     ) -> Result<Response<pb::LearnResponse>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "Correct")?;
         observed("Correct", async move {
             let request = request.into_inner();
             let crop = convert::crop(request.crop)?;
@@ -133,7 +138,7 @@ impl Recognition for RecognitionService {
         &self,
         request: Request<pb::ForgetRequest>,
     ) -> Result<Response<pb::ForgetResponse>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "Forget")?;
         observed("Forget", async move {
             let request = request.into_inner();
             let instance = (!request.instance.is_empty()).then_some(request.instance.as_str());
@@ -146,7 +151,7 @@ impl Recognition for RecognitionService {
         &self,
         request: Request<pb::OpenObservationRequest>,
     ) -> Result<Response<pb::OpenObservationResponse>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "OpenObservation")?;
         observed("OpenObservation", async move {
             let policy = request
                 .into_inner()
@@ -162,7 +167,7 @@ impl Recognition for RecognitionService {
         &self,
         request: Request<pb::ObservationViewRequest>,
     ) -> Result<Response<pb::Belief>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "AddObservationView")?;
         observed("AddObservationView", async move {
             let request = request.into_inner();
             let crop = convert::crop(request.crop)?;
@@ -177,7 +182,7 @@ impl Recognition for RecognitionService {
         &self,
         request: Request<pb::ObservationRef>,
     ) -> Result<Response<pb::Belief>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "GetObservation")?;
         observed("GetObservation", async move {
             let id = request.into_inner().id;
             Ok(convert::belief(&id, engine.observation(&id)?))
@@ -189,7 +194,7 @@ impl Recognition for RecognitionService {
         &self,
         request: Request<pb::ObservationRef>,
     ) -> Result<Response<pb::Belief>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "CloseObservation")?;
         observed("CloseObservation", async move {
             let id = request.into_inner().id;
             Ok(convert::closed_belief(&id, engine.close_observation(&id)?))
@@ -204,7 +209,7 @@ impl Recognition for RecognitionService {
         &self,
         request: Request<tonic::Streaming<pb::ObservationViewRequest>>,
     ) -> Result<Response<Self::ObserveStream>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "Observe")?;
         let mut views = request.into_inner();
         let started = Instant::now();
         let stream = async_stream::try_stream! {
@@ -241,7 +246,7 @@ impl Recognition for RecognitionService {
         &self,
         request: Request<pb::OpenTeachRequest>,
     ) -> Result<Response<pb::TeachStatus>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "OpenTeach")?;
         observed("OpenTeach", async move {
             let request = request.into_inner();
             let label = convert::label(request.label, "label")?;
@@ -256,7 +261,7 @@ impl Recognition for RecognitionService {
         &self,
         request: Request<pb::TeachViewsRequest>,
     ) -> Result<Response<pb::TeachStatus>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "AddTeachViews")?;
         observed("AddTeachViews", async move {
             let request = request.into_inner();
             let views = convert::teach_views(request.crops, request.viewpoints)?;
@@ -273,7 +278,7 @@ impl Recognition for RecognitionService {
         &self,
         request: Request<pb::TeachRef>,
     ) -> Result<Response<pb::TeachStatus>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "GetTeach")?;
         observed("GetTeach", async move {
             Ok(engine.teach_status(&request.into_inner().id)?.into())
         })
@@ -284,7 +289,7 @@ impl Recognition for RecognitionService {
         &self,
         request: Request<pb::TeachRef>,
     ) -> Result<Response<pb::TeachCommitted>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "CommitTeach")?;
         observed("CommitTeach", async move {
             Ok(engine.commit_teach(&request.into_inner().id).await?.into())
         })
@@ -295,7 +300,7 @@ impl Recognition for RecognitionService {
         &self,
         request: Request<pb::TeachRef>,
     ) -> Result<Response<pb::TeachStatus>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "AbortTeach")?;
         observed("AbortTeach", async move {
             Ok(engine.abort_teach(&request.into_inner().id)?.into())
         })
@@ -309,14 +314,11 @@ impl Recognition for RecognitionService {
         &self,
         request: Request<pb::TeachRef>,
     ) -> Result<Response<Self::WatchTeachStream>, Status> {
+        let engine = acting(&self.engine, &request, "WatchTeach")?;
         let id = request.into_inner().id;
         // A session's augmentation is fixed when it opens; progress updates carry only the report.
-        let augment = self
-            .engine
-            .teach_status(&id)
-            .map_err(|e| status_of(&e))?
-            .augment;
-        let mut progress = self.engine.watch_teach(&id).map_err(|e| status_of(&e))?;
+        let augment = engine.teach_status(&id).map_err(|e| status_of(&e))?.augment;
+        let mut progress = engine.watch_teach(&id).map_err(|e| status_of(&e))?;
         let stream = async_stream::stream! {
             loop {
                 let report = progress.borrow_and_update().clone();
@@ -334,7 +336,7 @@ impl Recognition for RecognitionService {
         &self,
         request: Request<pb::ListUnknownsRequest>,
     ) -> Result<Response<pb::ListUnknownsResponse>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "ListUnknowns")?;
         observed("ListUnknowns", async move {
             let request = request.into_inner();
             let limit = convert::nonzero(request.limit);
@@ -350,7 +352,7 @@ impl Recognition for RecognitionService {
         &self,
         request: Request<pb::UnknownRef>,
     ) -> Result<Response<pb::Unknown>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "GetUnknown")?;
         observed("GetUnknown", async move {
             let id = request.into_inner().id;
             Ok(blocking(move || engine.unknown(id)).await?.into())
@@ -362,7 +364,7 @@ impl Recognition for RecognitionService {
         &self,
         request: Request<pb::UnknownRef>,
     ) -> Result<Response<pb::UnknownCrop>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "GetUnknownCrop")?;
         observed("GetUnknownCrop", async move {
             let id = request.into_inner().id;
             let png = blocking(move || engine.unknown_crop_png(id)).await?;
@@ -375,7 +377,7 @@ impl Recognition for RecognitionService {
         &self,
         request: Request<pb::LabelUnknownRequest>,
     ) -> Result<Response<pb::LabelUnknownResponse>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "LabelUnknown")?;
         observed("LabelUnknown", async move {
             let request = request.into_inner();
             let label = convert::label(request.label, "label")?;
@@ -388,7 +390,7 @@ impl Recognition for RecognitionService {
         &self,
         request: Request<pb::UnknownRef>,
     ) -> Result<Response<pb::Unknown>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "DismissUnknown")?;
         observed("DismissUnknown", async move {
             let id = request.into_inner().id;
             Ok(blocking(move || engine.dismiss_unknown(id)).await?.into())
@@ -398,9 +400,9 @@ impl Recognition for RecognitionService {
 
     async fn fit_calibration(
         &self,
-        _request: Request<pb::FitCalibrationRequest>,
+        request: Request<pb::FitCalibrationRequest>,
     ) -> Result<Response<pb::CalibrationFit>, Status> {
-        let engine = self.engine.clone();
+        let engine = acting(&self.engine, &request, "FitCalibration")?;
         observed("FitCalibration", async move {
             Ok(blocking(move || engine.fit_calibration()).await?.into())
         })

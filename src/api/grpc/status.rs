@@ -14,7 +14,11 @@ pub fn status_of(error: &Error) -> Status {
         | Error::InvalidVector(_)
         | Error::UnsupportedMediaType(_) => Code::InvalidArgument,
         Error::NotFound(_) | Error::UnknownNotFound(_) => Code::NotFound,
-        Error::PayloadTooLarge(_) | Error::Overloaded(_) => Code::ResourceExhausted,
+        Error::PayloadTooLarge(_) | Error::Overloaded(_) | Error::RateLimited { .. } => {
+            Code::ResourceExhausted
+        }
+        Error::Unauthenticated(_) => Code::Unauthenticated,
+        Error::Forbidden(_) => Code::PermissionDenied,
         Error::Conflict(_) | Error::ModelMismatch { .. } => Code::FailedPrecondition,
         Error::NotReady(_) | Error::ShuttingDown => Code::Unavailable,
         Error::Model(_)
@@ -27,6 +31,9 @@ pub fn status_of(error: &Error) -> Status {
     if let Ok(value) = error.code().parse() {
         // The stable code travels as metadata so gRPC clients can match on it exactly as HTTP clients do.
         status.metadata_mut().insert("lore-error-code", value);
+    }
+    if let Some(secs) = error.retry_after_secs() {
+        status.metadata_mut().insert("retry-after", secs.into());
     }
     status
 }
