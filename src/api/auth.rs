@@ -294,4 +294,86 @@ mod tests {
                 .collect()
         );
     }
+
+    async fn send(
+        router: &axum::Router,
+        method: &str,
+        path: &str,
+        key: Option<&str>,
+        subject: Option<&str>,
+    ) -> (u16, serde_json::Value) {
+        use tower::ServiceExt;
+        let mut request = axum::http::Request::builder()
+            .method(method)
+            .uri(path)
+            .header("content-type", "application/json");
+        if let Some(key) = key {
+            request = request.header("authorization", format!("Bearer {key}"));
+        }
+        let mut request = request.body(axum::body::Body::from("{}")).unwrap();
+        if let Some(subject) = subject {
+            request.extensions_mut().insert(VerifiedClient {
+                subject: subject.into(),
+            });
+        }
+        let response = router.clone().oneshot(request).await.unwrap();
+        let status = response.status().as_u16();
+        let body = axum::body::to_bytes(response.into_body(), usize::MAX)
+            .await
+            .unwrap();
+        (status, serde_json::from_slice(&body).unwrap_or_default())
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_robot_sees_only_its_own_sessions_and_a_verified_certificate_is_a_caller() {
+        use crate::access::keys::toml_entry;
+        use crate::access::Role;
+        let dir = tempfile::tempdir().unwrap();
+        let keys = dir.path().join("keys.toml");
+        std::fs::write(
+            &keys,
+            format!(
+                "{}{}{}[[client]]\nsubject = \"CN=arm-9\"\nrole = \"robot\"\n",
+                toml_entry("arm-1", Role::Robot, "k1"),
+                toml_entry("arm-2", Role::Robot, "k2"),
+                toml_entry("tim", Role::Tutor, "kt"),
+            ),
+        )
+        .unwrap();
+        let mut config = crate::config::Config::with_data_dir(&dir.path().join("store"));
+        config.access.api_keys = Some(keys);
+        let engine =
+            Engine::open_with_features(config, crate::features::synthetic_service(16).unwrap())
+                .unwrap();
+        let router = super::super::http::router(engine.clone());
+
+        let (status, opened) = send(&router, "POST", "/v1/observe", Some("k1"), None).await;
+        assert_eq!(status, 200, "{opened}");
+        let path = format!("/v1/observe/{}", opened["id"].as_str().unwrap());
+        assert_eq!(send(&router, "GET", &path, Some("k2"), None).await.0, 404);
+        assert_eq!(
+            send(&router, "DELETE", &path, Some("k2"), None).await.0,
+            404
+        );
+        assert_eq!(send(&router, "GET", &path, Some("kt"), None).await.0, 200);
+        assert_eq!(send(&router, "GET", &path, Some("k1"), None).await.0, 200);
+
+        // A verified certificate with a listed subject acts under its subject; an unlisted one is refused.
+        let (status, _) = send(&router, "POST", "/v1/observe", None, Some("CN=arm-9")).await;
+        assert_eq!(status, 200);
+        let (status, _) = send(&router, "POST", "/v1/observe", None, Some("CN=other")).await;
+        assert_eq!(status, 401);
+        let actors: Vec<String> = engine
+            .audit(None, None, None)
+            .unwrap()
+            .into_iter()
+            .map(|e| e.actor)
+            .collect();
+        assert_eq!(actors, ["CN=arm-9", "arm-1"]);
+
+        tokio::task::spawn_blocking(move || engine.shutdown())
+            .await
+            .unwrap()
+            .unwrap();
+    }
 }
