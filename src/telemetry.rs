@@ -45,6 +45,8 @@ pub struct Metrics {
     session_memory: IntGauge,
     session_memory_budget: IntGauge,
     sessions_open: IntGaugeVec,
+    auth_refusals: IntCounterVec,
+    rate_limited: IntCounterVec,
 }
 
 const LATENCY_BUCKETS: &[f64] = &[
@@ -135,6 +137,22 @@ impl Metrics {
             &["kind"],
         )
         .expect("static metric definition");
+        let auth_refusals = IntCounterVec::new(
+            Opts::new(
+                "auth_refusals_total",
+                "Requests refused by access control, by reason",
+            ),
+            &["reason"],
+        )
+        .expect("static metric definition");
+        let rate_limited = IntCounterVec::new(
+            Opts::new(
+                "rate_limited_total",
+                "Requests refused because the key's rate limit was reached, by role",
+            ),
+            &["role"],
+        )
+        .expect("static metric definition");
         let build_info =
             IntGaugeVec::new(Opts::new("build_info", "Build information"), &["version"])
                 .expect("static metric definition");
@@ -164,6 +182,8 @@ impl Metrics {
             Box::new(session_memory.clone()),
             Box::new(session_memory_budget.clone()),
             Box::new(sessions_open.clone()),
+            Box::new(auth_refusals.clone()),
+            Box::new(rate_limited.clone()),
         ] {
             registry
                 .register(collector)
@@ -187,7 +207,18 @@ impl Metrics {
             session_memory,
             session_memory_budget,
             sessions_open,
+            auth_refusals,
+            rate_limited,
         }
+    }
+
+    /// `reason`: `missing_key`, `malformed`, `unknown_key`, `unknown_client`, `forbidden`, `rate_limited`.
+    pub fn count_auth_refusal(&self, reason: &str) {
+        self.auth_refusals.with_label_values(&[reason]).inc();
+    }
+
+    pub fn count_rate_limited(&self, role: &str) {
+        self.rate_limited.with_label_values(&[role]).inc();
     }
 
     pub fn set_unknowns_queued(&self, queued: i64) {

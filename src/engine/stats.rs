@@ -34,6 +34,8 @@ pub struct StatsReport {
     pub unknowns: UnknownQueueStats,
     pub calibration: super::calibration::CalibrationReport,
     pub sessions: SessionStats,
+    /// Recent mutations and who made them.
+    pub mutations: super::audit::AuditSummary,
 }
 
 /// Open sessions and the memory they hold.
@@ -184,6 +186,7 @@ pub(super) fn collect(engine: &Engine) -> Result<StatsReport> {
             memory_bytes: engine.session_memory().held(),
             memory_budget_bytes: engine.session_memory().budget(),
         },
+        mutations: engine.audit_summary()?,
     })
 }
 

@@ -155,6 +155,7 @@ impl Engine {
         session.set_probe(probe).map_err(Error::from)?;
         let report = session.report();
         let (progress, _) = watch::channel(report.clone());
+        let target = super::audit::label_text(&label);
         let id = self.teaching().insert(TeachEntry {
             session,
             crops: Vec::new(),
@@ -164,6 +165,7 @@ impl Engine {
             pending: Arc::new(watch::channel(0).0),
             held,
         })?;
+        self.audit_after("open_teach", format!("session {id} for {target}"));
         Ok(TeachStatus {
             id,
             augment,
@@ -451,6 +453,10 @@ impl Engine {
         } else {
             let alongside = crate::store::learner::Alongside {
                 evidence,
+                audit: Some(self.audit_note(
+                    "commit_teach",
+                    format!("session {id} for {}", super::audit::label_text(&plan.label)),
+                )),
                 ..Default::default()
             };
             let learned = self.learner().learn_with(items, alongside).await?;
@@ -479,6 +485,7 @@ impl Engine {
         guard.session.abort().map_err(Error::from)?;
         let report = guard.session.report();
         guard.progress.send_replace(report.clone());
+        self.audit_after("abort_teach", format!("session {id}"));
         Ok(TeachStatus {
             id: id.to_string(),
             augment: guard.augment.clone(),
