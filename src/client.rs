@@ -68,7 +68,6 @@ fn builder() -> anyhow::Result<ClientBuilder> {
     }
 }
 
-
 static API_KEY: std::sync::OnceLock<String> = std::sync::OnceLock::new();
 
 /// The key every later request sends as `authorization: Bearer <key>` (`--api-key`, `LORE_API_KEY`).

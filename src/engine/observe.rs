@@ -124,13 +124,11 @@ impl Engine {
     pub fn open_observation(&self, policy: Option<ObservePolicy>) -> Result<ObservationOpened> {
         let policy = policy.unwrap_or_default();
         policy.validate().map_err(Error::InvalidRequest)?;
-        let id = self
-            .observations()
-            .insert(ObservationEntry::new(
-                policy.clone(),
-                self.session_memory(),
-                self.actor(),
-            ))?;
+        let id = self.observations().insert(ObservationEntry::new(
+            policy.clone(),
+            self.session_memory(),
+            self.actor(),
+        ))?;
         self.audit_after("open_observation", format!("session {id}"));
         Ok(ObservationOpened { id, policy })
     }
