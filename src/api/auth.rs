@@ -31,6 +31,8 @@ pub const HTTP_OPERATIONS: &[(&str, &str, Operation)] = &[
     ("GET", "/v1/classes", ListClasses),
     ("DELETE", "/v1/classes/{category}", Forget),
     ("DELETE", "/v1/classes/{category}/{instance}", Forget),
+    ("DELETE", "/v1/classes/{category}/views", Forget),
+    ("POST", "/v1/classes:forget", Forget),
     ("POST", "/v1/classify", Classify),
     ("POST", "/v1/examples", LearnExamples),
     ("POST", "/v1/corrections", Correct),

@@ -58,9 +58,17 @@ pub(super) fn sled_config(path: &Path) -> sled::Config {
 
 /// Opens the sled database at `path`, saying plainly when another process (a running server) holds it.
 pub(super) fn open_db(config: sled::Config, path: &Path) -> Result<sled::Db> {
-    config.open().map_err(|e| {
+    // sled lets go of its file lock only when its flusher thread has ended, a moment after the last handle of
+    // a database is dropped; a reopen within that moment (in this process) waits for it rather than failing.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
+    let mut opened = config.open();
+    while matches!(&opened, Err(e) if is_lock_error(e)) && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        opened = config.open();
+    }
+    opened.map_err(|e| {
         let message = e.to_string();
-        if message.contains("could not acquire lock") {
+        if is_lock_error(&e) {
             Error::Storage(format!(
                 "the store at {} is in use by another process (is a lore server running on it?); \
                  stop it first",
@@ -73,6 +81,10 @@ pub(super) fn open_db(config: sled::Config, path: &Path) -> Result<sled::Db> {
             ))
         }
     })
+}
+
+fn is_lock_error(error: &sled::Error) -> bool {
+    error.to_string().contains("could not acquire lock")
 }
 
 /// Compacts the store at `dir` (which no process may hold open). Refuses, changing nothing, when a server

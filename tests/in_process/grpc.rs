@@ -109,7 +109,10 @@ fn session_memory_refusals_say_when_to_retry() {
     let response = lore::api::error::ApiError(session_memory_exhausted()).into_response();
     assert_eq!(response.status().as_u16(), 429);
     assert_eq!(response.headers()["retry-after"], "5");
+    // A full inference queue drains within about a second.
     let response = lore::api::error::ApiError(Error::Overloaded(String::new())).into_response();
+    assert_eq!(response.headers()["retry-after"], "1");
+    let response = lore::api::error::ApiError(Error::NotFound(String::new())).into_response();
     assert!(response.headers().get("retry-after").is_none());
 }
 
