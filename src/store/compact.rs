@@ -35,6 +35,9 @@ const IDGEN_PERSIST_INTERVAL: u64 = 1_000_000;
 /// Records per write batch while copying a tree.
 const BATCH_BYTES: usize = 4 << 20;
 
+/// The views' crop files live beside sled and are not part of the copy: the swap leaves their folder in place.
+const KEPT_IN_PLACE: &str = super::view_files::VIEWS_DIR;
+
 /// What a compaction did.
 #[derive(Debug, Clone, Serialize)]
 pub struct CompactReport {
@@ -80,7 +83,10 @@ pub(super) fn open_db(config: sled::Config, path: &Path) -> Result<sled::Db> {
 pub fn compact(dir: &Path) -> Result<CompactReport> {
     let report = build(dir)?;
     let temp = dir.join(TEMP_DIR);
-    if dir_bytes(&temp) >= report.before_bytes {
+    let sled_bytes = report
+        .before_bytes
+        .saturating_sub(dir_bytes(&dir.join(KEPT_IN_PLACE)));
+    if dir_bytes(&temp) >= sled_bytes {
         remove_dir(&temp)?;
         return Ok(report);
     }
@@ -199,7 +205,7 @@ fn swap_in(dir: &Path, stop_after_moves: Option<usize>) -> Result<()> {
     if new_entries.iter().all(|e| temp.join(e).exists()) {
         std::fs::create_dir_all(&old).map_err(io(&old))?;
         for entry in entry_names(dir)? {
-            if entry == TEMP_DIR || entry == OLD_DIR {
+            if entry == TEMP_DIR || entry == OLD_DIR || entry == KEPT_IN_PLACE {
                 continue;
             }
             let target = old.join(&entry);

@@ -9,8 +9,9 @@ use sled::transaction::{ConflictableTransactionError, TransactionError, Transact
 use super::counters::{bump_in, COUNTERS_TREE};
 use super::evidence::{EvidenceRecord, EvidenceStore};
 use super::unknowns::{not_found, UnknownMeta, UnknownStore};
+use super::view_files::ViewFiles;
 use super::views::{
-    decode, encode, key_id, view_key, StoredView, ViewMeta, VIEWS_TREE, VIEW_META_TREE,
+    decode, encode, key_id, view_key, StoredView, ViewMeta, ViewRecord, VIEWS_TREE, VIEW_META_TREE,
 };
 use super::Store;
 use crate::error::{Error, Result};
@@ -111,6 +112,7 @@ pub struct LearnerStore {
     journal: sled::Tree,
     views: sled::Tree,
     view_meta: sled::Tree,
+    view_files: ViewFiles,
     counters: sled::Tree,
     unknowns: UnknownStore,
     evidence: EvidenceStore,
@@ -139,9 +141,19 @@ impl LearnerStore {
     pub fn open_with(store: &Store, evidence_capacity: usize) -> Result<Self> {
         let view_meta = store.tree(VIEW_META_TREE)?;
         let mut totals = ViewTotals::default();
+        let mut ids = std::collections::HashSet::new();
         for entry in view_meta.iter() {
-            let (_, raw) = entry?;
+            let (key, raw) = entry?;
+            ids.insert(key_id(&key)?);
             totals.add(&decode(&raw)?);
+        }
+        let view_files = ViewFiles::open(store.path())?;
+        let swept = view_files.sweep(&ids)?;
+        if swept > 0 {
+            tracing::info!(
+                files = swept,
+                "removed crop files no stored view names (left by a crash)"
+            );
         }
         Ok(Self {
             store: store.clone(),
@@ -150,6 +162,7 @@ impl LearnerStore {
             journal: store.tree(JOURNAL_TREE)?,
             views: store.tree(VIEWS_TREE)?,
             view_meta,
+            view_files,
             counters: store.tree(COUNTERS_TREE)?,
             unknowns: UnknownStore::open(store)?,
             evidence: EvidenceStore::open(store, evidence_capacity)?,
@@ -209,10 +222,13 @@ impl LearnerStore {
             seqs.push(self.store.generate_id()?);
             encoded.push(encode(entry)?);
         }
-        let views = new_views
-            .iter()
-            .map(|v| Ok((v.id, encode(&v.view)?, encode(&v.view.meta())?)))
-            .collect::<Result<Vec<_>>>()?;
+        let mut crops = Vec::with_capacity(new_views.len());
+        let mut views = Vec::with_capacity(new_views.len());
+        for v in new_views {
+            let (record, crop) = v.view.split();
+            views.push((v.id, encode(&record)?, encode(&v.view.meta())?));
+            crops.push((v.id, crop));
+        }
         let mut removed_metas = Vec::with_capacity(alongside.removed_views.len());
         for id in &alongside.removed_views {
             if let Some(raw) = self.view_meta.get(view_key(*id))? {
@@ -228,7 +244,10 @@ impl LearnerStore {
         for record in added {
             evidence.push((self.store.generate_id()?, encode(record)?));
         }
-        let answered: Vec<UnknownMeta> = (
+        // Crop files first: a crash before the commit leaves orphans the next open sweeps.
+        self.view_files.write_all(&crops)?;
+        let written = || crops.iter().map(|(id, _)| *id);
+        let answered: Vec<UnknownMeta> = match (
             &self.journal,
             &self.views,
             &self.view_meta,
@@ -277,12 +296,22 @@ impl LearnerStore {
                     }
                     Ok::<_, ConflictableTransactionError<Error>>(answered)
                 },
-            )
-            .map_err(unwrap_tx)?
-            .iter()
-            .map(|raw| decode(raw))
-            .collect::<Result<_>>()?;
+            ) {
+            Ok(answered) => answered,
+            Err(e) => {
+                self.view_files.remove(written());
+                return Err(unwrap_tx(e));
+            }
+        }
+        .iter()
+        .map(|raw| decode(raw))
+        .collect::<Result<_>>()?;
         self.store.flush()?;
+        // Only once the removal is durable: a crash before this leaves orphans, never a record without its file.
+        if !alongside.removed_views.is_empty() {
+            self.view_files
+                .remove(alongside.removed_views.iter().copied());
+        }
         evidence_ring.apply(
             &evicted,
             evidence
@@ -410,14 +439,23 @@ impl LearnerStore {
         for chunk in views.chunks(256) {
             let mut records = sled::Batch::default();
             let mut metas = sled::Batch::default();
+            let mut crops = Vec::with_capacity(chunk.len());
             for (id, view) in chunk {
                 if let Some(raw) = self.view_meta.get(view_key(*id))? {
                     totals.remove(&decode(&raw)?);
                 }
                 totals.add(&view.meta());
-                records.insert(&view_key(*id), encode(view)?);
+                let (record, crop) = view.split();
+                records.insert(&view_key(*id), encode(&record)?);
                 metas.insert(&view_key(*id), encode(&view.meta())?);
+                crops.push((*id, crop));
             }
+            // Same ids, so each file is replaced atomically by its rename; the crops are durable before the
+            // records that describe them change.
+            for (id, crop) in &crops {
+                self.view_files.write(*id, crop)?;
+            }
+            self.view_files.sync()?;
             self.views.apply_batch(records)?;
             self.view_meta.apply_batch(metas)?;
         }
@@ -435,7 +473,10 @@ impl LearnerStore {
 
     pub fn view(&self, id: u64) -> Result<Option<StoredView>> {
         match self.views.get(view_key(id))? {
-            Some(raw) => Ok(Some(decode(&raw)?)),
+            Some(raw) => {
+                let record: ViewRecord = decode(&raw)?;
+                Ok(Some(StoredView::join(record, self.view_files.read(id)?)))
+            }
             None => Ok(None),
         }
     }

@@ -28,7 +28,15 @@ const MIGRATION_FILES: &[(&str, &str)] = &[
         "0004_view_modality.toml",
         include_str!("../../migrations/0004_view_modality.toml"),
     ),
+    (
+        "0005_view_crops_in_files.toml",
+        include_str!("../../migrations/0005_view_crops_in_files.toml"),
+    ),
 ];
+
+/// Set in the `meta` tree in the same transaction that rewrites the view records without their crops, so a
+/// rerun after a crash before the version bump knows the records are already in the new layout.
+const VIEW_CROPS_MOVED_KEY: &[u8] = b"view_crops_in_files";
 
 #[derive(Debug, Deserialize)]
 pub struct Migration {
@@ -58,6 +66,9 @@ pub enum Step {
     /// Rewrites every view's metadata record from the view itself (whose layout is unchanged), in the
     /// current layout.
     RewriteViewMeta,
+    /// Writes every view's crops to its file under the data dir (synced), then rewrites every view record
+    /// without them in one transaction.
+    MoveViewCropsToFiles,
 }
 
 /// All migrations, sorted and checked for a gapless 1..=N sequence.
@@ -120,7 +131,7 @@ pub fn migrate_to(db: &sled::Db, path: &Path, target: u32) -> Result<u32> {
             description = %migration.description,
             "applying storage migration"
         );
-        apply(db, &migration)?;
+        apply(db, path, &migration)?;
         db.open_tree(META_TREE)?
             .insert(SCHEMA_VERSION_KEY, &migration.version.to_be_bytes())?;
         db.flush()?;
@@ -128,7 +139,7 @@ pub fn migrate_to(db: &sled::Db, path: &Path, target: u32) -> Result<u32> {
     stored_version(db)
 }
 
-fn apply(db: &sled::Db, migration: &Migration) -> Result<()> {
+fn apply(db: &sled::Db, path: &Path, migration: &Migration) -> Result<()> {
     for step in &migration.steps {
         match step {
             Step::CreateTree { tree } => {
@@ -158,6 +169,7 @@ fn apply(db: &sled::Db, migration: &Migration) -> Result<()> {
                 }
                 metas.apply_batch(batch)?;
             }
+            Step::MoveViewCropsToFiles => move_view_crops_to_files(db, path)?,
             Step::SetMetaIfAbsent { key, value } => {
                 let meta = db.open_tree(META_TREE)?;
                 let value = if value == "$now" {
@@ -170,6 +182,42 @@ fn apply(db: &sled::Db, migration: &Migration) -> Result<()> {
             }
         }
     }
+    Ok(())
+}
+
+/// Idempotent: the files are rewritten from the old records until the transaction that replaces those records
+/// (and sets [`VIEW_CROPS_MOVED_KEY`]) commits; after it, nothing is done.
+fn move_view_crops_to_files(db: &sled::Db, path: &Path) -> Result<()> {
+    use sled::transaction::{ConflictableTransactionError, TransactionError, Transactional};
+    let meta = db.open_tree(META_TREE)?;
+    if meta.get(VIEW_CROPS_MOVED_KEY)?.is_some() {
+        return Ok(());
+    }
+    let views = db.open_tree(super::views::VIEWS_TREE)?;
+    let files = super::view_files::ViewFiles::open(path)?;
+    let mut records = Vec::with_capacity(views.len());
+    for entry in views.iter() {
+        let (key, raw) = entry?;
+        let id = super::views::key_id(&key)?;
+        let view: super::views::StoredView = super::views::decode(&raw)?;
+        let (record, crops) = view.split();
+        files.write(id, &crops)?;
+        records.push((key, super::views::encode(&record)?));
+    }
+    files.sync()?;
+    (&views, &meta)
+        .transaction(|(views_tx, meta_tx)| {
+            for (key, record) in &records {
+                views_tx.insert(key.as_ref(), record.as_slice())?;
+            }
+            meta_tx.insert(VIEW_CROPS_MOVED_KEY, &[1u8])?;
+            Ok::<_, ConflictableTransactionError<Error>>(())
+        })
+        .map_err(|e| match e {
+            TransactionError::Abort(e) => e,
+            TransactionError::Storage(e) => Error::Storage(e.to_string()),
+        })?;
+    db.flush()?;
     Ok(())
 }
 

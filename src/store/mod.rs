@@ -7,6 +7,7 @@ pub mod evidence;
 pub mod learner;
 pub mod migrate;
 pub mod unknowns;
+pub mod view_files;
 pub mod views;
 
 use std::path::{Path, PathBuf};
@@ -34,9 +35,10 @@ const USAGE_TTL: Duration = Duration::from_secs(30);
 /// How the bytes on disk divide into live records and garbage sled has not reclaimed.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, utoipa::ToSchema)]
 pub struct StorageUsage {
-    /// sled's files (the log, its snapshots and blobs).
+    /// sled's files (the log, its snapshots and blobs) plus the views' crop files.
     pub on_disk_bytes: u64,
-    /// Key plus value bytes of every record in every tree (measured at most every 30 seconds).
+    /// Key plus value bytes of every record in every tree, plus the crop files of stored views (measured at
+    /// most every 30 seconds).
     pub live_bytes: u64,
     /// On-disk bytes beyond the live ones: an upper bound of what `lore compact` frees, since sled's fresh copy
     /// of a store takes more than its live bytes too.
@@ -144,9 +146,10 @@ impl Store {
         &self.db
     }
 
-    /// Bytes the store occupies on disk (sled's own accounting of its files).
+    /// Bytes the store occupies on disk: sled's own accounting of its files plus the views' crop files.
     pub fn bytes_on_disk(&self) -> u64 {
         self.db.size_on_disk().unwrap_or(0)
+            + compact::dir_bytes(&self.path.join(view_files::VIEWS_DIR))
     }
 
     /// On-disk, live and reclaimable bytes. The live figure reads every record, so it is measured at most every
@@ -178,6 +181,16 @@ impl Store {
             for entry in self.db.open_tree(name)?.iter() {
                 let (key, value) = entry?;
                 live += (key.len() + value.len()) as u64;
+            }
+        }
+        // A crop file is live while a view record names it; orphans (left by a crash) are reclaimable.
+        let metas = self.db.open_tree(views::VIEW_META_TREE)?;
+        let dir = self.path.join(view_files::VIEWS_DIR);
+        if dir.exists() {
+            for (id, bytes) in view_files::ViewFiles::open(&self.path)?.list()? {
+                if metas.contains_key(views::view_key(id))? {
+                    live += bytes;
+                }
             }
         }
         Ok(live)

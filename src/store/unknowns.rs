@@ -416,6 +416,10 @@ mod tests {
         assert_eq!(err.code(), "unknown_not_found");
         assert_eq!(learner.recover().unwrap().journal.len(), 1);
         assert!(learner.view(second).unwrap().is_none());
+        // The refused request's crop file was removed again; the committed one's is kept.
+        let files = crate::store::view_files::ViewFiles::open(dir.path()).unwrap();
+        assert!(!files.path_of(second).exists());
+        assert!(files.path_of(first).exists());
         assert_eq!(learner.view_totals(), learner.count_views().unwrap());
         assert_eq!(learner.view_totals().views, 1);
         let counters = crate::store::counters::ServiceCounters::open(&store).unwrap();
@@ -444,6 +448,7 @@ mod tests {
             .unwrap();
         assert_eq!(learner.view_totals(), learner.count_views().unwrap());
         assert_eq!(learner.view_totals().views, 0);
+        assert!(!files.path_of(first).exists());
         drop(learner);
         assert_eq!(LearnerStore::open(&store).unwrap().view_totals().views, 0);
     }

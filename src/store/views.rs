@@ -126,6 +126,58 @@ impl StoredView {
     }
 }
 
+/// The large part of a stored view: the images as they came in.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ViewCrops {
+    pub rgb: StoredImage,
+    pub depth: Option<StoredImage>,
+    pub mask: Option<StoredImage>,
+}
+
+/// What the `views` tree holds for a view since schema 5: everything but the crops, which are in a file of
+/// their own (under `<data>/views`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ViewRecord {
+    pub label: Label,
+    pub source: ViewSource,
+    pub features: Vec<f32>,
+    pub model_id: String,
+    pub created_at: u64,
+}
+
+impl StoredView {
+    /// The record kept in sled and the crops kept in a file.
+    pub fn split(&self) -> (ViewRecord, ViewCrops) {
+        (
+            ViewRecord {
+                label: self.label.clone(),
+                source: self.source.clone(),
+                features: self.features.clone(),
+                model_id: self.model_id.clone(),
+                created_at: self.created_at,
+            },
+            ViewCrops {
+                rgb: self.rgb.clone(),
+                depth: self.depth.clone(),
+                mask: self.mask.clone(),
+            },
+        )
+    }
+
+    pub fn join(record: ViewRecord, crops: ViewCrops) -> Self {
+        StoredView {
+            label: record.label,
+            source: record.source,
+            rgb: crops.rgb,
+            depth: crops.depth,
+            mask: crops.mask,
+            features: record.features,
+            model_id: record.model_id,
+            created_at: record.created_at,
+        }
+    }
+}
+
 /// What statistics and listings need, without the pixels.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ViewMeta {

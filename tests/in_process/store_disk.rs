@@ -192,3 +192,119 @@ async fn compaction_frees_what_forgetting_left_and_keeps_the_network() {
     assert_eq!(stats.inputs_learned, before.2 + 1);
     assert_eq!(engine.list_views("checker", None).expect("views").len(), 1);
 }
+
+/// Bytes of the learner's checkpoint (its global state and node records): what the bound allows on top of
+/// the live bytes, since a checkpoint is rewritten whole and sled keeps the previous one until it reclaims it.
+fn checkpoint_bytes(engine: &Engine) -> u64 {
+    ["learner_global", "learner_nodes"]
+        .iter()
+        .map(|name| {
+            engine
+                .store()
+                .tree(name)
+                .expect("tree")
+                .iter()
+                .map(|e| {
+                    let (k, v) = e.expect("record");
+                    (k.len() + v.len()) as u64
+                })
+                .sum::<u64>()
+        })
+        .sum()
+}
+
+fn crop_files(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let mut files = walk(&dir.join(lore::store::view_files::VIEWS_DIR));
+    files.sort();
+    files
+}
+
+/// The crops live in files beside sled, so forgetting frees them at once and a compacted store stays within
+/// 1.5 times its live bytes plus one checkpoint (sled alone kept about 2.3 times).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_compacted_store_stays_within_one_and_a_half_times_its_live_data() {
+    let engine = support::open_with(|c| c.checkpoint_every = 64);
+    for view in 0..150 {
+        for category in ["ball", "stripes"] {
+            engine
+                .learn_examples(vec![(crop(category, view), label(category))])
+                .await
+                .expect("learned");
+        }
+    }
+    assert_eq!(crop_files(engine.store().path()).len(), 300);
+    engine.forget("ball", None).await.expect("forgot");
+    // Forgetting deletes the forgotten views' files once the removal is durable.
+    assert_eq!(crop_files(engine.store().path()).len(), 150);
+    let before = network_state(&engine).await;
+    let dir = engine.shutdown().await;
+    lore::store::compact::compact(dir.path()).expect("compacted");
+    let engine = support::wrap(support::reopen(&dir, |c| c.checkpoint_every = 64), dir);
+    assert_eq!(crop_files(engine.store().path()).len(), 150);
+    let storage = engine.store().measure_usage().expect("usage");
+    let checkpoint = checkpoint_bytes(&engine);
+    assert!(
+        storage.on_disk_bytes as f64 <= 1.5 * (storage.live_bytes + checkpoint) as f64,
+        "{storage:?}, checkpoint {checkpoint} bytes"
+    );
+    let stats = engine.stats().expect("stats");
+    assert!(storage.live_bytes >= stats.view_bytes, "{storage:?}");
+    assert_eq!(network_state(&engine).await, before);
+}
+
+/// A crash after a view's crop file was written but before its record committed leaves a file no record
+/// names (and maybe a temporary file); opening removes both and keeps every stored view readable.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn crop_files_left_by_a_crash_are_swept_on_open() {
+    let engine = support::open();
+    for view in 0..3 {
+        engine
+            .learn_examples(vec![(crop("ball", view), label("ball"))])
+            .await
+            .expect("learned");
+    }
+    let dir = engine.shutdown().await;
+    let kept = crop_files(dir.path());
+    assert_eq!(kept.len(), 3);
+    let views = dir.path().join(lore::store::view_files::VIEWS_DIR);
+    let orphan = views.join(format!("{:016x}.bin", u64::MAX - 1));
+    std::fs::copy(&kept[0], &orphan).expect("orphan");
+    std::fs::write(views.join(format!("{:016x}.tmp", u64::MAX - 2)), b"partial").expect("temp");
+    let engine = support::wrap(support::reopen(&dir, |_| {}), dir);
+    assert_eq!(crop_files(engine.store().path()), kept);
+    for view in engine.list_views("ball", None).expect("views") {
+        engine.view_thumbnail(view.id).expect("thumbnail");
+    }
+}
+
+/// A view record whose crop file is gone is corruption, not a view to skip: opening the store (which samples
+/// the stored views for the held-out model) is refused with a storage error naming the view.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_missing_crop_file_is_a_storage_error_naming_the_view() {
+    let engine = support::open();
+    engine
+        .learn_examples(vec![(crop("ball", 0), label("ball"))])
+        .await
+        .expect("learned");
+    let id = engine.list_views("ball", None).expect("views")[0].id;
+    let dir = engine.shutdown().await;
+    std::fs::remove_file(
+        dir.path()
+            .join(lore::store::view_files::VIEWS_DIR)
+            .join(format!("{id:016x}.bin")),
+    )
+    .expect("removed");
+    let features = lore::features::synthetic_service(64).expect("synthetic");
+    let err = match Engine::open_with_features(support::config(dir.path(), |_| {}), features) {
+        Ok(engine) => engine
+            .view_thumbnail(id)
+            .expect_err("a view without its crops"),
+        Err(e) => e,
+    };
+    assert_eq!(err.code(), "storage_error", "{err}");
+    assert!(
+        err.to_string()
+            .contains(&format!("stored view {id} is corrupt")),
+        "{err}"
+    );
+}
