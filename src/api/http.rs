@@ -265,6 +265,12 @@ async fn audit(
 ) -> ApiResult<AuditList> {
     let axum::extract::Query(query) =
         query.map_err(|e| ApiError(Error::InvalidRequest(e.body_text())))?;
+    // Ids are documented as int64, like every other id on the wire.
+    if query.before.is_some_and(|id| i64::try_from(id).is_err()) {
+        return Err(ApiError(Error::InvalidRequest(
+            "before must be an id between 0 and 2^63 - 1".into(),
+        )));
+    }
     let limit = query
         .limit
         .map(|l| usize::try_from(l).unwrap_or(usize::MAX));
