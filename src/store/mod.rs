@@ -25,10 +25,9 @@ const MODEL_ID_KEY: &[u8] = b"model_id";
 
 /// Start-up compaction runs when at least this much is reclaimable...
 const COMPACT_AT_START_MIN_BYTES: u64 = 64 << 20;
-/// ...and the store takes more than this many times its live bytes. A fresh copy still takes about 2.3 times
-/// the live bytes when most of them are crops of 10-20 KB (sled rewrites a leaf of up to 16 records on
-/// consolidation and keeps the freed log segments in its file), so a lower bound would compact again on every
-/// start.
+/// ...and the store takes more than this many times its live bytes. Stored crops are files of their own, so a
+/// fresh copy of the records comes close to their live bytes; the bound stays high because a compaction at
+/// start-up delays readiness, and `lore compact` is there for an operator who wants the space sooner.
 const COMPACT_AT_START_MIN_AMPLIFICATION: f64 = 3.0;
 /// How long a measured live size is reused: measuring reads every record.
 const USAGE_TTL: Duration = Duration::from_secs(30);
