@@ -127,7 +127,7 @@ fn every_route_and_rpc_admits_exactly_the_roles_the_table_says() {
             .connect()
             .await
             .unwrap();
-        let mut client = RecognitionClient::new(channel);
+        let mut client = RecognitionClient::new(channel.clone());
         let with = |key: Option<&str>| {
             let mut request = tonic::Request::new(pb::GetStatsRequest {});
             if let Some(key) = key {
@@ -146,6 +146,48 @@ fn every_route_and_rpc_admits_exactly_the_roles_the_table_says() {
         ] {
             let result = client.get_stats(with(key)).await;
             assert_eq!(result.as_ref().err().map(|s| s.code()), code, "{key:?}");
+        }
+        // Every RPC × every caller: an empty message (a valid protobuf of any request type) is enough to reach
+        // the access check, which comes before any validation of the request.
+        for (rpc, operation) in lore::api::auth::GRPC_OPERATIONS {
+            for (who, key, role) in &callers {
+                let allowed = match role {
+                    Some(r) => r.may(*operation),
+                    None => operation.minimum() == lore::access::Minimum::Public,
+                };
+                let mut grpc = tonic::client::Grpc::new(channel.clone());
+                grpc.ready().await.unwrap();
+                let path = format!("/lore.v1.Recognition/{rpc}").parse().unwrap();
+                let mut request = tonic::Request::new(());
+                if let Some(key) = key {
+                    request
+                        .metadata_mut()
+                        .insert("authorization", format!("Bearer {key}").parse().unwrap());
+                }
+                let codec = tonic_prost::ProstCodec::<(), ()>::default();
+                let call = grpc.unary(request, path, codec);
+                // A streaming RPC that was let in may keep its stream open: that is an admission too.
+                let code = match tokio::time::timeout(Duration::from_secs(5), call).await {
+                    Ok(Err(status)) => Some(status.code()),
+                    Ok(Ok(_)) | Err(_) => None,
+                };
+                if allowed {
+                    assert!(
+                        !matches!(
+                            code,
+                            Some(tonic::Code::Unauthenticated | tonic::Code::PermissionDenied)
+                        ),
+                        "{who}: {rpc} should be allowed: {code:?}"
+                    );
+                } else {
+                    let expected = if role.is_none() {
+                        tonic::Code::Unauthenticated
+                    } else {
+                        tonic::Code::PermissionDenied
+                    };
+                    assert_eq!(code, Some(expected), "{who}: {rpc}");
+                }
+            }
         }
         let mut request = tonic::Request::new(pb::ListUnknownsRequest::default());
         request
@@ -322,7 +364,7 @@ fn rotated_keys_work_without_a_restart_and_a_tiny_bucket_refuses() {
             .connect()
             .await
             .unwrap();
-        let mut client = RecognitionClient::new(channel);
+        let mut client = RecognitionClient::new(channel.clone());
         let mut request = tonic::Request::new(pb::OpenObservationRequest::default());
         request
             .metadata_mut()
