@@ -8,8 +8,12 @@ use crate::support::{self, crop, label};
 
 /// Real ETH-80 crops when the shared data set is present, so byte sizes are realistic.
 fn eth80_crops(limit: usize) -> Option<Vec<(CropInput, String)>> {
-    let root = std::path::Path::new("/work/shared/data/eth80");
-    let mut categories: Vec<_> = std::fs::read_dir(root)
+    // `../shared/data` beside the repository, unless `LORE_SHARED_DATA` says otherwise.
+    let root = std::env::var_os("LORE_SHARED_DATA")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"))
+        .join("eth80");
+    let mut categories: Vec<_> = std::fs::read_dir(&root)
         .ok()?
         .flatten()
         .map(|e| e.path())
@@ -72,7 +76,8 @@ async fn learn_one_by_one(engine: &Engine, crops: Vec<(CropInput, String)>) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "measurement for docs/benchmarks.md; takes a minute"]
 async fn disk_use_report() {
-    let crops = eth80_crops(1600).expect("ETH-80 under /work/shared/data/eth80");
+    let crops =
+        eth80_crops(1600).expect("ETH-80 under ../shared/data/eth80 (or $LORE_SHARED_DATA)");
     let categories: std::collections::BTreeSet<String> =
         crops.iter().map(|(_, c)| c.clone()).collect();
     let engine = support::open();
