@@ -7,6 +7,7 @@
 pub mod access;
 pub mod api;
 pub mod baselines;
+pub mod bench;
 pub mod calibration;
 pub mod client;
 pub mod config;

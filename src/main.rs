@@ -128,6 +128,9 @@ enum Command {
     },
     /// Evaluate lore and baseline learners on a dataset folder with the papers' protocols.
     Eval(Box<lore::eval::EvalArgs>),
+    /// Measure the classify path against the bare feature model in one run: starts a real server on loopback,
+    /// drives it over HTTP and gRPC as robots do, and prints every latency and throughput ratio.
+    Bench(Box<lore::bench::BenchArgs>),
     /// Manage API keys.
     Keys {
         #[command(subcommand)]
@@ -333,6 +336,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 anyhow::bail!("no lore store at {}", data_dir.display());
             }
             print_json(&lore::store::compact::compact(&data_dir)?)?;
+        }
+        Command::Bench(args) => {
+            lore::logging::init("warn", config::LogFormat::Text);
+            lore::bench::run(&args)?;
         }
         Command::Eval(args) => {
             lore::logging::init("warn", config::LogFormat::Text);

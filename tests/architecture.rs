@@ -32,6 +32,8 @@ const LAYERS: &[&[&str]] = &[
     &["engine", "logging"],
     // Front-ends and the research harness, which drive the engine.
     &["api", "eval"],
+    // The speed benchmark: drives a server through the front-ends' own client and the research harness's launcher.
+    &["bench"],
 ];
 
 /// The crate roots: they declare every module and may use any.

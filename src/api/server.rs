@@ -5,9 +5,10 @@ use std::future::Future;
 use std::net::SocketAddr;
 use std::time::Duration;
 
+use axum::serve::ListenerExt;
 use tokio::net::TcpListener;
 use tokio::sync::watch;
-use tokio_stream::wrappers::TcpListenerStream;
+use tonic::transport::server::TcpIncoming;
 use tower_http::timeout::TimeoutLayer;
 
 use super::grpc::{pb, RecognitionServer, RecognitionService};
@@ -86,7 +87,7 @@ pub async fn serve(
                 tls::serve_http(tls.incoming(http_listener, FrontEnd::Http), app, stopped).await
             }
             None => {
-                axum::serve(http_listener, app)
+                axum::serve(http_listener.tap_io(tls::no_delay), app)
                     .with_graceful_shutdown(stopped)
                     .await
             }
@@ -133,9 +134,8 @@ pub async fn serve(
                     .await
             }
             None => {
-                router
-                    .serve_with_incoming_shutdown(TcpListenerStream::new(grpc_listener), stopped)
-                    .await
+                let incoming = TcpIncoming::from(grpc_listener).with_nodelay(Some(true));
+                router.serve_with_incoming_shutdown(incoming, stopped).await
             }
         }
     });

@@ -112,6 +112,8 @@ impl TlsServer {
                         continue;
                     }
                 };
+                let mut tcp = tcp;
+                no_delay(&mut tcp);
                 let acceptor = server.acceptor(front_end);
                 let ready_tx = ready_tx.clone();
                 tokio::spawn(async move {
@@ -127,6 +129,15 @@ impl TlsServer {
             local,
             accepting,
         }
+    }
+}
+
+/// Turns Nagle's algorithm off on an accepted connection. An HTTP/2 answer goes out as several small frames
+/// (headers, data, trailers); with Nagle on, the later ones wait for the client's delayed ACK, which adds
+/// about 40 ms to every gRPC call.
+pub fn no_delay(tcp: &mut TcpStream) {
+    if let Err(e) = tcp.set_nodelay(true) {
+        tracing::debug!(error = %e, "cannot set TCP_NODELAY");
     }
 }
 

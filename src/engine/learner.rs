@@ -360,6 +360,12 @@ impl Writer {
         if !stale {
             return;
         }
+        // The factorisation and the re-whitened rows are computed under the shared lock (this thread is the
+        // only writer, so nothing changes meanwhile): classification goes on, and the exclusive lock is held
+        // only to move the results in.
+        let Some(prepared) = self.network.read().prepare_metric_refresh() else {
+            return;
+        };
         let entry = JournalEntry::RefreshMetric;
         match self
             .store
@@ -367,7 +373,7 @@ impl Writer {
         {
             Ok(seqs) => {
                 let mut network = self.network.write();
-                let _ = apply(&mut network, &entry);
+                network.install_metric_refresh(prepared);
                 self.bump();
                 self.inputs_at_refresh = network.stats().inputs;
                 self.last_seq = seqs[0];
@@ -420,9 +426,21 @@ impl Writer {
         for ((entry, seq), view_id) in entries.iter().zip(&seqs).zip(view_ids) {
             self.last_seq = *seq;
             self.since_checkpoint += 1;
-            // The lock is taken per step, so a reader waits for one learning step at most, never a whole batch.
+            // The lock is taken per step, so a reader waits for one learning step at most, never a whole batch;
+            // a metric refresh the step triggers is computed beforehand under the shared lock.
+            let prepared = match entry {
+                JournalEntry::Learn { vector, label } => {
+                    self.network.read().prepare_learning_refresh(vector, label)
+                }
+                _ => None,
+            };
             let mut network = self.network.write();
-            let applied = apply(&mut network, entry);
+            let applied = match (entry, prepared) {
+                (JournalEntry::Learn { vector, label }, Some(prepared)) => network
+                    .learn_prepared(vector, label, Some(prepared))
+                    .map(Applied::Learn),
+                _ => apply(&mut network, entry),
+            };
             self.bump();
             match applied {
                 Ok(Applied::Learn(outcome)) => learned.push(Learned {

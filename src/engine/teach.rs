@@ -290,10 +290,12 @@ impl Engine {
         let session_id = id.to_string();
         let work = tokio::task::spawn_blocking(move || {
             let mut guard = session_entry.lock();
-            let offered = {
-                let live = engine.learner().read();
-                guard.session.offer(vectors, &live)
-            };
+            // The live network is read-locked only to copy it: training and measuring on the copy can take
+            // tens of milliseconds, and a learner write queued behind a long read would stall classification.
+            let dim = engine.learner().read().dim();
+            let offered = guard
+                .session
+                .offer_with(vectors, dim, || engine.learner().read().fork());
             let outcome = offered.map(|()| {
                 guard.crops.extend(crops);
                 guard.evidence.extend(evidence);

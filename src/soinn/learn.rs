@@ -6,7 +6,7 @@
 use super::config::InsertionRule;
 use super::distance::true_distance;
 use super::graph::NodeId;
-use super::metric::CovarianceLevel;
+use super::refresh::PreparedRefresh;
 use super::types::{Label, LearnAction, LearnOutcome, SoinnError};
 use super::{MismatchLevel, Soinn};
 
@@ -42,20 +42,35 @@ impl Soinn {
             .collect())
     }
 
-    fn learn_checked(&mut self, x: &[f32], label: &Label) -> LearnOutcome {
+    pub(super) fn learn_checked(&mut self, x: &[f32], label: &Label) -> LearnOutcome {
+        self.learn_checked_with(x, label, None)
+    }
+
+    /// One step; `prepared` is the refresh this input triggers, computed beforehand from this network.
+    pub(super) fn learn_checked_with(
+        &mut self,
+        x: &[f32],
+        label: &Label,
+        prepared: Option<PreparedRefresh>,
+    ) -> LearnOutcome {
         self.inputs += 1;
         self.changes.global = true;
         let (c, new_class) = self.class_for(label);
         self.classes[c as usize].inputs += 1;
         if self.whiten.is_some() {
-            let key = match self.config.whiten.level {
-                CovarianceLevel::Category => label.category.clone(),
-                CovarianceLevel::Finest => label.key(),
-            };
-            self.observe_metric(x, key);
-            self.changes.metric = true;
-            if self.metric_refresh_due() {
-                self.refresh_metric_now();
+            match prepared {
+                // Its statistics already hold this input.
+                Some(prepared) => {
+                    self.install(prepared);
+                }
+                None => {
+                    let key = self.covariance_key(label);
+                    self.observe_metric(x, key);
+                    self.changes.metric = true;
+                    if self.metric_refresh_due() {
+                        self.refresh_metric_now();
+                    }
+                }
             }
         }
         let q = self.to_row(x);
@@ -257,9 +272,14 @@ impl Soinn {
 
     /// The refresh schedule, counting deferred inputs.
     pub(super) fn metric_refresh_due(&self) -> bool {
+        self.metric_refresh_due_after(0)
+    }
+
+    /// Whether the schedule asks for a refresh once `more` further inputs are observed.
+    pub(super) fn metric_refresh_due_after(&self, more: u64) -> bool {
         let deferred = self.deferred.as_ref().map_or(0, Vec::len) as u64;
         self.whiten.as_ref().is_some_and(|w| {
-            w.count + deferred >= w.next_refresh
+            w.count + deferred + more >= w.next_refresh
                 && w.next_refresh <= self.config.whiten.freeze_after
         })
     }

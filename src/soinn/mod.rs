@@ -37,10 +37,13 @@ mod maintain;
 pub mod metric;
 mod nodes;
 mod query;
+mod refresh;
 pub mod search;
 mod space;
 mod state;
 mod types;
+
+pub use refresh::PreparedRefresh;
 
 pub use config::{InsertionRule, MismatchLevel, SoinnConfig};
 pub use graph::{Node, NodeId};

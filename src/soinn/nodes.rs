@@ -193,27 +193,10 @@ impl Soinn {
     }
 
     pub(super) fn refresh_metric_now(&mut self) -> bool {
-        let cfg = self.config.whiten.clone();
-        self.fold_deferred();
-        let ok = self
-            .whiten
-            .as_mut()
-            .is_some_and(|w| std::sync::Arc::make_mut(w).refresh(&cfg));
-        self.changes.metric = true;
-        if !ok {
-            return false;
+        // One implementation for shared and private networks: prepared and installed back to back.
+        match self.prepare_metric_refresh() {
+            Some(prepared) => self.install(prepared),
+            None => false,
         }
-        // Every cached row must be recomputed in the new space, and the index
-        // rebuilt over the new rows.
-        let ids: Vec<NodeId> = self.graph.nodes.keys().copied().collect();
-        for id in ids {
-            let row = self.to_row(&self.graph.nodes[&id].weight);
-            self.space.update_row(id, |r| r.copy_from_slice(&row));
-            self.changes.upserted.insert(id);
-        }
-        if self.index.is_some() {
-            self.index = Some(AnnIndex::build(&self.space, &self.config.index));
-        }
-        true
     }
 }

@@ -445,3 +445,64 @@ fn a_fork_learns_exactly_like_a_clone_without_copying_the_covariance() {
     assert_eq!(fork.snapshot(), clone.snapshot());
     assert_eq!(live.snapshot(), before);
 }
+
+/// A refresh prepared from a shared network and installed afterwards leaves exactly the network an in-place
+/// refresh leaves, scheduled (inside a learning step) or on demand, in the live network and in a fork.
+#[test]
+fn prepared_refreshes_equal_in_place_ones() {
+    let data = dataset(41, 3, 2, 30);
+    let mut in_place = Soinn::new(DIM, small_config(Metric::Whitened)).unwrap();
+    let mut prepared = in_place.clone();
+    let mut scheduled = 0;
+    for (i, (x, l)) in data.iter().enumerate() {
+        let before = prepared.stats().metric_refreshes;
+        in_place.learn(x, l).unwrap();
+        let refresh = prepared.prepare_learning_refresh(x, l);
+        prepared.learn_prepared(x, l, refresh).unwrap();
+        scheduled += usize::from(prepared.stats().metric_refreshes > before);
+        if i % 25 == 24 {
+            in_place.refresh_metric();
+            let refresh = prepared.prepare_metric_refresh().unwrap();
+            prepared.install_metric_refresh(refresh);
+        }
+        assert_eq!(prepared.snapshot(), in_place.snapshot(), "after input {i}");
+    }
+    assert!(scheduled >= 2, "the schedule refreshed {scheduled} times");
+    let query = &data[7].0;
+    assert_eq!(
+        prepared.metric_row(query).unwrap(),
+        in_place.metric_row(query).unwrap()
+    );
+
+    // A fork defers its covariance updates; the prepared refresh folds them in as the in-place one does.
+    let (mut fork_in_place, mut fork_prepared) = (in_place.fork(), prepared.fork());
+    for (x, l) in dataset(42, 2, 2, 20) {
+        fork_in_place.learn(&x, &l).unwrap();
+        let refresh = fork_prepared.prepare_learning_refresh(&x, &l);
+        fork_prepared.learn_prepared(&x, &l, refresh).unwrap();
+    }
+    fork_in_place.refresh_metric();
+    let refresh = fork_prepared.prepare_metric_refresh().unwrap();
+    fork_prepared.install_metric_refresh(refresh);
+    assert_eq!(fork_prepared.snapshot(), fork_in_place.snapshot());
+}
+
+#[test]
+fn a_refresh_prepared_for_another_input_is_refused() {
+    let data = dataset(43, 2, 1, 20);
+    let mut s = Soinn::new(DIM, small_config(Metric::Whitened)).unwrap();
+    let mut refresh = None;
+    for (x, l) in &data {
+        refresh = s.prepare_learning_refresh(x, l);
+        if refresh.is_some() {
+            break;
+        }
+        s.learn(x, l).unwrap();
+    }
+    let refresh = refresh.expect("the schedule asks for a refresh within 20 inputs");
+    let before = s.snapshot();
+    assert!(s
+        .learn_prepared(&data[0].0, &data[0].1, Some(refresh))
+        .is_err());
+    assert_eq!(s.snapshot(), before);
+}

@@ -251,12 +251,24 @@ impl TeachSession {
         views: Vec<(Vec<f32>, Option<Viewpoint>)>,
         live: &Soinn,
     ) -> Result<(), TeachError> {
+        self.offer_with(views, live.dim(), || live.fork())
+    }
+
+    /// [`offer`](Self::offer) for a caller that shares the live network with others: `fork` is called only
+    /// when the session has no network yet, so a shared lock on the live one can be held just for the copy
+    /// and not for the training and measuring that follow.
+    pub fn offer_with(
+        &mut self,
+        views: Vec<(Vec<f32>, Option<Viewpoint>)>,
+        dim: usize,
+        fork: impl FnOnce() -> Soinn,
+    ) -> Result<(), TeachError> {
         self.open()?;
         for (v, _) in &views {
-            check_vector(v, live.dim())?;
+            check_vector(v, dim)?;
         }
         if self.network.is_none() && !views.is_empty() {
-            self.network = Some(live.fork());
+            self.network = Some(fork());
             self.measure.invalidate();
         }
         for (vector, viewpoint) in views {

@@ -39,6 +39,7 @@ impl Launcher {
 
 pub struct Server {
     url: String,
+    grpc: Arc<Mutex<Option<SocketAddr>>>,
     child: Option<Child>,
     data_dir: Option<PathBuf>,
     log: Arc<Mutex<VecDeque<String>>>,
@@ -48,6 +49,11 @@ impl Server {
     /// Starts `lore serve` on an empty data directory; `seed` is the server's `--seed`, so a run's
     /// randomised server steps are reproducible too.
     pub fn spawn(launcher: &Launcher, seed: u64) -> anyhow::Result<Self> {
+        Self::spawn_with(launcher, seed, &[])
+    }
+
+    /// As [`spawn`](Self::spawn), with more `lore serve` flags.
+    pub fn spawn_with(launcher: &Launcher, seed: u64, extra: &[String]) -> anyhow::Result<Self> {
         let data_dir = std::env::temp_dir().join(format!("lore-robot-{}", uuid::Uuid::new_v4()));
         std::fs::create_dir(&data_dir)
             .with_context(|| format!("creating {}", data_dir.display()))?;
@@ -60,6 +66,7 @@ impl Server {
             .arg("--model-dir")
             .arg(&launcher.model_dir)
             .args(["--seed", &seed.to_string(), "--log-format", "text"])
+            .args(extra)
             // The address line is logged at info; a stricter inherited filter would hide it.
             .env("RUST_LOG", "info")
             .env("NO_COLOR", "1")
@@ -68,6 +75,7 @@ impl Server {
             .stderr(Stdio::piped());
         let mut server = Self {
             url: String::new(),
+            grpc: Arc::new(Mutex::new(None)),
             child: None,
             data_dir: Some(data_dir),
             log: Arc::new(Mutex::new(VecDeque::with_capacity(LOG_TAIL))),
@@ -79,11 +87,17 @@ impl Server {
         server.child = Some(child);
         let (tx, rx) = mpsc::channel();
         let sink = server.log.clone();
+        let grpc = server.grpc.clone();
         // Drains the log for the server's whole life: a full pipe would block its logging.
         std::thread::spawn(move || {
             for line in BufReader::new(stderr).lines().map_while(Result::ok) {
                 if let Some(addr) = listening_addr(&line, "http") {
                     let _ = tx.send(addr);
+                }
+                if let Some(addr) = listening_addr(&line, "grpc") {
+                    if let Ok(mut slot) = grpc.lock() {
+                        *slot = Some(addr);
+                    }
                 }
                 if let Ok(mut tail) = sink.lock() {
                     if tail.len() == LOG_TAIL {
@@ -110,6 +124,7 @@ impl Server {
     pub fn external(url: &str) -> anyhow::Result<Self> {
         let server = Self {
             url: url.trim_end_matches('/').to_string(),
+            grpc: Arc::new(Mutex::new(None)),
             child: None,
             data_dir: None,
             log: Arc::new(Mutex::new(VecDeque::new())),
@@ -122,6 +137,12 @@ impl Server {
 
     pub fn url(&self) -> &str {
         &self.url
+    }
+
+    /// The gRPC endpoint of a spawned server (`http://ADDR`), once its log has named it.
+    pub fn grpc_url(&self) -> Option<String> {
+        let addr = (*self.grpc.lock().ok()?)?;
+        Some(format!("http://{addr}"))
     }
 
     pub fn spawned(&self) -> bool {
