@@ -15,6 +15,7 @@ use crate::soinn::{LearnOutcome, Soinn, SoinnConfig, SoinnError};
 use crate::store::audit::AuditNote;
 use crate::store::learner::{Alongside, JournalEntry, LearnerStore, NewView};
 use crate::store::views::StoredView;
+use crate::telemetry::{metrics, LearnerStep};
 
 /// Commands queued for the writer beyond this are refused with `overloaded`.
 const QUEUE_DEPTH: usize = 256;
@@ -253,6 +254,10 @@ impl Learner {
     }
 }
 
+fn step_took(step: LearnerStep, started: std::time::Instant) {
+    metrics().observe_learner_step(step, started.elapsed());
+}
+
 fn apply(network: &mut Soinn, entry: &JournalEntry) -> std::result::Result<Applied, SoinnError> {
     match entry {
         JournalEntry::Learn { vector, label } => network.learn(vector, label).map(Applied::Learn),
@@ -308,13 +313,17 @@ impl Writer {
                 }
                 Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
             };
+            // Timed up to the answer, not the send: the step is what a caller waits for.
+            let started = std::time::Instant::now();
             match command {
                 Command::Learn {
                     items,
                     alongside,
                     reply,
                 } => {
-                    let _ = reply.send(self.learn(items, alongside));
+                    let learned = self.learn(items, alongside);
+                    step_took(LearnerStep::Learn, started);
+                    let _ = reply.send(learned);
                 }
                 Command::Forget {
                     category,
@@ -322,10 +331,14 @@ impl Writer {
                     audit,
                     reply,
                 } => {
-                    let _ = reply.send(self.forget(category, instance, audit));
+                    let forgotten = self.forget(category, instance, audit);
+                    step_took(LearnerStep::Forget, started);
+                    let _ = reply.send(forgotten);
                 }
                 Command::Checkpoint { reply } => {
-                    let _ = reply.send(self.checkpoint());
+                    let written = self.checkpoint();
+                    step_took(LearnerStep::Checkpoint, started);
+                    let _ = reply.send(written);
                 }
                 Command::RefreshMetric { reply } => {
                     // `--idle-refresh-ms 0` keeps the metric on its doubling schedule only.
@@ -336,9 +349,11 @@ impl Writer {
                 }
             }
             if self.since_checkpoint >= self.checkpoint_every {
+                let started = std::time::Instant::now();
                 if let Err(e) = self.checkpoint() {
                     tracing::error!(error = %e, "learner checkpoint failed; the journal keeps growing");
                 }
+                step_took(LearnerStep::Checkpoint, started);
             }
         }
         if self.since_checkpoint > 0 {
@@ -360,6 +375,7 @@ impl Writer {
         if !stale {
             return;
         }
+        let started = std::time::Instant::now();
         let entry = JournalEntry::RefreshMetric;
         match self
             .store
@@ -376,6 +392,7 @@ impl Writer {
                     inputs = self.inputs_at_refresh,
                     "metric refreshed while idle"
                 );
+                step_took(LearnerStep::RefreshMetric, started);
             }
             Err(e) => tracing::warn!(error = %e, "cannot journal a metric refresh"),
         }

@@ -12,6 +12,7 @@ pub mod perceive;
 pub mod rebuild;
 pub mod recognition;
 pub mod sessions;
+pub mod speed;
 pub mod stats;
 pub mod teach;
 pub mod unknowns;
@@ -156,6 +157,8 @@ impl Engine {
             config.max_sessions,
             std::time::Duration::from_secs(config.session_idle_secs),
         );
+        // A service shared by several engines keeps the first observer: they all report into one registry.
+        features.observe_with(Arc::new(speed::InferenceMetrics));
         let perceiver = Perceiver::new(features, config.fusion, config.seed, limits(&config))?;
         teach::default_augment(&config)?;
         crate::telemetry::metrics().set_model(&model_id, backend_name(config.backend));
@@ -246,8 +249,11 @@ impl Engine {
         &self.inner.perceiver
     }
 
+    /// Every request that perceives a crop comes through here, so its stages are recorded here.
     pub async fn perceive(&self, crop: &CropInput) -> Result<Perceived> {
-        self.inner.perceiver.perceive(crop).await
+        let perceived = self.inner.perceiver.perceive(crop).await?;
+        speed::record_perception(&perceived.timings);
+        Ok(perceived)
     }
 
     pub fn model_id(&self) -> &str {

@@ -170,12 +170,18 @@ impl Engine {
         let bookkeeping = self.session_memory().reserve(VIEW_BOOKKEEPING_BYTES)?;
         let reservation = self.session_memory().reserve(view_bytes)?;
         let perceived = self.perceive(crop).await?;
+        let t_search = std::time::Instant::now();
         let query = perceived.query(self.compare_with_depth());
         let Some(answer) = self.answer(query)? else {
             return Err(Error::NotFound(
                 "nothing has been learned yet, so there is nothing to recognise".into(),
             ));
         };
+        super::speed::record_search(ms(t_search));
+        crate::telemetry::metrics().count_outcome(
+            crate::telemetry::AnswerSource::Observation,
+            crate::telemetry::Outcome::of(answer.unknown, answer.new_instance),
+        );
         let prediction =
             Classification::from_answer(Some(&answer), DEFAULT_TOP_K).stored_prediction();
         let view_category = answer.category.clone();

@@ -54,6 +54,7 @@ impl Engine {
         let mut result = self.classify_perceived(&perceived, top_k)?;
         let mut timings = perceived.timings;
         timings.search_ms = ms(t_search);
+        super::speed::record_search(timings.search_ms);
         result.steps = step_names(&perceived.report);
         if result.unknown || (result.new_instance && self.config().queue_new_instances) {
             let pending = super::unknowns::Pending {
@@ -74,6 +75,10 @@ impl Engine {
         timings.total_ms = ms(started);
         result.timings = timings;
         self.counters().add_classification();
+        crate::telemetry::metrics().count_outcome(
+            crate::telemetry::AnswerSource::Classify,
+            crate::telemetry::Outcome::of(result.unknown, result.new_instance),
+        );
         Ok(result)
     }
 

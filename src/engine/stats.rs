@@ -110,6 +110,9 @@ pub(super) fn gauges(engine: &Engine) -> Gauges {
         session_memory_budget_bytes: engine.session_memory().budget(),
         teaching_sessions: engine.teaching().len() as u64,
         observation_sessions: engine.observations().len() as u64,
+        inference_queue_requests: engine.perceiver().features.queue_len() as u64,
+        inference_queue_images: engine.perceiver().features.queued_images() as u64,
+        inference_queue_capacity: engine.perceiver().features.config().queue_capacity as u64,
     }
 }
 

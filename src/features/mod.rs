@@ -13,8 +13,10 @@ pub mod setup;
 pub mod synthetic;
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, OnceLock};
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 use crossbeam_channel::{Receiver, Sender, TrySendError};
 use image::RgbImage;
@@ -139,11 +141,30 @@ impl Default for ServiceConfig {
     }
 }
 
+/// What the inference thread reports of its work. This module keeps no metrics registry of its own, so
+/// whoever does installs one with [`FeatureService::observe_with`]; it is called on the inference thread
+/// between backend calls and must be cheap (atomics, no locks that a request could be holding).
+pub trait InferenceObserver: Send + Sync + 'static {
+    /// A request's batch is starting, `waited` after the request was queued.
+    fn batch_started(&self, waited: Duration);
+    /// One backend call embedded `images` images in `took`; `ok` is false when it failed or panicked.
+    fn backend_call(&self, images: usize, took: Duration, ok: bool);
+}
+
 type Reply = oneshot::Sender<Result<Vec<Embedding>, FeatureError>>;
 
 struct Request {
     images: Vec<RgbImage>,
     reply: Reply,
+    queued_at: Instant,
+}
+
+/// What the submitting side and the worker share besides the channel.
+#[derive(Default)]
+struct Shared {
+    /// Images of the requests waiting in the channel (the channel counts requests only).
+    queued_images: AtomicUsize,
+    observer: OnceLock<Arc<dyn InferenceObserver>>,
 }
 
 struct Inner {
@@ -151,6 +172,7 @@ struct Inner {
     worker: Mutex<Option<JoinHandle<()>>>,
     manifest: ModelManifest,
     config: ServiceConfig,
+    shared: Arc<Shared>,
 }
 
 impl Drop for Inner {
@@ -180,9 +202,11 @@ impl FeatureService {
         }
         let manifest = backend.manifest().clone();
         let (tx, rx) = crossbeam_channel::bounded(config.queue_capacity);
+        let shared = Arc::new(Shared::default());
+        let worker_shared = shared.clone();
         let worker = std::thread::Builder::new()
             .name("lore-features".to_owned())
-            .spawn(move || worker_loop(backend, rx, config.max_batch))
+            .spawn(move || worker_loop(backend, rx, config.max_batch, &worker_shared))
             .map_err(|e| FeatureError::Runtime(format!("cannot start feature thread: {e}")))?;
         Ok(Self {
             inner: Arc::new(Inner {
@@ -190,8 +214,15 @@ impl FeatureService {
                 worker: Mutex::new(Some(worker)),
                 manifest,
                 config,
+                shared,
             }),
         })
+    }
+
+    /// Installs the observer the inference thread reports to; the first one installed stays (a service
+    /// shared by several engines reports once). Returns whether this one was installed.
+    pub fn observe_with(&self, observer: Arc<dyn InferenceObserver>) -> bool {
+        self.inner.shared.observer.set(observer).is_ok()
     }
 
     pub fn manifest(&self) -> &ModelManifest {
@@ -219,6 +250,11 @@ impl FeatureService {
         self.inner.sender.read().as_ref().map_or(0, Sender::len)
     }
 
+    /// Images of the requests waiting for the worker (for metrics).
+    pub fn queued_images(&self) -> usize {
+        self.inner.shared.queued_images.load(Ordering::Relaxed)
+    }
+
     fn submit(
         &self,
         images: Vec<RgbImage>,
@@ -227,10 +263,24 @@ impl FeatureService {
         let (reply, rx) = oneshot::channel();
         let guard = self.inner.sender.read();
         let sender = guard.as_ref().ok_or(FeatureError::Shutdown)?;
-        match sender.try_send(Request { images, reply }) {
+        let count = images.len();
+        // Counted before sending, so the worker never takes away images that were not added yet.
+        let queued = &self.inner.shared.queued_images;
+        queued.fetch_add(count, Ordering::Relaxed);
+        let request = Request {
+            images,
+            reply,
+            queued_at: Instant::now(),
+        };
+        match sender.try_send(request) {
             Ok(()) => Ok(rx),
-            Err(TrySendError::Full(_)) => Err(FeatureError::Overloaded),
-            Err(TrySendError::Disconnected(_)) => Err(FeatureError::Shutdown),
+            Err(e) => {
+                queued.fetch_sub(count, Ordering::Relaxed);
+                Err(match e {
+                    TrySendError::Full(_) => FeatureError::Overloaded,
+                    TrySendError::Disconnected(_) => FeatureError::Shutdown,
+                })
+            }
         }
     }
 
@@ -265,12 +315,17 @@ impl FeatureService {
     }
 }
 
-fn worker_loop<B: FeatureBackend>(mut backend: B, rx: Receiver<Request>, max_batch: usize) {
+fn worker_loop<B: FeatureBackend>(
+    mut backend: B,
+    rx: Receiver<Request>,
+    max_batch: usize,
+    shared: &Shared,
+) {
     // `recv` keeps returning queued requests after the last sender is gone, so accepted work is
     // always answered before the thread exits.
     while let Ok(first) = rx.recv() {
+        let mut images: usize = first.images.len();
         let mut group = vec![first];
-        let mut images: usize = group[0].images.len();
         while images < max_batch {
             match rx.try_recv() {
                 Ok(req) => {
@@ -280,15 +335,25 @@ fn worker_loop<B: FeatureBackend>(mut backend: B, rx: Receiver<Request>, max_bat
                 Err(_) => break,
             }
         }
-        run_group(&mut backend, group, max_batch);
+        shared.queued_images.fetch_sub(images, Ordering::Relaxed);
+        run_group(&mut backend, group, max_batch, shared.observer.get());
     }
 }
 
-fn run_group<B: FeatureBackend>(backend: &mut B, group: Vec<Request>, max_batch: usize) {
+fn run_group<B: FeatureBackend>(
+    backend: &mut B,
+    group: Vec<Request>,
+    max_batch: usize,
+    observer: Option<&Arc<dyn InferenceObserver>>,
+) {
     let mut counts = Vec::with_capacity(group.len());
     let mut replies = Vec::with_capacity(group.len());
     let mut images = Vec::new();
+    let started = Instant::now();
     for req in group {
+        if let Some(observer) = observer {
+            observer.batch_started(started.saturating_duration_since(req.queued_at));
+        }
         counts.push(req.images.len());
         replies.push(req.reply);
         images.extend(req.images);
@@ -296,6 +361,7 @@ fn run_group<B: FeatureBackend>(backend: &mut B, group: Vec<Request>, max_batch:
     let mut outputs = Vec::with_capacity(images.len());
     let mut failure = None;
     for chunk in images.chunks(max_batch) {
+        let call = Instant::now();
         // A panicking backend would otherwise take the thread down and turn every later request
         // into `Shutdown`; answering this group with an error keeps the service available.
         let result =
@@ -303,6 +369,10 @@ fn run_group<B: FeatureBackend>(backend: &mut B, group: Vec<Request>, max_batch:
                 .unwrap_or_else(|_| {
                     Err(FeatureError::Runtime("feature backend panicked".to_owned()))
                 });
+        if let Some(observer) = observer {
+            let ok = matches!(&result, Ok(out) if out.len() == chunk.len());
+            observer.backend_call(chunk.len(), call.elapsed(), ok);
+        }
         match result {
             Ok(out) if out.len() == chunk.len() => outputs.extend(out),
             Ok(out) => {
@@ -436,6 +506,48 @@ mod tests {
     #[should_panic(expected = "differ in length")]
     fn mismatched_lengths_are_a_bug() {
         fuse(&[1.0; 3], Some(&[1.0; 2]), Fusion::Average);
+    }
+
+    #[derive(Default)]
+    struct Counting {
+        started: AtomicUsize,
+        calls: AtomicUsize,
+        images: AtomicUsize,
+    }
+
+    impl InferenceObserver for Counting {
+        fn batch_started(&self, _waited: Duration) {
+            self.started.fetch_add(1, Ordering::Relaxed);
+        }
+        fn backend_call(&self, images: usize, _took: Duration, ok: bool) {
+            assert!(ok);
+            self.calls.fetch_add(1, Ordering::Relaxed);
+            self.images.fetch_add(images, Ordering::Relaxed);
+        }
+    }
+
+    #[test]
+    fn the_observer_sees_every_request_and_backend_call() {
+        let service = FeatureService::start(
+            SyntheticBackend::new(8).unwrap(),
+            ServiceConfig {
+                queue_capacity: 4,
+                max_batch: 2,
+            },
+        )
+        .unwrap();
+        let observer = Arc::new(Counting::default());
+        assert!(service.observe_with(observer.clone()));
+        assert!(!service.observe_with(Arc::new(Counting::default())));
+        let size = service.manifest().input_size;
+        let images = vec![RgbImage::new(size, size); 3];
+        assert_eq!(service.embed_blocking(images).unwrap().len(), 3);
+        assert_eq!(observer.started.load(Ordering::Relaxed), 1);
+        // Three images at most two per call.
+        assert_eq!(observer.calls.load(Ordering::Relaxed), 2);
+        assert_eq!(observer.images.load(Ordering::Relaxed), 3);
+        assert_eq!(service.queued_images(), 0);
+        service.shutdown();
     }
 
     #[test]

@@ -203,7 +203,9 @@ impl Store {
 
     /// Makes everything written so far durable. Call before acknowledging a write.
     pub fn flush(&self) -> Result<()> {
+        let started = std::time::Instant::now();
         self.db.flush()?;
+        crate::telemetry::metrics().observe_store_flush(started.elapsed());
         Ok(())
     }
 

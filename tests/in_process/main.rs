@@ -18,6 +18,7 @@ mod engine_teach;
 mod engine_unknowns;
 mod grpc;
 mod http;
+mod metrics;
 mod store_disk;
 mod store_fixtures;
 mod tls;
