@@ -2,7 +2,8 @@
 //! milliseconds per test, so the engine's facets and both front-ends are tested on every build.
 //!
 //! Every test opens its own engine over its own temporary store. The process-wide metrics registry is
-//! shared by all of them, so no test asserts on exact metric values.
+//! shared by all of them, so no test asserts on exact metric values in this process (`metrics` compares
+//! exact counts in a child process of its own).
 
 #[path = "../common/pki.rs"]
 mod pki;
