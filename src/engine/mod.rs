@@ -23,7 +23,7 @@ use std::time::Instant;
 
 use crate::config::{Backend, Config};
 use crate::error::{Error, Result};
-use crate::features::{fused_dim, FeatureService, ModelManifest, OrtBackend, ServiceConfig};
+use crate::features::{fused_dim, FeatureService, Lane, ModelManifest, OrtBackend, ServiceConfig};
 use crate::store::counters::ServiceCounters;
 use crate::store::learner::LearnerStore;
 use crate::store::Store;
@@ -251,7 +251,17 @@ impl Engine {
 
     /// Every request that perceives a crop comes through here, so its stages are recorded here.
     pub async fn perceive(&self, crop: &CropInput) -> Result<Perceived> {
-        let perceived = self.inner.perceiver.perceive(crop).await?;
+        self.perceive_in(crop, Lane::Recognition).await
+    }
+
+    /// [`perceive`](Self::perceive) for a crop that is only to be learned: its inference yields to crops a
+    /// robot is waiting to act on.
+    pub async fn perceive_to_learn(&self, crop: &CropInput) -> Result<Perceived> {
+        self.perceive_in(crop, Lane::Learning).await
+    }
+
+    async fn perceive_in(&self, crop: &CropInput, lane: Lane) -> Result<Perceived> {
+        let perceived = self.inner.perceiver.perceive_in(crop, lane).await?;
         speed::record_perception(&perceived.timings);
         Ok(perceived)
     }

@@ -6,7 +6,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
-use crate::features::{fuse, FeatureService, Fusion};
+use crate::features::{fuse, FeatureService, Fusion, Lane};
 use crate::store::views::StoredImage;
 use crate::vision::{
     self, augment_copies, AugmentOptions, ImageInput, Limits, PrepareOptions, PrepareReport,
@@ -138,8 +138,15 @@ impl Perceiver {
         Ok(fuse(&rgb.features, normals, self.fusion))
     }
 
-    /// Turns a crop into the fused, L2-normalised feature vector the learner works on.
+    /// Turns a crop into the fused, L2-normalised feature vector the learner works on, in the recognition
+    /// lane of the inference queue.
     pub async fn perceive(&self, crop: &CropInput) -> Result<Perceived> {
+        self.perceive_in(crop, Lane::Recognition).await
+    }
+
+    /// [`perceive`](Self::perceive) in the given lane: crops only being learned yield to crops a caller
+    /// waits to act on.
+    pub async fn perceive_in(&self, crop: &CropInput, lane: Lane) -> Result<Perceived> {
         let started = Instant::now();
         let this = self.clone();
         let crop = crop.clone();
@@ -149,7 +156,11 @@ impl Perceiver {
                 .map_err(|e| Error::Internal(format!("preprocessing task failed: {e}")))??;
         let t2 = Instant::now();
         let (images, report) = network_inputs(prepared);
-        let embeddings = self.features.embed(images).await.map_err(Error::from)?;
+        let embeddings = self
+            .features
+            .embed_in(lane, images)
+            .await
+            .map_err(Error::from)?;
         self.finish(
             &embeddings,
             report,
@@ -213,7 +224,11 @@ impl Perceiver {
                 .map_err(|e| Error::Internal(format!("augmentation task failed: {e}")))??;
         let mut vectors = Vec::with_capacity(inputs.len());
         for images in inputs {
-            let embeddings = self.features.embed(images).await.map_err(Error::from)?;
+            let embeddings = self
+                .features
+                .embed_in(Lane::Learning, images)
+                .await
+                .map_err(Error::from)?;
             vectors.push(self.fuse(&embeddings)?);
         }
         Ok(vectors)

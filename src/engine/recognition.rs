@@ -162,7 +162,7 @@ impl Engine {
         let model_id = self.model_id().to_string();
         let mut items = Vec::with_capacity(examples.len());
         for (crop, label) in examples {
-            let perceived = self.perceive(&crop).await?;
+            let perceived = self.perceive_to_learn(&crop).await?;
             let (rgb, depth, mask) = crop.stored();
             items.push(LearnItem {
                 vector: perceived.vector.clone(),
@@ -201,7 +201,7 @@ impl Engine {
         predicted: Option<Label>,
     ) -> Result<LearnResult> {
         validate_label(&label)?;
-        let perceived = self.perceive(&crop).await?;
+        let perceived = self.perceive_to_learn(&crop).await?;
         let evidence = self.held_out_evidence(
             perceived.query(self.compare_with_depth()),
             &label,

@@ -264,7 +264,7 @@ impl Engine {
         // Every crop is perceived before any is offered, so a bad one leaves the session unchanged.
         let mut vectors = Vec::with_capacity(views.len());
         for (crop, viewpoint) in &views {
-            vectors.push((self.perceive(crop).await?.vector, *viewpoint));
+            vectors.push((self.perceive_to_learn(crop).await?.vector, *viewpoint));
         }
         let (label, first) = {
             let guard = entry.lock();

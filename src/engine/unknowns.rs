@@ -228,7 +228,7 @@ impl Engine {
                 depth: crop.depth.as_ref().map(|d| d.to_input()),
                 mask: crop.mask.as_ref().map(|m| m.to_input()),
             };
-            self.perceive(&input).await?.vector
+            self.perceive_to_learn(&input).await?.vector
         };
         let evidence = self.held_out_evidence(&vector, &label, EvidenceSource::Unknown);
         let item = LearnItem {

@@ -11,6 +11,7 @@ pub mod manifest;
 pub mod onnx;
 pub mod setup;
 pub mod synthetic;
+mod worker;
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -18,7 +19,7 @@ use std::sync::{Arc, OnceLock};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use crossbeam_channel::{Receiver, Sender, TrySendError};
+use crossbeam_channel::TrySendError;
 use image::RgbImage;
 use parking_lot::{Mutex, RwLock};
 use serde::{Deserialize, Serialize};
@@ -28,6 +29,8 @@ pub use manifest::{ManifestError, ModelManifest, Normalisation, MANIFEST_FILE};
 pub use onnx::OrtBackend;
 pub use setup::{find_onnxruntime_library, setup_model};
 pub use synthetic::{synthetic_service, SyntheticBackend};
+pub use worker::Lane;
+use worker::{Request, Senders, Worker};
 
 #[derive(Debug, Clone, thiserror::Error)]
 pub enum FeatureError {
@@ -151,24 +154,16 @@ pub trait InferenceObserver: Send + Sync + 'static {
     fn backend_call(&self, images: usize, took: Duration, ok: bool);
 }
 
-type Reply = oneshot::Sender<Result<Vec<Embedding>, FeatureError>>;
-
-struct Request {
-    images: Vec<RgbImage>,
-    reply: Reply,
-    queued_at: Instant,
-}
-
-/// What the submitting side and the worker share besides the channel.
+/// What the submitting side and the worker share besides the channels.
 #[derive(Default)]
-struct Shared {
+pub(crate) struct Shared {
     /// Images of the requests waiting in the channel (the channel counts requests only).
-    queued_images: AtomicUsize,
-    observer: OnceLock<Arc<dyn InferenceObserver>>,
+    pub(crate) queued_images: AtomicUsize,
+    pub(crate) observer: OnceLock<Arc<dyn InferenceObserver>>,
 }
 
 struct Inner {
-    sender: RwLock<Option<Sender<Request>>>,
+    sender: RwLock<Option<Senders>>,
     worker: Mutex<Option<JoinHandle<()>>>,
     manifest: ModelManifest,
     config: ServiceConfig,
@@ -201,16 +196,16 @@ impl FeatureService {
             )));
         }
         let manifest = backend.manifest().clone();
-        let (tx, rx) = crossbeam_channel::bounded(config.queue_capacity);
+        let (senders, receivers) = worker::lanes(config.queue_capacity);
         let shared = Arc::new(Shared::default());
         let worker_shared = shared.clone();
         let worker = std::thread::Builder::new()
             .name("lore-features".to_owned())
-            .spawn(move || worker_loop(backend, rx, config.max_batch, &worker_shared))
+            .spawn(move || Worker::new(backend, receivers, config.max_batch, &worker_shared).run())
             .map_err(|e| FeatureError::Runtime(format!("cannot start feature thread: {e}")))?;
         Ok(Self {
             inner: Arc::new(Inner {
-                sender: RwLock::new(Some(tx)),
+                sender: RwLock::new(Some(senders)),
                 worker: Mutex::new(Some(worker)),
                 manifest,
                 config,
@@ -247,7 +242,7 @@ impl FeatureService {
 
     /// Requests waiting for the worker (for metrics).
     pub fn queue_len(&self) -> usize {
-        self.inner.sender.read().as_ref().map_or(0, Sender::len)
+        self.inner.sender.read().as_ref().map_or(0, Senders::len)
     }
 
     /// Images of the requests waiting for the worker (for metrics).
@@ -257,12 +252,13 @@ impl FeatureService {
 
     fn submit(
         &self,
+        lane: Lane,
         images: Vec<RgbImage>,
     ) -> Result<oneshot::Receiver<Result<Vec<Embedding>, FeatureError>>, FeatureError> {
         check_input_sizes(&images, &self.inner.manifest)?;
         let (reply, rx) = oneshot::channel();
         let guard = self.inner.sender.read();
-        let sender = guard.as_ref().ok_or(FeatureError::Shutdown)?;
+        let sender = guard.as_ref().ok_or(FeatureError::Shutdown)?.lane(lane);
         let count = images.len();
         // Counted before sending, so the worker never takes away images that were not added yet.
         let queued = &self.inner.shared.queued_images;
@@ -284,12 +280,21 @@ impl FeatureService {
         }
     }
 
-    /// Embeds `images` (each `input_size × input_size`), in order.
+    /// Embeds `images` (each `input_size × input_size`), in order, in the recognition lane.
     pub async fn embed(&self, images: Vec<RgbImage>) -> Result<Vec<Embedding>, FeatureError> {
+        self.embed_in(Lane::Recognition, images).await
+    }
+
+    /// Embeds `images` in the given lane: learning work yields to recognition (see [`Lane`]).
+    pub async fn embed_in(
+        &self,
+        lane: Lane,
+        images: Vec<RgbImage>,
+    ) -> Result<Vec<Embedding>, FeatureError> {
         if images.is_empty() {
             return Ok(Vec::new());
         }
-        let rx = self.submit(images)?;
+        let rx = self.submit(lane, images)?;
         rx.await.unwrap_or(Err(FeatureError::Shutdown))
     }
 
@@ -299,7 +304,7 @@ impl FeatureService {
         if images.is_empty() {
             return Ok(Vec::new());
         }
-        let rx = self.submit(images)?;
+        let rx = self.submit(Lane::Recognition, images)?;
         rx.blocking_recv().unwrap_or(Err(FeatureError::Shutdown))
     }
 
@@ -312,91 +317,6 @@ impl FeatureService {
                 tracing::error!("feature worker thread panicked");
             }
         }
-    }
-}
-
-fn worker_loop<B: FeatureBackend>(
-    mut backend: B,
-    rx: Receiver<Request>,
-    max_batch: usize,
-    shared: &Shared,
-) {
-    // `recv` keeps returning queued requests after the last sender is gone, so accepted work is
-    // always answered before the thread exits.
-    while let Ok(first) = rx.recv() {
-        let mut images: usize = first.images.len();
-        let mut group = vec![first];
-        while images < max_batch {
-            match rx.try_recv() {
-                Ok(req) => {
-                    images += req.images.len();
-                    group.push(req);
-                }
-                Err(_) => break,
-            }
-        }
-        shared.queued_images.fetch_sub(images, Ordering::Relaxed);
-        run_group(&mut backend, group, max_batch, shared.observer.get());
-    }
-}
-
-fn run_group<B: FeatureBackend>(
-    backend: &mut B,
-    group: Vec<Request>,
-    max_batch: usize,
-    observer: Option<&Arc<dyn InferenceObserver>>,
-) {
-    let mut counts = Vec::with_capacity(group.len());
-    let mut replies = Vec::with_capacity(group.len());
-    let mut images = Vec::new();
-    let started = Instant::now();
-    for req in group {
-        if let Some(observer) = observer {
-            observer.batch_started(started.saturating_duration_since(req.queued_at));
-        }
-        counts.push(req.images.len());
-        replies.push(req.reply);
-        images.extend(req.images);
-    }
-    let mut outputs = Vec::with_capacity(images.len());
-    let mut failure = None;
-    for chunk in images.chunks(max_batch) {
-        let call = Instant::now();
-        // A panicking backend would otherwise take the thread down and turn every later request
-        // into `Shutdown`; answering this group with an error keeps the service available.
-        let result =
-            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| backend.embed(chunk)))
-                .unwrap_or_else(|_| {
-                    Err(FeatureError::Runtime("feature backend panicked".to_owned()))
-                });
-        if let Some(observer) = observer {
-            let ok = matches!(&result, Ok(out) if out.len() == chunk.len());
-            observer.backend_call(chunk.len(), call.elapsed(), ok);
-        }
-        match result {
-            Ok(out) if out.len() == chunk.len() => outputs.extend(out),
-            Ok(out) => {
-                failure = Some(FeatureError::Runtime(format!(
-                    "backend returned {} embeddings for {} images",
-                    out.len(),
-                    chunk.len()
-                )));
-                break;
-            }
-            Err(e) => {
-                failure = Some(e);
-                break;
-            }
-        }
-    }
-    let mut outputs = outputs.into_iter();
-    for (reply, n) in replies.into_iter().zip(counts) {
-        let answer = match &failure {
-            Some(e) => Err(e.clone()),
-            None => Ok(outputs.by_ref().take(n).collect()),
-        };
-        // The caller may have given up waiting; nothing to do then.
-        let _ = reply.send(answer);
     }
 }
 
