@@ -169,7 +169,10 @@ impl HeldOutModel {
         let keeper = this.clone();
         let worker = std::thread::Builder::new()
             .name("lore-held-out".into())
-            .spawn(move || keeper.run(sources, sample, quiet))
+            .spawn(move || {
+                super::priority::run_in_background();
+                keeper.run(sources, sample, quiet)
+            })
             .map_err(|e| {
                 crate::error::Error::Internal(format!("cannot start the held-out thread: {e}"))
             })?;

@@ -138,7 +138,10 @@ impl Learner {
         };
         let worker = std::thread::Builder::new()
             .name("lore-learner".into())
-            .spawn(move || writer.run(receiver))
+            .spawn(move || {
+                super::priority::run_in_background();
+                writer.run(receiver)
+            })
             .map_err(|e| Error::Internal(format!("cannot start learner thread: {e}")))?;
         Ok(Self {
             network,

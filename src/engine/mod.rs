@@ -9,6 +9,7 @@ pub mod labels;
 pub mod learner;
 pub mod observe;
 pub mod perceive;
+pub mod priority;
 pub mod rebuild;
 pub mod recognition;
 pub mod sessions;
