@@ -79,6 +79,11 @@ pub struct Config {
     #[arg(long, env = "LORE_INFERENCE_THREADS", default_value_t = 2)]
     pub inference_threads: usize,
 
+    /// Let idle inference threads spin waiting for work (ONNX Runtime's own default); off leaves their cores
+    /// to the rest of the server between runs.
+    #[arg(long, env = "LORE_INFERENCE_SPINNING", default_value_t = false, action = clap::ArgAction::Set)]
+    pub inference_spinning: bool,
+
     /// Requests waiting for inference before new ones are refused with `overloaded`.
     #[arg(long, env = "LORE_INFERENCE_QUEUE", default_value_t = 64)]
     pub inference_queue: usize,

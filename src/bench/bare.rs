@@ -10,7 +10,7 @@ use image::RgbImage;
 use serde::Serialize;
 
 use super::stats::Percentiles;
-use crate::features::{FeatureBackend, OrtBackend};
+use crate::features::{FeatureBackend, OrtBackend, RuntimeOptions};
 
 /// Runs timed per batch size; the first few are warm-up and not counted.
 const WARM_UP: usize = 5;
@@ -19,6 +19,7 @@ const WARM_UP: usize = 5;
 #[derive(Debug, Clone, Serialize)]
 pub struct BareModel {
     pub intra_threads: usize,
+    pub spinning: bool,
     /// One image: the floor of an RGB-only crop.
     pub batch1: Percentiles,
     /// Two images in one run: the floor of an RGB-D crop (RGB and normals).
@@ -40,13 +41,14 @@ impl BareModel {
 
     /// Pools two measurements (taken before and after the server phases, so slow drift of the machine
     /// affects both sides of every ratio alike).
-    pub fn pooled(samples: &[BareSamples], intra_threads: usize) -> anyhow::Result<Self> {
+    pub fn pooled(samples: &[BareSamples], options: RuntimeOptions) -> anyhow::Result<Self> {
         let gather = |pick: fn(&BareSamples) -> &Vec<Duration>| {
             let all: Vec<Duration> = samples.iter().flat_map(|s| pick(s).clone()).collect();
             Percentiles::of(&all).context("no bare-model samples")
         };
         Ok(Self {
-            intra_threads,
+            intra_threads: options.intra_threads,
+            spinning: options.spinning,
             batch1: gather(|s| &s.batch1)?,
             batch2: gather(|s| &s.batch2)?,
             batch8: gather(|s| &s.batch8)?,
@@ -72,12 +74,12 @@ impl Bare {
     /// `inputs` are network-sized images (at least one; they are cycled to fill a batch).
     pub fn load(
         model_dir: &Path,
-        intra_threads: usize,
+        options: RuntimeOptions,
         inputs: Vec<RgbImage>,
     ) -> anyhow::Result<Self> {
         anyhow::ensure!(!inputs.is_empty(), "no network inputs for the bare model");
         let manifest = crate::features::ModelManifest::load(model_dir)?;
-        let backend = OrtBackend::load(manifest, model_dir, intra_threads)?;
+        let backend = OrtBackend::load(manifest, model_dir, options)?;
         Ok(Self { backend, inputs })
     }
 

@@ -20,6 +20,7 @@ use anyhow::{bail, Context};
 
 use crate::eval::dataset::{self, Subset};
 use crate::eval::robot::server::{Launcher, Server};
+use crate::features::RuntimeOptions;
 use crate::vision::{self, ImageInput, PrepareOptions};
 use load::{Crop, GrpcRobot, HttpRobot};
 use report::{BenchReport, Machine, Phase, ServerStages};
@@ -45,6 +46,9 @@ pub struct BenchArgs {
     /// Intra-op threads, for the bare model and the server alike.
     #[arg(long, env = "LORE_INFERENCE_THREADS", default_value_t = 2)]
     pub inference_threads: usize,
+    /// Idle inference threads spin, for the bare model and the server alike.
+    #[arg(long, env = "LORE_INFERENCE_SPINNING", default_value_t = false, action = clap::ArgAction::Set)]
+    pub inference_spinning: bool,
     /// Timed requests of each single-client phase (and bare-model runs per batch size and round).
     #[arg(long, default_value_t = 300)]
     pub requests: usize,
@@ -86,15 +90,18 @@ fn measure(args: &BenchArgs) -> anyhow::Result<BenchReport> {
         args.dataset.display()
     );
 
-    let mut bare = bare::Bare::load(
-        &args.model_dir,
-        args.inference_threads,
-        network_inputs(&queries)?,
-    )?;
+    let runtime = RuntimeOptions {
+        intra_threads: args.inference_threads,
+        spinning: args.inference_spinning,
+    };
+    let mut bare = bare::Bare::load(&args.model_dir, runtime, network_inputs(&queries)?)?;
     eprintln!("bare model, first round");
     let mut rounds = vec![bare.measure(args.requests)?];
 
-    let mut serve_args = vec![format!("--inference-threads={}", args.inference_threads)];
+    let mut serve_args = vec![
+        format!("--inference-threads={}", args.inference_threads),
+        format!("--inference-spinning={}", args.inference_spinning),
+    ];
     serve_args.extend(args.serve_args.iter().cloned());
     let server = Server::spawn_with(&Launcher::current(&args.model_dir)?, 1, &serve_args)?;
     let url = server.url().to_string();
@@ -175,7 +182,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<BenchReport> {
         machine,
         taught_views: taught.len(),
         query_crops: queries.len(),
-        bare: bare::BareModel::pooled(&rounds, args.inference_threads)?,
+        bare: bare::BareModel::pooled(&rounds, runtime)?,
         phases,
         stages,
         goals: Vec::new(),

@@ -186,8 +186,9 @@ impl BenchReport {
         let b = &self.bare;
         let _ = writeln!(
             out,
-            "bare model (this process, ONNX Runtime, {} intra-op threads)",
-            b.intra_threads
+            "bare model (this process, ONNX Runtime, {} intra-op threads, spinning {})",
+            b.intra_threads,
+            if b.spinning { "on" } else { "off" }
         );
         for (name, p) in [
             ("batch 1", &b.batch1),

@@ -24,7 +24,9 @@ use std::time::Instant;
 
 use crate::config::{Backend, Config};
 use crate::error::{Error, Result};
-use crate::features::{fused_dim, FeatureService, Lane, ModelManifest, OrtBackend, ServiceConfig};
+use crate::features::{
+    fused_dim, FeatureService, Lane, ModelManifest, OrtBackend, RuntimeOptions, ServiceConfig,
+};
 use crate::store::counters::ServiceCounters;
 use crate::store::learner::LearnerStore;
 use crate::store::Store;
@@ -96,8 +98,12 @@ pub fn start_features(config: &Config) -> Result<FeatureService> {
     };
     let service = match config.backend {
         Backend::Onnx => {
-            let backend = OrtBackend::load(manifest, &config.model_dir, config.inference_threads)
-                .map_err(Error::from)?;
+            let options = RuntimeOptions {
+                intra_threads: config.inference_threads,
+                spinning: config.inference_spinning,
+            };
+            let backend =
+                OrtBackend::load(manifest, &config.model_dir, options).map_err(Error::from)?;
             FeatureService::start(backend, service_config)
         }
         Backend::Candle => {

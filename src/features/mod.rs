@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 use tokio::sync::oneshot;
 
 pub use manifest::{ManifestError, ModelManifest, Normalisation, MANIFEST_FILE};
-pub use onnx::OrtBackend;
+pub use onnx::{OrtBackend, RuntimeOptions};
 pub use setup::{find_onnxruntime_library, setup_model};
 pub use synthetic::{synthetic_service, SyntheticBackend};
 pub use worker::Lane;

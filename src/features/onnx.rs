@@ -15,6 +15,27 @@ use super::{normalise_batch, setup, Embedding, FeatureBackend, FeatureError, Mod
 /// core for the servers, and a batch-1 EfficientNet gains little beyond two threads.
 pub const DEFAULT_INTRA_THREADS: usize = 2;
 
+/// How the runtime runs the model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RuntimeOptions {
+    /// Intra-op threads of one run; 0 lets ONNX Runtime pick.
+    pub intra_threads: usize,
+    /// Whether idle intra-op threads spin waiting for work. ONNX Runtime spins by default, which saves a
+    /// wake-up per parallel section when runs come back to back, but a spinning thread holds a core that a
+    /// server needs for decoding, preprocessing and the other requests' work: with a few busy threads on a
+    /// 2-core machine, turning it off made a batch-2 pass faster, not slower (see docs/benchmarks.md).
+    pub spinning: bool,
+}
+
+impl Default for RuntimeOptions {
+    fn default() -> Self {
+        Self {
+            intra_threads: DEFAULT_INTRA_THREADS,
+            spinning: false,
+        }
+    }
+}
+
 // ONNX Runtime allows one environment per process, and `ort` binds the process to the first library it
 // loads. A failed attempt is not remembered, so a later load can succeed once the library is installed.
 static ENVIRONMENT: Mutex<Option<ort::environment::Environment>> = Mutex::new(None);
@@ -52,11 +73,10 @@ pub struct OrtBackend {
 
 impl OrtBackend {
     /// Loads the ONNX model described by `manifest` from `model_dir`, checking its digest first.
-    /// `intra_threads` of 0 lets ONNX Runtime pick.
     pub fn load(
         manifest: ModelManifest,
         model_dir: &Path,
-        intra_threads: usize,
+        options: RuntimeOptions,
     ) -> Result<Self, FeatureError> {
         manifest
             .validate()
@@ -75,11 +95,14 @@ impl OrtBackend {
             .map_err(runtime("cannot create session builder"))?
             .with_optimization_level(GraphOptimizationLevel::Level3)
             .map_err(runtime("cannot set optimisation level"))?;
-        if intra_threads > 0 {
+        if options.intra_threads > 0 {
             builder = builder
-                .with_intra_threads(intra_threads)
+                .with_intra_threads(options.intra_threads)
                 .map_err(runtime("cannot set intra-op threads"))?;
         }
+        builder = builder
+            .with_intra_op_spinning(options.spinning)
+            .map_err(runtime("cannot set intra-op spinning"))?;
         let onnx_path = manifest.onnx_path(model_dir);
         let session = builder.commit_from_file(&onnx_path).map_err(|e| {
             FeatureError::Runtime(format!("cannot load {}: {e}", onnx_path.display()))
@@ -107,10 +130,10 @@ impl OrtBackend {
         Ok(Self { session, manifest })
     }
 
-    /// Reads the manifest from `model_dir` and loads the model with the default thread count.
+    /// Reads the manifest from `model_dir` and loads the model with the default runtime options.
     pub fn open(model_dir: &Path) -> Result<Self, FeatureError> {
         let manifest = ModelManifest::load(model_dir)?;
-        Self::load(manifest, model_dir, DEFAULT_INTRA_THREADS)
+        Self::load(manifest, model_dir, RuntimeOptions::default())
     }
 }
 
