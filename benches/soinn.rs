@@ -15,7 +15,8 @@ use rand_chacha::ChaCha8Rng;
 use std::time::Duration;
 
 mod common;
-use common::{centres, unit, DIM, NODE_SPREAD};
+use common::{centres, gaussian, normalised, unit, DIM, NODE_SPREAD};
+use std::cell::OnceCell;
 
 const NODES_PER_CLASS: usize = 20;
 
@@ -24,6 +25,15 @@ fn network(n: usize, metric: Metric, index_from: usize, scattered: bool) -> (Soi
     let mut rng = ChaCha8Rng::seed_from_u64(n as u64);
     let classes = n.div_ceil(NODES_PER_CLASS);
     let centres = centres(&mut rng, classes, scattered);
+    let weights: Vec<Vec<f32>> = (0..n)
+        .map(|i| unit(&mut rng, &centres[i / NODES_PER_CLASS], NODE_SPREAD))
+        .collect();
+    let config = bench_config(metric, index_from);
+    let state = (metric == Metric::Whitened).then(|| WhitenState::new(DIM, &config.whiten));
+    (assemble(config, state, weights), centres)
+}
+
+fn bench_config(metric: Metric, index_from: usize) -> SoinnConfig {
     let mut config = SoinnConfig {
         metric,
         ..SoinnConfig::default()
@@ -34,20 +44,26 @@ fn network(n: usize, metric: Metric, index_from: usize, scattered: bool) -> (Soi
     // A refresh would re-whiten every node inside the measured loop; a loaded
     // network past its freeze point behaves like this.
     config.whiten.freeze_after = 0;
+    config
+}
+
+/// A network over the given node weights (`NODES_PER_CLASS` consecutive
+/// weights per label), its rows mapped by `metric_state`.
+fn assemble(
+    config: SoinnConfig,
+    metric_state: Option<WhitenState>,
+    weights: Vec<Vec<f32>>,
+) -> Soinn {
+    let n = weights.len();
+    let classes = n.div_ceil(NODES_PER_CLASS);
     let shrink = config.whiten.shrinkage;
-    let metric_state = (metric == Metric::Whitened).then(|| WhitenState::new(DIM, &config.whiten));
-    let nodes: Vec<NodeRecord> = (0..n)
-        .map(|i| {
+    let rows = whiten_all(metric_state.as_ref(), shrink, &weights);
+    let nodes: Vec<NodeRecord> = weights
+        .into_iter()
+        .zip(rows)
+        .enumerate()
+        .map(|(i, (weight, row))| {
             let class = i / NODES_PER_CLASS;
-            let weight = unit(&mut rng, &centres[class], NODE_SPREAD);
-            let row = match &metric_state {
-                Some(m) => {
-                    let mut r = vec![0.0; DIM];
-                    m.whiten(&weight, shrink, &mut r);
-                    r
-                }
-                None => weight.clone(),
-            };
             // Chain the nodes of a label so thresholds come from edges.
             let mut edges = Vec::new();
             if i % NODES_PER_CLASS > 0 {
@@ -89,11 +105,37 @@ fn network(n: usize, metric: Metric, index_from: usize, scattered: bool) -> (Soi
             .collect(),
         counters: Counters::default(),
     };
-    let net = match Soinn::from_parts(global, metric_state, nodes) {
+    match Soinn::from_parts(global, metric_state, nodes) {
         Ok(net) => net,
         Err(e) => panic!("benchmark network is inconsistent: {e}"),
+    }
+}
+
+/// The node rows, on both cores (at 100k nodes they are most of the set-up).
+fn whiten_all(state: Option<&WhitenState>, shrink: f64, weights: &[Vec<f32>]) -> Vec<Vec<f32>> {
+    let Some(m) = state else {
+        return weights.to_vec();
     };
-    (net, centres)
+    let map = |ws: &[Vec<f32>]| -> Vec<Vec<f32>> {
+        ws.iter()
+            .map(|w| {
+                let mut r = vec![0.0; DIM];
+                m.whiten(w, shrink, &mut r);
+                r
+            })
+            .collect()
+    };
+    let (a, b) = weights.split_at(weights.len() / 2);
+    std::thread::scope(|s| {
+        let first = s.spawn(|| map(a));
+        let second = map(b);
+        let mut rows = match first.join() {
+            Ok(rows) => rows,
+            Err(_) => panic!("whitening thread panicked"),
+        };
+        rows.extend(second);
+        rows
+    })
 }
 
 /// How often the index finds the exact scan's winner, so that its speed is
@@ -204,5 +246,151 @@ fn bench_learn(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench_classify, bench_learn);
+/// Instances per label in the whitened query benchmarks.
+const INSTANCES: usize = 4;
+
+/// Feature vectors drawn like a CNN's: label centre, plus a per-instance
+/// offset, plus noise whose scale differs per dimension, so the within-class
+/// covariance is anisotropic and the whitening is far from a scaling.
+struct Features {
+    centres: Vec<Vec<f32>>,
+    instances: Vec<Vec<f32>>,
+    scale: Vec<f32>,
+}
+
+impl Features {
+    fn new(rng: &mut ChaCha8Rng, classes: usize) -> Self {
+        let centres = centres(rng, classes, false);
+        let instances = (0..classes * INSTANCES)
+            .map(|_| (0..DIM).map(|_| 0.006 * gaussian(rng)).collect())
+            .collect();
+        let scale = (0..DIM)
+            .map(|_| NODE_SPREAD * (0.8 * gaussian(rng)).exp() * 0.6)
+            .collect();
+        Self {
+            centres,
+            instances,
+            scale,
+        }
+    }
+
+    fn sample(&self, rng: &mut ChaCha8Rng, class: usize) -> Vec<f32> {
+        let inst = &self.instances[class * INSTANCES + rng.random_range(0..INSTANCES)];
+        let v = self.centres[class]
+            .iter()
+            .zip(inst)
+            .zip(&self.scale)
+            .map(|((c, o), s)| c + o + s * gaussian(rng))
+            .collect();
+        normalised(v)
+    }
+
+    /// Whitening statistics of a few thousand inputs, refreshed.
+    fn whitening(&self, rng: &mut ChaCha8Rng, config: &SoinnConfig) -> WhitenState {
+        let mut st = WhitenState::new(DIM, &config.whiten);
+        let classes = self.centres.len().min(300);
+        for i in 0..classes * 12 {
+            let c = i % classes;
+            st.observe(&self.sample(rng, c), &format!("class-{c}"));
+        }
+        assert!(
+            st.refresh(&config.whiten),
+            "covariance not positive definite"
+        );
+        st
+    }
+}
+
+/// A whitened network of `n` nodes over [`Features`], the factor refreshed
+/// from them, with the index from `index_from` nodes.
+fn whitened_network(n: usize, index_from: usize) -> (Soinn, Features) {
+    let mut rng = ChaCha8Rng::seed_from_u64(n as u64 + 1);
+    let classes = n.div_ceil(NODES_PER_CLASS);
+    let features = Features::new(&mut rng, classes);
+    let config = bench_config(Metric::Whitened, index_from);
+    let state = features.whitening(&mut rng, &config);
+    let weights = (0..n)
+        .map(|i| features.sample(&mut rng, i / NODES_PER_CLASS))
+        .collect();
+    (assemble(config, Some(state), weights), features)
+}
+
+/// Recall of the index against the exact scan, of the nearest node and of
+/// the second nearest (which sets SOINN's thresholds).
+fn report_recall_top2(name: &str, net: &Soinn, features: &Features) {
+    let mut rng = ChaCha8Rng::seed_from_u64(98);
+    let queries = 300;
+    let (mut first, mut second) = (0, 0);
+    for _ in 0..queries {
+        let c = rng.random_range(0..features.centres.len());
+        let q = features.sample(&mut rng, c);
+        let exact = net.nearest_exact(&q, 2).expect("exact search");
+        let indexed = net.nearest_nodes(&q, 2).expect("index search");
+        let ids: Vec<u64> = indexed.iter().map(|h| h.0).collect();
+        first += usize::from(ids.first() == Some(&exact[0].0));
+        second += usize::from(ids.contains(&exact[1].0));
+    }
+    eprintln!(
+        "{name}: recall over {queries} queries: nearest {:.3}, second nearest {:.3}",
+        first as f64 / queries as f64,
+        second as f64 / queries as f64
+    );
+}
+
+/// The classify path's search with the whitened metric, the query's whitening
+/// included: the whitening alone, the k-NN answer, and the nearest node of
+/// every label (what the service's open-set answer is made of).
+fn bench_query(c: &mut Criterion) {
+    let mut g = c.benchmark_group("query");
+    g.sample_size(20).measurement_time(Duration::from_secs(5));
+    let build = |n: usize| {
+        let (net, features) = whitened_network(n, 20_000);
+        if n >= 20_000 {
+            report_recall_top2(&format!("query/whitened/{}k", n / 1000), &net, &features);
+        }
+        (net, features)
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    for n in [1_000, 100_000] {
+        // Built on first use so that a filtered run skips unwanted sizes.
+        let built: OnceCell<(Soinn, Features)> = OnceCell::new();
+        let net_of = || built.get_or_init(|| build(n));
+        if n == 1_000 {
+            g.bench_function("whiten/1280", |b| {
+                let (net, features) = net_of();
+                b.iter_batched(
+                    || features.sample(&mut rng, 0),
+                    |q| net.metric_row(&q),
+                    BatchSize::SmallInput,
+                )
+            });
+        }
+        let tag = format!("{}k", n / 1000);
+        g.bench_function(format!("whitened/{tag}"), |b| {
+            let (net, features) = net_of();
+            b.iter_batched(
+                || {
+                    let c = rng.random_range(0..features.centres.len());
+                    features.sample(&mut rng, c)
+                },
+                |q| net.classify(&q, 5),
+                BatchSize::SmallInput,
+            )
+        });
+        g.bench_function(format!("whitened-labels/{tag}"), |b| {
+            let (net, features) = net_of();
+            b.iter_batched(
+                || {
+                    let c = rng.random_range(0..features.centres.len());
+                    features.sample(&mut rng, c)
+                },
+                |q| net.label_hits(&q),
+                BatchSize::SmallInput,
+            )
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench_classify, bench_learn, bench_query);
 criterion_main!(benches);

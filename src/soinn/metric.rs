@@ -6,8 +6,10 @@
 //! Mahalanobis metric. The whitened map `z = C⁻¹ x` (with `Σ + sI = C Cᵀ`) is
 //! linear, so the learning rule applied to raw weights applies unchanged to rows.
 
+use super::triangle::lower_mat_vec;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+use std::sync::{Arc, OnceLock};
 
 /// Which distance the learner uses for winner search, thresholds, density and
 /// classification.
@@ -87,6 +89,48 @@ pub struct WhitenState {
     pub next_refresh: u64,
     /// Number of refreshes so far.
     pub refreshes: u64,
+    /// `C⁻¹` of `factor`, derived from it, so not stored.
+    #[serde(skip)]
+    inverse: InverseFactor,
+}
+
+/// `C⁻¹` as a packed row-major f32 lower triangle, built from the factor at
+/// its refresh or, after a load, at the first whitening.
+///
+/// With it `z = C⁻¹ x` is a triangular matrix-vector product whose rows are
+/// independent contiguous dot products on the vector units, several times
+/// faster than the forward substitution, whose every component waits for the
+/// previous ones (and whose f64 factor, 6.5 MB, does not stay in L2). Both compute the same map; the inverse is computed in f64 and
+/// only its entries are rounded to f32, which moves whitened distances by
+/// about 1e-6 relative (see the tests).
+///
+/// The `Arc` lets clones of the state (a fork's copy-on-write, a snapshot)
+/// share the 3 MB triangle instead of copying it.
+#[derive(Clone, Default)]
+struct InverseFactor(OnceLock<Arc<Vec<f32>>>);
+
+impl InverseFactor {
+    fn of(factor: &[f64], n: usize) -> Self {
+        let cell = OnceLock::new();
+        let _ = cell.set(Arc::new(invert_lower_packed(factor, n)));
+        Self(cell)
+    }
+}
+
+impl PartialEq for InverseFactor {
+    /// A function of the factor, which the state's equality already compares.
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+impl std::fmt::Debug for InverseFactor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.0.get() {
+            Some(m) => write!(f, "InverseFactor({} entries)", m.len()),
+            None => f.write_str("InverseFactor(not built)"),
+        }
+    }
 }
 
 impl WhitenState {
@@ -99,6 +143,7 @@ impl WhitenState {
             factor: None,
             next_refresh: cfg.refresh_base.max(1),
             refreshes: 0,
+            inverse: InverseFactor::default(),
         }
     }
 
@@ -161,6 +206,7 @@ impl WhitenState {
         }
         match cholesky_packed(&mut a, self.dim) {
             true => {
+                self.inverse = InverseFactor::of(&a, self.dim);
                 self.factor = Some(a);
                 self.refreshes += 1;
                 true
@@ -169,28 +215,66 @@ impl WhitenState {
         }
     }
 
-    /// `z = C⁻¹ x` by forward substitution (or `x/√s` before the first refresh).
+    /// `z = C⁻¹ x` (or `x/√s` before the first refresh): the one map of
+    /// queries and node rows alike into whitened space.
     pub fn whiten(&self, x: &[f32], shrinkage: f64, out: &mut [f32]) {
-        match &self.factor {
+        match self.inverse() {
             None => {
                 let s = (1.0 / shrinkage.sqrt()) as f32;
                 for (o, &xi) in out.iter_mut().zip(x) {
                     *o = xi * s;
                 }
             }
-            Some(c) => {
-                let mut z = vec![0.0f64; self.dim];
-                for i in 0..self.dim {
-                    let row = &c[tri(i, 0)..tri(i, i)];
-                    let acc = dot_f64(row, &z[..i]);
-                    z[i] = (f64::from(x[i]) - acc) / c[tri(i, i)];
-                }
-                for (o, zi) in out.iter_mut().zip(z) {
-                    *o = zi as f32;
-                }
-            }
+            Some(m) => lower_mat_vec(m, &x[..self.dim], &mut out[..self.dim]),
         }
     }
+
+    /// The packed `C⁻¹` of the current factor, built on first use after a load.
+    fn inverse(&self) -> Option<&[f32]> {
+        let c = self.factor.as_ref()?;
+        let m = self
+            .inverse
+            .0
+            .get_or_init(|| Arc::new(invert_lower_packed(c, self.dim)));
+        Some(m.as_slice())
+    }
+
+    /// `z = C⁻¹ x` by forward substitution in f64: the reference the fast
+    /// map is tested against.
+    #[cfg(test)]
+    fn whiten_exact(&self, x: &[f32]) -> Option<Vec<f64>> {
+        let c = self.factor.as_ref()?;
+        let mut z = vec![0.0f64; self.dim];
+        for i in 0..self.dim {
+            let acc = dot_f64(&c[tri(i, 0)..tri(i, i)], &z[..i]);
+            z[i] = (f64::from(x[i]) - acc) / c[tri(i, i)];
+        }
+        Some(z)
+    }
+}
+
+/// `C⁻¹` of a packed lower factor, packed the same way and rounded to f32.
+/// Row `i` of `M = C⁻¹` is `(eᵢ − Σ_{k<i} C_ik M_k) / C_ii`, each term an axpy
+/// over an earlier row, accumulated in f64.
+fn invert_lower_packed(c: &[f64], n: usize) -> Vec<f32> {
+    let mut m = vec![0.0f64; c.len()];
+    for i in 0..n {
+        let (done, rest) = m.split_at_mut(tri(i, 0));
+        let row = &mut rest[..=i];
+        for k in 0..i {
+            let cik = c[tri(i, k)];
+            if cik == 0.0 {
+                continue;
+            }
+            for (r, &mk) in row.iter_mut().zip(&done[tri(k, 0)..=tri(k, k)]) {
+                *r -= cik * mk;
+            }
+        }
+        row[i] = 1.0;
+        let inv = 1.0 / c[tri(i, i)];
+        row.iter_mut().for_each(|r| *r *= inv);
+    }
+    m.into_iter().map(|v| v as f32).collect()
 }
 
 #[inline]
@@ -315,5 +399,75 @@ mod tests {
         let py = cholesky_solve(st.factor.as_ref().unwrap(), 3, &diff);
         let m: f64 = diff.iter().zip(&py).map(|(a, b)| a * b).sum();
         assert!((d2 - m).abs() / m < 1e-4, "{d2} vs {m}");
+    }
+
+    /// Unit vectors in a few labels, each label's noise scaled differently per
+    /// dimension, as pooled CNN features are: the covariance is then far from
+    /// a multiple of the identity.
+    fn clustered(dim: usize, n: usize, seed: u64) -> Vec<(Vec<f32>, String)> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut gauss = move || {
+            let u: f32 = rng.random::<f32>().max(f32::MIN_POSITIVE);
+            let v: f32 = rng.random();
+            (-2.0 * u.ln()).sqrt() * (std::f32::consts::TAU * v).cos()
+        };
+        let scale: Vec<f32> = (0..dim).map(|_| 0.01 * (0.8 * gauss()).exp()).collect();
+        let mean: Vec<f32> = (0..dim).map(|_| gauss().abs()).collect();
+        let centres: Vec<Vec<f32>> = (0..8)
+            .map(|_| mean.iter().map(|m| m + 0.5 * gauss()).collect())
+            .collect();
+        (0..n)
+            .map(|i| {
+                let c = &centres[i % centres.len()];
+                let mut v: Vec<f32> = c
+                    .iter()
+                    .zip(&scale)
+                    .map(|(c, s)| c / (dim as f32).sqrt() + s * gauss())
+                    .collect();
+                let norm = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+                v.iter_mut().for_each(|x| *x /= norm);
+                (v, format!("c{}", i % centres.len()))
+            })
+            .collect()
+    }
+
+    /// The fast whitening (f32 inverse factor) against forward substitution in
+    /// f64, on the distances between near vectors that searches rank by.
+    #[test]
+    fn inverse_factor_whitens_as_forward_substitution() {
+        let dim = 1280;
+        let cfg = WhitenConfig::default();
+        let data = clustered(dim, 1600, 4);
+        let mut st = WhitenState::new(dim, &cfg);
+        for (x, key) in &data {
+            st.observe(x, key);
+        }
+        assert!(st.refresh(&cfg));
+        // A loaded state builds its inverse lazily; it must be the same map.
+        let loaded: WhitenState =
+            serde_json::from_str(&serde_json::to_string(&st).unwrap()).unwrap();
+        assert!(loaded.inverse.0.get().is_none());
+        let mut worst = 0.0f64;
+        for pair in data.chunks_exact(16).take(40) {
+            // Same label (index 0 and 8 of the chunk): the closest pairs.
+            let (a, b) = (&pair[0].0, &pair[8].0);
+            let (mut za, mut zb) = (vec![0.0f32; dim], vec![0.0f32; dim]);
+            st.whiten(a, cfg.shrinkage, &mut za);
+            loaded.whiten(b, cfg.shrinkage, &mut zb);
+            let fast: f64 = za
+                .iter()
+                .zip(&zb)
+                .map(|(p, q)| f64::from(p - q).powi(2))
+                .sum();
+            let (ea, eb) = (st.whiten_exact(a).unwrap(), st.whiten_exact(b).unwrap());
+            let exact: f64 = ea.iter().zip(&eb).map(|(p, q)| (p - q).powi(2)).sum();
+            worst = worst.max((fast.sqrt() - exact.sqrt()).abs() / exact.sqrt());
+            let norm_fast: f64 = za.iter().map(|v| f64::from(*v).powi(2)).sum();
+            let norm_exact: f64 = ea.iter().map(|v| v * v).sum();
+            worst = worst.max((norm_fast.sqrt() - norm_exact.sqrt()).abs() / norm_exact.sqrt());
+        }
+        eprintln!("largest relative difference of whitened distances: {worst:e}");
+        assert!(worst <= 1e-4, "{worst}");
     }
 }

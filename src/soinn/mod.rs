@@ -32,6 +32,7 @@ mod config;
 pub(crate) mod distance;
 pub mod graph;
 mod heldout;
+mod lanes;
 mod learn;
 mod maintain;
 pub mod metric;
@@ -40,6 +41,7 @@ mod query;
 pub mod search;
 mod space;
 mod state;
+mod triangle;
 mod types;
 
 pub use config::{InsertionRule, MismatchLevel, SoinnConfig};

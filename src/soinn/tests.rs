@@ -445,3 +445,148 @@ fn a_fork_learns_exactly_like_a_clone_without_copying_the_covariance() {
     assert_eq!(fork.snapshot(), clone.snapshot());
     assert_eq!(live.snapshot(), before);
 }
+
+/// A whitened network of `n` nodes in labels of 20, its factor refreshed from
+/// clustered unit vectors whose noise scale differs per dimension (as pooled
+/// CNN features do), assembled as a stored network is loaded; with the
+/// sampler of further inputs.
+fn whitened_network(
+    n: usize,
+    dim: usize,
+    index: crate::soinn::IndexConfig,
+) -> (Soinn, impl Fn(&mut ChaCha8Rng) -> Vec<f32>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(n as u64);
+    let per_class = 20;
+    let classes = n.div_ceil(per_class);
+    let scale: Vec<f32> = (0..dim)
+        .map(|_| 0.3 * (0.8 * gauss(&mut rng)).exp() / (dim as f32).sqrt())
+        .collect();
+    let mean: Vec<f32> = (0..dim).map(|_| gauss(&mut rng).abs()).collect();
+    let centres: Vec<Vec<f32>> = (0..classes)
+        .map(|_| {
+            let mut c: Vec<f32> = mean.iter().map(|m| m + 0.6 * gauss(&mut rng)).collect();
+            unit(&mut c);
+            c
+        })
+        .collect();
+    let draw = move |rng: &mut ChaCha8Rng, c: usize| {
+        let mut v: Vec<f32> = centres[c]
+            .iter()
+            .zip(&scale)
+            .map(|(m, s)| m + s * gauss(rng))
+            .collect();
+        unit(&mut v);
+        v
+    };
+    let config = SoinnConfig {
+        metric: Metric::Whitened,
+        index,
+        ..SoinnConfig::default()
+    };
+    let mut st = WhitenState::new(dim, &config.whiten);
+    for i in 0..classes.min(200) * 8 {
+        let c = i % classes.min(200);
+        st.observe(&draw(&mut rng, c), &format!("l{c}"));
+    }
+    assert!(st.refresh(&config.whiten));
+    let nodes: Vec<NodeRecord> = (0..n)
+        .map(|i| {
+            let class = i / per_class;
+            let weight = draw(&mut rng, class);
+            let mut row = vec![0.0; dim];
+            st.whiten(&weight, config.whiten.shrinkage, &mut row);
+            NodeRecord {
+                node: Node {
+                    id: i as u64,
+                    class: class as u32,
+                    weight,
+                    wins: 10.0,
+                    density_sum: 1.0,
+                    periods: 1,
+                    got_points: false,
+                    subclass: -1,
+                    born_at: 0,
+                    last_win: 0,
+                },
+                row,
+                edges: Vec::new(),
+            }
+        })
+        .collect();
+    let global = GlobalState {
+        format: STATE_FORMAT,
+        dim,
+        config,
+        inputs: n as u64,
+        next_id: n as u64,
+        classes: (0..classes)
+            .map(|c| ClassEntry {
+                label: Label::category(format!("l{c}")),
+                inputs: per_class as u64,
+                active: true,
+            })
+            .collect(),
+        counters: Counters::default(),
+    };
+    let net = Soinn::from_parts(global, Some(st), nodes).unwrap();
+    let sample = move |rng: &mut ChaCha8Rng| {
+        let c = rng.random_range(0..classes);
+        draw(rng, c)
+    };
+    (net, sample)
+}
+
+/// Share of queries whose exact nearest and exact second nearest node the
+/// index-backed search also returns as its two nearest.
+fn top2_recall(net: &Soinn, sample: impl Fn(&mut ChaCha8Rng) -> Vec<f32>) -> (f64, f64) {
+    assert!(net.stats().index_active);
+    let mut rng = ChaCha8Rng::seed_from_u64(77);
+    let queries = 300;
+    let (mut first, mut second) = (0, 0);
+    for _ in 0..queries {
+        let q = sample(&mut rng);
+        let exact = net.nearest_exact(&q, 2).unwrap();
+        let found: Vec<NodeId> = net
+            .nearest_nodes(&q, 2)
+            .unwrap()
+            .iter()
+            .map(|h| h.0)
+            .collect();
+        first += usize::from(found.first() == Some(&exact[0].0));
+        second += usize::from(found.contains(&exact[1].0));
+    }
+    (
+        first as f64 / queries as f64,
+        second as f64 / queries as f64,
+    )
+}
+
+/// The index's default search settings find the exact nearest and second
+/// nearest node (SOINN's thresholds use both) in whitened space at 1280
+/// dimensions; at 3k nodes (the index switched on early) to stay fast.
+#[test]
+fn index_recall_of_two_nearest_whitened() {
+    let index = crate::soinn::IndexConfig {
+        min_nodes: 2_000,
+        parallel_build: true,
+        ..Default::default()
+    };
+    let (net, sample) = whitened_network(3_000, 1280, index);
+    let (first, second) = top2_recall(&net, sample);
+    assert!(first >= 0.99 && second >= 0.99, "recall {first} / {second}");
+}
+
+/// As above at the size the index starts at by default, 20k nodes (about a
+/// minute in release on two cores): `cargo test --release --lib index_recall -- --ignored`.
+#[test]
+#[ignore]
+fn index_recall_of_two_nearest_whitened_20k() {
+    let index = crate::soinn::IndexConfig {
+        parallel_build: true,
+        ..Default::default()
+    };
+    let (net, sample) = whitened_network(20_000, 1280, index);
+    let (first, second) = top2_recall(&net, sample);
+    eprintln!("recall at 20k nodes: nearest {first}, second nearest {second}");
+    assert!(first >= 0.99 && second >= 0.99, "recall {first} / {second}");
+}
