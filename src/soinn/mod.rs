@@ -32,6 +32,7 @@ mod config;
 pub(crate) mod distance;
 pub mod graph;
 mod heldout;
+mod lanes;
 mod learn;
 mod maintain;
 pub mod metric;
@@ -41,6 +42,7 @@ mod refresh;
 pub mod search;
 mod space;
 mod state;
+mod triangle;
 mod types;
 
 pub use refresh::PreparedRefresh;
