@@ -79,9 +79,9 @@ pub struct Config {
     #[arg(long, env = "LORE_INFERENCE_THREADS", default_value_t = 2)]
     pub inference_threads: usize,
 
-    /// Let idle inference threads spin waiting for work (ONNX Runtime's own default); off leaves their cores
-    /// to the rest of the server between runs.
-    #[arg(long, env = "LORE_INFERENCE_SPINNING", default_value_t = false, action = clap::ArgAction::Set)]
+    /// Idle inference threads spin waiting for work (ONNX Runtime's default, the faster choice on a machine
+    /// lore has to itself); `false` leaves their cores to other processes between runs on a shared machine.
+    #[arg(long, env = "LORE_INFERENCE_SPINNING", default_value_t = true, action = clap::ArgAction::Set)]
     pub inference_spinning: bool,
 
     /// Requests waiting for inference before new ones are refused with `overloaded`.

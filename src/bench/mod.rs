@@ -47,7 +47,7 @@ pub struct BenchArgs {
     #[arg(long, env = "LORE_INFERENCE_THREADS", default_value_t = 2)]
     pub inference_threads: usize,
     /// Idle inference threads spin, for the bare model and the server alike.
-    #[arg(long, env = "LORE_INFERENCE_SPINNING", default_value_t = false, action = clap::ArgAction::Set)]
+    #[arg(long, env = "LORE_INFERENCE_SPINNING", default_value_t = true, action = clap::ArgAction::Set)]
     pub inference_spinning: bool,
     /// Timed requests of each single-client phase (and bare-model runs per batch size and round).
     #[arg(long, default_value_t = 300)]
@@ -64,6 +64,9 @@ pub struct BenchArgs {
     /// Also write the report as JSON to this file.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// The `lore` executable to start as the server (default: this one), e.g. an older build to compare with.
+    #[arg(long)]
+    pub server_exe: Option<PathBuf>,
     /// More `lore serve` flags for the server under test (repeatable), e.g. `--serve-arg=--max-batch=4`.
     #[arg(long = "serve-arg", allow_hyphen_values = true)]
     pub serve_args: Vec<String>,
@@ -98,12 +101,17 @@ fn measure(args: &BenchArgs) -> anyhow::Result<BenchReport> {
     eprintln!("bare model, first round");
     let mut rounds = vec![bare.measure(args.requests)?];
 
-    let mut serve_args = vec![
-        format!("--inference-threads={}", args.inference_threads),
-        format!("--inference-spinning={}", args.inference_spinning),
-    ];
+    let mut serve_args = vec![format!("--inference-threads={}", args.inference_threads)];
+    // Another build may predate the flag; it then runs with the runtime's default (spinning).
+    if args.server_exe.is_none() {
+        serve_args.push(format!("--inference-spinning={}", args.inference_spinning));
+    }
     serve_args.extend(args.serve_args.iter().cloned());
-    let server = Server::spawn_with(&Launcher::current(&args.model_dir)?, 1, &serve_args)?;
+    let mut launcher = Launcher::current(&args.model_dir)?;
+    if let Some(exe) = &args.server_exe {
+        launcher.exe = exe.clone();
+    }
+    let server = Server::spawn_with(&launcher, 1, &serve_args)?;
     let url = server.url().to_string();
     let grpc = server
         .grpc_url()

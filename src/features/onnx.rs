@@ -20,10 +20,10 @@ pub const DEFAULT_INTRA_THREADS: usize = 2;
 pub struct RuntimeOptions {
     /// Intra-op threads of one run; 0 lets ONNX Runtime pick.
     pub intra_threads: usize,
-    /// Whether idle intra-op threads spin waiting for work. ONNX Runtime spins by default, which saves a
-    /// wake-up per parallel section when runs come back to back, but a spinning thread holds a core that a
-    /// server needs for decoding, preprocessing and the other requests' work: with a few busy threads on a
-    /// 2-core machine, turning it off made a batch-2 pass faster, not slower (see docs/benchmarks.md).
+    /// Whether idle intra-op threads spin waiting for work (ONNX Runtime's default). Spinning saves a wake-up
+    /// per parallel section and, measured on a quiet 2-core machine, gave both lower classify latency and more
+    /// throughput; off leaves the cores to other processes when the machine is shared (see
+    /// docs/benchmarks.md).
     pub spinning: bool,
 }
 
@@ -31,7 +31,7 @@ impl Default for RuntimeOptions {
     fn default() -> Self {
         Self {
             intra_threads: DEFAULT_INTRA_THREADS,
-            spinning: false,
+            spinning: true,
         }
     }
 }
