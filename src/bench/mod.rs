@@ -188,6 +188,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<BenchReport> {
     };
     let mut report = BenchReport {
         machine,
+        clients: args.clients,
         taught_views: taught.len(),
         query_crops: queries.len(),
         bare: bare::BareModel::pooled(&rounds, runtime)?,

@@ -98,6 +98,8 @@ impl Goal {
 #[derive(Debug, Clone, Serialize)]
 pub struct BenchReport {
     pub machine: Machine,
+    /// Concurrent clients of the throughput phases.
+    pub clients: usize,
     pub taught_views: usize,
     pub query_crops: usize,
     pub bare: BareModel,
@@ -136,19 +138,16 @@ impl BenchReport {
         single("grpc rgbd 1 client", b2, "bare batch-2 p50");
         single("http rgb 1 client", b1, "bare batch-1 p50");
         single("grpc rgb 1 client", b1, "bare batch-1 p50");
-        for (phase, floor, what) in [
+        for (kind, floor, what) in [
             (
-                "http rgbd 4 clients",
+                "rgbd",
                 bare.rgbd_frames_per_s(),
                 "bare batch-8 RGB-D frames/s",
             ),
-            (
-                "http rgb 4 clients",
-                bare.rgb_frames_per_s(),
-                "bare batch-8 RGB frames/s",
-            ),
+            ("rgb", bare.rgb_frames_per_s(), "bare batch-8 RGB frames/s"),
         ] {
-            if let Some(p) = self.phase(phase) {
+            let phase = format!("http {kind} {} clients", self.clients);
+            if let Some(p) = self.phase(&phase) {
                 goals.push(Goal::at_least(
                     &format!("{phase} frames/s / {what}"),
                     p.frames_per_s / floor,

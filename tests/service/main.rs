@@ -8,6 +8,7 @@ mod common;
 
 mod augment_e2e;
 mod auth_e2e;
+mod bench_command;
 mod calibration_e2e;
 mod modality_e2e;
 mod observe_e2e;

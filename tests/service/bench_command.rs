@@ -1,0 +1,91 @@
+//! `lore bench` end to end: the real binary times the bare model, starts a real server of itself, drives it
+//! over HTTP and gRPC with Washington RGB-D crops, and reports every phase and goal. Few requests: this
+//! checks the command, not the figures (those are in docs/benchmarks.md).
+
+use std::process::Command;
+
+use serde_json::Value;
+
+use crate::common::{model_dir, shared_data};
+
+#[test]
+fn the_benchmark_reports_every_phase_and_goal_against_the_bare_model() {
+    let dataset = shared_data().join("rgbd-washington");
+    if !dataset.is_dir() {
+        eprintln!("skipping: no RGB-D crops at {}", dataset.display());
+        return;
+    }
+    let out = tempfile::tempdir().unwrap();
+    let json = out.path().join("bench.json");
+    let run = Command::new(env!("CARGO_BIN_EXE_lore"))
+        .args([
+            "bench",
+            "--requests",
+            "12",
+            "--seconds",
+            "1",
+            "--clients",
+            "2",
+        ])
+        .arg("--dataset")
+        .arg(&dataset)
+        .arg("--model-dir")
+        .arg(model_dir())
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "lore bench failed:\n{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let text = String::from_utf8_lossy(&run.stdout);
+    assert!(text.contains("bare model"), "{text}");
+    let report: Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let phases: Vec<&str> = report["phases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["name"].as_str().unwrap())
+        .collect();
+    for phase in [
+        "http rgbd 1 client",
+        "grpc rgbd 1 client",
+        "http rgb 1 client",
+        "grpc rgb 1 client",
+        "http rgbd 2 clients",
+        "http rgb 2 clients",
+        "http rgbd while teaching",
+    ] {
+        assert!(phases.contains(&phase), "{phase} missing from {phases:?}");
+    }
+    for p in report["phases"].as_array().unwrap() {
+        assert!(p["latency"]["n"].as_u64().unwrap() > 0, "{p}");
+        assert!(p["latency"]["p50_ms"].as_f64().unwrap() > 0.0, "{p}");
+    }
+    let bare = &report["bare"];
+    // Two images cost more than one, eight more than two: the floor was really measured.
+    assert!(
+        bare["batch2"]["p50_ms"].as_f64().unwrap() > bare["batch1"]["p50_ms"].as_f64().unwrap()
+    );
+    assert!(
+        bare["batch8"]["p50_ms"].as_f64().unwrap() > bare["batch2"]["p50_ms"].as_f64().unwrap()
+    );
+    let goals = report["goals"].as_array().unwrap();
+    assert_eq!(goals.len(), 9, "{goals:?}");
+    for g in goals {
+        let value = g["value"].as_f64().unwrap();
+        assert!(value.is_finite() && value > 0.0, "{g}");
+    }
+    // The server answered from what it was taught: the stages it reports add up to less than its total.
+    let stages = &report["stages"];
+    let parts: f64 = ["decode_ms", "preprocess_ms", "features_ms", "search_ms"]
+        .iter()
+        .map(|k| stages[*k].as_f64().unwrap())
+        .sum();
+    assert!(
+        parts > 0.0 && parts <= stages["total_ms"].as_f64().unwrap() + 1e-6,
+        "{stages}"
+    );
+}
