@@ -75,6 +75,11 @@ pub fn set_api_key(key: String) {
     let _ = API_KEY.set(key);
 }
 
+/// The key set by [`set_api_key`], if any.
+pub fn api_key() -> Option<&'static str> {
+    API_KEY.get().map(String::as_str)
+}
+
 pub fn client() -> anyhow::Result<Client> {
     let mut headers = reqwest::header::HeaderMap::new();
     if let Some(key) = API_KEY.get() {

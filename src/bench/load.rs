@@ -80,6 +80,21 @@ impl Stages {
     }
 }
 
+/// An HTTP client of the server under test, sending `key` as a bearer token when given.
+fn http_client(key: Option<&str>, timeout: Duration) -> anyhow::Result<Client> {
+    let mut headers = reqwest::header::HeaderMap::new();
+    if let Some(key) = key {
+        let mut value = reqwest::header::HeaderValue::from_str(&format!("Bearer {key}"))
+            .context("the API key is not a valid header value")?;
+        value.set_sensitive(true);
+        headers.insert(reqwest::header::AUTHORIZATION, value);
+    }
+    Ok(Client::builder()
+        .timeout(timeout)
+        .default_headers(headers)
+        .build()?)
+}
+
 /// An HTTP robot with its own keep-alive connection.
 pub struct HttpRobot {
     client: Client,
@@ -87,9 +102,9 @@ pub struct HttpRobot {
 }
 
 impl HttpRobot {
-    pub fn new(server: &str) -> anyhow::Result<Self> {
+    pub fn new(server: &str, key: Option<&str>) -> anyhow::Result<Self> {
         Ok(Self {
-            client: Client::builder().timeout(Duration::from_secs(60)).build()?,
+            client: http_client(key, Duration::from_secs(60))?,
             url: format!("{}/v1/classify", server.trim_end_matches('/')),
         })
     }
@@ -112,10 +127,15 @@ impl HttpRobot {
 pub struct GrpcRobot {
     runtime: tokio::runtime::Runtime,
     client: RecognitionClient<tonic::transport::Channel>,
+    authorization: Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>,
 }
 
 impl GrpcRobot {
-    pub fn new(endpoint: &str) -> anyhow::Result<Self> {
+    pub fn new(endpoint: &str, key: Option<&str>) -> anyhow::Result<Self> {
+        let authorization = key
+            .map(|k| format!("Bearer {k}").parse())
+            .transpose()
+            .context("the API key is not a valid metadata value")?;
         // A current-thread runtime keeps the client on the calling thread, as a robot's loop would be.
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
@@ -124,14 +144,23 @@ impl GrpcRobot {
             .block_on(RecognitionClient::connect(endpoint.to_string()))
             .with_context(|| format!("connecting to {endpoint}"))?
             .max_decoding_message_size(64 << 20);
-        Ok(Self { runtime, client })
+        Ok(Self {
+            runtime,
+            client,
+            authorization,
+        })
     }
 
     pub fn classify(&mut self, crop: &Crop) -> anyhow::Result<Duration> {
-        let request = pb::ClassifyRequest {
+        let mut request = tonic::Request::new(pb::ClassifyRequest {
             crop: Some(crop.message()),
             top_k: 5,
-        };
+        });
+        if let Some(value) = &self.authorization {
+            request
+                .metadata_mut()
+                .insert("authorization", value.clone());
+        }
         let started = Instant::now();
         let client = &mut self.client;
         self.runtime
@@ -142,10 +171,8 @@ impl GrpcRobot {
 }
 
 /// Teaches the server `examples` one labelled crop per request (the benchmark's known classes).
-pub fn teach_examples(server: &str, examples: &[Crop]) -> anyhow::Result<()> {
-    let client = Client::builder()
-        .timeout(Duration::from_secs(120))
-        .build()?;
+pub fn teach_examples(server: &str, key: Option<&str>, examples: &[Crop]) -> anyhow::Result<()> {
+    let client = http_client(key, Duration::from_secs(120))?;
     for crop in examples {
         let form = crop
             .form()
@@ -168,11 +195,14 @@ pub fn teach_examples(server: &str, examples: &[Crop]) -> anyhow::Result<()> {
 
 /// A tutor teaching objects through sessions back to back, one view per request, until `stop` is set.
 /// Each object gets a fresh instance name, so every session teaches something new. Returns the views offered.
-pub fn tutor(server: &str, objects: &[Vec<Crop>], stop: &AtomicBool) -> anyhow::Result<usize> {
+pub fn tutor(
+    server: &str,
+    key: Option<&str>,
+    objects: &[Vec<Crop>],
+    stop: &AtomicBool,
+) -> anyhow::Result<usize> {
     let base = server.trim_end_matches('/');
-    let client = Client::builder()
-        .timeout(Duration::from_secs(120))
-        .build()?;
+    let client = http_client(key, Duration::from_secs(120))?;
     let send = |request: reqwest::blocking::RequestBuilder| -> anyhow::Result<Value> {
         let response = request.send()?;
         let status = response.status();
@@ -215,6 +245,7 @@ pub fn tutor(server: &str, objects: &[Vec<Crop>], stop: &AtomicBool) -> anyhow::
 /// wall time.
 pub fn concurrent(
     server: &str,
+    key: Option<&str>,
     queries: &[Crop],
     clients: usize,
     seconds: f64,
@@ -224,7 +255,7 @@ pub fn concurrent(
         let handles: Vec<_> = (0..clients)
             .map(|c| {
                 scope.spawn(move || -> anyhow::Result<Vec<Duration>> {
-                    let robot = HttpRobot::new(server)?;
+                    let robot = HttpRobot::new(server, key)?;
                     let mut latencies = Vec::new();
                     let mut i = c * 7;
                     while started.elapsed().as_secs_f64() < seconds {
