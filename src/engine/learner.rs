@@ -121,6 +121,7 @@ impl Learner {
             let _ = apply(&mut network, &entry);
             last_seq = seq;
         }
+        network.prepare_metric();
         tracing::info!(nodes = network.node_count(), replayed, "learner recovered");
         let network = Arc::new(RwLock::new(network));
         let generation = Arc::new(std::sync::atomic::AtomicU64::new(0));

@@ -229,6 +229,12 @@ impl WhitenState {
         }
     }
 
+    /// Builds what whitening needs now rather than at the first query (after a load the inverse factor is
+    /// not stored but derived, a cubic-time step a query should not wait for).
+    pub fn prepare(&self) {
+        let _ = self.inverse();
+    }
+
     /// The packed `C⁻¹` of the current factor, built on first use after a load.
     fn inverse(&self) -> Option<&[f32]> {
         let c = self.factor.as_ref()?;
@@ -367,6 +373,28 @@ mod tests {
             }
             assert!((s - bi).abs() < 1e-9);
         }
+    }
+
+    #[test]
+    fn a_loaded_state_derives_its_inverse_when_prepared() {
+        let cfg = WhitenConfig {
+            shrinkage: 1e-3,
+            ..WhitenConfig::default()
+        };
+        let mut st = WhitenState::new(3, &cfg);
+        for p in [[1.0f32, 0.0, 0.2], [0.0, 1.0, -0.1], [0.5, 0.5, 0.3]] {
+            st.observe(&p, "a");
+        }
+        assert!(st.refresh(&cfg));
+        let loaded: WhitenState =
+            serde_json::from_str(&serde_json::to_string(&st).unwrap()).unwrap();
+        assert!(format!("{loaded:?}").contains("not built"));
+        loaded.prepare();
+        assert!(format!("{loaded:?}").contains("InverseFactor(6 entries)"));
+        let (mut a, mut b) = ([0.0f32; 3], [0.0f32; 3]);
+        st.whiten(&[0.3, 0.1, 0.5], cfg.shrinkage, &mut a);
+        loaded.whiten(&[0.3, 0.1, 0.5], cfg.shrinkage, &mut b);
+        assert_eq!(a, b);
     }
 
     #[test]

@@ -77,6 +77,13 @@ impl Soinn {
         }
     }
 
+    /// Builds the whitening's derived state now, so the first query after a load does not pay for it.
+    pub fn prepare_metric(&self) {
+        if let Some(w) = self.whiten.as_deref() {
+            w.prepare();
+        }
+    }
+
     /// The key whose running mean a label's inputs update.
     pub(super) fn covariance_key(&self, label: &Label) -> String {
         match self.config.whiten.level {
