@@ -169,10 +169,9 @@ impl HeldOutModel {
         let keeper = this.clone();
         let worker = std::thread::Builder::new()
             .name("lore-held-out".into())
-            .spawn(move || {
-                super::priority::run_in_background();
-                keeper.run(sources, sample, quiet)
-            })
+            // Not in the background like the learner: until a refit catches up with a metric refresh, answers
+            // compare new distances with old thresholds, so the refit is part of answering correctly.
+            .spawn(move || keeper.run(sources, sample, quiet))
             .map_err(|e| {
                 crate::error::Error::Internal(format!("cannot start the held-out thread: {e}"))
             })?;

@@ -1,10 +1,11 @@
 //! Background threads run at a lower scheduling priority than the threads that answer requests.
 //!
-//! The learner's metric refreshes (a 1280² Cholesky factorisation and every node re-whitened, a few hundred
-//! milliseconds of one core) and the held-out model's refits would otherwise take a core from the inference
-//! runtime's threads while a robot waits for an answer; on a 2-core machine that doubles the classify latency
-//! for as long as they run. At nice 10 the kernel's fair scheduler gives them about a tenth of a core's
-//! weight against a request thread, and all of the idle time.
+//! The learner's metric refreshes (a 1280² Cholesky factorisation, its inverse and every node re-whitened, a few
+//! hundred milliseconds of one core) would otherwise take a core from the inference runtime's threads while a
+//! robot waits for an answer; on a 2-core machine that doubles the classify latency for as long as they run.
+//! At nice 10 the kernel's fair scheduler gives the learner about a tenth of a core's weight against a request
+//! thread, and all of the idle time. (The held-out model's refits stay at normal priority: answers are only
+//! calibrated once a refit has caught up with the learner.)
 
 /// How much lower than the request threads (the nice value added to the calling thread).
 const BACKGROUND_NICENESS: i32 = 10;

@@ -178,7 +178,13 @@ fn held_out_evidence_fills_the_calibration_report() {
     );
     assert!((0.0..=1.0).contains(&grpc.ece) && (0.0..=1.0).contains(&grpc.mce));
     assert!((grpc.ece - calibration["ece"].as_f64().unwrap()).abs() < 1e-6);
-    assert_eq!(grpc.temperature_source, "config");
+    // No fit applied yet: the configured temperature, or the held-out model's own once a refit has found
+    // enough mistakes (when the background refit gets there is a matter of timing).
+    assert!(
+        matches!(grpc.temperature_source.as_str(), "config" | "held_out"),
+        "{}",
+        grpc.temperature_source
+    );
 
     // Applying the fit: later probabilities use it, and it survives a restart.
     assert!(
