@@ -80,21 +80,6 @@ impl Stages {
     }
 }
 
-/// An HTTP client of the server under test, sending `key` as a bearer token when given.
-fn http_client(key: Option<&str>, timeout: Duration) -> anyhow::Result<Client> {
-    let mut headers = reqwest::header::HeaderMap::new();
-    if let Some(key) = key {
-        let mut value = reqwest::header::HeaderValue::from_str(&format!("Bearer {key}"))
-            .context("the API key is not a valid header value")?;
-        value.set_sensitive(true);
-        headers.insert(reqwest::header::AUTHORIZATION, value);
-    }
-    Ok(Client::builder()
-        .timeout(timeout)
-        .default_headers(headers)
-        .build()?)
-}
-
 /// An HTTP robot with its own keep-alive connection.
 pub struct HttpRobot {
     client: Client,
@@ -102,9 +87,10 @@ pub struct HttpRobot {
 }
 
 impl HttpRobot {
-    pub fn new(server: &str, key: Option<&str>) -> anyhow::Result<Self> {
+    /// The command-line client's own (its `--api-key` and TLS files included).
+    pub fn new(server: &str) -> anyhow::Result<Self> {
         Ok(Self {
-            client: http_client(key, Duration::from_secs(60))?,
+            client: crate::client::client()?,
             url: format!("{}/v1/classify", server.trim_end_matches('/')),
         })
     }
@@ -131,8 +117,9 @@ pub struct GrpcRobot {
 }
 
 impl GrpcRobot {
-    pub fn new(endpoint: &str, key: Option<&str>) -> anyhow::Result<Self> {
-        let authorization = key
+    /// Sends the command's `--api-key`, as the HTTP robots do.
+    pub fn new(endpoint: &str) -> anyhow::Result<Self> {
+        let authorization = crate::client::api_key()
             .map(|k| format!("Bearer {k}").parse())
             .transpose()
             .context("the API key is not a valid metadata value")?;
@@ -171,8 +158,8 @@ impl GrpcRobot {
 }
 
 /// Teaches the server `examples` one labelled crop per request (the benchmark's known classes).
-pub fn teach_examples(server: &str, key: Option<&str>, examples: &[Crop]) -> anyhow::Result<()> {
-    let client = http_client(key, Duration::from_secs(120))?;
+pub fn teach_examples(server: &str, examples: &[Crop]) -> anyhow::Result<()> {
+    let client = crate::client::client()?;
     for crop in examples {
         let form = crop
             .form()
@@ -195,14 +182,9 @@ pub fn teach_examples(server: &str, key: Option<&str>, examples: &[Crop]) -> any
 
 /// A tutor teaching objects through sessions back to back, one view per request, until `stop` is set.
 /// Each object gets a fresh instance name, so every session teaches something new. Returns the views offered.
-pub fn tutor(
-    server: &str,
-    key: Option<&str>,
-    objects: &[Vec<Crop>],
-    stop: &AtomicBool,
-) -> anyhow::Result<usize> {
+pub fn tutor(server: &str, objects: &[Vec<Crop>], stop: &AtomicBool) -> anyhow::Result<usize> {
     let base = server.trim_end_matches('/');
-    let client = http_client(key, Duration::from_secs(120))?;
+    let client = crate::client::client()?;
     let send = |request: reqwest::blocking::RequestBuilder| -> anyhow::Result<Value> {
         let response = request.send()?;
         let status = response.status();
@@ -245,7 +227,6 @@ pub fn tutor(
 /// wall time.
 pub fn concurrent(
     server: &str,
-    key: Option<&str>,
     queries: &[Crop],
     clients: usize,
     seconds: f64,
@@ -255,7 +236,7 @@ pub fn concurrent(
         let handles: Vec<_> = (0..clients)
             .map(|c| {
                 scope.spawn(move || -> anyhow::Result<Vec<Duration>> {
-                    let robot = HttpRobot::new(server, key)?;
+                    let robot = HttpRobot::new(server)?;
                     let mut latencies = Vec::new();
                     let mut i = c * 7;
                     while started.elapsed().as_secs_f64() < seconds {

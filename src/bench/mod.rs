@@ -116,13 +116,13 @@ fn measure(args: &BenchArgs) -> anyhow::Result<BenchReport> {
     let grpc = server
         .grpc_url()
         .context("the server did not log its gRPC address")?;
-    // The command's `--api-key`, for a server started with keys (`--serve-arg=--api-keys=FILE`): every client
-    // sends it, so it needs the tutor role. Compared with a run without keys, it shows what authentication costs.
-    let key = crate::client::api_key();
-    load::teach_examples(&url, key, &taught)?;
+    // Every client sends the command's `--api-key`, for a server started with keys
+    // (`--serve-arg=--api-keys=FILE`; the key needs the tutor role): beside a run without keys, it shows what
+    // authentication costs.
+    load::teach_examples(&url, &taught)?;
 
-    let http = HttpRobot::new(&url, key)?;
-    let mut grpc_robot = GrpcRobot::new(&grpc, key)?;
+    let http = HttpRobot::new(&url)?;
+    let mut grpc_robot = GrpcRobot::new(&grpc)?;
     for crop in queries.iter().cycle().take(WARM_UP_REQUESTS) {
         http.classify(crop)?;
         grpc_robot.classify(crop)?;
@@ -164,7 +164,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<BenchReport> {
             continue;
         }
         eprintln!("{name}");
-        let (latencies, elapsed) = load::concurrent(&url, key, set, args.clients, args.seconds)?;
+        let (latencies, elapsed) = load::concurrent(&url, set, args.clients, args.seconds)?;
         phases.push(Phase {
             name,
             latency: Percentiles::of(&latencies).context("no requests")?,
@@ -173,7 +173,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<BenchReport> {
     }
     if wanted("http rgbd while teaching") {
         eprintln!("http rgbd while teaching");
-        phases.push(while_teaching(&url, key, &http, &queries, args.requests)?);
+        phases.push(while_teaching(&url, &http, &queries, args.requests)?);
     }
     drop(grpc_robot);
     server.stop()?;
@@ -223,7 +223,6 @@ fn sequential(
 /// One robot classifying while a tutor teaches objects through sessions as fast as the server answers.
 fn while_teaching(
     url: &str,
-    key: Option<&str>,
     http: &HttpRobot,
     queries: &[Crop],
     n: usize,
@@ -241,7 +240,7 @@ fn while_teaching(
     }
     let stop = AtomicBool::new(false);
     std::thread::scope(|scope| {
-        let tutor = scope.spawn(|| load::tutor(url, key, &objects, &stop));
+        let tutor = scope.spawn(|| load::tutor(url, &objects, &stop));
         // The tutor's first session must be under way before timing starts.
         std::thread::sleep(Duration::from_millis(200));
         let phase = sequential("http rgbd while teaching", n, |i| {

@@ -63,6 +63,15 @@ pub(crate) struct Receivers {
     learning: Receiver<Request>,
 }
 
+impl Receivers {
+    fn lane(&self, lane: Lane) -> &Receiver<Request> {
+        match lane {
+            Lane::Recognition => &self.recognition,
+            Lane::Learning => &self.learning,
+        }
+    }
+}
+
 /// Both lanes, each holding up to `capacity` requests.
 pub(crate) fn lanes(capacity: usize) -> (Senders, Receivers) {
     let (recognition, recognition_rx) = crossbeam_channel::bounded(capacity);
@@ -149,10 +158,7 @@ impl<'a, B: FeatureBackend> Worker<'a, B> {
 
     /// `first` and the requests waiting in `lane` until `images` images are gathered.
     fn gather(&self, first: Request, lane: Lane, images: usize) -> Vec<Request> {
-        let rx = match lane {
-            Lane::Recognition => &self.lanes.recognition,
-            Lane::Learning => &self.lanes.learning,
-        };
+        let rx = self.lanes.lane(lane);
         let mut gathered = first.images.len();
         let mut group = vec![first];
         while gathered < images {

@@ -637,10 +637,10 @@ fn index_recall_of_two_nearest_whitened() {
     assert!(first >= 0.99 && second >= 0.99, "recall {first} / {second}");
 }
 
-/// As above at the size the index starts at by default, 20k nodes (about a
-/// minute in release on two cores): `cargo test --release --lib index_recall -- --ignored`.
+/// As above at the size the index starts at by default, 20k nodes:
+/// `cargo test --release --lib index_recall -- --ignored`.
 #[test]
-#[ignore]
+#[ignore = "about a minute in release on two cores; the 3k-node test above runs in the suite"]
 fn index_recall_of_two_nearest_whitened_20k() {
     let index = crate::soinn::IndexConfig {
         parallel_build: true,
