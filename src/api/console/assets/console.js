@@ -632,6 +632,8 @@
     delete document.body.dataset.role;
     clearError();
     for (const path of Array.from(imageCache.keys())) forgetImage(path);
+    // The next person to sign in starts on their own default page, not on the last one's.
+    history.replaceState(null, '', location.pathname + location.search);
     showLogin();
     $('#login-error').textContent = reason || '';
   }
@@ -788,7 +790,8 @@
     clear(dl);
     if (!values) return;
     for (const [key, label] of fields) {
-      dl.append(h('div', { dataset: { counter: key } }, h('dt', { text: label }), h('dd', { text: fmtCount(values[key]) })));
+      const value = values[key];
+      dl.append(h('div', { dataset: { counter: key } }, h('dt', { text: label }), h('dd', { text: typeof value === 'number' ? fmtCount(value) : String(value) })));
     }
   }
 
@@ -1034,7 +1037,7 @@
     async function forgetCategory(c) {
       const instances = (c.instances || []).filter((i) => i.instance !== null).length;
       const message = `Forget category ${c.category}: ${plural(instances, 'instance')}, ${plural(c.nodes, 'node')} and ${plural(c.views, 'stored view')} will be deleted.`;
-      if (!(await confirmDialog(message))) return;
+      if (!(await confirmDialog(message, `Forget category ${c.category}?`))) return;
       try {
         await forgetLabel(c.category, null);
       } catch (error) {
@@ -1049,7 +1052,7 @@
     async function forgetInstance(c, i) {
       const label = labelText(c.category, i.instance);
       const message = `Forget instance ${label}: ${plural(i.nodes, 'node')} and ${plural(i.views, 'stored view')} will be deleted.`;
-      if (!(await confirmDialog(message))) return;
+      if (!(await confirmDialog(message, `Forget instance ${label}?`))) return;
       try {
         await forgetLabel(c.category, i.instance);
       } catch (error) {
@@ -1124,8 +1127,9 @@
   }
 
   /** The shared confirmation dialog; resolves true only for the explicit "Forget" button. */
-  function confirmDialog(message) {
+  function confirmDialog(message, title = 'Forget?') {
     const dialog = $('#confirm');
+    $('#confirm-title').textContent = title;
     $('#confirm-message').textContent = message;
     const opener = document.activeElement;
     return new Promise((resolve) => {
@@ -1567,9 +1571,8 @@
     const panel = h('section', { class: 'card teach-panel', 'aria-labelledby': 'teach-title' },
       h('div', { class: 'panel-header' }, h('div', null, title, stateText, stopReason), h('div', { class: 'actions' }, commit, abort)),
       facts, filesBox, progress,
-      h('div', { class: 'grid one-one' },
-        h('div', null, h('h3', { text: 'Curve' }), curve),
-        h('div', null, h('h3', { text: 'Offered views' }), h('div', { class: 'table-wrap tall' }, viewsTable))));
+      h('h3', { text: 'Curve' }), curve,
+      h('h3', { text: 'Offered views' }), h('div', { class: 'table-wrap tall' }, viewsTable));
 
     const sessionsList = h('ul', { id: 'teach-sessions', class: 'session-list' });
     const sessionsEmpty = h('p', { class: 'empty small', id: 'teach-sessions-empty', text: 'No open teaching sessions.', hidden: true });
@@ -1618,6 +1621,8 @@
       const own = teachState.own;
       const id = currentId();
       panel.hidden = !id && !status;
+      // One session per page at a time: the open form returns once this one is committed or aborted.
+      openForm.hidden = Boolean(own && status && isOpen(status));
       filesBox.hidden = !own || !status || !isOpen(status) || !status.capture_more || teachState.busy;
       const open = status && isOpen(status);
       commit.disabled = !open || teachState.busy || !status.selected;
@@ -1705,7 +1710,10 @@
           offered += 1;
           own.offered.push({ name: view.name, viewpoint: view.viewpoint });
           if (teachState.own === own) teachState.status = status;
-          if (ctx.alive()) renderPanel();
+          if (ctx.alive()) {
+            renderPanel();
+            refreshSessions();
+          }
         }
         const left = views.length - offered;
         const notes = [];
@@ -2116,7 +2124,7 @@
     const t0 = points[0].at;
     const t1 = points[points.length - 1].at;
     const x = scale(t0, t1, left, width - right);
-    const panelGap = 14;
+    const panelGap = 22;
     const panelHeight = (height - top - bottom - panelGap * (series.length - 1)) / series.length;
     series.forEach((serie, index) => {
       const py0 = top + index * (panelHeight + panelGap);
