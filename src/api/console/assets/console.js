@@ -112,13 +112,22 @@
   }
 
   /** A <time> element: local time as text, ISO in the attribute, the relative age as tooltip. */
-  function timeElement(unixSeconds) {
+  function timeElement(unixSeconds, compact = false) {
     if (!unixSeconds) return h('span', { class: 'muted', text: 'never' });
     return h('time', {
       datetime: new Date(unixSeconds * 1000).toISOString(),
-      title: fmtAgo(unixSeconds),
-      text: fmtLocalTime(unixSeconds),
+      title: `${fmtLocalTime(unixSeconds)} (${fmtAgo(unixSeconds)})`,
+      text: compact ? fmtCompactTime(unixSeconds) : fmtLocalTime(unixSeconds),
     });
+  }
+
+  /** Today's times without the date; older ones with it. */
+  function fmtCompactTime(unixSeconds) {
+    const d = new Date(unixSeconds * 1000);
+    if (d.toDateString() === new Date().toDateString()) {
+      return d.toLocaleTimeString(undefined, { hour: '2-digit', minute: '2-digit', second: '2-digit' });
+    }
+    return d.toLocaleString(undefined, { month: 'short', day: 'numeric', hour: '2-digit', minute: '2-digit' });
   }
 
   function labelText(category, instance) {
@@ -693,7 +702,7 @@
       ece.textContent = st.calibration ? st.calibration.ece.toFixed(3) : '—';
       const cal = st.calibration || {};
       calibrationNote.textContent = cal.evidence
-        ? `${plural(cal.evidence, 'answer')} with known truth (${plural(cal.mistakes, 'mistake')}); temperature ${Number(cal.temperature).toFixed(3)} from ${cal.temperature_source}.`
+        ? `Bars: accuracy per confidence bin, with its count; dots: mean confidence; dashed: perfect calibration. ${plural(cal.evidence, 'answer')} with known truth (${plural(cal.mistakes, 'mistake')}); temperature ${Number(cal.temperature).toFixed(3)} from ${cal.temperature_source}.`
         : 'No evidence yet: calibration is measured on corrections, labelled unknowns and teaching.';
       renderCounters(counters, st.learner, [
         ['inserted', 'Nodes inserted'], ['updated', 'Nodes updated'], ['conflicts', 'Conflicts'],
@@ -706,6 +715,7 @@
       }
       renderMutations(mutations, (st.mutations && st.mutations.recent) || []);
       renderAccuracy();
+      renderGrowth();
     }
 
     function renderAccuracy() {
@@ -714,6 +724,12 @@
 
     function renderGrowth() {
       const points = state.history.slice();
+      // The history is sampled; the live figures end the line so the chart agrees with the numbers above it.
+      const st = state.stats;
+      const last = points[points.length - 1];
+      if (st && (!last || last.at < nowSeconds() - 1) && (!last || last.nodes !== st.nodes || last.stored_views !== st.stored_views || last.classes !== st.classes)) {
+        points.push({ at: Math.floor(nowSeconds()), nodes: st.nodes, stored_views: st.stored_views, classes: st.classes });
+      }
       const count = renderGrowthChart(growthSvg, points);
       growthNote.textContent = count < 2
         ? 'History builds up as the service runs; the chart fills in once there are two points.'
@@ -804,7 +820,7 @@
     for (const entry of recent) {
       const target = entry.target.length > 120 ? `${entry.target.slice(0, 117)}…` : entry.target;
       list.append(h('li', { class: 'mutation' },
-        h('span', { class: 'mutation-time' }, timeElement(entry.at)),
+        h('span', { class: 'mutation-time' }, timeElement(entry.at, true)),
         h('span', { class: 'mutation-actor', text: entry.actor }),
         h('span', { class: 'mutation-op', text: entry.operation.replace(/_/g, ' ') }),
         h('span', { class: 'mutation-target', title: entry.target, text: summariseTarget(target) })));
@@ -2197,8 +2213,8 @@
     const width = 640;
     const height = 240;
     const left = 44;
-    const right = 16;
-    const top = 14;
+    const right = 92;
+    const top = 28;
     const bottom = 36;
     svg.append(s('title', null, 'Teaching curve'));
     const points = (status && status.curve) || [];
@@ -2221,7 +2237,7 @@
     const margin = status.policy && typeof status.policy.margin === 'number' ? status.policy.margin : null;
     if (margin !== null) {
       svg.append(s('line', { x1: left, x2: width - right, y1: y(margin), y2: y(margin), class: 'threshold' }));
-      svg.append(s('text', { x: width - right - 4, y: y(margin) - 4, class: 'tick-label', 'text-anchor': 'end' }, `margin needed ${margin.toFixed(2)}`));
+      svg.append(s('text', { x: width - right + 6, y: y(margin), class: 'tick-label threshold-label', 'dominant-baseline': 'middle' }, `needed ${margin.toFixed(2)}`));
     }
     svg.append(polyline(points.map((p) => [x(p.captured), y(p.covered)]), 'line series-2'));
     svg.append(polyline(points.map((p) => [x(p.captured), y(p.arrival_margin)]), 'line series-1'));
@@ -2230,7 +2246,7 @@
         s('title', null, `view ${p.captured}: margin ${p.arrival_margin.toFixed(3)} (${p.recognised ? 'recognised' : 'not recognised'}), ${fmtCount(p.selected)} selected, ${fmtPct(p.covered)} covered`)));
     }
     // Legend
-    const legend = s('g', { class: 'legend', transform: `translate(${left + 8} ${top + 4})` });
+    const legend = s('g', { class: 'legend', transform: `translate(${left} 8)` });
     legend.append(s('line', { x1: 0, x2: 16, y1: 0, y2: 0, class: 'line series-1' }), s('text', { x: 20, y: 0, 'dominant-baseline': 'middle', class: 'legend-label' }, 'arrival margin'));
     legend.append(s('line', { x1: 120, x2: 136, y1: 0, y2: 0, class: 'line series-2' }), s('text', { x: 140, y: 0, 'dominant-baseline': 'middle', class: 'legend-label' }, 'captured views covered'));
     svg.append(legend);
