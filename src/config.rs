@@ -148,6 +148,16 @@ pub struct Config {
     #[arg(long, env = "LORE_MAX_SESSIONS", default_value_t = 64)]
     pub max_sessions: usize,
 
+    /// Serve the browser console's files from this folder instead of the copy built into the binary, so the
+    /// console can be worked on without rebuilding.
+    #[arg(long, env = "LORE_CONSOLE_DIR")]
+    pub console_dir: Option<PathBuf>,
+
+    /// Seconds between two points of the growth history the console charts (a point is kept only when
+    /// something changed, or after an hour); 0 keeps no history.
+    #[arg(long, env = "LORE_HISTORY_INTERVAL_SECS", default_value_t = 60)]
+    pub history_interval_secs: u64,
+
     /// Seconds after which an untouched session is dropped.
     #[arg(long, env = "LORE_SESSION_IDLE_SECS", default_value_t = 900)]
     pub session_idle_secs: u64,

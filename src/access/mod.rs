@@ -109,10 +109,14 @@ pub enum Operation {
     ListViews,
     Unknowns,
     FitCalibration,
+    /// Who the key belongs to and what it may do (the console asks before it shows any page).
+    Identity,
+    /// The live change feed the console follows.
+    Watch,
 }
 
 impl Operation {
-    pub const ALL: [Operation; 16] = [
+    pub const ALL: [Operation; 18] = [
         Operation::Health,
         Operation::Readiness,
         Operation::ApiDocument,
@@ -129,6 +133,8 @@ impl Operation {
         Operation::ListViews,
         Operation::Unknowns,
         Operation::FitCalibration,
+        Operation::Identity,
+        Operation::Watch,
     ];
 
     /// THE permission table.
@@ -137,8 +143,8 @@ impl Operation {
         match self {
             Health | Readiness | ApiDocument => Minimum::Public,
             Metrics => Minimum::Scrape,
-            Classify | Observe => Minimum::Role(Role::Robot),
-            LearnExamples | Correct | Teach | Unknowns | ListClasses | ListViews => {
+            Classify | Observe | Identity => Minimum::Role(Role::Robot),
+            LearnExamples | Correct | Teach | Unknowns | ListClasses | ListViews | Watch => {
                 Minimum::Role(Role::Tutor)
             }
             Forget | FitCalibration | Stats | Audit => Minimum::Role(Role::Operator),
@@ -165,6 +171,8 @@ impl Operation {
             ListViews => "list_views",
             Unknowns => "unknowns",
             FitCalibration => "fit_calibration",
+            Identity => "whoami",
+            Watch => "events",
         }
     }
 }

@@ -34,7 +34,11 @@ pub fn api_routes() -> OpenApiRouter<Engine> {
         .routes(routes!(readyz))
         .routes(routes!(metrics_text))
         .routes(routes!(openapi_document))
+        .routes(routes!(whoami))
+        .routes(routes!(events))
         .routes(routes!(stats))
+        .routes(routes!(stats_history))
+        .routes(routes!(knowledge))
         .routes(routes!(audit))
         .routes(routes!(list_classes))
         .routes(routes!(forget_category))
@@ -43,10 +47,10 @@ pub fn api_routes() -> OpenApiRouter<Engine> {
         .routes(routes!(classify))
         .routes(routes!(learn_examples))
         .routes(routes!(correct))
-        .routes(routes!(open_observation))
+        .routes(routes!(open_observation, list_observations))
         .routes(routes!(get_observation, close_observation))
         .routes(routes!(observe_view))
-        .routes(routes!(open_teach))
+        .routes(routes!(open_teach, list_teaching))
         .routes(routes!(teach_status, abort_teach))
         .routes(routes!(add_teach_views))
         .routes(routes!(commit_teach))
@@ -83,6 +87,8 @@ pub fn router(engine: Engine) -> Router {
             engine.clone(),
             super::auth::gate,
         ))
+        // The console's files are public (they hold no data); its API calls pass the gate like any other.
+        .merge(super::console::routes())
         .fallback(unknown_route)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(body_limit))
@@ -221,6 +227,133 @@ async fn openapi_document() -> Response {
         document_json(),
     )
         .into_response()
+}
+
+#[derive(Serialize, ToSchema)]
+struct WhoAmI {
+    /// The key's name, the client certificate's subject, or `anonymous` while the service runs without keys.
+    actor: String,
+    #[schema(value_type = String, example = "tutor")]
+    role: &'static str,
+    /// Whether the service checks keys at all (false: every caller acts as an anonymous operator).
+    authenticated: bool,
+    /// Operations this caller may perform (`classify`, `teach`, `forget`, `stats`, ...).
+    #[schema(value_type = Vec<String>)]
+    may: Vec<&'static str>,
+}
+
+/// Who the key belongs to and what it may do; the console asks before it shows a page.
+#[utoipa::path(get, path = "/v1/whoami", tag = "service", operation_id = "whoAmI",
+    responses(
+        (status = 200, description = "The caller", body = WhoAmI),
+    ))]
+async fn whoami(
+    State(engine): State<Engine>,
+    axum::Extension(caller): axum::Extension<crate::access::Caller>,
+) -> ApiResult<WhoAmI> {
+    let may = crate::access::Operation::ALL
+        .into_iter()
+        .filter(|op| caller.role.may(*op))
+        .filter(|op| !matches!(op.minimum(), crate::access::Minimum::Public))
+        .map(|op| op.name())
+        .collect();
+    Ok(ApiJson(WhoAmI {
+        actor: caller.actor.clone(),
+        role: caller.role.name(),
+        authenticated: engine.gate().enforced(),
+        may,
+    }))
+}
+
+/// A stream of server-sent events: `change` (the change marks, at connect and whenever they move) and, for
+/// callers allowed statistics, `stats` (the `/v1/stats` report, at most every 5 s while things change, every
+/// 30 s otherwise). It ends when the server shuts down; clients reconnect.
+#[utoipa::path(get, path = "/v1/events", tag = "service", operation_id = "streamEvents",
+    responses(
+        (status = 200, description = "`text/event-stream` of `change` events (data: ChangeMarks) and `stats` events (data: StatsReport)",
+            content_type = "text/event-stream", body = crate::engine::changes::ChangeMarks),
+    ))]
+async fn events(
+    Acting(engine): Acting,
+    axum::Extension(caller): axum::Extension<crate::access::Caller>,
+    closing: Option<axum::Extension<super::events::Closing>>,
+) -> Response {
+    super::events::stream(engine, &caller, closing.map(|c| c.0)).into_response()
+}
+
+#[derive(Serialize, ToSchema)]
+struct History {
+    /// Oldest first; the last point is the service now.
+    points: Vec<crate::store::history::HistoryPoint>,
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct HistoryQuery {
+    since: Option<u64>,
+}
+
+/// The growth history: classes, nodes, stored views and bytes over time (a point a minute while something
+/// changes, one an hour otherwise; the newest 20,000 are kept).
+#[utoipa::path(get, path = "/v1/stats/history", tag = "service", operation_id = "getStatsHistory",
+    params(
+        ("since" = Option<u64>, Query, maximum = 9007199254740991_u64, description = "Only points taken at or after this time (unix seconds)"),
+    ),
+    responses(
+        (status = 200, description = "Points, oldest first", body = History),
+        (status = 400, description = "`invalid_request`: a bad `since` or an unknown parameter", body = ErrorBody),
+        (status = 500, description = "Storage failure", body = ErrorBody),
+    ))]
+async fn stats_history(
+    State(engine): State<Engine>,
+    query: Result<axum::extract::Query<HistoryQuery>, axum::extract::rejection::QueryRejection>,
+) -> ApiResult<History> {
+    let axum::extract::Query(query) =
+        query.map_err(|e| ApiError(Error::InvalidRequest(e.body_text())))?;
+    let since = query.since.unwrap_or(0);
+    let points = blocking(move || engine.history_since(since)).await?;
+    Ok(ApiJson(History { points }))
+}
+
+/// Every category and instance with what it rests on (nodes, inputs, stored views), when it last changed,
+/// its held-out accuracy and its corrections.
+#[utoipa::path(get, path = "/v1/knowledge", tag = "classes", operation_id = "getKnowledge",
+    responses(
+        (status = 200, description = "What the service knows", body = crate::engine::knowledge::Knowledge),
+        (status = 500, description = "Storage failure", body = ErrorBody),
+    ))]
+async fn knowledge(State(engine): State<Engine>) -> ApiResult<crate::engine::knowledge::Knowledge> {
+    Ok(ApiJson(blocking(move || engine.knowledge()).await?))
+}
+
+#[derive(Serialize, ToSchema)]
+struct ObservationList {
+    sessions: Vec<crate::engine::observe::ObservationListing>,
+}
+
+/// Open observation sessions with their fused belief and advised next view (a robot sees its own).
+#[utoipa::path(get, path = "/v1/observe", tag = "observation", operation_id = "listObservations",
+    responses(
+        (status = 200, description = "Open sessions, least recently used first", body = ObservationList),
+    ))]
+async fn list_observations(Acting(engine): Acting) -> ApiResult<ObservationList> {
+    let sessions = blocking(move || Ok(engine.list_observations())).await?;
+    Ok(ApiJson(ObservationList { sessions }))
+}
+
+#[derive(Serialize, ToSchema)]
+struct TeachList {
+    sessions: Vec<TeachStatus>,
+}
+
+/// Open teaching sessions with their captured and selected views and curve, for watching them live.
+#[utoipa::path(get, path = "/v1/teach", tag = "teaching", operation_id = "listTeach",
+    responses(
+        (status = 200, description = "Open sessions, least recently used first", body = TeachList),
+    ))]
+async fn list_teaching(Acting(engine): Acting) -> ApiResult<TeachList> {
+    let sessions = blocking(move || Ok(engine.list_teaching())).await?;
+    Ok(ApiJson(TeachList { sessions }))
 }
 
 /// Storage, learner, accuracy and calibration statistics.

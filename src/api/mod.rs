@@ -1,7 +1,9 @@
 //! Wire front-ends over the shared [`crate::engine::Engine`].
 
 pub mod auth;
+pub mod console;
 pub mod error;
+pub mod events;
 pub mod grpc;
 pub mod http;
 pub mod identity;

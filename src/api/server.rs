@@ -71,11 +71,31 @@ pub async fn serve(
         })
     };
 
+    // The growth history the console charts, sampled off the async workers.
+    let historian = (config.history_interval_secs > 0).then(|| {
+        let engine = engine.clone();
+        let every = Duration::from_secs(config.history_interval_secs);
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(every);
+            loop {
+                tick.tick().await;
+                let engine = engine.clone();
+                let recorded = tokio::task::spawn_blocking(move || engine.record_history()).await;
+                if let Ok(Err(e)) = recorded {
+                    tracing::warn!(error = %e, "cannot record the growth history");
+                }
+            }
+        })
+    });
+
     let timeout = Duration::from_secs(config.request_timeout_secs);
-    let app = http::router(engine.clone()).layer(TimeoutLayer::with_status_code(
-        axum::http::StatusCode::REQUEST_TIMEOUT,
-        timeout,
-    ));
+    // The timeout bounds the time to a response's head, so event streams outlive it; they end on `Closing`.
+    let app = http::router(engine.clone())
+        .layer(TimeoutLayer::with_status_code(
+            axum::http::StatusCode::REQUEST_TIMEOUT,
+            timeout,
+        ))
+        .layer(axum::Extension(super::events::Closing(stop_rx.clone())));
     let mut http_stop = stop_rx.clone();
     let http_tls = tls.clone();
     let http_task = tokio::spawn(async move {
@@ -160,6 +180,9 @@ pub async fn serve(
         }
     };
     sweeper.abort();
+    if let Some(historian) = historian {
+        historian.abort();
+    }
     engine.shutdown()?;
     http_result
         .map_err(|e| Error::Internal(format!("HTTP server task failed: {e}")))?

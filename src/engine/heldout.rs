@@ -36,6 +36,40 @@ pub struct Fitted {
     /// Stored views it was fitted on.
     pub views: usize,
     pub seconds: f64,
+    /// How often each label's held-out views were put in the right category.
+    pub per_label: BTreeMap<Label, HeldOutAccuracy>,
+}
+
+/// Leave-one-view-out accuracy of one label: each of its sampled stored views scored with the view's own share
+/// taken out of the network, counted right when the nearest label is of the view's category.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct HeldOutAccuracy {
+    pub samples: u64,
+    pub correct: u64,
+}
+
+fn accuracy_by_label(set: &HeldOutSet) -> BTreeMap<Label, HeldOutAccuracy> {
+    let mut out: BTreeMap<Label, HeldOutAccuracy> = BTreeMap::new();
+    for sample in &set.samples {
+        let Some(distances) = &sample.without_view else {
+            continue;
+        };
+        let nearest = distances
+            .iter()
+            .enumerate()
+            .filter(|(_, d)| d.is_finite())
+            .min_by(|a, b| a.1.total_cmp(b.1))
+            .map(|(i, _)| i);
+        let Some(own) = set.labels.get(sample.label) else {
+            continue;
+        };
+        let entry = out.entry(own.clone()).or_default();
+        entry.samples += 1;
+        if nearest.and_then(|i| set.labels.get(i)).map(|l| &l.category) == Some(&own.category) {
+            entry.correct += 1;
+        }
+    }
+    out
 }
 
 /// Shared between the engine and the refitting thread.
@@ -142,6 +176,7 @@ impl Sources {
             generation,
             views: set.samples.len(),
             seconds: started.elapsed().as_secs_f64(),
+            per_label: accuracy_by_label(&set),
         }))
     }
 }

@@ -4,7 +4,10 @@
 pub mod answer;
 pub mod audit;
 pub mod calibration;
+pub mod changes;
 pub mod heldout;
+pub mod history;
+pub mod knowledge;
 pub mod labels;
 pub mod learner;
 pub mod observe;
@@ -67,6 +70,7 @@ struct Inner {
     learner: Learner,
     held_out: Arc<heldout::HeldOutModel>,
     counters: ServiceCounters,
+    history: crate::store::history::HistoryStore,
     observations: Sessions<ObservationEntry>,
     teaching: Sessions<teach::TeachEntry>,
     /// What open sessions of both kinds hold, against `--session-memory-bytes`.
@@ -76,6 +80,8 @@ struct Inner {
     temperature_fitted: std::sync::atomic::AtomicBool,
     /// The last calibration report with the evidence version and temperature it was computed for.
     calibration_cache: parking_lot::Mutex<Option<(u64, u32, calibration::CalibrationReport)>>,
+    /// Session steps since start, a change mark for live front-ends ([`changes::ChangeMarks`]).
+    session_views: std::sync::atomic::AtomicU64,
 }
 
 /// Starts the configured inference backend on its own thread.
@@ -193,6 +199,7 @@ impl Engine {
         };
         tracing::info!(model = %model_id, backend = backend_name(config.backend), "feature model loaded");
         let session_memory = SessionMemory::new(config.session_memory_bytes);
+        let history = crate::store::history::HistoryStore::open(&store)?;
         Ok(Self {
             actor: Actor {
                 name: Arc::from(crate::access::ANONYMOUS),
@@ -208,12 +215,14 @@ impl Engine {
                 learner,
                 held_out,
                 counters,
+                history,
                 observations,
                 teaching: Sessions::new("teaching", config_sessions.0, config_sessions.1),
                 session_memory,
                 temperature: std::sync::atomic::AtomicU32::new(temperature.to_bits()),
                 temperature_fitted: std::sync::atomic::AtomicBool::new(fitted.is_some()),
                 calibration_cache: parking_lot::Mutex::new(None),
+                session_views: std::sync::atomic::AtomicU64::new(0),
             }),
         })
     }
@@ -298,6 +307,10 @@ impl Engine {
         &self.inner.session_memory
     }
 
+    pub fn history(&self) -> &crate::store::history::HistoryStore {
+        &self.inner.history
+    }
+
     pub fn counters(&self) -> &ServiceCounters {
         &self.inner.counters
     }
@@ -331,6 +344,19 @@ impl Engine {
     pub fn sweep_sessions(&self) {
         self.inner.observations.expire();
         self.inner.teaching.expire();
+    }
+
+    /// Counts a step of a teaching or observation session, for [`changes::ChangeMarks`].
+    pub(crate) fn note_session_view(&self) {
+        self.inner
+            .session_views
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    pub(crate) fn session_views(&self) -> u64 {
+        self.inner
+            .session_views
+            .load(std::sync::atomic::Ordering::Relaxed)
     }
 
     pub fn uptime_seconds(&self) -> f64 {

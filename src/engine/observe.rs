@@ -25,6 +25,16 @@ pub struct ObservationEntry {
     held: Held,
 }
 
+/// One open session as a list shows it.
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct ObservationListing {
+    pub id: String,
+    /// The actor who opened it.
+    pub opened_by: String,
+    #[serde(flatten)]
+    pub belief: BeliefReport,
+}
+
 /// What the fused belief keeps of each view besides the candidate: its top category and viewpoint.
 const VIEW_BOOKKEEPING_BYTES: u64 = 64;
 
@@ -229,6 +239,7 @@ impl Engine {
             }
             entry.session.add_view(evidence)
         };
+        self.note_session_view();
         Ok(ObservationStep {
             id: id.to_string(),
             belief,
@@ -241,6 +252,22 @@ impl Engine {
 
     pub fn observation(&self, id: &str) -> Result<BeliefReport> {
         Ok(self.own_observation(id)?.lock().session.report())
+    }
+
+    /// The open sessions the caller may see (a robot its own, tutors and operators all), oldest use first.
+    pub fn list_observations(&self) -> Vec<ObservationListing> {
+        self.observations()
+            .list()
+            .into_iter()
+            .filter_map(|(id, entry)| {
+                let guard = entry.lock();
+                self.may_see(&guard.opener).then(|| ObservationListing {
+                    id,
+                    opened_by: guard.opener.clone(),
+                    belief: guard.session.report(),
+                })
+            })
+            .collect()
     }
 
     /// Closes the session; one that ends unsure leaves its most informative view in the unknown queue.

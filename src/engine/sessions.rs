@@ -111,6 +111,20 @@ impl<T> Sessions<T> {
         self.entries.lock().len()
     }
 
+    /// Every open session, oldest first by last use. Listing does not count as use: a session a console
+    /// watches still expires when its robot or tutor leaves it.
+    pub fn list(&self) -> Vec<(String, Arc<Mutex<T>>)> {
+        self.expire();
+        let entries = self.entries.lock();
+        let mut open: Vec<(Instant, String, Arc<Mutex<T>>)> = entries
+            .iter()
+            .map(|(id, e)| (e.last_used, id.clone(), e.session.clone()))
+            .collect();
+        drop(entries);
+        open.sort_by(|a, b| a.0.cmp(&b.0).then_with(|| a.1.cmp(&b.1)));
+        open.into_iter().map(|(_, id, s)| (id, s)).collect()
+    }
+
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }

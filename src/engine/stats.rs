@@ -91,7 +91,7 @@ pub struct InstanceInfo {
     pub nodes: u64,
 }
 
-type LabelKey = (String, Option<String>);
+pub(super) type LabelKey = (String, Option<String>);
 
 pub(super) fn gauges(engine: &Engine) -> Gauges {
     let storage = engine.store().usage().unwrap_or_else(|e| {
@@ -116,9 +116,11 @@ pub(super) fn gauges(engine: &Engine) -> Gauges {
     }
 }
 
-pub(super) fn collect(engine: &Engine) -> Result<StatsReport> {
-    let store = engine.store();
-    let learner_stats = engine.learner().read().stats();
+/// Nodes, inputs and stored views of every label the learner or the view store knows.
+pub(super) fn per_label(
+    engine: &Engine,
+    learner_stats: &crate::soinn::SoinnStats,
+) -> BTreeMap<LabelKey, ClassStorage> {
     let mut per_class: BTreeMap<LabelKey, ClassStorage> = learner_stats
         .classes
         .iter()
@@ -148,6 +150,14 @@ pub(super) fn collect(engine: &Engine) -> Result<StatsReport> {
         entry.views = views;
         entry.view_bytes = bytes;
     }
+    per_class
+}
+
+pub(super) fn collect(engine: &Engine) -> Result<StatsReport> {
+    let store = engine.store();
+    let learner_stats = engine.learner().read().stats();
+    let per_class = per_label(engine, &learner_stats);
+    let totals = engine.learner().store().view_totals();
     let categories: std::collections::BTreeSet<&str> = learner_stats
         .classes
         .iter()

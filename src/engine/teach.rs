@@ -303,6 +303,7 @@ impl Engine {
             });
             let report = guard.session.report();
             guard.progress.send_replace(report);
+            engine.note_session_view();
             guard.pending.send_modify(|n| *n = n.saturating_sub(1));
             if let Err(e) = &outcome {
                 tracing::warn!(session = %session_id, error = %e, "teaching views refused");
@@ -329,6 +330,22 @@ impl Engine {
             augment: guard.augment.clone(),
             report: guard.session.report(),
         })
+    }
+
+    /// Every open teaching session, for the console's watch list.
+    pub fn list_teaching(&self) -> Vec<TeachStatus> {
+        self.teaching()
+            .list()
+            .into_iter()
+            .map(|(id, entry)| {
+                let guard = entry.lock();
+                TeachStatus {
+                    id,
+                    augment: guard.augment.clone(),
+                    report: guard.session.report(),
+                }
+            })
+            .collect()
     }
 
     /// Progress updates of a session, for streaming front-ends.
@@ -374,6 +391,7 @@ impl Engine {
             let plan = guard.session.commit().map_err(Error::from)?;
             let report = guard.session.report();
             guard.progress.send_replace(report.clone());
+            self.note_session_view();
             (
                 plan,
                 std::mem::take(&mut guard.crops),
@@ -487,6 +505,7 @@ impl Engine {
         guard.session.abort().map_err(Error::from)?;
         let report = guard.session.report();
         guard.progress.send_replace(report.clone());
+        self.note_session_view();
         self.audit_after("abort_teach", format!("session {id}"));
         Ok(TeachStatus {
             id: id.to_string(),
