@@ -415,11 +415,15 @@
       // The first change after page load is only a baseline: the page has just fetched its data. After
       // a reconnect it is compared with the last one seen, which catches what was missed while offline.
       if (!previous) return;
+      const differs = (...keys) => keys.some((key) => payload[key] !== previous[key]);
+      // `journal` (the learner journal) or `generation`, `nodes` and `stored_views` (the network): either
+      // says what was learned or forgotten moved. `session_views` moves when an open session gets a view.
+      const sessionViews = differs('session_views');
       const moved = {
-        journal: payload.journal !== previous.journal,
-        unknowns: payload.unknowns !== previous.unknowns,
-        teaching: payload.teaching !== previous.teaching,
-        observation: payload.observation !== previous.observation,
+        journal: differs('journal', 'generation', 'nodes', 'stored_views'),
+        unknowns: differs('unknowns'),
+        teaching: differs('teaching') || sessionViews,
+        observation: differs('observation') || sessionViews,
       };
       if (moved.journal || moved.unknowns || moved.teaching || moved.observation) notifyPage('change', moved);
     } else if (type === 'stats') {
@@ -580,6 +584,13 @@
         // A stored key that no longer works is worth saying; a first visit to a keyed server is not.
         if (key) loginError.textContent = 'The key was not accepted.';
         showLogin();
+        return;
+      }
+      if (error.status === 403) {
+        // A valid key whose role may not even ask who it is: below robot, that is a monitor's.
+        forgetKey();
+        showLogin();
+        loginError.textContent = ROLE_REFUSALS.monitor;
         return;
       }
       showLogin();
