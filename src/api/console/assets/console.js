@@ -960,7 +960,7 @@
             : null),
         mayForget ? h('button', {
           type: 'button', class: 'button danger-quiet forget-category', text: 'Forget category',
-          'aria-label': `Forget category ${c.category}`, onclick: () => forgetCategory(c),
+          'aria-describedby': `cat-${cssId(c.category)}`, onclick: () => forgetCategory(c),
         }) : null);
       const items = h('ul', { class: 'instance-list' });
       for (const instance of instances) items.append(instanceItem(c, instance));
@@ -973,15 +973,16 @@
       const thumbs = h('div', { class: 'thumbs', dataset: { category: c.category, instance: i.instance === null ? '' : i.instance, views: String(i.views) } });
       if (i.views === 0) thumbs.append(h('p', { class: 'muted small', text: 'No stored views.' }));
       else observer.observe(thumbs);
+      const headingId = `inst-${cssId(`${c.category}/${name}`)}`;
       return h('li', { class: 'instance', dataset: { instance: i.instance === null ? '' : i.instance } },
         h('div', { class: 'instance-header' },
-          h('h3', { class: i.instance === null ? 'muted' : null, text: name }),
+          h('h3', { id: headingId, class: i.instance === null ? 'muted' : null, text: name }),
           h('p', { class: 'facts' },
             fact(plural(i.nodes, 'node')), fact(plural(i.views, 'view')), fact(fmtBytes(i.view_bytes)),
             fact(`accuracy ${accuracyText(i.held_out)}`), fact(null, timeElement(i.last_change))),
           mayForget && i.instance !== null ? h('button', {
             type: 'button', class: 'button danger-quiet small forget-instance', text: 'Forget instance',
-            'aria-label': `Forget instance ${c.category}/${i.instance}`, onclick: () => forgetInstance(c, i),
+            'aria-describedby': headingId, onclick: () => forgetInstance(c, i),
           }) : null),
         thumbs);
     }
@@ -1263,7 +1264,7 @@
             input.value = label;
             input.focus();
           },
-        }, h('kbd', { text: String(index + 1) }), h('span', { class: 'guess-label', text: label }), h('span', { class: 'guess-pct', text: fmtPct(guess.confidence) }))));
+        }, h('span', { class: 'guess-label', text: label }), ' ', h('span', { class: 'guess-pct', text: fmtPct(guess.confidence) }))));
       });
       if (!top.length) guesses.append(h('li', { class: 'muted small', text: 'No guesses: nothing was learned yet.' }));
       const form = h('form', { class: 'label-form' },
@@ -1571,12 +1572,14 @@
 
   function mountTeach(main, ctx) {
     const category = h('input', { id: 'teach-category', type: 'text', required: true, autocomplete: 'off', spellcheck: false });
-    const instance = h('input', { id: 'teach-instance', type: 'text', autocomplete: 'off', spellcheck: false });
+    const instance = h('input', { id: 'teach-instance', type: 'text', autocomplete: 'off', spellcheck: false, 'aria-describedby': 'teach-instance-hint' });
     const openForm = h('form', { id: 'teach-open', class: 'card teach-open' },
       h('h2', { text: 'Open a teaching session' }),
       h('div', { class: 'field-row' },
         h('div', { class: 'field' }, h('label', { for: 'teach-category', text: 'Category' }), category),
-        h('div', { class: 'field' }, h('label', { for: 'teach-instance', text: 'Instance' }, h('span', { class: 'muted', text: ' (optional)' })), instance),
+        h('div', { class: 'field' },
+          h('div', { class: 'label-row' }, h('label', { for: 'teach-instance', text: 'Instance' }), h('span', { id: 'teach-instance-hint', class: 'muted small', text: 'optional' })),
+          instance),
         h('button', { type: 'submit', class: 'button primary', text: 'Open session' })));
 
     const files = h('input', { id: 'teach-files', type: 'file', multiple: true, accept: 'image/png,image/jpeg' });
@@ -1852,7 +1855,7 @@
               `${teachStateText(status)} · ${plural(status.captured, 'view')} captured, ${fmtCount(status.selected)} selected`,
               status.actor || status.opened_by ? ` · by ${status.actor || status.opened_by}` : '')),
           h('button', {
-            type: 'button', class: 'button small watch', text: 'Watch', 'aria-label': `Watch the session teaching ${label}`,
+            type: 'button', class: 'button small watch', text: 'Watch', title: `Watch the session teaching ${label}`,
             'aria-pressed': watching ? 'true' : 'false', onclick: () => watch(status.id).catch((e) => showError(e)),
           })));
       }
@@ -1948,7 +1951,9 @@
 
   function renderViewsTable(table, curvePoints, offered) {
     clear(table);
-    table.append(h('caption', { class: 'visually-hidden', text: 'Views offered to the session, with what it made of each' }));
+    table.append(curvePoints.length
+      ? h('caption', { class: 'visually-hidden', text: 'Views offered to the session, with what it made of each' })
+      : h('caption', { class: 'table-note muted', text: 'No views offered yet.' }));
     table.append(h('thead', null, h('tr', null,
       h('th', { scope: 'col', text: '#' }),
       h('th', { scope: 'col', text: 'View' }),
@@ -1969,8 +1974,8 @@
           `${point.arrival_margin.toFixed(2)} `, h('span', { class: point.recognised ? 'ok-mark' : 'miss-mark', text: point.recognised ? '✓' : '✗', 'aria-label': point.recognised ? 'recognised' : 'not recognised' })),
         h('td', { class: 'num', text: fmtPct(point.covered) })));
     });
-    if (!curvePoints.length) body.append(h('tr', null, h('td', { colspan: 5, class: 'empty', text: 'No views offered yet.' })));
     table.append(body);
+    table.dataset.empty = curvePoints.length ? 'false' : 'true';
   }
 
   // ---------------------------------------------------------------------------------------------------
