@@ -904,6 +904,7 @@
   // Knowledge (tutor+): every category and instance, with stored views; operators may forget.
 
   const THUMBS_PER_INSTANCE = 12;
+  const collapsedCategories = new Set();
 
   function mountKnowledge(main, ctx) {
     const mayForget = session.who.role === 'operator';
@@ -962,8 +963,25 @@
           type: 'button', class: 'button danger-quiet forget-category', text: 'Forget category',
           'aria-describedby': `cat-${cssId(c.category)}`, onclick: () => forgetCategory(c),
         }) : null);
-      const items = h('ul', { class: 'instance-list' });
+      const listId = `list-${cssId(c.category)}`;
+      const items = h('ul', { class: 'instance-list', id: listId });
       for (const instance of instances) items.append(instanceItem(c, instance));
+      // Collapsing is remembered per category for the tab, so a re-render after a change keeps it.
+      const collapsed = collapsedCategories.has(c.category);
+      items.hidden = collapsed;
+      const toggle = h('button', {
+        type: 'button', class: 'button quiet small toggle-instances', 'aria-expanded': collapsed ? 'false' : 'true',
+        'aria-controls': listId, text: collapsed ? `Show ${plural(instances.length, 'instance')}` : 'Hide instances',
+        onclick: () => {
+          const hide = !items.hidden;
+          items.hidden = hide;
+          if (hide) collapsedCategories.add(c.category);
+          else collapsedCategories.delete(c.category);
+          toggle.setAttribute('aria-expanded', hide ? 'false' : 'true');
+          toggle.textContent = hide ? `Show ${plural(instances.length, 'instance')}` : 'Hide instances';
+        },
+      });
+      header.querySelector('h2').after(toggle);
       section.append(header, items);
       return section;
     }
@@ -1043,6 +1061,9 @@
         }
         const visible = categoryMatches || anyInstance;
         section.hidden = !visible;
+        // A search shows what matches even inside a collapsed category.
+        const instanceList = $('.instance-list', section);
+        if (instanceList) instanceList.hidden = !query && collapsedCategories.has(section.dataset.category);
         if (visible) shownCategories += 1;
       }
       const total = sections.length;
