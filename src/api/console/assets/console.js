@@ -651,6 +651,7 @@
     $('#sign-out').hidden = true;
     delete document.body.dataset.role;
     clearError();
+    Object.assign(teachState, { own: null, watchedId: null, status: null, busy: false });
     for (const path of Array.from(imageCache.keys())) forgetImage(path);
     // The next person to sign in starts on their own default page, not on the last one's.
     history.replaceState(null, '', location.pathname + location.search);
@@ -713,7 +714,7 @@
       ece.textContent = st.calibration ? st.calibration.ece.toFixed(3) : '—';
       const cal = st.calibration || {};
       calibrationNote.textContent = cal.evidence
-        ? `Bars: accuracy per confidence bin, with its count; dots: mean confidence; dashed: perfect calibration. ${plural(cal.evidence, 'answer')} with known truth (${plural(cal.mistakes, 'mistake')}); temperature ${Number(cal.temperature).toFixed(3)} from ${cal.temperature_source}.`
+        ? `Bars: accuracy per confidence bin, with its count; shaded: the gap to the bin's mean confidence; dashed: perfect calibration. ${plural(cal.evidence, 'answer')} with known truth (${plural(cal.mistakes, 'mistake')}); temperature ${Number(cal.temperature).toFixed(3)} from ${cal.temperature_source}.`
         : 'No evidence yet: calibration is measured on corrections, labelled unknowns and teaching.';
       renderCounters(counters, st.learner, [
         ['inserted', 'Nodes inserted'], ['updated', 'Nodes updated'], ['conflicts', 'Conflicts'],
@@ -1503,10 +1504,8 @@
         case 'ArrowUp': move(-columns()); return;
         default: break;
       }
-      if (!card || target !== card) {
-        // Keys below act on the focused card itself, not on a button inside it (Enter there presses it).
-        if (!card) return;
-      }
+      // The keys below act on the card that holds the focus (the card itself or one of its buttons).
+      if (!card) return;
       if (event.key === 'x') {
         event.preventDefault();
         dismiss(Number(card.dataset.id));
@@ -1517,6 +1516,7 @@
           guess.click();
         }
       } else if (event.key === 'Enter' && target === card) {
+        // On a button Enter presses it; on the card it goes to the card's field.
         event.preventDefault();
         $('.label-input', card).focus();
       }
@@ -2162,7 +2162,7 @@
     const height = 300;
     const left = 56;
     const right = 16;
-    const top = 10;
+    const top = 6;
     const bottom = 28;
     svg.append(s('title', null, 'Growth over time'));
     const series = [
@@ -2179,22 +2179,29 @@
     const x = scale(t0, t1, left, width - right);
     const panelGap = 22;
     const panelHeight = (height - top - bottom - panelGap * (series.length - 1)) / series.length;
+    const labelBand = 14;
     series.forEach((serie, index) => {
       const py0 = top + index * (panelHeight + panelGap);
       const values = points.map((p) => p[serie.key] || 0);
       const max = Math.max(1, ...values);
       const ticks = niceTicks(0, max, 2);
-      const y = scale(0, ticks[ticks.length - 1], py0 + panelHeight, py0);
+      const y = scale(0, ticks[ticks.length - 1], py0 + panelHeight, py0 + labelBand);
       const g = s('g', { class: 'panel' });
       yAxis(g, y, ticks, left, width - right, compactNumber);
-      const line = points.map((p) => [x(p.at), y(p[serie.key] || 0)]);
+      // Counts change in steps: each value holds until the next point.
+      const line = [];
+      points.forEach((p, i) => {
+        const value = y(p[serie.key] || 0);
+        if (i > 0) line.push([x(p.at), line[line.length - 1][1]]);
+        line.push([x(p.at), value]);
+      });
       const area = s('path', {
         d: `M${line[0][0]},${y(0)} ${line.map(([a, b]) => `L${a.toFixed(1)},${b.toFixed(1)}`).join(' ')} L${line[line.length - 1][0]},${y(0)} Z`,
         class: `area ${serie.cls}`,
       });
       g.append(area, polyline(line, `line ${serie.cls}`));
       const last = points[points.length - 1][serie.key] || 0;
-      g.append(s('text', { x: left + 6, y: py0 + 11, class: `series-label ${serie.cls}` }, `${serie.label}: ${fmtCount(last)}`));
+      g.append(s('text', { x: left, y: py0 + 4, class: `series-label ${serie.cls}`, 'dominant-baseline': 'middle' }, `${serie.label}: ${fmtCount(last)}`));
       svg.append(g);
     });
     const ticks = niceTicks(t0, t1, 5).filter((t) => t >= t0 && t <= t1);
@@ -2237,7 +2244,12 @@
       const bar = s('rect', { x: x0, y: y(bin.accuracy), width: Math.max(1, x1 - x0), height: Math.max(0.5, y(0) - y(bin.accuracy)), class: 'bin-bar' },
         s('title', null, `${Math.round(bin.lower * 100)}–${Math.round(bin.upper * 100)}%: accuracy ${fmtPct(bin.accuracy)}, mean confidence ${fmtPct(bin.mean_confidence)}, ${plural(bin.count, 'answer')}`));
       svg.append(bar);
-      svg.append(s('circle', { cx: x(bin.mean_confidence), cy: y(bin.mean_confidence), r: 2.5, class: 'bin-confidence' }));
+      // The gap between what the bin claimed (mean confidence) and what it achieved (accuracy).
+      const hi = Math.max(bin.accuracy, bin.mean_confidence);
+      const lo = Math.min(bin.accuracy, bin.mean_confidence);
+      if (hi - lo > 0.005) {
+        svg.append(s('rect', { x: x0, y: y(hi), width: Math.max(1, x1 - x0), height: y(lo) - y(hi), class: bin.mean_confidence > bin.accuracy ? 'bin-gap over' : 'bin-gap under' }));
+      }
       svg.append(s('text', { x: (x0 + x1) / 2, y: y(bin.accuracy) - 4, class: 'bin-count', 'text-anchor': 'middle' }, compactNumber(bin.count)));
     }
     svg.append(s('line', { x1: x(0), y1: y(0), x2: x(1), y2: y(1), class: 'diagonal' }));
