@@ -922,6 +922,8 @@
         h('div', { class: 'search-field' },
           h('label', { for: 'knowledge-search', text: 'Search categories and instances' }), search)),
       summary, empty, list);
+    const loading = loadingNote('Loading what the fleet knows…');
+    list.append(loading);
 
     // Thumbnails are fetched only for instances scrolled near the viewport.
     const observer = new IntersectionObserver((entries) => {
@@ -1137,6 +1139,7 @@
     load().catch((error) => {
       if (!ctx.alive()) return;
       showError(error);
+      loading.remove();
       empty.hidden = false;
       empty.textContent = 'The knowledge could not be loaded.';
     }).finally(() => ctx.loaded());
@@ -1221,6 +1224,8 @@
         h('div', { class: 'field-inline' }, h('label', { for: 'unknown-order', text: 'Order' }), order)),
       shortcutHelp(),
       count, empty, grid, h('div', { class: 'more-row' }, more), datalist);
+    const loading = loadingNote('Loading the unknown queue…');
+    grid.before(loading);
 
     order.addEventListener('change', () => {
       sessionStorage.setItem('lore.unknownOrder', order.value);
@@ -1526,6 +1531,7 @@
 
     Promise.allSettled([loadFirst(), loadLabels()]).then((results) => {
       if (!ctx.alive()) return;
+      loading.remove();
       const failed = results.find((r) => r.status === 'rejected');
       if (failed) {
         showError(failed.reason);
@@ -2011,6 +2017,9 @@
       count, empty, h('section', { class: 'card' }, h('div', { class: 'table-wrap' }, table)));
     let sessions = [];
     let fetchedAt = nowSeconds();
+    const loading = loadingNote('Loading open sessions…');
+    count.after(loading);
+    table.closest('section').hidden = true;
 
     function render() {
       clear(table);
@@ -2071,7 +2080,10 @@
       showError(error);
       empty.hidden = false;
       empty.textContent = 'The observation sessions could not be loaded.';
-    }).finally(() => ctx.loaded());
+    }).finally(() => {
+      loading.remove();
+      ctx.loaded();
+    });
 
     // Ages move on their own; redraw them (from data in hand) every few seconds.
     const ticker = setInterval(() => {
