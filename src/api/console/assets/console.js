@@ -279,10 +279,33 @@
     cached.then((url) => URL.revokeObjectURL(url), () => {});
   }
 
+  // Images marked lazy start fetching only when they come near the viewport: a full unknown queue is
+  // hundreds of crops, and the ones on screen should not wait behind the ones below.
+  const lazyImages = new IntersectionObserver((entries) => {
+    for (const entry of entries) {
+      if (!entry.isIntersecting) continue;
+      lazyImages.unobserve(entry.target);
+      const start = entry.target.loreStart;
+      delete entry.target.loreStart;
+      if (start) start();
+    }
+  }, { rootMargin: '400px 0px' });
+
   /** An <img> whose source is fetched with the key; a failure leaves a labelled placeholder. */
-  function authImage(path, alt, className) {
+  function authImage(path, alt, className, { lazy = false } = {}) {
     const img = h('img', { class: className, alt, decoding: 'async', width: 96, height: 96 });
     img.dataset.state = 'loading';
+    const start = () => fillImage(img, path, alt);
+    if (lazy && !imageCache.has(path)) {
+      img.loreStart = start;
+      lazyImages.observe(img);
+    } else {
+      start();
+    }
+    return img;
+  }
+
+  function fillImage(img, path, alt) {
     loadImage(path).then(
       (url) => {
         img.src = url;
@@ -294,7 +317,6 @@
         if (error.status === 403) showError(error, 'Image');
       },
     );
-    return img;
   }
 
   // ---------------------------------------------------------------------------------------------------
@@ -909,7 +931,7 @@
 
   function mountKnowledge(main, ctx) {
     const mayForget = session.who.role === 'operator';
-    const state = { knowledge: null, viewLists: new Map() };
+    const state = { knowledge: null, viewLists: new Map(), sections: new Map() };
     const search = h('input', {
       id: 'knowledge-search', type: 'search', placeholder: 'cup, cup1, …', autocomplete: 'off', spellcheck: false,
     });
@@ -936,11 +958,37 @@
 
     search.addEventListener('input', applyFilter);
 
+    /**
+     * Reconciles the sections with the data: a category whose figures did not change keeps its node (and
+     * so its thumbnails, scroll position and focus); only changed ones are rebuilt. Nodes already in place
+     * are never moved, since moving a node drops the focus inside it.
+     */
     function render() {
       const categories = (state.knowledge && state.knowledge.categories) || [];
-      observer.disconnect();
-      clear(list);
-      for (const category of categories) list.append(categorySection(category));
+      if (loading.isConnected) loading.remove();
+      const wanted = [];
+      const next = new Map();
+      for (const c of categories) {
+        const key = JSON.stringify(c);
+        const previous = state.sections.get(c.category);
+        const node = previous && previous.key === key ? previous.node : categorySection(c);
+        next.set(c.category, { key, node });
+        wanted.push(node);
+      }
+      for (const [category, { node }] of state.sections) {
+        if (next.get(category) && next.get(category).node === node) continue;
+        for (const thumbs of $$('.thumbs', node)) observer.unobserve(thumbs);
+        node.remove();
+      }
+      let cursor = list.firstElementChild;
+      for (const node of wanted) {
+        if (node === cursor) {
+          cursor = cursor.nextElementSibling;
+        } else {
+          list.insertBefore(node, cursor);
+        }
+      }
+      state.sections = next;
       applyFilter();
     }
 
@@ -991,8 +1039,13 @@
 
     function instanceItem(c, i) {
       const name = i.instance === null ? '(no instance)' : i.instance;
-      const thumbs = h('div', { class: 'thumbs', dataset: { category: c.category, instance: i.instance === null ? '' : i.instance, views: String(i.views) } });
+      const thumbs = h('div', {
+        class: 'thumbs',
+        dataset: { category: c.category, instance: i.instance === null ? '' : i.instance, views: String(i.views), change: String(i.last_change || 0) },
+      });
+      const cached = state.viewLists.get(thumbsKey(thumbs));
       if (i.views === 0) thumbs.append(h('p', { class: 'muted small', text: 'No stored views.' }));
+      else if (cached) drawThumbnails(thumbs, cached);
       else observer.observe(thumbs);
       const headingId = `inst-${cssId(`${c.category}/${name}`)}`;
       return h('li', { class: 'instance', dataset: { instance: i.instance === null ? '' : i.instance } },
@@ -1008,11 +1061,16 @@
         thumbs);
     }
 
+    /** The view list of a thumbnail box is reused while the instance's count and last change stay. */
+    function thumbsKey(container) {
+      const { category, instance, views, change } = container.dataset;
+      return [category, instance, views, change].join('\u0000');
+    }
+
     async function fillThumbnails(container) {
       const category = container.dataset.category;
       const instance = container.dataset.instance || null;
-      const count = Number(container.dataset.views);
-      const cacheKey = `${category}\u0000${instance}\u0000${count}`;
+      const cacheKey = thumbsKey(container);
       let views = state.viewLists.get(cacheKey);
       if (!views) {
         try {
@@ -1034,8 +1092,12 @@
         }
       }
       if (!ctx.alive() || !container.isConnected) return;
+      drawThumbnails(container, views);
+    }
+
+    function drawThumbnails(container, views) {
+      const label = labelText(container.dataset.category, container.dataset.instance || null);
       clear(container);
-      const label = labelText(category, instance);
       const strip = h('ul', { class: 'thumb-strip' });
       for (const view of views.slice(0, THUMBS_PER_INSTANCE)) {
         strip.append(h('li', null, authImage(view.thumbnail, `stored view ${view.id} of ${label}`, 'thumb')));
@@ -1308,7 +1370,7 @@
         : 'classify';
       const nearest = entry.prediction.instance ? `nearest: ${labelText(entry.prediction.category, entry.prediction.instance)}` : null;
       return h('li', { class: 'unknown card', dataset: { id: String(id) }, tabindex: '0', 'aria-label': `Unknown ${id}` },
-        h('div', { class: 'crop-frame' }, authImage(entry.crop || `/v1/unknowns/${id}/crop`, `unknown crop ${id}`, 'crop')),
+        h('div', { class: 'crop-frame' }, authImage(entry.crop || `/v1/unknowns/${id}/crop`, `unknown crop ${id}`, 'crop', { lazy: true })),
         h('div', { class: 'unknown-meta' },
           h('span', { class: 'unknown-id', text: `#${id}` }),
           h('span', { text: entry.seen > 1 ? `seen ${entry.seen}×` : 'seen once' }),
