@@ -369,6 +369,18 @@
           signal: controller.signal,
           cache: 'no-store',
         });
+        if (response.status === 403) {
+          // Not silently: the page works without live updates, but the reason should be visible.
+          let message = 'live updates are not allowed for this key';
+          try {
+            const payload = await response.json();
+            if (payload && payload.error) message = payload.error.message;
+          } catch (_) {
+            // The status says enough.
+          }
+          showError({ code: 'forbidden', message }, 'Live updates');
+          backoff = 30000;
+        }
         if (!response.ok || !response.body) throw new Error(`events answered ${response.status}`);
         setLive(true);
         backoff = 1000;
@@ -590,11 +602,11 @@
     $('#error-close').addEventListener('click', clearError);
     window.addEventListener('hashchange', route);
     setLive(false);
-    await identify(session.key, { stored: true });
+    await identify(session.key);
   }
 
   /** Asks whoami with `key` (empty: none) and signs in, or shows the login form with the reason. */
-  async function identify(key, { stored = false } = {}) {
+  async function identify(key) {
     const loginError = $('#login-error');
     loginError.textContent = '';
     let who;
@@ -628,7 +640,7 @@
     }
     session.key = key;
     if (key) sessionStorage.setItem(KEY_STORAGE, key);
-    signIn(who, stored);
+    signIn(who);
   }
 
   function onLoginSubmit(event) {
