@@ -722,6 +722,7 @@
     const sessionsBox = h('dl', { id: 'overview-sessions', class: 'counter-list' });
     const mutations = h('ol', { id: 'recent-mutations', class: 'mutation-list' });
     const growthNote = h('p', { class: 'muted small' });
+    const actors = h('p', { class: 'actor-list muted small', 'aria-label': 'Changes per actor' });
 
     main.append(
       pageHeader('Overview', 'What the fleet has learned, how well it answers, and who changed it.'),
@@ -737,7 +738,7 @@
         h('div', { class: 'stack' },
           h('section', { class: 'card' }, h('h2', { text: 'Learner' }), counters),
           h('section', { class: 'card' }, h('h2', { text: 'Open sessions' }), sessionsBox))),
-      h('section', { class: 'card' }, h('h2', { text: 'Recent changes' }), mutations),
+      h('section', { class: 'card' }, h('h2', { text: 'Recent changes' }), actors, mutations),
     );
 
     function renderStats() {
@@ -760,6 +761,12 @@
           h('dd', { text: `${fmtBytes(st.sessions.memory_bytes)} of ${fmtBytes(st.sessions.memory_budget_bytes)}` })));
       }
       renderMutations(mutations, (st.mutations && st.mutations.recent) || []);
+      clear(actors);
+      const perActor = Object.entries((st.mutations && st.mutations.per_actor) || {}).sort((a, b) => b[1] - a[1]);
+      if (perActor.length) {
+        actors.append('By actor: ');
+        for (const [actor, n] of perActor) actors.append(h('span', { class: 'pill', text: `${actor} ${fmtCount(n)}` }), ' ');
+      }
       renderAccuracy();
       renderGrowth();
     }
