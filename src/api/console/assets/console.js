@@ -2097,6 +2097,7 @@
       pageHeader('Sessions', 'Robots looking again at an object they are unsure of: what each has seen so far and where it should look next.'),
       count, empty, h('section', { class: 'card' }, h('div', { class: 'table-wrap' }, table)));
     let sessions = [];
+    let showAge = false;
     let fetchedAt = nowSeconds();
     const loading = loadingNote('Loading open sessions…');
     count.after(loading);
@@ -2104,6 +2105,8 @@
 
     function render() {
       clear(table);
+      // The age column appears once the server says when sessions were opened.
+      showAge = sessions.some((obs) => openedAt(obs) || obs.age_seconds !== undefined);
       empty.hidden = sessions.length > 0;
       table.closest('section').hidden = sessions.length === 0;
       count.textContent = sessions.length ? `${plural(sessions.length, 'open session')}.` : '';
@@ -2115,7 +2118,7 @@
         h('th', { scope: 'col', text: 'Fused belief' }),
         h('th', { scope: 'col', text: 'Verdict' }),
         h('th', { scope: 'col', text: 'Advised next view' }),
-        h('th', { scope: 'col', class: 'num', text: 'Age' }))));
+        showAge ? h('th', { scope: 'col', class: 'num', text: 'Age' }) : null)));
       const body = h('tbody');
       for (const obs of sessions) body.append(sessionRow(obs));
       table.append(body);
@@ -2144,7 +2147,7 @@
         h('td', null, belief),
         h('td', { class: 'verdict' }, verdict),
         h('td', { text: obs.next_view ? viewpointText(obs.next_view) : (obs.done ? 'none: enough evidence' : 'any (no viewpoints given)') }),
-        h('td', { class: 'num', title: opened ? fmtLocalTime(opened) : '', text: age }));
+        showAge ? h('td', { class: 'num', title: opened ? fmtLocalTime(opened) : '', text: age }) : null);
     }
 
     async function load() {
