@@ -50,6 +50,7 @@ impl Role {
         match operation.minimum() {
             Minimum::Public => true,
             Minimum::Scrape => matches!(self, Role::Monitor | Role::Operator),
+            Minimum::AnyKey => true,
             Minimum::Role(needed) => self != Role::Monitor && self >= needed,
         }
     }
@@ -73,6 +74,8 @@ pub enum Minimum {
     Public,
     /// The metrics scrape: `monitor` or `operator`.
     Scrape,
+    /// Any valid key, a monitor's included: asking who one is.
+    AnyKey,
     /// This role or a higher one (never `monitor`).
     Role(Role),
 }
@@ -83,6 +86,7 @@ impl Minimum {
         match self {
             Minimum::Public => "nothing".into(),
             Minimum::Scrape => "the monitor or operator role".into(),
+            Minimum::AnyKey => "a valid key".into(),
             Minimum::Role(Role::Operator) => "the operator role".into(),
             Minimum::Role(role) => format!("the {role} role or higher"),
         }
@@ -143,7 +147,8 @@ impl Operation {
         match self {
             Health | Readiness | ApiDocument => Minimum::Public,
             Metrics => Minimum::Scrape,
-            Classify | Observe | Identity => Minimum::Role(Role::Robot),
+            Identity => Minimum::AnyKey,
+            Classify | Observe => Minimum::Role(Role::Robot),
             LearnExamples | Correct | Teach | Unknowns | ListClasses | ListViews | Watch => {
                 Minimum::Role(Role::Tutor)
             }
@@ -191,7 +196,10 @@ mod tests {
                 );
             }
             let monitor = Role::Monitor.may(operation);
-            let expected = matches!(operation.minimum(), Minimum::Public | Minimum::Scrape);
+            let expected = matches!(
+                operation.minimum(),
+                Minimum::Public | Minimum::Scrape | Minimum::AnyKey
+            );
             assert_eq!(monitor, expected, "{operation:?}");
             assert!(Role::Operator.may(operation), "{operation:?}");
         }

@@ -290,16 +290,26 @@ mod tests {
 
     #[test]
     fn both_front_ends_use_every_operation_the_same_way() {
-        // Every operation but the open ones, the audit listing and stored views is reachable over both.
+        // Every operation but the open ones, the audit listing, stored views and what only the browser console
+        // uses (who am I, the event stream) is reachable over both.
         let http: BTreeSet<Operation> = HTTP_OPERATIONS.iter().map(|(_, _, o)| *o).collect();
         let grpc: BTreeSet<Operation> = GRPC_OPERATIONS.iter().map(|(_, o)| *o).collect();
         assert_eq!(http, Operation::ALL.into_iter().collect());
         let http_only: BTreeSet<Operation> = http.difference(&grpc).copied().collect();
         assert_eq!(
             http_only,
-            [Health, Readiness, ApiDocument, Metrics, Audit, ListViews]
-                .into_iter()
-                .collect()
+            [
+                Health,
+                Readiness,
+                ApiDocument,
+                Metrics,
+                Audit,
+                ListViews,
+                Identity,
+                Watch
+            ]
+            .into_iter()
+            .collect()
         );
     }
 

@@ -1128,6 +1128,12 @@ mod tests {
             .unwrap();
         let response = router.clone().oneshot(request).await.unwrap();
         let status = response.status();
+        // An event stream never ends; its head is the answer.
+        if response.headers().get(header::CONTENT_TYPE)
+            == Some(&header::HeaderValue::from_static("text/event-stream"))
+        {
+            return (status, String::new());
+        }
         let body = axum::body::to_bytes(response.into_body(), usize::MAX)
             .await
             .unwrap();

@@ -54,9 +54,11 @@ impl Engine {
     pub fn history_since(&self, since: u64) -> Result<Vec<HistoryPoint>> {
         let mut points = self.history().since(since, MAX_POINTS)?;
         let now = self.history_point()?;
-        if points.last().is_none_or(|last| last.at < now.at) {
-            points.push(now);
+        // A point taken earlier in this same second may predate a change; the live one replaces it.
+        while points.last().is_some_and(|last| last.at >= now.at) {
+            points.pop();
         }
+        points.push(now);
         Ok(points)
     }
 }

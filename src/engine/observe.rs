@@ -19,6 +19,8 @@ pub struct ObservationEntry {
     pub session: ObservationSession,
     /// The actor who opened the session; only they (and tutors, operators) may see it.
     opener: String,
+    /// Unix seconds.
+    opened_at: u64,
     views: u32,
     candidate: Option<Candidate>,
     /// The session memory the views' bookkeeping takes (the candidate holds its own).
@@ -31,6 +33,8 @@ pub struct ObservationListing {
     pub id: String,
     /// The actor who opened it.
     pub opened_by: String,
+    /// Unix seconds.
+    pub opened_at: u64,
     #[serde(flatten)]
     pub belief: BeliefReport,
 }
@@ -55,6 +59,7 @@ impl ObservationEntry {
         Self {
             session: ObservationSession::new(policy),
             opener: opener.to_owned(),
+            opened_at: super::calibration::unix_seconds(),
             views: 0,
             candidate: None,
             held: memory.none(),
@@ -264,6 +269,7 @@ impl Engine {
                 self.may_see(&guard.opener).then(|| ObservationListing {
                     id,
                     opened_by: guard.opener.clone(),
+                    opened_at: guard.opened_at,
                     belief: guard.session.report(),
                 })
             })

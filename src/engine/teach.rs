@@ -63,11 +63,29 @@ pub struct TeachEntry {
     pending: Arc<watch::Sender<usize>>,
     /// The session memory the crops, vectors, probe and private network take, given back with the entry.
     held: Held,
+    opened_by: String,
+    opened_at: u64,
+}
+
+impl TeachEntry {
+    fn status(&self, id: &str, report: TeachReport) -> TeachStatus {
+        TeachStatus {
+            id: id.to_owned(),
+            opened_by: self.opened_by.clone(),
+            opened_at: self.opened_at,
+            augment: self.augment.clone(),
+            report,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct TeachStatus {
     pub id: String,
+    /// The actor who opened the session.
+    pub opened_by: String,
+    /// Unix seconds.
+    pub opened_at: u64,
     /// Augmented copies commit learns with each kept view (`copies` 0: none).
     pub augment: AugmentOptions,
     #[serde(flatten)]
@@ -164,13 +182,13 @@ impl Engine {
             progress,
             pending: Arc::new(watch::channel(0).0),
             held,
+            opened_by: self.actor().to_owned(),
+            opened_at: super::calibration::unix_seconds(),
         })?;
         self.audit_after("open_teach", format!("session {id} for {target}"));
-        Ok(TeachStatus {
-            id,
-            augment,
-            report,
-        })
+        let entry = self.teaching().get(&id)?;
+        let status = entry.lock().status(&id, report);
+        Ok(status)
     }
 
     /// A random sample of stored views of other labels, with their features.
@@ -315,21 +333,13 @@ impl Engine {
                 .map_err(|e| Error::Internal(format!("teaching task failed: {e}")))??;
         }
         let guard = entry.lock();
-        Ok(TeachStatus {
-            id: id.to_string(),
-            augment: guard.augment.clone(),
-            report: guard.session.report(),
-        })
+        Ok(guard.status(id, guard.session.report()))
     }
 
     pub fn teach_status(&self, id: &str) -> Result<TeachStatus> {
         let entry = self.teaching().get(id)?;
         let guard = entry.lock();
-        Ok(TeachStatus {
-            id: id.to_string(),
-            augment: guard.augment.clone(),
-            report: guard.session.report(),
-        })
+        Ok(guard.status(id, guard.session.report()))
     }
 
     /// Every open teaching session, for the console's watch list.
@@ -339,11 +349,7 @@ impl Engine {
             .into_iter()
             .map(|(id, entry)| {
                 let guard = entry.lock();
-                TeachStatus {
-                    id,
-                    augment: guard.augment.clone(),
-                    report: guard.session.report(),
-                }
+                guard.status(&id, guard.session.report())
             })
             .collect()
     }
@@ -507,10 +513,6 @@ impl Engine {
         guard.progress.send_replace(report.clone());
         self.note_session_view();
         self.audit_after("abort_teach", format!("session {id}"));
-        Ok(TeachStatus {
-            id: id.to_string(),
-            augment: guard.augment.clone(),
-            report,
-        })
+        Ok(guard.status(id, report))
     }
 }

@@ -50,6 +50,14 @@ fn call(
     }
     let response = request.send().unwrap();
     let status = response.status().as_u16();
+    // An event stream never ends; its head is the answer.
+    let streaming = response
+        .headers()
+        .get("content-type")
+        .is_some_and(|v| v == "text/event-stream");
+    if streaming {
+        return (status, String::new());
+    }
     (status, response.text().unwrap_or_default())
 }
 

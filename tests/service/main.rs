@@ -10,6 +10,7 @@ mod augment_e2e;
 mod auth_e2e;
 mod bench_command;
 mod calibration_e2e;
+mod console_api_e2e;
 mod modality_e2e;
 mod observe_e2e;
 mod recognition_e2e;
