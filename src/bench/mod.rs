@@ -11,6 +11,7 @@ pub mod bare;
 pub mod load;
 pub mod report;
 pub mod stats;
+pub mod watch;
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -67,6 +68,11 @@ pub struct BenchArgs {
     /// The `lore` executable to start as the server (default: this one), e.g. an older build to compare with.
     #[arg(long)]
     pub server_exe: Option<PathBuf>,
+    /// Browser consoles watching throughout: event streams (`GET /v1/events`) held open and read, to measure
+    /// what watching costs classify. With keys, the command's `--api-key` needs the operator role for the
+    /// streams to carry statistics too, as an operator's console does.
+    #[arg(long, default_value_t = 0)]
+    pub consoles: usize,
     /// More `lore serve` flags for the server under test (repeatable), e.g. `--serve-arg=--max-batch=4`.
     #[arg(long = "serve-arg", allow_hyphen_values = true)]
     pub serve_args: Vec<String>,
@@ -120,6 +126,10 @@ fn measure(args: &BenchArgs) -> anyhow::Result<BenchReport> {
     // (`--serve-arg=--api-keys=FILE`; the key needs the tutor role): beside a run without keys, it shows what
     // authentication costs.
     load::teach_examples(&url, &taught)?;
+    let consoles = match args.consoles {
+        0 => None,
+        n => Some(watch::Watchers::start(&url, n)?),
+    };
 
     let http = HttpRobot::new(&url)?;
     let mut grpc_robot = GrpcRobot::new(&grpc)?;
@@ -177,6 +187,10 @@ fn measure(args: &BenchArgs) -> anyhow::Result<BenchReport> {
     }
     drop(grpc_robot);
     server.stop()?;
+    let console_events = match consoles {
+        Some(consoles) => consoles.finish()?,
+        None => 0,
+    };
 
     eprintln!("bare model, second round");
     rounds.push(bare.measure(args.requests)?);
@@ -192,6 +206,8 @@ fn measure(args: &BenchArgs) -> anyhow::Result<BenchReport> {
     let mut report = BenchReport {
         machine,
         clients: args.clients,
+        consoles: args.consoles,
+        console_events,
         taught_views: taught.len(),
         query_crops: queries.len(),
         bare: bare::BareModel::pooled(&rounds, runtime)?,

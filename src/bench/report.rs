@@ -100,6 +100,9 @@ pub struct BenchReport {
     pub machine: Machine,
     /// Concurrent clients of the throughput phases.
     pub clients: usize,
+    /// Consoles watching throughout (event streams held open), and the events they read.
+    pub consoles: usize,
+    pub console_events: u64,
     pub taught_views: usize,
     pub query_crops: usize,
     pub bare: BareModel,
@@ -179,8 +182,8 @@ impl BenchReport {
         );
         let _ = writeln!(
             out,
-            "server: {} taught views, {} query crops\n",
-            self.taught_views, self.query_crops
+            "server: {} taught views, {} query crops, {} consoles watching ({} events read)\n",
+            self.taught_views, self.query_crops, self.consoles, self.console_events
         );
         let b = &self.bare;
         let _ = writeln!(

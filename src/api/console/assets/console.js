@@ -450,16 +450,16 @@
       // a reconnect it is compared with the last one seen, which catches what was missed while offline.
       if (!previous) return;
       const differs = (...keys) => keys.some((key) => payload[key] !== previous[key]);
-      // `journal` (the learner journal) or `generation`, `nodes` and `stored_views` (the network): either
-      // says what was learned or forgotten moved. `session_views` moves when an open session gets a view.
+      // `generation`, `nodes` and `stored_views` move when something was learned or forgotten;
+      // `session_views` moves when an open session gets a view.
       const sessionViews = differs('session_views');
       const moved = {
-        journal: differs('journal', 'generation', 'nodes', 'stored_views'),
+        network: differs('generation', 'nodes', 'stored_views'),
         unknowns: differs('unknowns'),
         teaching: differs('teaching') || sessionViews,
         observation: differs('observation') || sessionViews,
       };
-      if (moved.journal || moved.unknowns || moved.teaching || moved.observation) notifyPage('change', moved);
+      if (moved.network || moved.unknowns || moved.teaching || moved.observation) notifyPage('change', moved);
     } else if (type === 'stats') {
       live.lastStats = payload;
       notifyPage('stats', payload);
@@ -826,7 +826,7 @@
         if (ctx.alive()) renderStats();
       },
       onChange(moved) {
-        if (moved.journal) refreshSlow();
+        if (moved.network) refreshSlow();
         // Without stats events (older server) the figures still follow changes.
         if (!live.lastStats) refreshStats();
       },
@@ -1227,7 +1227,7 @@
 
     return {
       onChange(moved) {
-        if (moved.journal) refresh();
+        if (moved.network) refresh();
       },
       unmount() {
         observer.disconnect();
@@ -1630,7 +1630,7 @@
     return {
       onChange(moved) {
         if (moved.unknowns) refresh();
-        if (moved.journal) refreshLabels();
+        if (moved.network) refreshLabels();
       },
       unmount() {
         document.removeEventListener('keydown', onKey);
@@ -1986,7 +1986,7 @@
 
     return {
       onChange(moved) {
-        if (moved.teaching || moved.journal) refreshSessions();
+        if (moved.teaching || moved.network) refreshSessions();
         // While this page offers views it already has the newest status from each answer.
         if (moved.teaching && currentId() && !teachState.busy) refreshWatched();
       },
@@ -2176,7 +2176,7 @@
 
     return {
       onChange(moved) {
-        if (moved.observation || moved.journal) refresh();
+        if (moved.observation || moved.network) refresh();
       },
       unmount() {
         clearInterval(ticker);
