@@ -13,13 +13,16 @@ pub struct ChangeMarks {
     pub stored_views: u64,
     /// Crops waiting in the unknown queue.
     pub unknowns: u64,
+    /// Changes to the queue since start (queued, seen again, labelled, dismissed, evicted): moves even when
+    /// one crop leaves as another arrives and the length stays.
+    pub unknown_changes: u64,
     /// Open teaching sessions.
     pub teaching: u64,
     /// Open observation sessions.
     pub observation: u64,
-    /// Views offered to teaching sessions and to observation sessions (in memory, since start): moves when
-    /// an open session moves.
-    pub session_views: u64,
+    /// Sessions of either kind opened, closed or expired, and views they took, since start: moves whenever an
+    /// open session moves.
+    pub session_changes: u64,
 }
 
 impl Engine {
@@ -29,9 +32,12 @@ impl Engine {
             nodes: self.learner().read().node_count() as u64,
             stored_views: self.learner().store().stored_views(),
             unknowns: self.unknowns().len() as u64,
+            unknown_changes: self.unknowns().changes(),
             teaching: self.teaching().len() as u64,
             observation: self.observations().len() as u64,
-            session_views: self.session_views(),
+            session_changes: self.session_views()
+                + self.teaching().changes()
+                + self.observations().changes(),
         }
     }
 }

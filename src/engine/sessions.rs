@@ -26,6 +26,8 @@ pub struct Sessions<T> {
     capacity: usize,
     idle: Duration,
     on_expire: Option<OnExpire<T>>,
+    /// Sessions opened, closed or expired since start, for live front-ends.
+    changes: AtomicU64,
 }
 
 impl<T> Sessions<T> {
@@ -36,6 +38,7 @@ impl<T> Sessions<T> {
             capacity: capacity.max(1),
             idle,
             on_expire: None,
+            changes: AtomicU64::new(0),
         }
     }
 
@@ -59,6 +62,9 @@ impl<T> Sessions<T> {
             .filter_map(|id| entries.remove(&id).map(|e| (id, e.session)))
             .collect();
         drop(entries);
+        if !expired.is_empty() {
+            self.changes.fetch_add(1, Ordering::Relaxed);
+        }
         if let Some(hook) = &self.on_expire {
             for (id, session) in &expired {
                 hook(id, session);
@@ -85,6 +91,7 @@ impl<T> Sessions<T> {
                 last_used: Instant::now(),
             },
         );
+        self.changes.fetch_add(1, Ordering::Relaxed);
         Ok(id)
     }
 
@@ -100,11 +107,19 @@ impl<T> Sessions<T> {
     }
 
     pub fn remove(&self, id: &str) -> Result<Arc<Mutex<T>>> {
-        self.entries
+        let removed = self
+            .entries
             .lock()
             .remove(id)
             .map(|e| e.session)
-            .ok_or_else(|| Error::NotFound(format!("no open {} session {id}", self.kind)))
+            .ok_or_else(|| Error::NotFound(format!("no open {} session {id}", self.kind)))?;
+        self.changes.fetch_add(1, Ordering::Relaxed);
+        Ok(removed)
+    }
+
+    /// Sessions opened, closed or expired since start.
+    pub fn changes(&self) -> u64 {
+        self.changes.load(Ordering::Relaxed)
     }
 
     pub fn len(&self) -> usize {

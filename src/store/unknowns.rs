@@ -5,6 +5,7 @@
 //! ([`super::learner::LearnerStore::append`]), so an acknowledged label is learned exactly once.
 
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use parking_lot::Mutex;
@@ -131,6 +132,9 @@ pub struct UnknownStore {
     /// Digest → id of the queued crops. Serialises queue writers; entries may go stale when the learner removes
     /// a labelled one, so every hit is checked against the tree.
     by_digest: Arc<Mutex<HashMap<[u8; 32], u64>>>,
+    /// Queue changes since open (queued, seen again, labelled, dismissed, evicted), for live front-ends: the
+    /// length alone misses one crop leaving as another arrives.
+    changes: Arc<AtomicU64>,
 }
 
 fn unwrap_tx(e: sled::transaction::TransactionError<Error>) -> Error {
@@ -161,7 +165,17 @@ impl UnknownStore {
             counters: store.tree(COUNTERS_TREE)?,
             meta,
             by_digest: Arc::new(Mutex::new(by_digest)),
+            changes: Arc::new(AtomicU64::new(0)),
         })
+    }
+
+    /// Changes to the queue since the store opened.
+    pub fn changes(&self) -> u64 {
+        self.changes.load(Ordering::Relaxed)
+    }
+
+    fn changed(&self) {
+        self.changes.fetch_add(1, Ordering::Relaxed);
     }
 
     pub fn meta_tree(&self) -> &sled::Tree {
@@ -194,6 +208,7 @@ impl UnknownStore {
                 existing.seen = existing.seen.saturating_add(1);
                 existing.last_seen = meta.created_at;
                 self.meta.insert(view_key(id), encode(&existing)?)?;
+                self.changed();
                 self.store.flush()?;
                 return Ok(Queued {
                     id,
@@ -230,6 +245,7 @@ impl UnknownStore {
                 Ok::<_, ConflictableTransactionError<Error>>(())
             })
             .map_err(unwrap_tx)?;
+        self.changed();
         self.store.flush()?;
         for (_, old) in &evict {
             by_digest.remove(&old.digest);
@@ -291,6 +307,7 @@ impl UnknownStore {
                 Ok(raw)
             })
             .map_err(unwrap_tx)?;
+        self.changed();
         self.store.flush()?;
         let meta: UnknownMeta = decode(&removed)?;
         by_digest.remove(&meta.digest);
@@ -302,6 +319,9 @@ impl UnknownStore {
         let mut by_digest = self.by_digest.lock();
         for d in digests {
             by_digest.remove(d);
+        }
+        if !digests.is_empty() {
+            self.changed();
         }
     }
 }

@@ -450,14 +450,15 @@
       // a reconnect it is compared with the last one seen, which catches what was missed while offline.
       if (!previous) return;
       const differs = (...keys) => keys.some((key) => payload[key] !== previous[key]);
-      // `generation`, `nodes` and `stored_views` move when something was learned or forgotten;
-      // `session_views` moves when an open session gets a view.
-      const sessionViews = differs('session_views');
+      // `generation`, `nodes` and `stored_views` move when something was learned or forgotten. The
+      // change counters move on every change of the queue and of the sessions, even when their lengths
+      // stay the same (one crop labelled as another arrives).
+      const sessions = differs('session_changes');
       const moved = {
         network: differs('generation', 'nodes', 'stored_views'),
-        unknowns: differs('unknowns'),
-        teaching: differs('teaching') || sessionViews,
-        observation: differs('observation') || sessionViews,
+        unknowns: differs('unknowns', 'unknown_changes'),
+        teaching: differs('teaching') || sessions,
+        observation: differs('observation') || sessions,
       };
       if (moved.network || moved.unknowns || moved.teaching || moved.observation) notifyPage('change', moved);
     } else if (type === 'stats') {
