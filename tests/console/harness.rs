@@ -1,4 +1,4 @@
-//! The console's test harness: the real `lore serve` with a robot, a tutor and an operator key, and a
+//! The console's test harness: the real `lore serve` with a robot, a tutor, an operator and a monitor key, and a
 //! headless Chromium driven over WebDriver. Test code stays synchronous: the browser owns a small runtime
 //! and blocks on each WebDriver command, so blocking HTTP calls to the API never run inside it.
 
@@ -28,6 +28,11 @@ pub const TUTOR: (&str, &str) = (
 pub const OPERATOR: (&str, &str) = (
     "alice",
     "lore_consoleoperator00000000000000000000000000000000000000000000003",
+);
+
+pub const MONITOR: (&str, &str) = (
+    "scraper",
+    "lore_consolemonitor000000000000000000000000000000000000000000000004",
 );
 
 /// How long the page may take for what needs no model call.
@@ -98,7 +103,7 @@ fn failure_dir() -> PathBuf {
     dir
 }
 
-/// The real server with three keys, and a blocking client for the API.
+/// The real server with a key for each role, and a blocking client for the API.
 pub struct Console {
     pub server: LoreProcess,
     pub http: reqwest::blocking::Client,
@@ -113,6 +118,7 @@ impl Console {
             (ROBOT, Role::Robot),
             (TUTOR, Role::Tutor),
             (OPERATOR, Role::Operator),
+            (MONITOR, Role::Monitor),
         ]
         .iter()
         .map(|((name, key), role)| toml_entry(name, *role, key))

@@ -18,17 +18,11 @@ fn an_operator_forgets_a_category_and_a_tutor_cannot() {
             .collect();
         console.learn(category, instance, &views);
     }
-    let knowledge = console.knowledge();
-    let cup = knowledge["categories"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|c| c["category"] == "cup")
-        .unwrap_or_else(|| panic!("cup in {knowledge}"))
-        .clone();
-    let cup_nodes = cup["nodes"].as_u64().unwrap();
-    let cup_views = cup["views"].as_u64().unwrap();
-    assert!(cup_views > 0, "examples keep their views: {cup}");
+    let cup = category(&console, "cup");
+    assert!(
+        cup["views"].as_u64().unwrap() > 0,
+        "examples keep their views: {cup}"
+    );
 
     let browser = Browser::start(&console);
     browser.sign_in(OPERATOR, "operator");
@@ -99,23 +93,63 @@ fn an_operator_forgets_a_category_and_a_tutor_cannot() {
     browser.js("window.scrollTo(0, 0);", vec![]);
     browser.screenshot("knowledge");
 
-    // Forgetting asks first, naming what goes.
-    browser.click(&format!("{section} button.forget-category"));
-    browser.wait("the confirmation dialog", UI, |b| {
-        (b.js(
-            "const d = document.getElementById('confirm'); return !!d && d.open;",
-            vec![],
-        ) == true)
-            .then_some(())
+    // Forgetting asks first, naming what goes; Cancel keeps everything.
+    browser.click("section.category[data-category='car'] button.forget-category");
+    wait_dialog(&browser, true);
+    assert!(
+        browser.text("#confirm-message").unwrap().contains("car"),
+        "{:?}",
+        browser.text("#confirm-message")
+    );
+    browser.click("#confirm-no");
+    wait_dialog(&browser, false);
+    assert_eq!(browser.count("section.category[data-category='car']"), 1);
+    assert!(console.class_names().contains(&"car".to_string()));
+
+    // One instance first.
+    let cup2 = format!("{section} li.instance[data-instance='cup2']");
+    browser.click(&format!("{cup2} button.forget-instance"));
+    wait_dialog(&browser, true);
+    let message = browser.text("#confirm-message").unwrap();
+    assert!(
+        message.starts_with("Forget instance") && message.contains("cup2"),
+        "the dialog names the instance: {message}"
+    );
+    browser.click("#confirm-yes");
+    browser.wait("cup2 to go", UI, |b| (b.count(&cup2) == 0).then_some(()));
+    let status = browser.wait_status("Forgot instance", UI);
+    assert!(status.contains("cup2"), "{status}");
+    let cup = category(&console, "cup");
+    let instances: Vec<_> = cup["instances"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|i| i["instance"].as_str().unwrap_or_default().to_string())
+        .collect();
+    assert_eq!(instances, ["cup1"], "{cup}");
+    assert_eq!(
+        browser.count(&format!("{section} li.instance[data-instance='cup1']")),
+        1
+    );
+    let cup_nodes = cup["nodes"].as_u64().unwrap();
+    let cup_views = cup["views"].as_u64().unwrap();
+    browser.wait("the cup section's counts to follow", UI, |b| {
+        b.text(section).filter(|t| {
+            t.contains(&format!("{cup_views} stored view")) && !t.contains("2 instances")
+        })
     });
+
+    // Then the whole category.
+    browser.click(&format!("{section} button.forget-category"));
+    wait_dialog(&browser, true);
     let message = browser.text("#confirm-message").unwrap();
     assert!(
         message.starts_with("Forget category cup"),
         "the dialog names the category: {message}"
     );
     assert!(
-        message.contains("2 instances") && message.contains(&format!("{cup_nodes} node")),
-        "the dialog says how much goes ({cup_nodes} nodes, 2 instances): {message}"
+        message.contains("1 instance") && message.contains(&format!("{cup_nodes} node")),
+        "the dialog says how much goes ({cup_nodes} nodes, 1 instance): {message}"
     );
     assert!(
         message.contains(&format!("{cup_views} stored view")),
@@ -177,4 +211,27 @@ fn show_thumbnails(browser: &Browser, instance: &str) {
          li.scrollIntoView({block: 'center'});",
         vec![serde_json::json!(instance)],
     );
+}
+
+/// A category's entry in `GET /v1/knowledge`.
+fn category(console: &Console, name: &str) -> serde_json::Value {
+    let knowledge = console.knowledge();
+    knowledge["categories"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["category"] == name)
+        .unwrap_or_else(|| panic!("{name} in {knowledge}"))
+        .clone()
+}
+
+/// Waits until the confirmation dialog is open (or closed).
+fn wait_dialog(browser: &Browser, open: bool) {
+    browser.wait(&format!("#confirm open: {open}"), UI, |b| {
+        (b.js(
+            "const d = document.getElementById('confirm'); return !!d && d.open;",
+            vec![],
+        ) == open)
+            .then_some(())
+    });
 }

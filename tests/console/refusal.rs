@@ -1,9 +1,9 @@
-//! Keys the console is not for: a robot's key signs nobody in, shows no page and is forgotten, and the API
+//! Keys the console is not for: a robot's (or a monitor's) key signs nobody in, shows no page and is forgotten, and the API
 //! refuses it every call a page would make; a wrong key is told so.
 
 use serde_json::Value;
 
-use crate::harness::{self, Browser, Console, ROBOT, UI};
+use crate::harness::{self, Browser, Console, MONITOR, ROBOT, UI};
 
 const ROBOT_REFUSED: &str = "This key belongs to a robot: the console is for tutors and operators.";
 
@@ -54,6 +54,14 @@ fn a_robot_key_opens_no_page_and_the_pages_calls_refuse_it() {
         "the robot's key is forgotten"
     );
     browser.screenshot("login-robot");
+
+    // A monitor's key neither.
+    browser.submit_key(MONITOR.1);
+    browser.wait("#login-error for a monitor key", UI, |b| {
+        b.text("#login-error")
+            .filter(|t| t.starts_with("This key belongs to a monitor:"))
+    });
+    assert!(browser.nav().is_empty());
 
     // A reload stays signed out: nothing was kept.
     browser.goto("/console");

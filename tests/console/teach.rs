@@ -149,6 +149,14 @@ fn a_tutor_teaches_an_object_from_files_and_the_robot_knows_it() {
         ) == true,
         "the curve is drawn"
     );
+    // The open-sessions list follows the session too.
+    let captured = status["captured"].as_u64().unwrap();
+    browser.wait("ul#teach-sessions to show the session's views", UI, |b| {
+        b.texts("ul#teach-sessions li")
+            .into_iter()
+            .find(|t| t.contains("ball/ball_1") && harness::numbers(t).contains(&captured))
+    });
+    assert_eq!(browser.count("ul#teach-sessions li button.watch"), 1);
     browser.screenshot("teach");
 
     browser.click("#teach-commit");
