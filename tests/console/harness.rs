@@ -542,6 +542,36 @@ impl Browser {
         );
     }
 
+    /// Records, from now until the next full load, what the page's policy refused and every uncaught
+    /// script error: the console renders every page without reloading, so this covers all it draws.
+    pub fn watch_for_faults(&self) {
+        self.js(
+            "if (!window.loreFaults) {
+               window.loreFaults = [];
+               document.addEventListener('securitypolicyviolation',
+                 e => window.loreFaults.push('policy refused ' + e.violatedDirective + ': ' + e.blockedURI + ' ' +
+                   (e.sample || '')));
+               window.addEventListener('error', e => window.loreFaults.push('error: ' + e.message));
+               window.addEventListener('unhandledrejection',
+                 e => window.loreFaults.push('unhandled rejection: ' + (e.reason && e.reason.stack || e.reason)));
+             }",
+            vec![],
+        );
+    }
+
+    /// Asserts that nothing [`watch_for_faults`](Self::watch_for_faults) records happened.
+    pub fn assert_no_faults(&self) {
+        let faults = self.js("return window.loreFaults || [];", vec![]);
+        if faults.as_array().is_some_and(|f| !f.is_empty()) {
+            self.fail(&format!("the page had faults: {faults}"));
+        }
+    }
+
+    /// Reloads the document, as the browser's reload button.
+    pub fn reload(&self) {
+        self.block("reload", self.client().refresh());
+    }
+
     /// Types `key` into the login form and presses "Sign in".
     pub fn submit_key(&self, key: &str) {
         self.clear("input#login-key");
@@ -559,6 +589,7 @@ impl Browser {
     /// Signs in as `(actor, key)` of role `role` and waits for the role's first page.
     pub fn sign_in(&self, (actor, key): (&str, &str), role: &str) {
         self.open_login();
+        self.watch_for_faults();
         self.submit_key(key);
         let expected = format!("{actor} · {role}");
         self.wait(&format!("#whoami to say {expected}"), UI, |b| {
@@ -569,6 +600,7 @@ impl Browser {
 
     /// Signs out through the header button, back to the login form.
     pub fn sign_out(&self) {
+        self.assert_no_faults();
         self.click("#sign-out");
         self.wait("the login form after signing out", UI, |b| {
             (b.count_visible("input#login-key") == 1).then_some(())

@@ -194,6 +194,7 @@ fn an_operator_forgets_a_category_and_a_tutor_cannot() {
         0,
         "no forget buttons for a tutor"
     );
+    browser.assert_no_faults();
     assert_eq!(
         browser.count("nav[aria-label=Pages] a[href='#/overview']"),
         0,

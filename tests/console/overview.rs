@@ -129,6 +129,17 @@ fn the_overview_shows_the_statistics_and_follows_learning_live() {
         browser.attr("#page", "data-page").as_deref(),
         Some("overview")
     );
+    browser.assert_no_faults();
+
+    // A reload stays signed in: the key is kept for the tab.
+    browser.reload();
+    browser.wait("the overview after a reload", UI, |b| {
+        (b.text("#whoami").as_deref() == Some("alice · operator")
+            && b.attr("#page[data-loaded=true]", "data-page").as_deref() == Some("overview"))
+        .then_some(())
+    });
+    assert_eq!(browser.count_visible("input#login-key"), 0);
+
     // History covers the learning: the server samples it, and the chart draws what it returns.
     let history = console.get(OPERATOR.1, "/v1/stats/history?since=0");
     assert!(

@@ -18,6 +18,7 @@ fn a_robot_key_opens_no_page_and_the_pages_calls_refuse_it() {
 
     // A key nobody issued.
     browser.open_login();
+    browser.watch_for_faults();
     browser.submit_key("lore_notakey");
     browser.wait("#login-error for a wrong key", UI, |b| {
         (b.text("#login-error").as_deref() == Some("The key was not accepted.")).then_some(())
@@ -54,6 +55,7 @@ fn a_robot_key_opens_no_page_and_the_pages_calls_refuse_it() {
         "the robot's key is forgotten"
     );
     browser.screenshot("login-robot");
+    browser.assert_no_faults();
 
     // A monitor's key neither.
     browser.submit_key(MONITOR.1);

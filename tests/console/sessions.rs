@@ -76,6 +76,7 @@ fn the_sessions_page_lists_a_robots_observation() {
             && b.count_visible("#sessions-empty") == 1)
             .then_some(())
     });
+    browser.assert_no_faults();
     let listed = console.get(TUTOR.1, "/v1/observe");
     assert_eq!(listed["sessions"].as_array().map(Vec::len), Some(0));
 }

@@ -166,6 +166,7 @@ fn a_tutor_teaches_an_object_from_files_and_the_robot_knows_it() {
         .nth(1)
         .and_then(|rest| harness::numbers(rest).first().copied())
         .unwrap_or_else(|| panic!("#status says how many views were committed: {said:?}"));
+    browser.assert_no_faults();
     let sessions = console.get(TUTOR.1, "/v1/teach");
     assert_eq!(
         sessions["sessions"].as_array().unwrap().len(),

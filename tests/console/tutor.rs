@@ -7,6 +7,11 @@ use serde_json::Value;
 use crate::common::eth80_views;
 use crate::harness::{self, eth80, Browser, Console, MODEL, TUTOR, UI};
 
+/// What the grid must show: a crop queued right after a label, without a reload. A change mark that only
+/// counts the queue does not move when one crop leaves and another arrives between two of its checks.
+const QUEUED_AFTER_A_LABEL: &str =
+    "the card of a crop queued right after a label, without a reload";
+
 #[test]
 fn a_tutor_labels_unknowns_and_classify_then_knows_them() {
     if !harness::browser_present() || !harness::eth80_present() {
@@ -120,7 +125,7 @@ fn a_tutor_labels_unknowns_and_classify_then_knows_them() {
     let pear = pear["unknown_id"].as_u64().unwrap();
     let pear_card = format!("li.unknown[data-id='{pear}']");
     // The label just before took one crop off the queue and this puts one on: the page must still see it.
-    browser.wait("the new crop's card, without a reload", UI, |b| {
+    browser.wait(QUEUED_AFTER_A_LABEL, UI, |b| {
         (b.count(&pear_card) == 1).then_some(())
     });
     assert_eq!(browser.value(&input), "hor", "the typed text survives");
@@ -164,6 +169,8 @@ fn a_tutor_labels_unknowns_and_classify_then_knows_them() {
     browser.wait("the empty queue's note", UI, |b| {
         (b.text("#unknown-empty").as_deref() == Some("Nothing waits for a tutor.")).then_some(())
     });
+
+    browser.assert_no_faults();
 
     // The API agrees: the queue is empty, the horse is a class, and the robot recognises another view.
     let listed = console.get(TUTOR.1, "/v1/unknowns");
