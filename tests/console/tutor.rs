@@ -179,6 +179,8 @@ fn a_tutor_labels_unknowns_and_classify_then_knows_them() {
     assert_eq!(stats["accuracy"]["unknowns_labelled"], 2, "{stats}");
     assert_eq!(stats["accuracy"]["unknowns_dismissed"], 1, "{stats}");
     assert!(console.class_names().contains(&"horse".to_string()));
+    // Answers describe the labels once the held-out model has caught up with them.
+    console.settle();
     let answer = console.classify(&eth80("horse", "horse1", "horse1-022-180.jpg"));
     assert_eq!(answer["category"], "horse", "{answer}");
     assert_eq!(
