@@ -42,6 +42,10 @@ fn an_operator_forgets_a_category_and_a_tutor_cannot() {
         browser.attr("input#knowledge-search", "type").as_deref(),
         Some("search")
     );
+    assert_eq!(
+        browser.text("label[for=knowledge-search]").as_deref(),
+        Some("Search categories and instances")
+    );
 
     // One section per category, one entry per instance, with the stored views as thumbnails.
     let section = "section.category[data-category='cup']";

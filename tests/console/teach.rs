@@ -91,6 +91,15 @@ fn a_tutor_teaches_an_object_from_files_and_the_robot_knows_it() {
     assert_eq!(opened["label"]["instance"], "ball_1", "{opened}");
     let id = opened["id"].as_str().unwrap().to_string();
 
+    assert_eq!(
+        browser.attr("input#teach-files", "accept").as_deref(),
+        Some("image/png,image/jpeg")
+    );
+    assert_eq!(
+        browser.text("label[for=teach-files]").as_deref(),
+        Some("Image files")
+    );
+    assert_eq!(browser.count("#teach-drop"), 1, "a drop zone");
     browser.choose_files("input#teach-files", &files);
     // The page offers view after view until the session stops wanting more or the views run out.
     let rows = browser.wait(

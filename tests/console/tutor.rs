@@ -80,6 +80,17 @@ fn a_tutor_labels_unknowns_and_classify_then_knows_them() {
         );
     }
     assert_eq!(browser.count("ul#unknown-grid li.unknown"), 2);
+    let orders = browser.js(
+        "return [...document.querySelectorAll('select#unknown-order option')].map(o => o.value);",
+        vec![],
+    );
+    assert_eq!(orders, serde_json::json!(["newest", "informative"]));
+    assert!(
+        browser
+            .text("details summary")
+            .is_some_and(|t| t.contains("Keyboard shortcuts")),
+        "the shortcuts are listed"
+    );
     let known = browser.js(
         "return [...document.querySelectorAll('datalist#known-labels option')].map(o => o.value);",
         vec![],
@@ -107,6 +118,11 @@ fn a_tutor_labels_unknowns_and_classify_then_knows_them() {
     let status = browser.wait_status(
         &format!("Learned unknown {} as horse/horse1", queued[0]),
         UI,
+    );
+    assert_eq!(browser.attr("#status", "role").as_deref(), Some("status"));
+    assert_eq!(
+        browser.attr("#status", "aria-live").as_deref(),
+        Some("polite")
     );
     assert!(
         status.contains("inserted") || status.contains("updated"),
