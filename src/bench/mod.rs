@@ -186,6 +186,9 @@ fn measure(args: &BenchArgs) -> anyhow::Result<BenchReport> {
         phases.push(while_teaching(&url, &http, &queries, args.requests)?);
     }
     drop(grpc_robot);
+    if let Some(consoles) = &consoles {
+        consoles.stop();
+    }
     server.stop()?;
     let console_events = match consoles {
         Some(consoles) => consoles.finish()?,

@@ -42,9 +42,15 @@ impl Watchers {
         })
     }
 
+    /// Tells the consoles the run is over, before the server stops and ends their streams (they would
+    /// otherwise try to reconnect).
+    pub fn stop(&self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
+
     /// Events the consoles read; call once the server has stopped, which ends their streams.
     pub fn finish(self) -> anyhow::Result<u64> {
-        self.stop.store(true, Ordering::Relaxed);
+        self.stop();
         for thread in self.threads {
             thread
                 .join()

@@ -255,6 +255,27 @@ mod tests {
     use super::*;
 
     #[test]
+    fn listing_is_not_use_and_every_open_close_or_expiry_counts() {
+        let sessions: Sessions<u32> = Sessions::new("test", 4, Duration::from_millis(200));
+        let a = sessions.insert(1).unwrap();
+        let b = sessions.insert(2).unwrap();
+        assert_eq!(sessions.changes(), 2);
+        sessions.remove(&b).unwrap();
+        assert_eq!(sessions.changes(), 3);
+        assert!(sessions.remove(&b).is_err());
+        assert_eq!(sessions.changes(), 3, "a failed close changes nothing");
+        let listed: Vec<String> = sessions.list().into_iter().map(|(id, _)| id).collect();
+        assert_eq!(listed, [a.clone()]);
+        // Watched but not used, the session still expires.
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while !sessions.list().is_empty() {
+            assert!(Instant::now() < deadline, "a listed session never expired");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        assert_eq!(sessions.changes(), 4);
+    }
+
+    #[test]
     fn session_memory_is_reserved_refused_and_released() {
         let memory = SessionMemory::new(100);
         let a = memory.reserve(60).unwrap();

@@ -394,6 +394,25 @@ mod tests {
     }
 
     #[test]
+    fn every_change_of_the_queue_counts_even_when_its_length_stays() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path()).unwrap();
+        let queue = UnknownStore::open(&store).unwrap();
+        let a = queue.push(meta(), crop(1), 8).unwrap();
+        assert_eq!(queue.changes(), 1);
+        queue.push(meta(), crop(1), 8).unwrap();
+        assert_eq!(queue.changes(), 2, "seen again");
+        let length = queue.len();
+        queue.dismiss(a.id).unwrap();
+        queue.push(meta(), crop(2), 8).unwrap();
+        assert_eq!(queue.len(), length);
+        assert_eq!(queue.changes(), 4, "one left as another came");
+        assert!(queue.dismiss(a.id).is_err());
+        queue.answered(&[]);
+        assert_eq!(queue.changes(), 4, "nothing changed");
+    }
+
+    #[test]
     fn answering_an_unknown_commits_with_the_journal_exactly_once() {
         let dir = tempfile::tempdir().unwrap();
         let store = Store::open(dir.path()).unwrap();

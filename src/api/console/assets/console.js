@@ -622,10 +622,10 @@
         return;
       }
       if (error.status === 403) {
-        // A valid key whose role may not even ask who it is: below robot, that is a monitor's.
+        // Every valid key may ask who it is; a refusal here means the key may use nothing.
         forgetKey();
         showLogin();
-        loginError.textContent = ROLE_REFUSALS.monitor;
+        loginError.textContent = 'This key may not use the console.';
         return;
       }
       showLogin();
@@ -697,6 +697,8 @@
   function forgetKey() {
     session.key = '';
     sessionStorage.removeItem(KEY_STORAGE);
+    // A refused key does not stay in the form either.
+    $('#login-key').value = '';
   }
 
   function showLogin() {
@@ -1860,6 +1862,10 @@
         if (left > 0) notes.push(`${plural(left, 'view')} not offered: the session wants no more.`);
         if (ignored.length) notes.push(`Ignored ${plural(ignored.length, 'file')} (${ignored.slice(0, 3).join(', ')}${ignored.length > 3 ? ', …' : ''}).`);
         progress.textContent = notes.join(' ');
+        // The banner that said to add files is out of date once the session has stopped asking.
+        if (teachState.own === own && teachState.status && !teachState.status.capture_more) {
+          announce('The session has what it needs: commit to keep the selected views, or abort.');
+        }
       } catch (error) {
         showError(error, 'Offer view');
         progress.textContent = `Stopped after ${plural(offered, 'view')}.`;
