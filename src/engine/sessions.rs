@@ -265,7 +265,7 @@ mod tests {
         assert!(sessions.remove(&b).is_err());
         assert_eq!(sessions.changes(), 3, "a failed close changes nothing");
         let listed: Vec<String> = sessions.list().into_iter().map(|(id, _)| id).collect();
-        assert_eq!(listed, [a.clone()]);
+        assert_eq!(listed, [a]);
         // Watched but not used, the session still expires.
         let deadline = Instant::now() + Duration::from_secs(5);
         while !sessions.list().is_empty() {
