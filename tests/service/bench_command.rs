@@ -78,14 +78,14 @@ fn the_benchmark_reports_every_phase_and_goal_against_the_bare_model() {
         let value = g["value"].as_f64().unwrap();
         assert!(value.is_finite() && value > 0.0, "{g}");
     }
-    // The server answered from what it was taught: the stages it reports add up to less than its total.
+    // The server reported its stages. Each figure is a median over the requests, and a sum of medians need
+    // not stay below the median of the sums, so the parts may pass the total by a little, never by much.
     let stages = &report["stages"];
-    let parts: f64 = ["decode_ms", "preprocess_ms", "features_ms", "search_ms"]
+    let total = stages["total_ms"].as_f64().unwrap();
+    let parts: Vec<f64> = ["decode_ms", "preprocess_ms", "features_ms", "search_ms"]
         .iter()
         .map(|k| stages[*k].as_f64().unwrap())
-        .sum();
-    assert!(
-        parts > 0.0 && parts <= stages["total_ms"].as_f64().unwrap() + 1e-6,
-        "{stages}"
-    );
+        .collect();
+    assert!(parts.iter().all(|&p| p > 0.0 && p <= total), "{stages}");
+    assert!(parts.iter().sum::<f64>() <= total * 1.1, "{stages}");
 }
