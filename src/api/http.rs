@@ -287,6 +287,8 @@ struct History {
     points: Vec<crate::store::history::HistoryPoint>,
 }
 
+const MAX_SINCE: u64 = (1 << 53) - 1;
+
 #[derive(serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 struct HistoryQuery {
@@ -311,6 +313,12 @@ async fn stats_history(
     let axum::extract::Query(query) =
         query.map_err(|e| ApiError(Error::InvalidRequest(e.body_text())))?;
     let since = query.since.unwrap_or(0);
+    // The documented bound: the largest integer a JavaScript client reads exactly.
+    if since > MAX_SINCE {
+        return Err(ApiError(Error::InvalidRequest(format!(
+            "since must be a time in unix seconds, at most {MAX_SINCE}"
+        ))));
+    }
     let points = blocking(move || engine.history_since(since)).await?;
     Ok(ApiJson(History { points }))
 }

@@ -251,16 +251,15 @@ fn the_console_and_the_endpoints_it_reads() {
         assert!(Instant::now() < deadline, "no history: {history}");
         std::thread::sleep(Duration::from_millis(300));
     }
-    let (status, bad) = get(
-        &http,
-        &server,
-        "/v1/stats/history?since=yesterday",
-        OPERATOR,
-    );
-    assert_eq!(
-        (status, bad["error"]["code"].as_str()),
-        (400, Some("invalid_request"))
-    );
+    for bad in ["yesterday", "9007199254740992"] {
+        let path = format!("/v1/stats/history?since={bad}");
+        let (status, body) = get(&http, &server, &path, OPERATOR);
+        assert_eq!(
+            (status, body["error"]["code"].as_str()),
+            (400, Some("invalid_request")),
+            "{bad}"
+        );
+    }
 
     // Open sessions: a robot sees its own observation sessions, a tutor sees every session and who opened it.
     let open = |key: &str| -> String {
