@@ -8,6 +8,7 @@
 //! figures compare like with like on whatever machine runs it.
 
 pub mod bare;
+pub mod fleet;
 pub mod load;
 pub mod report;
 pub mod stats;
@@ -76,9 +77,34 @@ pub struct BenchArgs {
     /// More `lore serve` flags for the server under test (repeatable), e.g. `--serve-arg=--max-batch=4`.
     #[arg(long = "serve-arg", allow_hyphen_values = true)]
     pub serve_args: Vec<String>,
+    /// Measure a fleet instead of one server: a NATS JetStream server, a writer and replicas on loopback;
+    /// replica lag under steady learning, then classify throughput on the writer alone and spread over all.
+    #[arg(long, help_heading = "Fleet")]
+    pub fleet: bool,
+    /// The nats-server executable the fleet replicates through.
+    #[arg(long, default_value = "nats-server", help_heading = "Fleet")]
+    pub fleet_nats_server: PathBuf,
+    /// Replicas beside the writer.
+    #[arg(long, default_value_t = 2, help_heading = "Fleet")]
+    pub fleet_replicas: usize,
+    /// The writer's `--fleet-ack` (`fleet` or `local`).
+    #[arg(long, default_value = "fleet", help_heading = "Fleet")]
+    pub fleet_ack: String,
+    /// Labelled views learnt during the lag phase, `<category>/<instance>/<views>` (e.g. ETH-80).
+    #[arg(long, default_value = "../shared/data/eth80", help_heading = "Fleet")]
+    pub fleet_learn_dataset: PathBuf,
+    /// Learn requests per second of the lag phase, sent on a fixed schedule.
+    #[arg(long, default_value_t = 50.0, help_heading = "Fleet")]
+    pub fleet_learn_rate: f64,
+    /// Seconds of the lag phase.
+    #[arg(long, default_value_t = 20.0, help_heading = "Fleet")]
+    pub fleet_learn_seconds: f64,
 }
 
 pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
+    if args.fleet {
+        return fleet::run(args);
+    }
     let report = measure(args)?;
     print!("{}", report.render());
     if let Some(path) = &args.json {
