@@ -58,6 +58,8 @@ pub struct FleetReport {
     pub classify: Vec<ClassifyPhase>,
     /// The fleet as each node reported it at the end of the run.
     pub nodes: Vec<NodeState>,
+    /// Every node at the same position reported the same network hash.
+    pub hashes_agree: bool,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -131,6 +133,7 @@ pub struct NodeState {
     pub hash_matched: u64,
     pub hash_mismatched: u64,
     pub diverged: bool,
+    pub state_hash: Option<String>,
 }
 
 pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
@@ -259,11 +262,21 @@ fn measure(args: &BenchArgs) -> anyhow::Result<FleetReport> {
         )?);
     }
 
+    let target = position(&client, writer.url())?;
+    catch_up(&client, &replicas, target)?;
     let mut nodes = Vec::new();
     for node in &everyone {
-        nodes.push(node_state(&fleet_state(&client, node.url())?, &node.name));
+        nodes.push(node_state(
+            &fleet_state(&client, node.url(), true)?,
+            &node.name,
+        ));
     }
     drop(everyone);
+    let hashes_agree = nodes.windows(2).all(|w| {
+        w[0].position == w[1].position
+            && w[0].state_hash.is_some()
+            && w[0].state_hash == w[1].state_hash
+    });
     for node in replicas {
         node.server.stop()?;
     }
@@ -279,6 +292,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<FleetReport> {
         learning,
         classify,
         nodes,
+        hashes_agree,
     })
 }
 
@@ -349,6 +363,10 @@ fn learning_phase(
                             continue;
                         }
                         let at = Instant::now();
+                        // The writer's position as soon as it answered: this entry's stream sequence or a
+                        // later one. Its publisher updates the figure after each run of records it sends,
+                        // so while records queue up it may still show the one before; the lag measured for
+                        // such an entry is then short by one record's replication.
                         let position = position(&client, writer_url)?;
                         if let Ok(mut l) = latencies.lock() {
                             l.push(at - sent);
@@ -406,7 +424,7 @@ fn learning_phase(
                 None => unreached += 1,
             }
         }
-        let state = fleet_state(client, replica.url())?;
+        let state = fleet_state(client, replica.url(), false)?;
         let lag = &state["lag_ms"];
         lags.push(ReplicaLag {
             node: replica.name.clone(),
@@ -535,10 +553,16 @@ fn classify_phase(
     })
 }
 
-/// `GET /v1/fleet` of one node.
-fn fleet_state(client: &Client, server: &str) -> anyhow::Result<Value> {
+/// `GET /v1/fleet` of one node; `with_hash` adds the network's hash, a pass over the whole network the
+/// position polls leave out so as not to load the node they measure.
+fn fleet_state(client: &Client, server: &str, with_hash: bool) -> anyhow::Result<Value> {
+    let path = if with_hash {
+        "/v1/fleet"
+    } else {
+        "/v1/fleet?hash=false"
+    };
     let response = client
-        .get(crate::client::url(server, "/v1/fleet"))
+        .get(crate::client::url(server, path))
         .send()
         .with_context(|| format!("GET {server}/v1/fleet"))?;
     let status = response.status();
@@ -553,7 +577,7 @@ fn fleet_state(client: &Client, server: &str) -> anyhow::Result<Value> {
 }
 
 fn position(client: &Client, server: &str) -> anyhow::Result<u64> {
-    fleet_state(client, server)?["position"]
+    fleet_state(client, server, false)?["position"]
         .as_u64()
         .with_context(|| format!("{server}/v1/fleet has no position"))
 }
@@ -592,6 +616,7 @@ fn node_state(state: &Value, name: &str) -> NodeState {
         hash_matched: n(&state["hash_checks"]["matched"]),
         hash_mismatched: n(&state["hash_checks"]["mismatched"]),
         diverged: state["diverged"] == true,
+        state_hash: state["state_hash"].as_str().map(str::to_string),
     }
 }
 
@@ -876,7 +901,15 @@ impl FleetReport {
             }
             cpu_lines(&mut out, &p.cpu);
         }
-        let _ = writeln!(out, "\nnodes at the end");
+        let _ = writeln!(
+            out,
+            "\nnodes at the end (network hashes {})",
+            if self.hashes_agree {
+                "agree"
+            } else {
+                "DIFFER or positions differ"
+            }
+        );
         for n in &self.nodes {
             let _ = writeln!(
                 out,
