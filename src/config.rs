@@ -26,6 +26,113 @@ pub enum Backend {
     Candle,
 }
 
+/// What a member of a fleet does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FleetRole {
+    /// The one member that learns: it publishes every change to the fleet's stream.
+    Writer,
+    /// Follows the writer's stream and serves recognition read-only.
+    Replica,
+}
+
+/// When a writer answers a write.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FleetAck {
+    /// Once the change is durable on the writer's disk; it is published right after, in order.
+    Local,
+    /// Once the fleet's stream has acknowledged it too.
+    Fleet,
+}
+
+/// Replication of the learner over NATS JetStream; all of it off unless `--fleet` is given.
+#[derive(Debug, Clone, Args, Serialize)]
+pub struct FleetConfig {
+    /// NATS server of a fleet sharing one knowledge base (`nats://host:port`, several comma-separated);
+    /// without it the service stands alone and nothing of NATS is used.
+    #[arg(id = "fleet_url", long = "fleet", env = "LORE_FLEET")]
+    pub url: Option<String>,
+
+    /// This member's part in the fleet; required with `--fleet`.
+    #[arg(id = "fleet_role", long = "role", env = "LORE_ROLE", value_enum)]
+    pub role: Option<FleetRole>,
+
+    /// The fleet's name: its stream is `LORE_<name>`, its object store `LORE_<name>_FILES`.
+    #[arg(
+        id = "fleet_name",
+        long = "fleet-name",
+        env = "LORE_FLEET_NAME",
+        default_value = "lore"
+    )]
+    pub name: String,
+
+    /// This member's name in fleet statistics; `<host>:<http port>` when not given.
+    #[arg(id = "fleet_node", long = "fleet-node", env = "LORE_FLEET_NODE")]
+    pub node: Option<String>,
+
+    /// The HTTP base URL other members and clients reach this one at (a replica names its writer's in
+    /// errors); `http://<http addr>` when not given.
+    #[arg(
+        id = "fleet_advertise",
+        long = "fleet-advertise",
+        env = "LORE_FLEET_ADVERTISE"
+    )]
+    pub advertise: Option<String>,
+
+    /// When a writer answers a write: `local` (durable here) or `fleet` (acknowledged by the stream too).
+    #[arg(
+        id = "fleet_ack",
+        long = "fleet-ack",
+        env = "LORE_FLEET_ACK",
+        value_enum,
+        default_value = "fleet"
+    )]
+    pub ack: FleetAck,
+
+    /// How long a write waits for the stream with `--fleet-ack fleet` before it answers
+    /// `fleet_unconfirmed` (the change is durable here and will still be published).
+    #[arg(
+        id = "fleet_ack_timeout_ms",
+        long = "fleet-ack-timeout-ms",
+        env = "LORE_FLEET_ACK_TIMEOUT_MS",
+        default_value_t = 5000
+    )]
+    pub ack_timeout_ms: u64,
+
+    /// Journal entries between two start-up checkpoints a writer puts in the object store for new replicas.
+    #[arg(
+        id = "fleet_checkpoint_every",
+        long = "fleet-checkpoint-every",
+        env = "LORE_FLEET_CHECKPOINT_EVERY",
+        default_value_t = 500
+    )]
+    pub checkpoint_every: usize,
+
+    /// Journal entries between two network hashes a writer publishes for replicas to compare.
+    #[arg(
+        id = "fleet_hash_every",
+        long = "fleet-hash-every",
+        env = "LORE_FLEET_HASH_EVERY",
+        default_value_t = 100
+    )]
+    pub hash_every: usize,
+}
+
+impl FleetConfig {
+    /// The role, when a fleet is configured; a fleet without a role is refused.
+    pub fn role(&self) -> Result<Option<FleetRole>> {
+        match (&self.url, self.role) {
+            (None, None) => Ok(None),
+            (Some(_), Some(role)) => Ok(Some(role)),
+            (Some(_), None) => Err(Error::Config(
+                "--fleet needs --role writer or --role replica".into(),
+            )),
+            (None, Some(_)) => Err(Error::Config("--role needs --fleet".into())),
+        }
+    }
+}
+
 /// Whether a server with a client CA insists on a client certificate.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -221,6 +328,9 @@ pub struct Config {
 
     #[command(flatten)]
     pub access: AccessConfig,
+
+    #[command(flatten)]
+    pub fleet: FleetConfig,
 }
 
 /// Access control: API keys, and how fast each role's keys may call. See docs/security.md.

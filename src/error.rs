@@ -56,6 +56,16 @@ pub enum Error {
     },
     #[error("not ready: {0}")]
     NotReady(String),
+    /// A write sent to a fleet replica; `writer` is the URL of the member that takes writes, when known.
+    #[error("this server is a read-only replica of its fleet; send writes to the writer{}", writer.as_deref().map(|w| format!(" at {w}")).unwrap_or_else(|| " (not seen yet)".into()))]
+    ReadOnlyReplica { writer: Option<String> },
+    /// A write that is durable on the writer but that the fleet's stream has not acknowledged in time; it is
+    /// published when the stream is back, so retrying it would learn it twice.
+    #[error("{0}")]
+    FleetUnconfirmed(String),
+    /// A writer whose stream was taken over by another writer; it takes no more writes.
+    #[error("{0}")]
+    FencedWriter(String),
     #[error("model error: {0}")]
     Model(String),
     #[error("storage error: {0}")]
@@ -110,6 +120,9 @@ impl Error {
             Error::Forbidden(_) => "forbidden",
             Error::RateLimited { .. } => "rate_limited",
             Error::NotReady(_) => "not_ready",
+            Error::ReadOnlyReplica { .. } => "read_only_replica",
+            Error::FleetUnconfirmed(_) => "fleet_unconfirmed",
+            Error::FencedWriter(_) => "fenced_writer",
             Error::Model(_) => "model_error",
             Error::Storage(_) => "storage_error",
             Error::StoreTooNew { .. } => "store_too_new",

@@ -15,6 +15,7 @@ pub mod engine;
 pub mod error;
 pub mod eval;
 pub mod features;
+pub mod fleet;
 pub mod logging;
 pub mod observe;
 pub mod openset;

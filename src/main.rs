@@ -407,7 +407,11 @@ fn serve(config: Config) -> anyhow::Result<()> {
     let gate = lore::access::Gate::from_config(&config.access, std::env::vars())?;
     lore::api::auth::check_binding(&config, gate.enforced())?;
     drop(gate);
-    let engine = lore::Engine::open(config)?;
+    // A fleet member settles its store with the fleet (a second writer is refused here, a new replica loads
+    // the writer's checkpoint) before the engine opens it.
+    let member = lore::fleet::Member::join(&config, &runtime)?;
+    let features = lore::engine::start_features(&config)?;
+    let engine = lore::Engine::open_member(config, features, member)?;
     if engine.gate().enforced() {
         tracing::info!(keys = engine.gate().key_count(), "API keys required");
         runtime.spawn(lore::api::auth::watch_keys(engine.clone()));

@@ -175,6 +175,95 @@ pub struct Metrics {
     store_flush: Histogram,
     /// By [`AnswerSource`] then [`Outcome`], in their `ALL` orders.
     outcomes: [[IntCounter; 3]; 2],
+    fleet: FleetMetrics,
+}
+
+/// Replication, all zero on a server without `--fleet`.
+struct FleetMetrics {
+    position: IntGauge,
+    stream_last_seq: IntGauge,
+    pending: IntGauge,
+    lag: Histogram,
+    diverged: IntGauge,
+    /// `match`, `mismatch`.
+    hash_checks: [IntCounter; 2],
+    publish: Histogram,
+    peers: IntGauge,
+}
+
+/// Replica lag runs from a millisecond on loopback to minutes behind an outage.
+const LAG_BUCKETS: &[f64] = &[
+    0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0,
+    60.0,
+];
+
+impl FleetMetrics {
+    fn new(registry: &Registry) -> Self {
+        let gauge = |name: &str, help: &str| {
+            let g = IntGauge::new(name, help).expect("static metric definition");
+            registry
+                .register(Box::new(g.clone()))
+                .expect("each metric is registered once");
+            g
+        };
+        let position = gauge(
+            "fleet_position",
+            "Writer: last stream sequence acknowledged; replica: last one applied",
+        );
+        let stream_last_seq = gauge(
+            "fleet_stream_last_seq",
+            "Newest sequence of the fleet's journal stream this member knows of",
+        );
+        let pending = gauge(
+            "fleet_pending_entries",
+            "Writer: committed batches not yet acknowledged by the stream; replica: stream messages not yet applied",
+        );
+        let diverged = gauge(
+            "fleet_diverged",
+            "1 once this member's network differs from the writer's (or a writer was fenced), else 0",
+        );
+        let peers = gauge(
+            "fleet_peers",
+            "Other fleet members heard from in the last five minutes",
+        );
+        let lag = histogram(
+            "fleet_lag_seconds",
+            "Replica: time from the writer's commit of a batch to its application here",
+            LAG_BUCKETS,
+        );
+        let publish = histogram(
+            "fleet_publish_seconds",
+            "Writer: time to put a batch's crops in the object store and have the stream acknowledge it",
+            LATENCY_BUCKETS,
+        );
+        let checks = IntCounterVec::new(
+            Opts::new(
+                "fleet_hash_checks_total",
+                "Replica: network hashes compared with the writer's, by result",
+            ),
+            &["result"],
+        )
+        .expect("static metric definition");
+        for collector in [
+            Box::new(lag.clone()) as Box<dyn prometheus::core::Collector>,
+            Box::new(publish.clone()),
+            Box::new(checks.clone()),
+        ] {
+            registry
+                .register(collector)
+                .expect("each metric is registered once");
+        }
+        Self {
+            position,
+            stream_last_seq,
+            pending,
+            lag,
+            diverged,
+            hash_checks: ["match", "mismatch"].map(|r| checks.with_label_values(&[r])),
+            publish,
+            peers,
+        }
+    }
 }
 
 const LATENCY_BUCKETS: &[f64] = &[
@@ -416,7 +505,9 @@ impl Metrics {
                 .register(collector)
                 .expect("each metric is registered once");
         }
+        let fleet = FleetMetrics::new(&registry);
         Self {
+            fleet,
             registry,
             http_requests,
             http_latency,
@@ -487,6 +578,32 @@ impl Metrics {
 
     pub fn count_rate_limited(&self, role: &str) {
         self.rate_limited.with_label_values(&[role]).inc();
+    }
+
+    pub fn set_fleet_position(&self, position: u64, stream_last_seq: u64, pending: u64) {
+        self.fleet.position.set(position as i64);
+        self.fleet.stream_last_seq.set(stream_last_seq as i64);
+        self.fleet.pending.set(pending as i64);
+    }
+
+    pub fn observe_fleet_lag(&self, seconds: f64) {
+        self.fleet.lag.observe(seconds);
+    }
+
+    pub fn set_fleet_diverged(&self, diverged: bool) {
+        self.fleet.diverged.set(i64::from(diverged));
+    }
+
+    pub fn count_fleet_hash_check(&self, matched: bool) {
+        self.fleet.hash_checks[usize::from(!matched)].inc();
+    }
+
+    pub fn observe_fleet_publish(&self, took: Duration) {
+        self.fleet.publish.observe(took.as_secs_f64());
+    }
+
+    pub fn set_fleet_peers(&self, peers: usize) {
+        self.fleet.peers.set(peers as i64);
     }
 
     pub fn set_unknowns_queued(&self, queued: i64) {

@@ -30,6 +30,7 @@ pub const HTTP_OPERATIONS: &[(&str, &str, Operation)] = &[
     ("GET", "/v1/events", Watch),
     ("GET", "/v1/stats", Stats),
     ("GET", "/v1/stats/history", Stats),
+    ("GET", "/v1/fleet", Stats),
     ("GET", "/v1/knowledge", ListClasses),
     ("GET", "/v1/audit", Audit),
     ("GET", "/v1/classes", ListClasses),

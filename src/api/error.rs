@@ -37,8 +37,13 @@ pub fn status_of(error: &Error) -> StatusCode {
         }
         Error::Unauthenticated(_) => StatusCode::UNAUTHORIZED,
         Error::Forbidden(_) => StatusCode::FORBIDDEN,
-        Error::Conflict(_) | Error::ModelMismatch { .. } => StatusCode::CONFLICT,
-        Error::NotReady(_) | Error::ShuttingDown => StatusCode::SERVICE_UNAVAILABLE,
+        Error::Conflict(_)
+        | Error::ModelMismatch { .. }
+        | Error::ReadOnlyReplica { .. }
+        | Error::FencedWriter(_) => StatusCode::CONFLICT,
+        Error::NotReady(_) | Error::ShuttingDown | Error::FleetUnconfirmed(_) => {
+            StatusCode::SERVICE_UNAVAILABLE
+        }
         Error::Model(_)
         | Error::Storage(_)
         | Error::StoreTooNew { .. }

@@ -38,6 +38,7 @@ pub fn api_routes() -> OpenApiRouter<Engine> {
         .routes(routes!(events))
         .routes(routes!(stats))
         .routes(routes!(stats_history))
+        .routes(routes!(fleet_status))
         .routes(routes!(knowledge))
         .routes(routes!(audit))
         .routes(routes!(list_classes))
@@ -362,6 +363,34 @@ struct TeachList {
 async fn list_teaching(Acting(engine): Acting) -> ApiResult<TeachList> {
     let sessions = blocking(move || Ok(engine.list_teaching())).await?;
     Ok(ApiJson(TeachList { sessions }))
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FleetQuery {
+    hash: Option<bool>,
+}
+
+/// This server's place in its fleet: role, stream position, replica lag, network hash checks, and the other
+/// members heard from. `{"enabled": false}` on a server without `--fleet`.
+#[utoipa::path(get, path = "/v1/fleet", tag = "service", operation_id = "getFleet",
+    params(
+        ("hash" = Option<bool>, Query, description = "Include the network's SHA-256 (default true; a pass over the whole network after each change)"),
+    ),
+    responses(
+        (status = 200, description = "Replication state", body = crate::fleet::FleetStatus),
+        (status = 400, description = "`invalid_request`: an unknown parameter", body = ErrorBody),
+    ))]
+async fn fleet_status(
+    State(engine): State<Engine>,
+    query: Result<axum::extract::Query<FleetQuery>, axum::extract::rejection::QueryRejection>,
+) -> ApiResult<crate::fleet::FleetStatus> {
+    let axum::extract::Query(query) =
+        query.map_err(|e| ApiError(Error::InvalidRequest(e.body_text())))?;
+    let with_hash = query.hash.unwrap_or(true);
+    Ok(ApiJson(
+        blocking(move || Ok(engine.fleet_status(with_hash))).await?,
+    ))
 }
 
 /// Storage, learner, accuracy and calibration statistics.

@@ -26,6 +26,7 @@ pub use crate::calibration::{informative, mistakes};
 use crate::error::{Error, Result};
 use crate::soinn::Label;
 use crate::store::evidence::{AnswerRecord, EvidenceRecord, EvidenceSource};
+use crate::store::learner::TEMPERATURE_KEY;
 use crate::store::migrate::META_TREE;
 
 /// Held-out samples below which `POST /v1/calibration/fit` refuses: fewer say little about a temperature.
@@ -34,7 +35,6 @@ pub const MIN_FIT_EVIDENCE: usize = 20;
 /// falls, and the "fit" is only the search's lower bound (every probability 0 or 1).
 pub const MIN_FIT_MISTAKES: usize = 3;
 /// Key in the `meta` tree of the fitted temperature (f32, big-endian bits).
-const TEMPERATURE_KEY: &[u8] = b"temperature";
 
 #[derive(Debug, Clone, Serialize, PartialEq, utoipa::ToSchema)]
 pub struct EvidenceCounts {
@@ -349,6 +349,7 @@ impl Engine {
 
     /// Fits the temperature on the evidence, applies it to every later per-view probability and persists it.
     pub fn fit_calibration(&self) -> Result<CalibrationFit> {
+        self.check_writable()?;
         let (_, records) = self.learner().store().evidence().snapshot();
         if records.len() < MIN_FIT_EVIDENCE {
             return Err(Error::Conflict(format!(
@@ -373,14 +374,11 @@ impl Engine {
             )));
         }
         let previous = self.temperature();
-        self.store()
-            .tree(META_TREE)?
-            .insert(TEMPERATURE_KEY, &temperature.to_be_bytes())?;
+        self.learner().record_temperature_blocking(temperature)?;
         self.audit_after(
             "fit_calibration",
             format!("temperature {previous} -> {temperature}"),
         );
-        self.store().flush()?;
         self.set_temperature(temperature, true);
         tracing::info!(
             previous,

@@ -10,11 +10,13 @@ use parking_lot::{Mutex, RwLock};
 use tokio::sync::oneshot;
 
 use crate::error::{Error, Result};
+use crate::fleet::{Member, SideItem};
 use crate::soinn::Label;
 use crate::soinn::{LearnOutcome, Soinn, SoinnConfig, SoinnError};
 use crate::store::audit::AuditNote;
-use crate::store::learner::{Alongside, JournalEntry, LearnerStore, NewView};
-use crate::store::views::StoredView;
+use crate::store::fleet::FleetRecord;
+use crate::store::learner::{Alongside, FleetWrite, JournalEntry, LearnerStore, NewView};
+use crate::store::views::{StoredView, ViewCrops};
 use crate::telemetry::{metrics, LearnerStep};
 
 /// Commands queued for the writer beyond this are refused with `overloaded`.
@@ -59,6 +61,18 @@ enum Command {
     RefreshMetric {
         reply: oneshot::Sender<()>,
     },
+    /// Persist what `alongside` holds with no journal entry (a fitted temperature), so a fleet gets it too.
+    Note {
+        alongside: Alongside,
+        reply: oneshot::Sender<Result<()>>,
+    },
+    /// A replica: commit and apply a batch the writer published at `stream_seq`.
+    Replicate {
+        record: Box<FleetRecord>,
+        crops: Vec<Option<ViewCrops>>,
+        stream_seq: u64,
+        reply: oneshot::Sender<Result<Option<String>>>,
+    },
 }
 
 pub struct Learner {
@@ -68,6 +82,11 @@ pub struct Learner {
     sender: Mutex<Option<Sender<Command>>>,
     worker: Mutex<Option<JoinHandle<()>>>,
     store: LearnerStore,
+    fleet: Option<Arc<Member>>,
+    /// Outbox key of the newest batch committed, which a write waits to see acknowledged by the fleet.
+    last_outbox: Arc<std::sync::atomic::AtomicU64>,
+    /// The network hash and the generation it was computed at.
+    hash_cache: Mutex<Option<(u64, String)>>,
 }
 
 /// Checks an item the way the learner would, without touching it, so nothing invalid reaches the journal.
@@ -103,6 +122,24 @@ impl Learner {
         checkpoint_every: usize,
         idle_refresh: Option<std::time::Duration>,
     ) -> Result<Self> {
+        Self::open_in_fleet(store, dim, config, checkpoint_every, idle_refresh, None)
+    }
+
+    /// As [`Learner::open`], as a member of a fleet: a writer also commits every batch to its outbox, a
+    /// replica takes batches only from the fleet (and refreshes its metric only when the writer's stream
+    /// says so).
+    pub fn open_in_fleet(
+        store: LearnerStore,
+        dim: usize,
+        config: SoinnConfig,
+        checkpoint_every: usize,
+        idle_refresh: Option<std::time::Duration>,
+        fleet: Option<Arc<Member>>,
+    ) -> Result<Self> {
+        let idle_refresh = match &fleet {
+            Some(member) if member.is_replica() => None,
+            _ => idle_refresh,
+        };
         let recovered = store.recover()?;
         let mut network = match recovered.checkpoint {
             Some(snapshot) => Soinn::from_snapshot(snapshot).map_err(Error::from)?,
@@ -123,10 +160,25 @@ impl Learner {
         }
         network.prepare_metric();
         tracing::info!(nodes = network.node_count(), replayed, "learner recovered");
+        let last_outbox = Arc::new(std::sync::atomic::AtomicU64::new(
+            store.fleet().last_outbox_key()?,
+        ));
+        // A writer starts by giving new replicas a checkpoint of where it stands.
+        if let Some(outbound) = fleet.as_ref().and_then(|m| m.outbound()) {
+            let bundle = store.export_bundle(network.snapshot())?;
+            outbound.send_side(SideItem::Bundle {
+                covers: last_outbox.load(std::sync::atomic::Ordering::Acquire),
+                bundle: Box::new(bundle),
+            });
+        }
         let network = Arc::new(RwLock::new(network));
         let generation = Arc::new(std::sync::atomic::AtomicU64::new(0));
         let (sender, receiver) = crossbeam_channel::bounded(QUEUE_DEPTH);
         let mut writer = Writer {
+            fleet: fleet.clone(),
+            last_outbox: last_outbox.clone(),
+            since_hash: 0,
+            since_bundle: 0,
             network: network.clone(),
             generation: generation.clone(),
             store: store.clone(),
@@ -150,7 +202,97 @@ impl Learner {
             sender: Mutex::new(Some(sender)),
             worker: Mutex::new(Some(worker)),
             store,
+            fleet,
+            last_outbox,
+            hash_cache: Mutex::new(None),
         })
+    }
+
+    /// SHA-256 of the network as it stands (see [`crate::fleet::hash`]); recomputed only after a change.
+    pub fn state_hash(&self) -> String {
+        let generation = self.generation();
+        if let Some((at, hash)) = self.hash_cache.lock().as_ref() {
+            if *at == generation {
+                return hash.clone();
+            }
+        }
+        let snapshot = self.read().snapshot();
+        let hash = crate::fleet::hash::state_hash(&snapshot);
+        *self.hash_cache.lock() = Some((generation, hash.clone()));
+        hash
+    }
+
+    /// Refuses what this member may not change: everything on a replica, everything on a fenced writer.
+    fn check_writable(&self) -> Result<()> {
+        match &self.fleet {
+            Some(member) if member.is_replica() => Err(member.read_only()),
+            Some(member) => member
+                .outbound()
+                .map_or(Ok(()), |outbound| outbound.check_writable()),
+            None => Ok(()),
+        }
+    }
+
+    /// Waits, on a writer acknowledging fleet-wide, for the fleet's stream to hold every batch committed so
+    /// far (which includes the caller's).
+    async fn confirmed(&self) -> Result<()> {
+        match self.fleet.as_ref().and_then(|m| m.outbound()) {
+            Some(outbound) => {
+                outbound
+                    .confirmed(self.last_outbox.load(std::sync::atomic::Ordering::Acquire))
+                    .await
+            }
+            None => Ok(()),
+        }
+    }
+
+    /// A replica: commits and applies a batch the writer published; the network hash after it when the
+    /// batch asks for one.
+    pub async fn replicate(
+        &self,
+        record: FleetRecord,
+        crops: Vec<Option<ViewCrops>>,
+        stream_seq: u64,
+    ) -> Result<Option<String>> {
+        let (reply, rx) = oneshot::channel();
+        // Blocking send: the follower is the only producer on a replica and must not drop a batch.
+        let sender = {
+            let guard = self.sender.lock();
+            guard.as_ref().ok_or(Error::ShuttingDown)?.clone()
+        };
+        let command = Command::Replicate {
+            record: Box::new(record),
+            crops,
+            stream_seq,
+            reply,
+        };
+        tokio::task::spawn_blocking(move || sender.send(command))
+            .await
+            .map_err(|e| Error::Internal(e.to_string()))?
+            .map_err(|_| Error::ShuttingDown)?;
+        rx.await.map_err(|_| Error::ShuttingDown)?
+    }
+
+    /// Persists a fitted calibration temperature through the journal's transaction (and, on a writer, the
+    /// fleet's stream).
+    pub fn record_temperature_blocking(&self, temperature: f32) -> Result<()> {
+        self.check_writable()?;
+        let (reply, rx) = oneshot::channel();
+        self.send(Command::Note {
+            alongside: Alongside {
+                temperature: Some(temperature),
+                ..Alongside::default()
+            },
+            reply,
+        })?;
+        rx.blocking_recv().map_err(|_| Error::ShuttingDown)??;
+        if self.fleet.as_ref().and_then(|m| m.outbound()).is_some() {
+            return match tokio::runtime::Handle::try_current() {
+                Ok(runtime) => runtime.block_on(self.confirmed()),
+                Err(_) => Ok(()),
+            };
+        }
+        Ok(())
     }
 
     /// Why the learner cannot take changes now, if it cannot: shut down, or its thread has stopped.
@@ -204,13 +346,16 @@ impl Learner {
         items: Vec<LearnItem>,
         alongside: Alongside,
     ) -> Result<Vec<Learned>> {
+        self.check_writable()?;
         let (reply, rx) = oneshot::channel();
         self.send(Command::Learn {
             items,
             alongside,
             reply,
         })?;
-        rx.await.map_err(|_| Error::ShuttingDown)?
+        let learned = rx.await.map_err(|_| Error::ShuttingDown)??;
+        self.confirmed().await?;
+        Ok(learned)
     }
 
     pub async fn forget(&self, category: String, instance: Option<String>) -> Result<Forgotten> {
@@ -224,6 +369,7 @@ impl Learner {
         instance: Option<String>,
         audit: Option<AuditNote>,
     ) -> Result<Forgotten> {
+        self.check_writable()?;
         let (reply, rx) = oneshot::channel();
         self.send(Command::Forget {
             category,
@@ -231,13 +377,16 @@ impl Learner {
             audit,
             reply,
         })?;
-        rx.await.map_err(|_| Error::ShuttingDown)?
+        let forgotten = rx.await.map_err(|_| Error::ShuttingDown)??;
+        self.confirmed().await?;
+        Ok(forgotten)
     }
 
     /// Brings the whitened metric up to date with every input learned (as the idle refresh would), so that a
     /// copy taken now measures distances as the network will once it goes quiet. Journaled, so replay stays
     /// exact.
     pub async fn refresh_metric(&self) -> Result<()> {
+        self.check_writable()?;
         let (reply, rx) = oneshot::channel();
         self.send(Command::RefreshMetric { reply })?;
         rx.await.map_err(|_| Error::ShuttingDown)
@@ -282,6 +431,11 @@ enum Applied {
 }
 
 struct Writer {
+    fleet: Option<Arc<Member>>,
+    last_outbox: Arc<std::sync::atomic::AtomicU64>,
+    /// Journal entries since the last network hash / checkpoint handed to the fleet publisher.
+    since_hash: usize,
+    since_bundle: usize,
     network: Arc<RwLock<Soinn>>,
     generation: Arc<std::sync::atomic::AtomicU64>,
     store: LearnerStore,
@@ -351,6 +505,22 @@ impl Writer {
                     }
                     let _ = reply.send(());
                 }
+                Command::Note { alongside, reply } => {
+                    let noted = self.commit(&[], &[], &alongside).map(|(_, hash_after)| {
+                        self.after_apply(0, hash_after);
+                    });
+                    let _ = reply.send(noted);
+                }
+                Command::Replicate {
+                    record,
+                    crops,
+                    stream_seq,
+                    reply,
+                } => {
+                    let applied = self.replicate(*record, crops, stream_seq);
+                    step_took(LearnerStep::Learn, started);
+                    let _ = reply.send(applied);
+                }
             }
             if self.since_checkpoint >= self.checkpoint_every {
                 let started = std::time::Instant::now();
@@ -387,17 +557,17 @@ impl Writer {
             return;
         };
         let entry = JournalEntry::RefreshMetric;
-        match self
-            .store
-            .append(std::slice::from_ref(&entry), &[], &Alongside::default())
-        {
-            Ok(seqs) => {
-                let mut network = self.network.write();
-                network.install_metric_refresh(prepared);
-                self.bump();
-                self.inputs_at_refresh = network.stats().inputs;
+        match self.commit(std::slice::from_ref(&entry), &[], &Alongside::default()) {
+            Ok((seqs, hash_after)) => {
+                {
+                    let mut network = self.network.write();
+                    network.install_metric_refresh(prepared);
+                    self.bump();
+                    self.inputs_at_refresh = network.stats().inputs;
+                }
                 self.last_seq = seqs[0];
                 self.since_checkpoint += 1;
+                self.after_apply(1, hash_after);
                 tracing::debug!(
                     inputs = self.inputs_at_refresh,
                     "metric refreshed while idle"
@@ -440,11 +610,127 @@ impl Writer {
                 label: item.label,
             });
         }
-        let seqs = self.store.append(&entries, &views, &alongside)?;
+        let (seqs, hash_after) = self.commit(&entries, &views, &alongside)?;
+        let (learned, first_error) = self.apply_committed(&entries, &seqs, view_ids);
+        self.after_apply(entries.len(), hash_after);
+        match first_error {
+            Some(e) => Err(e),
+            None => Ok(learned),
+        }
+    }
+
+    /// Commits a batch, with its outbox record on a fleet writer; the journal sequence numbers and whether
+    /// the fleet gets a network hash after it.
+    fn commit(
+        &mut self,
+        entries: &[JournalEntry],
+        views: &[NewView],
+        alongside: &Alongside,
+    ) -> Result<(Vec<u64>, bool)> {
+        let Some(outbound) = self.fleet.as_ref().and_then(|m| m.outbound()) else {
+            return Ok((self.store.append(entries, views, alongside)?, false));
+        };
+        let hash_after =
+            !entries.is_empty() && self.since_hash + entries.len() >= outbound.hash_every;
+        let committed =
+            self.store
+                .commit(entries, views, alongside, FleetWrite::Outbox { hash_after })?;
+        if let Some(key) = committed.outbox_key {
+            self.last_outbox
+                .fetch_max(key, std::sync::atomic::Ordering::AcqRel);
+        }
+        outbound.notify_committed();
+        Ok((committed.seqs, hash_after))
+    }
+
+    /// After a committed batch of `entries` entries is applied: on a fleet writer, the network hash and the
+    /// checkpoint, when they are due, for the publisher to send after the batch.
+    fn after_apply(&mut self, entries: usize, hash_after: bool) {
+        let Some(outbound) = self.fleet.as_ref().and_then(|m| m.outbound()).cloned() else {
+            return;
+        };
+        let covers = self.last_outbox.load(std::sync::atomic::Ordering::Acquire);
+        self.since_hash += entries;
+        self.since_bundle += entries;
+        if hash_after {
+            self.since_hash = 0;
+            let hash = crate::fleet::hash::state_hash(&self.network.read().snapshot());
+            outbound.send_side(SideItem::Hash { covers, hash });
+        }
+        if self.since_bundle >= outbound.checkpoint_every {
+            self.since_bundle = 0;
+            let snapshot = self.network.read().snapshot();
+            match self.store.export_bundle(snapshot) {
+                Ok(bundle) => outbound.send_side(SideItem::Bundle {
+                    covers,
+                    bundle: Box::new(bundle),
+                }),
+                Err(e) => tracing::warn!(error = %e, "cannot prepare a fleet checkpoint"),
+            }
+        }
+    }
+
+    /// A replica's step: the writer's batch, committed with its stream position and applied as the writer
+    /// applied it.
+    fn replicate(
+        &mut self,
+        record: FleetRecord,
+        crops: Vec<Option<ViewCrops>>,
+        stream_seq: u64,
+    ) -> Result<Option<String>> {
+        let FleetRecord {
+            entries,
+            views,
+            removed_views,
+            counters,
+            evidence,
+            temperature,
+            hash_after,
+            committed_at_ms: _,
+        } = record;
+        let new_views: Vec<NewView> = views
+            .into_iter()
+            .zip(crops)
+            .filter_map(|((id, record), crops)| {
+                crops.map(|crops| NewView {
+                    id,
+                    view: StoredView::join(record, crops),
+                })
+            })
+            .collect();
+        let alongside = Alongside {
+            removed_views,
+            counters,
+            evidence,
+            temperature,
+            ..Alongside::default()
+        };
+        let committed = self.store.commit(
+            &entries,
+            &new_views,
+            &alongside,
+            FleetWrite::Applied { stream_seq },
+        )?;
+        let no_views = vec![None; entries.len()];
+        // Failed entries failed on the writer too; what matters is that both applied the same ones.
+        let _ = self.apply_committed(&entries, &committed.seqs, no_views);
+        if let Some(JournalEntry::RefreshMetric) = entries.last() {
+            self.inputs_at_refresh = self.network.read().stats().inputs;
+        }
+        Ok(hash_after.then(|| crate::fleet::hash::state_hash(&self.network.read().snapshot())))
+    }
+
+    /// Applies committed entries one at a time. Every journaled entry is applied, even after a failure, so
+    /// memory matches what replay will rebuild; the first failure is returned beside what was learned.
+    fn apply_committed(
+        &mut self,
+        entries: &[JournalEntry],
+        seqs: &[u64],
+        view_ids: Vec<Option<u64>>,
+    ) -> (Vec<Learned>, Option<Error>) {
         let mut learned = Vec::with_capacity(entries.len());
         let mut first_error = None;
-        // Every journaled entry is applied, even after a failure, so memory matches what replay will rebuild.
-        for ((entry, seq), view_id) in entries.iter().zip(&seqs).zip(view_ids) {
+        for ((entry, seq), view_id) in entries.iter().zip(seqs).zip(view_ids) {
             self.last_seq = *seq;
             self.since_checkpoint += 1;
             // The lock is taken per step, so a reader waits for one learning step at most, never a whole batch;
@@ -475,10 +761,7 @@ impl Writer {
                 }
             }
         }
-        match first_error {
-            Some(e) => Err(e),
-            None => Ok(learned),
-        }
+        (learned, first_error)
     }
 
     fn forget(
@@ -513,7 +796,7 @@ impl Writer {
             .collect();
         let entry = JournalEntry::Forget { category, instance };
         let views_removed = removed_views.len();
-        let seqs = self.store.append(
+        let (seqs, hash_after) = self.commit(
             std::slice::from_ref(&entry),
             &[],
             &Alongside {
@@ -524,9 +807,10 @@ impl Writer {
         )?;
         let applied = apply(&mut self.network.write(), &entry);
         self.bump();
-        let applied = applied.map_err(Error::from)?;
         self.last_seq = seqs[0];
         self.since_checkpoint += 1;
+        self.after_apply(1, hash_after);
+        let applied = applied.map_err(Error::from)?;
         let nodes_removed = match applied {
             Applied::Forget(n) => n,
             Applied::Learn(_) | Applied::Refresh => 0,

@@ -5,6 +5,7 @@ pub mod answer;
 pub mod audit;
 pub mod calibration;
 pub mod changes;
+pub mod fleet;
 pub mod heldout;
 pub mod history;
 pub mod knowledge;
@@ -82,6 +83,8 @@ struct Inner {
     calibration_cache: parking_lot::Mutex<Option<(u64, u32, calibration::CalibrationReport)>>,
     /// Session steps since start, a change mark for live front-ends ([`changes::ChangeMarks`]).
     session_views: std::sync::atomic::AtomicU64,
+    /// This server's place in a fleet; `None` when it stands alone.
+    fleet: Option<Arc<crate::fleet::Member>>,
 }
 
 /// Starts the configured inference backend on its own thread.
@@ -131,6 +134,16 @@ impl Engine {
 
     /// As [`Engine::open`], with an already running feature service (shared by tools that open several engines).
     pub fn open_with_features(config: Config, features: FeatureService) -> Result<Self> {
+        Self::open_member(config, features, None)
+    }
+
+    /// As [`Engine::open_with_features`], as a member of a fleet (see [`crate::fleet`]) when `fleet` is given:
+    /// the replication tasks start once the engine is open.
+    pub fn open_member(
+        config: Config,
+        features: FeatureService,
+        fleet: Option<Arc<crate::fleet::Member>>,
+    ) -> Result<Self> {
         let gate = crate::access::Gate::from_config(&config.access, std::env::vars())?;
         let store = Store::open(&config.data_dir)?;
         tracing::info!(
@@ -143,12 +156,13 @@ impl Engine {
         let model_id = format!("{}/{}", manifest.id, fusion_name(config.fusion));
         store.bind_model(&model_id)?;
         let dim = fused_dim(manifest.feature_dim, config.fusion);
-        let learner = Learner::open(
+        let learner = Learner::open_in_fleet(
             LearnerStore::open_with(&store, config.calibration_capacity)?,
             dim,
             config.soinn_config()?,
             config.checkpoint_every,
             config.idle_refresh(),
+            fleet.clone(),
         )?;
         let held_out = {
             let (network, generation) = learner.handles();
@@ -200,7 +214,7 @@ impl Engine {
         tracing::info!(model = %model_id, backend = backend_name(config.backend), "feature model loaded");
         let session_memory = SessionMemory::new(config.session_memory_bytes);
         let history = crate::store::history::HistoryStore::open(&store)?;
-        Ok(Self {
+        let engine = Self {
             actor: Actor {
                 name: Arc::from(crate::access::ANONYMOUS),
                 sees_all: true,
@@ -223,8 +237,16 @@ impl Engine {
                 temperature_fitted: std::sync::atomic::AtomicBool::new(fitted.is_some()),
                 calibration_cache: parking_lot::Mutex::new(None),
                 session_views: std::sync::atomic::AtomicU64::new(0),
+                fleet,
             }),
-        })
+        };
+        if let Some(member) = &engine.inner.fleet {
+            member.start(
+                engine.learner().store().clone(),
+                fleet::Replay(engine.clone()),
+            );
+        }
+        Ok(engine)
     }
 
     pub fn config(&self) -> &Config {
@@ -369,6 +391,9 @@ impl Engine {
     pub fn readiness(&self) -> std::result::Result<(), String> {
         self.inner.perceiver.features.health()?;
         self.inner.learner.health()?;
+        if let Some(member) = &self.inner.fleet {
+            member.readiness()?;
+        }
         self.inner.store.probe_write()
     }
 

@@ -146,6 +146,7 @@ impl Engine {
         &self,
         examples: Vec<(CropInput, Label)>,
     ) -> Result<Vec<LearnResult>> {
+        self.check_writable()?;
         if examples.is_empty() {
             return Err(Error::InvalidRequest("no examples given".into()));
         }
@@ -200,6 +201,7 @@ impl Engine {
         label: Label,
         predicted: Option<Label>,
     ) -> Result<LearnResult> {
+        self.check_writable()?;
         validate_label(&label)?;
         let perceived = self.perceive_to_learn(&crop).await?;
         let evidence = self.held_out_evidence(
@@ -253,6 +255,7 @@ impl Engine {
     }
 
     pub async fn forget(&self, category: &str, instance: Option<&str>) -> Result<Forgotten> {
+        self.check_writable()?;
         let label = existing_label(category, instance)?;
         let note = self.audit_note("forget", super::audit::label_text(&label));
         self.learner()

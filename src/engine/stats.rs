@@ -36,6 +36,9 @@ pub struct StatsReport {
     pub sessions: SessionStats,
     /// Recent mutations and who made them.
     pub mutations: super::audit::AuditSummary,
+    /// This server's place in its fleet (`GET /v1/fleet` without the network hash); `null` when it stands
+    /// alone.
+    pub fleet: Option<crate::fleet::FleetStatus>,
 }
 
 /// Open sessions and the memory they hold.
@@ -165,6 +168,7 @@ pub(super) fn collect(engine: &Engine) -> Result<StatsReport> {
         .collect();
     let c = &learner_stats.counters;
     Ok(StatsReport {
+        fleet: engine.fleet().map(|_| engine.fleet_status(false)),
         classes: categories.len() as u64,
         labels: learner_stats.classes.len() as u64,
         nodes: learner_stats.nodes as u64,

@@ -152,6 +152,7 @@ impl Engine {
         policy: Option<TeachPolicy>,
         augment: Option<AugmentOptions>,
     ) -> Result<TeachStatus> {
+        self.check_writable()?;
         super::learner::validate_label(&label)?;
         let augment = match augment {
             Some(a) => a,
@@ -362,6 +363,7 @@ impl Engine {
     /// Waits for accepted uploads to be processed, then learns the selected views into the live network and
     /// keeps them. A session may be committed before it plateaued: the tutor decides when enough is enough.
     pub async fn commit_teach(&self, id: &str) -> Result<TeachCommitted> {
+        self.check_writable()?;
         let entry = self.teaching().get(id)?;
         let mut pending = entry.lock().pending.subscribe();
         let limit = std::time::Duration::from_secs(self.config().request_timeout_secs);

@@ -216,6 +216,7 @@ impl Engine {
     /// a correction of an unknown answer. The stored vector is used when it comes from the model in use;
     /// otherwise (the store was rebuilt for another model since) the crop is perceived again.
     pub async fn label_unknown(&self, id: u64, label: Label) -> Result<LabelledUnknown> {
+        self.check_writable()?;
         validate_label(&label)?;
         let queue = self.unknowns();
         let meta = queue.get(id)?.ok_or_else(|| not_found(id))?;
@@ -272,6 +273,7 @@ impl Engine {
     }
 
     pub fn dismiss_unknown(&self, id: u64) -> Result<UnknownSummary> {
+        self.check_writable()?;
         let meta = self.unknowns().dismiss(id)?;
         self.audit_after("dismiss_unknown", format!("unknown {id}"));
         crate::telemetry::metrics().set_unknowns_queued(self.unknowns().len() as i64);

@@ -9,8 +9,11 @@ use sled::transaction::{ConflictableTransactionError, TransactionError, Transact
 use super::audit::{AuditNote, AuditStore};
 use super::counters::{bump_in, COUNTERS_TREE};
 use super::evidence::{EvidenceRecord, EvidenceStore};
+use super::fleet::{outbox_key, unix_millis, Bundle, FleetRecord, FleetStore, APPLIED_KEY};
+use super::migrate::META_TREE;
 use super::unknowns::{not_found, UnknownMeta, UnknownStore};
 use super::view_files::ViewFiles;
+use super::views::ViewCrops;
 use super::views::{
     decode, encode, key_id, view_key, StoredView, ViewMeta, ViewRecord, VIEWS_TREE, VIEW_META_TREE,
 };
@@ -23,6 +26,8 @@ const NODES_TREE: &str = "learner_nodes";
 const JOURNAL_TREE: &str = "learner_journal";
 
 const GLOBAL_KEY: &[u8] = b"global";
+/// Key in the `meta` tree of the fitted calibration temperature (f32, big-endian).
+pub const TEMPERATURE_KEY: &[u8] = b"temperature";
 const METRIC_KEY: &[u8] = b"metric";
 /// Highest journal sequence number the checkpoint includes.
 const CHECKPOINT_SEQ_KEY: &[u8] = b"checkpoint_seq";
@@ -62,6 +67,26 @@ pub struct Alongside {
     pub evidence: Vec<EvidenceRecord>,
     /// Who asked for the entries, recorded in the audit trail with the first entry's sequence number.
     pub audit: Option<AuditNote>,
+    /// A fitted calibration temperature to persist.
+    pub temperature: Option<f32>,
+}
+
+/// What a commit also records for a fleet.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FleetWrite {
+    /// Not in a fleet.
+    Off,
+    /// A writer: the batch goes into the outbox, to be published.
+    Outbox { hash_after: bool },
+    /// A replica: the batch came at this stream sequence.
+    Applied { stream_seq: u64 },
+}
+
+/// A committed batch: its journal sequence numbers and, on a writer, its outbox key.
+#[derive(Debug, Clone, Default)]
+pub struct Committed {
+    pub seqs: Vec<u64>,
+    pub outbox_key: Option<u64>,
 }
 
 /// Running view totals, rebuilt from the view metadata at open and maintained on every write, so statistics
@@ -117,6 +142,8 @@ pub struct LearnerStore {
     view_meta: sled::Tree,
     view_files: ViewFiles,
     counters: sled::Tree,
+    meta: sled::Tree,
+    fleet: FleetStore,
     unknowns: UnknownStore,
     evidence: EvidenceStore,
     audit: AuditStore,
@@ -168,6 +195,8 @@ impl LearnerStore {
             view_meta,
             view_files,
             counters: store.tree(COUNTERS_TREE)?,
+            meta: store.tree(META_TREE)?,
+            fleet: FleetStore::open(store)?,
             unknowns: UnknownStore::open(store)?,
             evidence: EvidenceStore::open(store, evidence_capacity)?,
             audit: AuditStore::open(store)?,
@@ -185,6 +214,10 @@ impl LearnerStore {
 
     pub fn audit(&self) -> &AuditStore {
         &self.audit
+    }
+
+    pub fn fleet(&self) -> &FleetStore {
+        &self.fleet
     }
 
     /// Stored views in total and per label, without reading the store.
@@ -225,6 +258,20 @@ impl LearnerStore {
         new_views: &[NewView],
         alongside: &Alongside,
     ) -> Result<Vec<u64>> {
+        Ok(self
+            .commit(entries, new_views, alongside, FleetWrite::Off)?
+            .seqs)
+    }
+
+    /// As [`LearnerStore::append`], also writing what `fleet` says in the same transaction: an outbox record
+    /// on a writer, the stream position on a replica.
+    pub fn commit(
+        &self,
+        entries: &[JournalEntry],
+        new_views: &[NewView],
+        alongside: &Alongside,
+        fleet: FleetWrite,
+    ) -> Result<Committed> {
         let mut seqs = Vec::with_capacity(entries.len());
         let mut encoded = Vec::with_capacity(entries.len());
         for entry in entries {
@@ -233,11 +280,40 @@ impl LearnerStore {
         }
         let mut crops = Vec::with_capacity(new_views.len());
         let mut views = Vec::with_capacity(new_views.len());
+        let mut outbound_views = Vec::new();
         for v in new_views {
             let (record, crop) = v.view.split();
             views.push((v.id, encode(&record)?, encode(&v.view.meta())?));
             crops.push((v.id, crop));
+            if matches!(fleet, FleetWrite::Outbox { .. }) {
+                outbound_views.push((v.id, record));
+            }
         }
+        // The outbox key orders records as they commit: the first entry's sequence number, or a fresh id.
+        let outbox = match fleet {
+            FleetWrite::Outbox { hash_after } => {
+                let key = match seqs.first() {
+                    Some(seq) => *seq,
+                    None => self.store.generate_id()?,
+                };
+                let record = FleetRecord {
+                    entries: entries.to_vec(),
+                    views: outbound_views,
+                    removed_views: alongside.removed_views.clone(),
+                    counters: alongside.counters.clone(),
+                    evidence: alongside.evidence.clone(),
+                    temperature: alongside.temperature,
+                    hash_after,
+                    committed_at_ms: unix_millis(),
+                };
+                Some((key, encode(&record)?))
+            }
+            _ => None,
+        };
+        let applied = match fleet {
+            FleetWrite::Applied { stream_seq } => Some(stream_seq),
+            _ => None,
+        };
         let mut removed_metas = Vec::with_capacity(alongside.removed_views.len());
         for id in &alongside.removed_views {
             if let Some(raw) = self.view_meta.get(view_key(*id))? {
@@ -269,6 +345,8 @@ impl LearnerStore {
             &self.counters,
             self.evidence.tree(),
             self.audit.tree(),
+            &self.meta,
+            self.fleet.tree(),
         )
             .transaction(
                 |(
@@ -280,6 +358,8 @@ impl LearnerStore {
                     counters,
                     evidence_tx,
                     audit_tx,
+                    store_meta,
+                    fleet_tx,
                 )| {
                     let mut answered = Vec::with_capacity(alongside.answered_unknowns.len());
                     for id in &alongside.answered_unknowns {
@@ -311,6 +391,15 @@ impl LearnerStore {
                     }
                     if let Some((key, bytes)) = &audit {
                         audit_tx.insert(key, bytes.as_slice())?;
+                    }
+                    if let Some(t) = alongside.temperature {
+                        store_meta.insert(TEMPERATURE_KEY, &t.to_be_bytes())?;
+                    }
+                    if let Some((key, bytes)) = &outbox {
+                        fleet_tx.insert(&outbox_key(*key), bytes.as_slice())?;
+                    }
+                    if let Some(seq) = applied {
+                        fleet_tx.insert(APPLIED_KEY, &seq.to_be_bytes())?;
                     }
                     Ok::<_, ConflictableTransactionError<Error>>(answered)
                 },
@@ -351,7 +440,10 @@ impl LearnerStore {
         }
         self.unknowns
             .answered(&answered.iter().map(|m| m.digest).collect::<Vec<_>>());
-        Ok(seqs)
+        Ok(Committed {
+            seqs,
+            outbox_key: outbox.map(|(key, _)| key),
+        })
     }
 
     pub fn recover(&self) -> Result<Recovered> {
@@ -481,6 +573,91 @@ impl LearnerStore {
         self.store.flush()
     }
 
+    /// Everything a replica needs beside `snapshot` to start where this store stands: the views (without
+    /// crops), the calibration evidence, the counters and the fitted temperature.
+    pub fn export_bundle(&self, snapshot: Snapshot) -> Result<Bundle> {
+        let mut views = Vec::with_capacity(self.views.len());
+        for entry in self.views.iter() {
+            let (key, raw) = entry?;
+            views.push((key_id(&key)?, decode::<ViewRecord>(&raw)?));
+        }
+        let mut counters = Vec::new();
+        for entry in self.counters.iter() {
+            let (key, raw) = entry?;
+            if let Ok(value) = <[u8; 8]>::try_from(raw.as_ref()) {
+                counters.push((
+                    String::from_utf8_lossy(&key).into_owned(),
+                    u64::from_be_bytes(value),
+                ));
+            }
+        }
+        let temperature = self
+            .meta
+            .get(TEMPERATURE_KEY)?
+            .and_then(|raw| <[u8; 4]>::try_from(raw.as_ref()).ok())
+            .map(f32::from_be_bytes);
+        Ok(Bundle {
+            snapshot,
+            views,
+            evidence: self.evidence.snapshot().1,
+            counters,
+            temperature,
+        })
+    }
+
+    /// Replaces the learner's state with `bundle` (a replica starting over), positioned at `stream_seq`.
+    /// Views whose crops are `None` were forgotten on the writer since and are left out. Open the store anew
+    /// afterwards: the running totals and the evidence ring are those of the state replaced.
+    pub fn install_bundle(
+        &self,
+        bundle: Bundle,
+        crops: Vec<Option<ViewCrops>>,
+        stream_seq: u64,
+    ) -> Result<()> {
+        for tree in [
+            &self.global,
+            &self.nodes,
+            &self.journal,
+            &self.views,
+            &self.view_meta,
+            &self.counters,
+            self.evidence.tree(),
+        ] {
+            tree.clear()?;
+        }
+        let Bundle {
+            snapshot,
+            views,
+            evidence,
+            counters,
+            temperature,
+        } = bundle;
+        let mut kept = Vec::with_capacity(views.len());
+        for ((id, record), crop) in views.into_iter().zip(crops) {
+            if let Some(crop) = crop {
+                kept.push((id, StoredView::join(record, crop)));
+            }
+        }
+        self.replace_views(&kept)?;
+        let mut batch = sled::Batch::default();
+        for record in &evidence {
+            batch.insert(&self.store.generate_id()?.to_be_bytes(), encode(record)?);
+        }
+        self.evidence.tree().apply_batch(batch)?;
+        let mut batch = sled::Batch::default();
+        for (key, value) in &counters {
+            batch.insert(key.as_bytes(), &value.to_be_bytes());
+        }
+        self.counters.apply_batch(batch)?;
+        match temperature {
+            Some(t) => self.meta.insert(TEMPERATURE_KEY, &t.to_be_bytes())?,
+            None => self.meta.remove(TEMPERATURE_KEY)?,
+        };
+        let records: Vec<NodeRecord> = snapshot.nodes;
+        self.checkpoint(&snapshot.global, snapshot.metric.as_ref(), &records, &[], 0)?;
+        self.fleet.set_applied(stream_seq)
+    }
+
     /// Ids of the node records in the last checkpoint.
     pub fn stored_node_ids(&self) -> Result<Vec<NodeId>> {
         self.nodes.iter().keys().map(|k| key_id(&k?)).collect()
@@ -497,6 +674,19 @@ impl LearnerStore {
                 Ok(Some(StoredView::join(record, self.view_files.read(id)?)))
             }
             None => Ok(None),
+        }
+    }
+
+    /// A stored view's crops, `None` when there is no such view.
+    pub fn view_crops(&self, id: u64) -> Result<Option<ViewCrops>> {
+        if !self.views.contains_key(view_key(id))? {
+            return Ok(None);
+        }
+        match self.view_files.read(id) {
+            Ok(crops) => Ok(Some(crops)),
+            // Forgotten between the two reads.
+            Err(_) if !self.views.contains_key(view_key(id))? => Ok(None),
+            Err(e) => Err(e),
         }
     }
 

@@ -5,6 +5,7 @@ pub mod audit;
 pub mod compact;
 pub mod counters;
 pub mod evidence;
+pub mod fleet;
 pub mod history;
 pub mod learner;
 pub mod migrate;

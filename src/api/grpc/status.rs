@@ -20,8 +20,11 @@ pub fn status_of(error: &Error) -> Status {
         | Error::SessionMemoryExhausted { .. } => Code::ResourceExhausted,
         Error::Unauthenticated(_) => Code::Unauthenticated,
         Error::Forbidden(_) => Code::PermissionDenied,
-        Error::Conflict(_) | Error::ModelMismatch { .. } => Code::FailedPrecondition,
-        Error::NotReady(_) | Error::ShuttingDown => Code::Unavailable,
+        Error::Conflict(_)
+        | Error::ModelMismatch { .. }
+        | Error::ReadOnlyReplica { .. }
+        | Error::FencedWriter(_) => Code::FailedPrecondition,
+        Error::NotReady(_) | Error::ShuttingDown | Error::FleetUnconfirmed(_) => Code::Unavailable,
         Error::Model(_)
         | Error::Storage(_)
         | Error::StoreTooNew { .. }
