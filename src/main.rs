@@ -418,10 +418,15 @@ fn serve(config: Config) -> anyhow::Result<()> {
     } else {
         tracing::info!("no API keys configured: every caller is `anonymous`");
     }
+    let fleet = engine.fleet().cloned();
     runtime.block_on(lore::api::server::serve(
         engine,
         lore::api::server::shutdown_signal(),
-        |_| {},
+        move |bound| {
+            if let Some(member) = fleet {
+                member.bound(bound.http);
+            }
+        },
     ))?;
     Ok(())
 }

@@ -27,8 +27,9 @@ const LAYERS: &[&[&str]] = &[
     // Teaching sessions (they advise viewpoints) and durable state.
     &["teach", "store"],
     &["config"],
-    // Who may do what: keys, roles, rate limits (read from the configuration).
-    &["access"],
+    // Who may do what: keys, roles, rate limits (read from the configuration); replication of the store
+    // across a fleet over NATS.
+    &["access", "fleet"],
     &["engine", "logging"],
     // Front-ends and the research harness, which drive the engine.
     &["api", "eval"],

@@ -58,15 +58,15 @@ impl Engine {
         let fenced = member.outbound().and_then(|o| o.fenced());
         let writer = match member.outbound() {
             Some(_) => Some(WriterRef {
-                node: member.node.clone(),
-                url: member.advertise.clone(),
+                node: member.node(),
+                url: member.advertise(),
             }),
             None => member.peers.writer(),
         };
         FleetStatus {
             enabled: true,
             role: Some(role_name(member.role).into()),
-            node: Some(member.node.clone()),
+            node: Some(member.node()),
             fleet: Some(member.fleet.clone()),
             ack: Some(
                 match member.ack {

@@ -266,10 +266,11 @@ impl Learner {
             stream_seq,
             reply,
         };
-        tokio::task::spawn_blocking(move || sender.send(command))
+        tokio::task::spawn_blocking(move || sender.send(command).is_ok())
             .await
             .map_err(|e| Error::Internal(e.to_string()))?
-            .map_err(|_| Error::ShuttingDown)?;
+            .then_some(())
+            .ok_or(Error::ShuttingDown)?;
         rx.await.map_err(|_| Error::ShuttingDown)?
     }
 

@@ -200,7 +200,12 @@ impl Engine {
         }
         let temperature = fitted.unwrap_or(config.temperature);
         let observations = {
-            let queue = learner.store().unknowns().clone();
+            let queue = match &fleet {
+                Some(member) if member.is_replica() => {
+                    unknowns::UnknownSink::Writer(member.clone())
+                }
+                _ => unknowns::UnknownSink::Local(learner.store().unknowns().clone()),
+            };
             let capacity = config.unknown_capacity;
             let model_id = model_id.clone();
             Sessions::new("observation", config_sessions.0, config_sessions.1).with_on_expire(

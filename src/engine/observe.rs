@@ -12,7 +12,7 @@ use crate::error::{Error, Result};
 use crate::observe::{
     BeliefReport, Novelty, ObservationSession, ObservePolicy, ViewEvidence, Viewpoint,
 };
-use crate::store::unknowns::{StoredPrediction, UnknownSource, UnknownStore};
+use crate::store::unknowns::{StoredPrediction, UnknownSource};
 
 /// An open session: the fused belief, and the view a tutor would be asked about if it ends unsure.
 pub struct ObservationEntry {
@@ -76,7 +76,7 @@ impl ObservationEntry {
 /// Ends a session: when it ends unsure, its most informative view goes to the unknown queue (once: the
 /// candidate is taken). Runs on close and on expiry.
 pub fn end_session(
-    queue: &UnknownStore,
+    queue: &super::unknowns::UnknownSink,
     capacity: usize,
     model_id: &str,
     id: &str,
@@ -283,7 +283,7 @@ impl Engine {
         let mut entry = entry.lock();
         self.audit_after("close_observation", format!("session {id}"));
         let unknown_id = end_session(
-            self.unknowns(),
+            &self.unknown_sink(),
             self.config().unknown_capacity,
             self.model_id(),
             id,

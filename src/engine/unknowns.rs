@@ -129,9 +129,18 @@ pub struct Pending {
     pub model_id: String,
 }
 
+/// Where unknown crops go.
+#[derive(Clone)]
+pub enum UnknownSink {
+    /// This server's queue.
+    Local(UnknownStore),
+    /// A fleet replica's: the writer's queue, where the tutor is.
+    Writer(std::sync::Arc<crate::fleet::Member>),
+}
+
 /// Queues `pending` unless the queue is disabled; failures are logged, never passed on, because the answer
-/// that found the crop unknown is still right.
-pub fn enqueue(queue: &UnknownStore, capacity: usize, pending: Pending) -> Option<Queued> {
+/// that found the crop unknown is still right. A crop sent to a writer's queue has no id here.
+pub fn enqueue(sink: &UnknownSink, capacity: usize, pending: Pending) -> Option<Queued> {
     if capacity == 0 {
         return None;
     }
@@ -153,6 +162,13 @@ pub fn enqueue(queue: &UnknownStore, capacity: usize, pending: Pending) -> Optio
         mask,
         features: pending.vector,
     };
+    let queue = match sink {
+        UnknownSink::Local(queue) => queue,
+        UnknownSink::Writer(member) => {
+            crate::fleet::unknowns::forward(member, meta, crop);
+            return None;
+        }
+    };
     match queue.push(meta, crop, capacity) {
         Ok(queued) => {
             let metrics = crate::telemetry::metrics();
@@ -172,8 +188,20 @@ impl Engine {
         self.learner().store().unknowns()
     }
 
+    /// Where this server's unknowns go: its own queue, or a replica's writer's.
+    pub fn unknown_sink(&self) -> UnknownSink {
+        match self.fleet() {
+            Some(member) if member.is_replica() => UnknownSink::Writer(member.clone()),
+            _ => UnknownSink::Local(self.unknowns().clone()),
+        }
+    }
+
     pub fn queue_unknown(&self, pending: Pending) -> Option<Queued> {
-        enqueue(self.unknowns(), self.config().unknown_capacity, pending)
+        enqueue(
+            &self.unknown_sink(),
+            self.config().unknown_capacity,
+            pending,
+        )
     }
 
     pub fn list_unknowns(&self, limit: Option<usize>, before: Option<u64>) -> Result<UnknownPage> {

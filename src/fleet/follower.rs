@@ -181,15 +181,21 @@ impl<R: Replay> Follower<R> {
                 return Ok(());
             }
         };
-        let mut crops = Vec::with_capacity(record.views.len());
-        for (id, _) in &record.views {
-            let crop = match self.member.nats.get_object(&nats::view_object(*id)).await? {
-                Some(bytes) => Some(decode::<ViewCrops>(&bytes)?),
-                // Forgotten on the writer since; a later batch in the stream removes the view anyway.
-                None => None,
-            };
-            crops.push(crop);
-        }
+        // Fetched side by side: each is a few round trips.
+        let fetches = record.views.iter().map(|(id, _)| {
+            let nats = &self.member.nats;
+            async move {
+                match nats.get_object(&nats::view_object(*id)).await? {
+                    Some(bytes) => Ok(Some(decode::<ViewCrops>(&bytes)?)),
+                    // Forgotten on the writer since; a later batch in the stream removes the view anyway.
+                    None => Ok(None),
+                }
+            }
+        });
+        let crops = futures::future::join_all(fetches)
+            .await
+            .into_iter()
+            .collect::<Result<Vec<_>>>()?;
         let committed_at = record.committed_at_ms;
         match self.replay.apply(record, crops, seq).await {
             Ok(hash) => {

@@ -19,6 +19,7 @@ pub mod nats;
 pub mod peers;
 pub mod publisher;
 pub mod status;
+pub mod unknowns;
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -143,9 +144,9 @@ impl Outbound {
 /// learner and the background tasks.
 pub struct Member {
     pub role: FleetRole,
-    pub node: String,
+    /// Name and URL; the defaults (from the HTTP address) are settled once the port is bound.
+    names: parking_lot::RwLock<Names>,
     pub fleet: String,
-    pub advertise: String,
     pub ack: FleetAck,
     pub nats: nats::Connection,
     pub store_id: String,
@@ -154,6 +155,8 @@ pub struct Member {
     side_rx: Mutex<Option<mpsc::UnboundedReceiver<SideItem>>>,
     pub state: status::State,
     pub peers: peers::Peers,
+    /// `--unknown-capacity`, for the unknowns a writer takes in from replicas.
+    unknown_capacity: usize,
     runtime: tokio::runtime::Handle,
 }
 
@@ -167,13 +170,12 @@ impl Member {
             return Ok(None);
         };
         let url = config.fleet.url.clone().unwrap_or_default();
-        let node = config.fleet.node.clone().unwrap_or_else(|| {
-            format!(
-                "{}:{}",
-                hostname().unwrap_or_else(|| "lore".into()),
-                config.http_addr.port()
-            )
-        });
+        let names = Names {
+            node: config.fleet.node.clone(),
+            advertise: config.fleet.advertise.clone(),
+            http: config.http_addr,
+        };
+        let node = names.node();
         let nats = runtime.block_on(nats::Connection::open(&url, &config.fleet.name, &node))?;
         let store = crate::store::Store::open(&config.data_dir)?;
         let fleet_store = crate::store::fleet::FleetStore::open(&store)?;
@@ -203,11 +205,6 @@ impl Member {
             }
             FleetRole::Replica => (None, None),
         };
-        let advertise = config
-            .fleet
-            .advertise
-            .clone()
-            .unwrap_or_else(|| format!("http://{}", config.http_addr));
         tracing::info!(
             role = ?role,
             node = %node,
@@ -217,9 +214,8 @@ impl Member {
         );
         Ok(Some(Arc::new(Member {
             role,
-            node,
+            names: parking_lot::RwLock::new(names),
             fleet: config.fleet.name.clone(),
-            advertise,
             ack: config.fleet.ack,
             nats,
             store_id,
@@ -227,8 +223,24 @@ impl Member {
             side_rx: Mutex::new(side_rx),
             state,
             peers: peers::Peers::default(),
+            unknown_capacity: config.unknown_capacity,
             runtime: runtime.handle().clone(),
         })))
+    }
+
+    /// This member's name in the fleet.
+    pub fn node(&self) -> String {
+        self.names.read().node()
+    }
+
+    /// The HTTP base URL others reach this member at.
+    pub fn advertise(&self) -> String {
+        self.names.read().advertise()
+    }
+
+    /// The HTTP address actually bound (port 0 picks one), for the default name and URL.
+    pub fn bound(&self, http: std::net::SocketAddr) {
+        self.names.write().http = http;
     }
 
     pub fn outbound(&self) -> Option<&Arc<Outbound>> {
@@ -264,6 +276,11 @@ impl Member {
         let _guard = self.runtime.enter();
         match self.role {
             FleetRole::Writer => {
+                tokio::spawn(unknowns::intake(
+                    self.clone(),
+                    learner.unknowns().clone(),
+                    self.unknown_capacity,
+                ));
                 if let (Some(outbound), Some(side_rx)) =
                     (self.outbound.clone(), self.side_rx.lock().take())
                 {
@@ -276,6 +293,31 @@ impl Member {
             }
         }
         tokio::spawn(peers::run(self.clone()));
+    }
+}
+
+/// What a member is called and where it is reached, as configured or derived from its HTTP address.
+struct Names {
+    node: Option<String>,
+    advertise: Option<String>,
+    http: std::net::SocketAddr,
+}
+
+impl Names {
+    fn node(&self) -> String {
+        self.node.clone().unwrap_or_else(|| {
+            format!(
+                "{}:{}",
+                hostname().unwrap_or_else(|| "lore".into()),
+                self.http.port()
+            )
+        })
+    }
+
+    fn advertise(&self) -> String {
+        self.advertise
+            .clone()
+            .unwrap_or_else(|| format!("http://{}", self.http))
     }
 }
 

@@ -34,6 +34,9 @@ pub fn nats_error(what: &str, e: impl std::fmt::Display) -> Error {
 
 #[derive(Clone)]
 pub struct Connection {
+    /// Looked up once: every lookup is a round trip to the server.
+    stream: std::sync::Arc<tokio::sync::OnceCell<stream::Stream>>,
+    bucket: std::sync::Arc<tokio::sync::OnceCell<object_store::ObjectStore>>,
     pub client: async_nats::Client,
     pub jetstream: jetstream::Context,
     pub stream_name: String,
@@ -63,6 +66,8 @@ impl Connection {
             .map_err(|e| Error::Config(format!("cannot reach the fleet's NATS at {url}: {e}")))?;
         let jetstream = jetstream::new(client.clone());
         let connection = Self {
+            stream: Default::default(),
+            bucket: Default::default(),
             client,
             jetstream,
             stream_name: format!("LORE_{fleet}"),
@@ -78,6 +83,13 @@ impl Connection {
     /// The journal stream, created on first use: file storage, no limits (entries are never dropped, so a
     /// replica can always catch up), and a de-duplication window covering a writer's retries.
     pub async fn stream(&self) -> Result<stream::Stream> {
+        self.stream
+            .get_or_try_init(|| self.open_stream())
+            .await
+            .cloned()
+    }
+
+    async fn open_stream(&self) -> Result<stream::Stream> {
         self.jetstream
             .get_or_create_stream(stream::Config {
                 name: self.stream_name.clone(),
@@ -92,6 +104,13 @@ impl Connection {
     }
 
     pub async fn bucket(&self) -> Result<object_store::ObjectStore> {
+        self.bucket
+            .get_or_try_init(|| self.open_bucket())
+            .await
+            .cloned()
+    }
+
+    async fn open_bucket(&self) -> Result<object_store::ObjectStore> {
         match self.jetstream.get_object_store(&self.bucket_name).await {
             Ok(bucket) => Ok(bucket),
             Err(_) => self
@@ -109,9 +128,9 @@ impl Connection {
 
     /// `(first, last)` sequence the stream holds; `(0, 0)` when empty.
     pub async fn stream_bounds(&self) -> Result<(u64, u64)> {
-        let mut stream = self.stream().await?;
+        let stream = self.stream().await?;
         let info = stream
-            .info()
+            .get_info()
             .await
             .map_err(|e| nats_error("cannot read the journal stream", e))?;
         Ok((info.state.first_sequence, info.state.last_sequence))

@@ -90,7 +90,7 @@ pub async fn run(member: Arc<Member>) {
                     Ok(mut subscription) => {
                         while let Some(message) = subscription.next().await {
                             match serde_json::from_slice::<Heartbeat>(&message.payload) {
-                                Ok(h) if h.node != member.node => member.peers.heard(h),
+                                Ok(h) if h.node != member.node() => member.peers.heard(h),
                                 Ok(_) => {}
                                 Err(e) => {
                                     tracing::debug!(error = %e, "ignored a malformed heartbeat")
@@ -110,9 +110,9 @@ pub async fn run(member: Arc<Member>) {
         tick.tick().await;
         let report = member.state.report();
         let heartbeat = Heartbeat {
-            node: member.node.clone(),
+            node: member.node(),
             role: role_name(member.role).into(),
-            url: member.advertise.clone(),
+            url: member.advertise(),
             position: report.position,
             pending: report.pending,
             lag_ms_p50: report.lag_ms.map(|l| l.p50),

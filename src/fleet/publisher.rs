@@ -200,6 +200,7 @@ impl Publisher {
                 Err(Refused::Unavailable(reason)) => {
                     tracing::warn!(%reason, key, "cannot publish to the fleet's stream yet; retrying");
                     self.member.state.set_unreachable(Some(reason));
+                    self.report();
                     tokio::time::sleep(backoff).await;
                     backoff = (backoff * 2).min(Duration::from_secs(2));
                 }
@@ -256,7 +257,7 @@ impl Publisher {
             .header(nats::KIND, kind)
             .header(nats::WRITER, self.member.store_id.as_str())
             .header(nats::KEY, key.to_string().as_str())
-            .header(nats::NODE, self.member.node.as_str());
+            .header(nats::NODE, self.member.node().as_str());
         let refused = |e: async_nats::jetstream::context::PublishError| {
             match e.kind() {
             PublishErrorKind::WrongLastSequence => Refused::Fenced(format!(

@@ -8,7 +8,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::evidence::EvidenceRecord;
-use super::learner::JournalEntry;
+use super::journal::JournalEntry;
 use super::views::{decode, encode, ViewRecord};
 use super::Store;
 use crate::error::Result;

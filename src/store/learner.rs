@@ -3,7 +3,6 @@
 //! are flushed; checkpoints are taken every so many entries and on shutdown, so opening a store replays at most
 //! that many steps. The learner is deterministic, so replay reproduces the network exactly.
 
-use serde::{Deserialize, Serialize};
 use sled::transaction::{ConflictableTransactionError, TransactionError, Transactional};
 
 use super::audit::{AuditNote, AuditStore};
@@ -19,7 +18,7 @@ use super::views::{
 };
 use super::Store;
 use crate::error::{Error, Result};
-use crate::soinn::{GlobalState, Label, NodeId, NodeRecord, Snapshot, WhitenState};
+use crate::soinn::{GlobalState, NodeId, NodeRecord, Snapshot, WhitenState};
 
 const GLOBAL_TREE: &str = "learner_global";
 const NODES_TREE: &str = "learner_nodes";
@@ -32,20 +31,7 @@ const METRIC_KEY: &[u8] = b"metric";
 /// Highest journal sequence number the checkpoint includes.
 const CHECKPOINT_SEQ_KEY: &[u8] = b"checkpoint_seq";
 
-/// One learner mutation, in the order it was applied.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub enum JournalEntry {
-    Learn {
-        vector: Vec<f32>,
-        label: Label,
-    },
-    Forget {
-        category: String,
-        instance: Option<String>,
-    },
-    /// Re-estimate the whitening from the covariance seen so far (taken when the learner is idle).
-    RefreshMetric,
-}
+pub use super::journal::JournalEntry;
 
 /// A view to keep alongside the journal entry that learned it.
 pub struct NewView {
@@ -413,7 +399,11 @@ impl LearnerStore {
         .iter()
         .map(|raw| decode(raw))
         .collect::<Result<_>>()?;
-        self.store.flush()?;
+        // A replica's batch needs no flush of its own: the transaction is atomic, and one lost in a crash
+        // comes again from the stream, whose position it carries.
+        if !matches!(fleet, FleetWrite::Applied { .. }) {
+            self.store.flush()?;
+        }
         self.audit.inserted(usize::from(audit.is_some()))?;
         // Only once the removal is durable: a crash before this leaves orphans, never a record without its file.
         if !alongside.removed_views.is_empty() {

@@ -7,6 +7,7 @@ pub mod counters;
 pub mod evidence;
 pub mod fleet;
 pub mod history;
+pub mod journal;
 pub mod learner;
 pub mod migrate;
 pub mod unknowns;
