@@ -1,0 +1,174 @@
+//! Replicas that followed the writer's stream answer exactly as the writer does, and refuse to learn.
+
+use serde_json::Value;
+
+use crate::common;
+use crate::harness::{self, *};
+
+#[test]
+fn replicas_answer_as_the_writer() {
+    let _one = exclusive();
+    if !common::eth80_present() {
+        return;
+    }
+    let Some(nats) = Nats::start() else {
+        return;
+    };
+    let http = client();
+    let name = fleet_name("replicas");
+    let dirs: Vec<_> = (0..3).map(|_| tempfile::tempdir().unwrap()).collect();
+    let writer = start_node(&nats, &name, "writer", "writer", dirs[0].path(), &[]);
+    let replicas = [
+        start_node(&nats, &name, "replica", "replica-a", dirs[1].path(), &[]),
+        start_node(&nats, &name, "replica", "replica-b", dirs[2].path(), &[]),
+    ];
+    let replica_refs: Vec<_> = replicas.iter().collect();
+
+    let objects = [
+        ("apple", "apple1"),
+        ("apple", "apple2"),
+        ("car", "car1"),
+        ("car", "car2"),
+        ("cup", "cup1"),
+        ("cup", "cup2"),
+    ];
+    let (taught, held_back) = eth80_split(&objects, |i| i % 4 == 0, |i| i % 10 == 5);
+    for (category, instance, views) in &taught {
+        learn(&http, &writer, category, instance, views);
+    }
+    let entries: usize = taught.iter().map(|(_, _, v)| v.len()).sum();
+
+    let state = settle_all(&http, &writer, &replica_refs);
+    assert!(
+        state["position"].as_u64().unwrap() > 0,
+        "the writer acknowledged nothing after {entries} entries: {state}"
+    );
+    let writer_stats = writer.stats(&http);
+    assert_eq!(
+        writer_stats["inputs_learned"].as_u64(),
+        Some(entries as u64),
+        "{writer_stats}"
+    );
+
+    let expected = classify_all(&http, &writer, &held_back);
+    assert!(
+        expected
+            .iter()
+            .any(|a| a["category"].as_str().is_some_and(|c| !c.is_empty())),
+        "the writer names no category for any held-back view: {expected:?}"
+    );
+    for replica in &replicas {
+        let answers = classify_all(&http, replica, &held_back);
+        for ((file, mine), theirs) in held_back.iter().zip(&answers).zip(&expected) {
+            assert_eq!(
+                mine,
+                theirs,
+                "replica {} answers {} unlike the writer",
+                replica.http,
+                file.display()
+            );
+        }
+    }
+    // Classifying may queue unknowns; whatever it wrote reaches the replicas too.
+    let state = converge(&http, &writer, &replica_refs);
+    let hash = state["state_hash"].as_str().unwrap().to_string();
+    assert_eq!(hash.len(), 64, "state_hash is hex SHA-256: {state}");
+    assert_eq!(state["role"], "writer");
+    assert_eq!(state["enabled"], true);
+    assert_eq!(state["fleet"], name.as_str());
+    assert_eq!(state["ack"], "fleet");
+    assert_eq!(state["fenced"], false);
+
+    for replica in &replicas {
+        let (status, body) = get(&http, replica, "/readyz");
+        assert_eq!(status, 200, "replica /readyz: {body}");
+        let view = fleet(&http, replica);
+        assert_eq!(view["role"], "replica", "{view}");
+        assert_eq!(view["state_hash"], hash.as_str(), "{view}");
+        assert_eq!(view["diverged"], false, "{view}");
+        assert_eq!(view["ready"], true, "{view}");
+        assert_eq!(view["writer"]["node"], "writer", "{view}");
+        assert_eq!(
+            view["writer"]["url"]
+                .as_str()
+                .map(|u| u.trim_end_matches('/')),
+            Some(writer.url("").as_str()),
+            "{view}"
+        );
+        assert_eq!(
+            learned_figures(&replica.stats(&http)),
+            learned_figures(&writer.stats(&http)),
+            "replica {} learned otherwise than the writer",
+            replica.http
+        );
+    }
+
+    // A replica refuses to learn, names the writer, and changes nothing.
+    let replica = &replicas[0];
+    let before = learned_figures(&replica.stats(&http));
+    let position = fleet(&http, replica)["position"].clone();
+    let (status, body) = post_examples(
+        &http,
+        replica,
+        "tomato",
+        "tomato1",
+        &common::eth80_views("tomato", "tomato1")[..2],
+    );
+    assert_eq!(status, 409, "POST /v1/examples on a replica: {body}");
+    assert_eq!(body["error"]["code"], "read_only_replica", "{body}");
+    let message = body["error"]["message"].as_str().unwrap_or_default();
+    assert!(
+        message.contains(&writer.url("")),
+        "the refusal names the writer at {}: {message}",
+        writer.url("")
+    );
+    assert_eq!(learned_figures(&replica.stats(&http)), before);
+    assert_eq!(fleet(&http, replica)["position"], position);
+    assert_eq!(fleet(&http, replica)["state_hash"], hash.as_str());
+
+    // The writer sees both replicas through their heartbeats.
+    let seen = wait_fleet(
+        &http,
+        &writer,
+        "the writer to list both replicas as peers",
+        harness::CONVERGE,
+        |state| {
+            ["replica-a", "replica-b"].iter().all(|node| {
+                peers(state).iter().any(|p| {
+                    p["node"] == *node
+                        && p["role"] == "replica"
+                        && p["position"] == state["position"]
+                })
+            })
+        },
+    );
+    for peer in peers(&seen) {
+        assert_eq!(peer["diverged"], false, "{seen}");
+    }
+    let stats = writer.stats(&http);
+    assert!(
+        stats["fleet"].is_object(),
+        "/v1/stats has no fleet: {stats}"
+    );
+    assert_eq!(stats["fleet"]["role"], "writer");
+    assert_eq!(stats["fleet"]["state_hash"], hash.as_str());
+
+    let metrics = http
+        .get(writer.url("/metrics"))
+        .send()
+        .unwrap()
+        .text()
+        .unwrap();
+    for metric in [
+        "lore_fleet_position",
+        "lore_fleet_pending_entries",
+        "lore_fleet_publish_seconds",
+        "lore_fleet_peers",
+    ] {
+        assert!(metrics.contains(metric), "/metrics has no {metric}");
+    }
+}
+
+fn peers(state: &Value) -> Vec<Value> {
+    state["peers"].as_array().cloned().unwrap_or_default()
+}
