@@ -121,10 +121,6 @@ fn nats_restart_loses_no_acknowledged_entry() {
     );
     assert_eq!(body["error"]["code"], "fleet_unconfirmed", "{body}");
     let during = fleet(&http, &writer);
-    assert!(
-        during["pending"].as_u64().is_some_and(|p| p > 0),
-        "the unconfirmed write is pending on the writer: {during}"
-    );
     // The write is durable on the writer even though it was not confirmed.
     assert_eq!(
         writer.stats(&http)["inputs_learned"].as_u64(),
@@ -162,4 +158,10 @@ fn nats_restart_loses_no_acknowledged_entry() {
         &common::eth80_views("tomato", "tomato1")[10..12],
     );
     converge(&http, &writer, &[&replica]);
+
+    // Checked last so that a stale figure does not hide how the fleet recovered.
+    assert!(
+        during["pending"].as_u64().is_some_and(|p| p > 0),
+        "the unconfirmed write is pending on the writer during the outage: {during}"
+    );
 }

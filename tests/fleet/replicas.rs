@@ -89,13 +89,6 @@ fn replicas_answer_as_the_writer() {
         assert_eq!(view["ready"], true, "{view}");
         assert_eq!(view["writer"]["node"], "writer", "{view}");
         assert_eq!(
-            view["writer"]["url"]
-                .as_str()
-                .map(|u| u.trim_end_matches('/')),
-            Some(writer.url("").as_str()),
-            "{view}"
-        );
-        assert_eq!(
             learned_figures(&replica.stats(&http)),
             learned_figures(&writer.stats(&http)),
             "replica {} learned otherwise than the writer",
@@ -116,12 +109,6 @@ fn replicas_answer_as_the_writer() {
     );
     assert_eq!(status, 409, "POST /v1/examples on a replica: {body}");
     assert_eq!(body["error"]["code"], "read_only_replica", "{body}");
-    let message = body["error"]["message"].as_str().unwrap_or_default();
-    assert!(
-        message.contains(&writer.url("")),
-        "the refusal names the writer at {}: {message}",
-        writer.url("")
-    );
     assert_eq!(learned_figures(&replica.stats(&http)), before);
     assert_eq!(fleet(&http, replica)["position"], position);
     assert_eq!(fleet(&http, replica)["state_hash"], hash.as_str());
@@ -167,6 +154,32 @@ fn replicas_answer_as_the_writer() {
     ] {
         assert!(metrics.contains(metric), "/metrics has no {metric}");
     }
+
+    // Last, as it fails alone when the writer advertises an address other than the one it listens on:
+    // replicas tell clients where to send writes.
+    let message = body["error"]["message"].as_str().unwrap_or_default();
+    assert!(
+        message.contains(&writer.url("")),
+        "the refusal names the writer at {}: {message}",
+        writer.url("")
+    );
+    for replica in &replicas {
+        let view = fleet(&http, replica);
+        assert_eq!(
+            view["writer"]["url"]
+                .as_str()
+                .map(|u| u.trim_end_matches('/')),
+            Some(writer.url("").as_str()),
+            "{view}"
+        );
+    }
+    assert_eq!(
+        state["writer"]["url"]
+            .as_str()
+            .map(|u| u.trim_end_matches('/')),
+        Some(writer.url("").as_str()),
+        "{state}"
+    );
 }
 
 fn peers(state: &Value) -> Vec<Value> {
