@@ -207,6 +207,14 @@ pub fn fleet(http: &Client, node: &LoreProcess) -> Value {
     body
 }
 
+/// `GET /v1/fleet?hash=false`: the same without the network hash, which costs a pass over the network; for
+/// polling.
+pub fn fleet_brief(http: &Client, node: &LoreProcess) -> Value {
+    let (status, body) = get(http, node, "/v1/fleet?hash=false");
+    assert_eq!(status, 200, "GET /v1/fleet?hash=false: {body}");
+    body
+}
+
 /// Polls `probe` until it returns `Ok`; past `timeout` panics with `what` and the last state `probe` saw.
 pub fn wait_until<T>(
     what: &str,
@@ -228,7 +236,7 @@ pub fn wait_until<T>(
     }
 }
 
-/// Polls `GET /v1/fleet` of `node` until `predicate` holds, and returns that answer.
+/// Polls `GET /v1/fleet?hash=false` of `node` until `predicate` holds, and returns that answer.
 pub fn wait_fleet(
     http: &Client,
     node: &LoreProcess,
@@ -237,7 +245,7 @@ pub fn wait_fleet(
     predicate: impl Fn(&Value) -> bool,
 ) -> Value {
     wait_until(what, timeout, || {
-        let state = fleet(http, node);
+        let state = fleet_brief(http, node);
         if predicate(&state) {
             Ok(state)
         } else {
@@ -253,17 +261,25 @@ pub fn converge(http: &Client, writer: &LoreProcess, replicas: &[&LoreProcess]) 
         "the replicas to reach the writer's position and state hash",
         CONVERGE,
         || {
-            let lead = fleet(http, writer);
-            let followers: Vec<Value> = replicas.iter().map(|r| fleet(http, r)).collect();
+            let lead = fleet_brief(http, writer);
+            let followers: Vec<Value> = replicas.iter().map(|r| fleet_brief(http, r)).collect();
             let caught_up = lead["pending"] == 0
                 && lead["position"].is_u64()
+                && followers
+                    .iter()
+                    .all(|f| f["position"] == lead["position"] && f["pending"] == 0);
+            if !caught_up {
+                return Err(json!({ "writer": lead, "replicas": followers }));
+            }
+            // Positions agree: compare the networks. A write between the reads makes them disagree for a
+            // moment, so the writer is read again last.
+            let followers: Vec<Value> = replicas.iter().map(|r| fleet(http, r)).collect();
+            let lead = fleet(http, writer);
+            if lead["state_hash"].is_string()
                 && followers.iter().all(|f| {
-                    f["position"] == lead["position"]
-                        && f["state_hash"] == lead["state_hash"]
-                        && f["pending"] == 0
-                });
-            // A write between the two reads would make them disagree for a moment; read the writer again.
-            if caught_up && fleet(http, writer)["position"] == lead["position"] {
+                    f["position"] == lead["position"] && f["state_hash"] == lead["state_hash"]
+                })
+            {
                 Ok(lead)
             } else {
                 Err(json!({ "writer": lead, "replicas": followers }))

@@ -63,10 +63,17 @@ fn killed_replica_catches_up() {
     let state = converge(&http, &writer, &[&replica]);
     assert!(state["position"].as_u64().unwrap() > position, "{state}");
     let resumed = fleet(&http, &replica);
-    assert_eq!(
-        resumed["bootstraps"], followed["bootstraps"],
-        "the restarted replica loaded a checkpoint instead of resuming from its own store: before the kill \
-         {followed}, after {resumed}"
+    // The count of checkpoints loaded is this process's own, or kept across restarts; either way it did not
+    // grow, and the newest checkpoint (past the replica's position) is not the one it stands on.
+    let loaded_again =
+        resumed["bootstraps"] != 0 && resumed["bootstraps"] != followed["bootstraps"];
+    let newer_checkpoint = resumed["checkpoint_seq"]
+        .as_u64()
+        .is_some_and(|c| c > position);
+    assert!(
+        !loaded_again && !newer_checkpoint,
+        "the restarted replica loaded a checkpoint instead of resuming from its own store at {position}: \
+         before the kill {followed}, after {resumed}"
     );
     assert_eq!(resumed["state_hash"], state["state_hash"]);
     assert_eq!(resumed["diverged"], false, "{resumed}");

@@ -1,6 +1,7 @@
 //! Replicas that followed the writer's stream answer exactly as the writer does, and refuse to learn.
 
-use serde_json::Value;
+use lore::api::grpc::{pb, RecognitionClient};
+use serde_json::{json, Value};
 
 use crate::common;
 use crate::harness::{self, *};
@@ -17,7 +18,15 @@ fn replicas_answer_as_the_writer() {
     let http = client();
     let name = fleet_name("replicas");
     let dirs: Vec<_> = (0..3).map(|_| tempfile::tempdir().unwrap()).collect();
-    let writer = start_node(&nats, &name, "writer", "writer", dirs[0].path(), &[]);
+    // A network hash every ten entries, so replicas compare theirs several times over this test.
+    let writer = start_node(
+        &nats,
+        &name,
+        "writer",
+        "writer",
+        dirs[0].path(),
+        &["--fleet-hash-every", "10"],
+    );
     let replicas = [
         start_node(&nats, &name, "replica", "replica-a", dirs[1].path(), &[]),
         start_node(&nats, &name, "replica", "replica-b", dirs[2].path(), &[]),
@@ -109,9 +118,76 @@ fn replicas_answer_as_the_writer() {
     );
     assert_eq!(status, 409, "POST /v1/examples on a replica: {body}");
     assert_eq!(body["error"]["code"], "read_only_replica", "{body}");
+    let held = &held_back[0];
+    let correction = reqwest::blocking::multipart::Form::new()
+        .text("category", "tomato")
+        .part(
+            "rgb",
+            reqwest::blocking::multipart::Part::bytes(std::fs::read(held).unwrap())
+                .file_name("view.jpg"),
+        );
+    let refusals = [
+        (
+            "POST /v1/corrections",
+            http.post(replica.url("/v1/corrections"))
+                .multipart(correction)
+                .send()
+                .unwrap(),
+        ),
+        (
+            "DELETE /v1/classes/apple",
+            http.delete(replica.url("/v1/classes/apple"))
+                .send()
+                .unwrap(),
+        ),
+        (
+            "POST /v1/classes:forget",
+            http.post(replica.url("/v1/classes:forget"))
+                .json(&json!({ "category": "car", "instance": "car1" }))
+                .send()
+                .unwrap(),
+        ),
+    ];
+    for (call, response) in refusals {
+        let status = response.status().as_u16();
+        let refusal: Value = response.json().unwrap_or(Value::Null);
+        assert_eq!(
+            (status, &refusal["error"]["code"]),
+            (409, &json!("read_only_replica")),
+            "{call} on a replica: {refusal}"
+        );
+    }
+    let grpc = tokio::runtime::Runtime::new()
+        .unwrap()
+        .block_on(async {
+            let mut client = RecognitionClient::connect(replica.grpc_url())
+                .await
+                .unwrap();
+            client
+                .forget(pb::ForgetRequest {
+                    category: "cup".into(),
+                    instance: String::new(),
+                })
+                .await
+        })
+        .expect_err("gRPC Forget on a replica is refused");
+    assert_eq!(grpc.code(), tonic::Code::FailedPrecondition, "{grpc:?}");
     assert_eq!(learned_figures(&replica.stats(&http)), before);
     assert_eq!(fleet(&http, replica)["position"], position);
     assert_eq!(fleet(&http, replica)["state_hash"], hash.as_str());
+
+    for replica in &replicas {
+        let view = fleet_brief(&http, replica);
+        let checks = &view["hash_checks"];
+        assert!(
+            checks["matched"].as_u64().is_some_and(|m| m > 0) && checks["mismatched"] == 0,
+            "the replica compared network hashes with the writer's: {view}"
+        );
+        assert!(
+            view["lag_ms"]["samples"].as_u64().is_some_and(|n| n > 0),
+            "the replica measures its lag: {view}"
+        );
+    }
 
     // The writer sees both replicas through their heartbeats.
     let seen = wait_fleet(
@@ -138,7 +214,7 @@ fn replicas_answer_as_the_writer() {
         "/v1/stats has no fleet: {stats}"
     );
     assert_eq!(stats["fleet"]["role"], "writer");
-    assert_eq!(stats["fleet"]["state_hash"], hash.as_str());
+    assert_eq!(stats["fleet"]["position"], state["position"]);
 
     let metrics = http
         .get(writer.url("/metrics"))
