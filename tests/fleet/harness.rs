@@ -28,7 +28,7 @@ pub fn exclusive() -> MutexGuard<'static, ()> {
 /// directories, which a non-root `PATH` may leave out).
 fn nats_binary() -> Option<PathBuf> {
     if let Some(path) = std::env::var_os("LORE_NATS_SERVER") {
-        return Some(PathBuf::from(path));
+        return Some(PathBuf::from(path)).filter(|p| p.is_file());
     }
     let path = std::env::var_os("PATH").unwrap_or_default();
     std::env::split_paths(&path)
@@ -60,8 +60,13 @@ impl Nats {
     /// `LORE_REQUIRE_NATS=1` a missing server fails the test instead.
     pub fn start() -> Option<Self> {
         let Some(binary) = nats_binary() else {
-            let message = "skipping: nats-server not found (install Debian's nats-server or set \
-                           LORE_NATS_SERVER to its path)";
+            let message = format!(
+                "skipping: nats-server not found ({}; install Debian's nats-server or set \
+                 LORE_NATS_SERVER to its path)",
+                std::env::var("LORE_NATS_SERVER")
+                    .map(|p| format!("LORE_NATS_SERVER={p} is no file"))
+                    .unwrap_or_else(|_| "not on PATH".into())
+            );
             assert!(
                 std::env::var("LORE_REQUIRE_NATS").as_deref() != Ok("1"),
                 "LORE_REQUIRE_NATS=1 but {}",

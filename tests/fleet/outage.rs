@@ -172,3 +172,52 @@ fn nats_restart_loses_no_acknowledged_entry() {
         "the unconfirmed write is pending on the writer during the outage: {during}"
     );
 }
+
+/// With `--fleet-ack local` a write is answered once it is durable on the writer, stream or not, and
+/// reaches the replicas when the stream is back.
+#[test]
+fn local_ack_answers_during_an_outage() {
+    let _one = exclusive();
+    if !common::eth80_present() {
+        return;
+    }
+    let Some(mut nats) = Nats::start() else {
+        return;
+    };
+    let http = client();
+    let name = fleet_name("local");
+    let (writer_dir, replica_dir) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let writer = start_node(
+        &nats,
+        &name,
+        "writer",
+        "writer",
+        writer_dir.path(),
+        &["--fleet-ack", "local"],
+    );
+    let replica = start_node(&nats, &name, "replica", "replica", replica_dir.path(), &[]);
+    let views = common::eth80_views("apple", "apple3");
+    learn(&http, &writer, "apple", "apple3", &views[..5]);
+    let before = converge(&http, &writer, &[&replica]);
+    assert_eq!(before["ack"], "local", "{before}");
+
+    nats.kill();
+    let started = std::time::Instant::now();
+    learn(&http, &writer, "apple", "apple3", &views[5..8]);
+    assert!(
+        started.elapsed() < Duration::from_secs(4),
+        "a locally acknowledged write waited {:?} for the stream",
+        started.elapsed()
+    );
+    nats.restart();
+    let state = converge(&http, &writer, &[&replica]);
+    assert!(
+        state["position"].as_u64() > before["position"].as_u64(),
+        "{state}"
+    );
+    assert_eq!(
+        replica.stats(&http)["inputs_learned"].as_u64(),
+        Some(8),
+        "the replica holds every view once"
+    );
+}

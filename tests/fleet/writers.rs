@@ -66,3 +66,60 @@ fn second_writer_is_refused() {
         learned_figures(&writer.stats(&http))
     );
 }
+
+/// Two writers that both started on an empty stream: the one that publishes second is refused by the
+/// stream (it is not where that writer left it), stops taking writes and says it is not ready; the other
+/// carries on, and the replica follows it.
+#[test]
+fn writer_overtaken_at_run_time_is_fenced() {
+    let _one = exclusive();
+    if !common::eth80_present() {
+        return;
+    }
+    let Some(nats) = Nats::start() else {
+        return;
+    };
+    let http = client();
+    let name = fleet_name("fenced");
+    let dirs: Vec<_> = (0..3).map(|_| tempfile::tempdir().unwrap()).collect();
+    let first = start_node(&nats, &name, "writer", "writer-1", dirs[0].path(), &[]);
+    let replica = start_node(&nats, &name, "replica", "replica", dirs[1].path(), &[]);
+    let second = start_node(&nats, &name, "writer", "writer-2", dirs[2].path(), &[]);
+
+    let views = common::eth80_views("horse", "horse2");
+    learn(&http, &first, "horse", "horse2", &views[..4]);
+    let (status, body) = post_examples(&http, &second, "dog", "dog3", &views[4..6]);
+    assert_eq!(
+        (status, &body["error"]["code"]),
+        (409, &serde_json::json!("fenced_writer")),
+        "a write on the writer the stream refused: {body}"
+    );
+    let state = wait_fleet(
+        &http,
+        &second,
+        "the overtaken writer to report itself fenced",
+        CONVERGE,
+        |s| s["fenced"] == true,
+    );
+    assert_eq!(state["ready"], false, "{state}");
+    let (status, body) = get(&http, &second, "/readyz");
+    assert_eq!(status, 503, "/readyz of a fenced writer: {body}");
+    let (status, body) = post_examples(&http, &second, "dog", "dog3", &views[6..7]);
+    assert_eq!(
+        (status, &body["error"]["code"]),
+        (409, &serde_json::json!("fenced_writer")),
+        "a later write on the fenced writer: {body}"
+    );
+
+    learn(&http, &first, "horse", "horse2", &views[10..13]);
+    let state = converge(&http, &first, &[&replica]);
+    assert_eq!(state["fenced"], false, "{state}");
+    let followed = fleet(&http, &replica);
+    assert_eq!(followed["diverged"], false, "{followed}");
+    let figures = learned_figures(&replica.stats(&http));
+    assert_eq!(figures, learned_figures(&first.stats(&http)));
+    assert_eq!(
+        figures["inputs_learned"], 7,
+        "the replica holds the first writer's seven views and nothing of the fenced one: {figures}"
+    );
+}
