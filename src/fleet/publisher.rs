@@ -25,6 +25,9 @@ use crate::store::views::encode;
 
 /// Records read from the outbox at a time.
 const BATCH: usize = 64;
+/// How long one attempt to publish a record may take before NATS counts as unreachable (a disconnected
+/// client buffers requests rather than failing them).
+const ATTEMPT: Duration = Duration::from_secs(3);
 /// Outbox keys remembered with the stream sequence they were published at, for hashes and checkpoints that
 /// arrive after their record went out.
 const RECENT: usize = 4096;
@@ -182,9 +185,19 @@ impl Publisher {
                 return false;
             }
         };
+        // Shown as pending while it is not acknowledged, however long NATS stays away.
+        self.report();
         let mut backoff = Duration::from_millis(50);
         loop {
-            match self.try_publish(key, &record, &payload).await {
+            let attempt = tokio::time::timeout(ATTEMPT, self.try_publish(key, &record, &payload))
+                .await
+                .unwrap_or_else(|_| {
+                    Err(Refused::Unavailable(format!(
+                        "no acknowledgement from the fleet's stream within {} s",
+                        ATTEMPT.as_secs()
+                    )))
+                });
+            match attempt {
                 Ok(seq) => {
                     self.member.state.set_unreachable(None);
                     self.published(key, seq);
@@ -268,14 +281,39 @@ impl Publisher {
             _ => Refused::Unavailable(e.to_string()),
         }
         };
-        let ack = nats
-            .jetstream
-            .send_publish(nats.journal_subject.clone(), message)
+        let sent = async {
+            nats.jetstream
+                .send_publish(nats.journal_subject.clone(), message)
+                .await?
+                .await
+        };
+        match sent.await {
+            Ok(ack) => Ok(ack.sequence),
+            Err(e) if e.kind() == PublishErrorKind::WrongLastSequence => {
+                // An attempt that timed out may have landed after all (past the de-duplication window, a retry
+                // is not recognised as a copy): then the stream's last message is this very one.
+                match self.own_tail(key, kind).await {
+                    Some(seq) => Ok(seq),
+                    None => Err(refused(e)),
+                }
+            }
+            Err(e) => Err(refused(e)),
+        }
+    }
+
+    /// The stream sequence of the stream's last message when this writer published it as `key`, `kind`.
+    async fn own_tail(&self, key: u64, kind: &str) -> Option<u64> {
+        let nats = &self.member.nats;
+        let stream = nats.stream().await.ok()?;
+        let last = stream
+            .get_last_raw_message_by_subject(&nats.journal_subject)
             .await
-            .map_err(refused)?
-            .await
-            .map_err(refused)?;
-        Ok(ack.sequence)
+            .ok()?;
+        let header = |name: &str| last.headers.get(name).map(|v| v.as_str().to_string());
+        let ours = header(nats::WRITER).as_deref() == Some(self.member.store_id.as_str())
+            && header(nats::KEY) == Some(key.to_string())
+            && header(nats::KIND).as_deref() == Some(kind);
+        ours.then_some(last.sequence)
     }
 
     /// Hashes and checkpoints whose record is out.
