@@ -740,13 +740,19 @@ impl Writer {
                 JournalEntry::Learn { vector, label } => {
                     self.network.read().prepare_learning_refresh(vector, label)
                 }
-                _ => None,
+                // A replayed refresh (on a replica) is computed under the shared lock too.
+                JournalEntry::RefreshMetric => self.network.read().prepare_metric_refresh(),
+                JournalEntry::Forget { .. } => None,
             };
             let mut network = self.network.write();
             let applied = match (entry, prepared) {
                 (JournalEntry::Learn { vector, label }, Some(prepared)) => network
                     .learn_prepared(vector, label, Some(prepared))
                     .map(Applied::Learn),
+                (JournalEntry::RefreshMetric, Some(prepared)) => {
+                    network.install_metric_refresh(prepared);
+                    Ok(Applied::Refresh)
+                }
                 _ => apply(&mut network, entry),
             };
             self.bump();

@@ -181,6 +181,7 @@ impl<R: Replay> Follower<R> {
                 return Ok(());
             }
         };
+        let started = std::time::Instant::now();
         // Fetched side by side: each is a few round trips.
         let fetches = record.views.iter().map(|(id, _)| {
             let nats = &self.member.nats;
@@ -197,7 +198,17 @@ impl<R: Replay> Follower<R> {
             .into_iter()
             .collect::<Result<Vec<_>>>()?;
         let committed_at = record.committed_at_ms;
-        match self.replay.apply(record, crops, seq).await {
+        let fetched = started.elapsed();
+        let received_lag = unix_millis().saturating_sub(committed_at);
+        let applied = self.replay.apply(record, crops, seq).await;
+        tracing::debug!(
+            seq,
+            received_lag_ms = received_lag,
+            crops_ms = fetched.as_secs_f64() * 1e3,
+            apply_ms = (started.elapsed() - fetched).as_secs_f64() * 1e3,
+            "replicated a batch"
+        );
+        match applied {
             Ok(hash) => {
                 if let Some(hash) = hash {
                     self.hashes.insert(seq, hash);
