@@ -40,12 +40,23 @@ pub struct HashMessage {
     pub hash: String,
 }
 
-/// Settles a writer's store with the stream before it serves: messages past what this store recorded as
-/// published must be its own (published just before a crash); anything else means another writer owns the
-/// stream, and this one refuses to start.
+/// Settles a writer's store with the stream before it serves: batches past what this store recorded as
+/// published (or, for a replica promoted to writer, applied) must be its own, published just before a crash;
+/// a batch of another store means another writer owns the stream, and this one refuses to start.
 pub async fn reconcile(nats: &Connection, fleet: &FleetStore, store_id: &str) -> Result<()> {
     let (_, last) = nats.stream_bounds().await?;
     let (mut published_seq, mut published_key) = fleet.published()?.unwrap_or((0, 0));
+    // A promoted replica has seen, and stands on, everything up to what it applied.
+    if let Some(applied) = fleet.applied()? {
+        if applied > published_seq {
+            published_seq = applied;
+            fleet.mark_published(published_seq, published_key)?;
+            tracing::info!(
+                stream_seq = applied,
+                "a former replica takes the fleet over as its writer"
+            );
+        }
+    }
     if last < published_seq {
         return Err(Error::Config(format!(
             "the fleet's stream {} holds {last} entries but this writer had {published_seq} of its own \
@@ -68,6 +79,12 @@ pub async fn reconcile(nats: &Connection, fleet: &FleetStore, store_id: &str) ->
                 .unwrap_or_default()
         };
         let writer = header(nats::WRITER);
+        // A hash changes nothing; the promoted replica may not have read the one after its last batch.
+        if writer != store_id && header(nats::KIND) == nats::KIND_HASH {
+            published_seq = seq;
+            fleet.mark_published(published_seq, published_key)?;
+            continue;
+        }
         if writer != store_id {
             return Err(Error::Config(format!(
                 "another writer (store {writer}, node {}) published entry {seq} of fleet stream {} that this \

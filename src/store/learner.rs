@@ -233,7 +233,14 @@ impl LearnerStore {
 
     /// A fresh id for a view; unique across restarts.
     pub fn new_view_id(&self) -> Result<u64> {
-        self.store.generate_id()
+        // A store that was a fleet replica holds views under its writer's ids, which its own counter knows
+        // nothing of; once promoted to writer it must not give one of them out again.
+        loop {
+            let id = self.store.generate_id()?;
+            if !self.view_meta.contains_key(view_key(id))? {
+                return Ok(id);
+            }
+        }
     }
 
     /// Writes journal entries, new views and everything `alongside` atomically, then flushes. Returns the

@@ -123,3 +123,56 @@ fn writer_overtaken_at_run_time_is_fenced() {
         "the replica holds the first writer's seven views and nothing of the fenced one: {figures}"
     );
 }
+
+/// The writer is gone; the replica that applied everything restarts as the writer on its own store and the
+/// fleet goes on from there: it learns, a new replica starts from its checkpoint and holds its network, and
+/// the old writer, back again, is refused.
+#[test]
+fn replica_promoted_to_writer() {
+    let _one = exclusive();
+    if !common::eth80_present() {
+        return;
+    }
+    let Some(nats) = Nats::start() else {
+        return;
+    };
+    let http = client();
+    let name = fleet_name("promote");
+    let dirs: Vec<_> = (0..3).map(|_| tempfile::tempdir().unwrap()).collect();
+    let writer = start_node(&nats, &name, "writer", "writer-1", dirs[0].path(), &[]);
+    let replica = start_node(&nats, &name, "replica", "replica-1", dirs[1].path(), &[]);
+    let views = common::eth80_views("apple", "apple2");
+    learn(&http, &writer, "apple", "apple2", &views[..6]);
+    let before = converge(&http, &writer, &[&replica]);
+    assert!(writer.terminate(), "the writer stops cleanly");
+    assert!(replica.terminate(), "the replica stops cleanly");
+
+    let promoted = start_node(&nats, &name, "writer", "writer-2", dirs[1].path(), &[]);
+    let state = fleet(&http, &promoted);
+    assert_eq!(state["role"], "writer", "{state}");
+    assert_eq!(state["position"], before["position"], "{state}");
+    assert_eq!(state["state_hash"], before["state_hash"], "{state}");
+    learn(&http, &promoted, "apple", "apple2", &views[6..9]);
+    let fresh = start_node(&nats, &name, "replica", "replica-2", dirs[2].path(), &[]);
+    let after = converge(&http, &promoted, &[&fresh]);
+    assert!(
+        after["position"].as_u64() > before["position"].as_u64(),
+        "{after}"
+    );
+    assert_eq!(
+        learned_figures(&fresh.stats(&http)),
+        learned_figures(&promoted.stats(&http))
+    );
+    // The promoted writer's own views do not reuse the ids the old writer gave.
+    assert_eq!(promoted.stats(&http)["stored_views"], 9);
+
+    let (status, output) = run_to_exit(
+        dirs[0].path(),
+        &fleet_args(&nats, &name, "writer", "writer-1"),
+        Duration::from_secs(120),
+    );
+    assert!(
+        !status.success() && output.contains("another writer"),
+        "the old writer came back ({status}); output:\n{output}"
+    );
+}
