@@ -39,13 +39,7 @@ impl Engine {
     /// Refuses a change on a replica (naming the writer) or on a fenced writer; every mutating engine call
     /// asks first, so nothing is half done.
     pub fn check_writable(&self) -> Result<()> {
-        match &self.inner.fleet {
-            Some(member) if member.is_replica() => Err(member.read_only()),
-            Some(member) => member
-                .outbound()
-                .map_or(Ok(()), |outbound| outbound.check_writable()),
-            None => Ok(()),
-        }
+        self.learner().check_writable()
     }
 
     /// Where this server stands in its fleet; `with_hash` adds the network's hash (a pass over the whole

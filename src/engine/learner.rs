@@ -223,7 +223,7 @@ impl Learner {
     }
 
     /// Refuses what this member may not change: everything on a replica, everything on a fenced writer.
-    fn check_writable(&self) -> Result<()> {
+    pub fn check_writable(&self) -> Result<()> {
         match &self.fleet {
             Some(member) if member.is_replica() => Err(member.read_only()),
             Some(member) => member

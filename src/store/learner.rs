@@ -12,9 +12,9 @@ use super::fleet::{outbox_key, unix_millis, Bundle, FleetRecord, FleetStore, APP
 use super::migrate::META_TREE;
 use super::unknowns::{not_found, UnknownMeta, UnknownStore};
 use super::view_files::ViewFiles;
-use super::views::ViewCrops;
 use super::views::{
-    decode, encode, key_id, view_key, StoredView, ViewMeta, ViewRecord, VIEWS_TREE, VIEW_META_TREE,
+    decode, encode, key_id, view_key, StoredView, ViewCrops, ViewMeta, ViewRecord, VIEWS_TREE,
+    VIEW_META_TREE,
 };
 use super::Store;
 use crate::error::{Error, Result};
