@@ -223,7 +223,7 @@ impl Learner {
     }
 
     /// Refuses what this member may not change: everything on a replica, everything on a fenced writer.
-    fn check_writable(&self) -> Result<()> {
+    pub fn check_writable(&self) -> Result<()> {
         match &self.fleet {
             Some(member) if member.is_replica() => Err(member.read_only()),
             Some(member) => member
@@ -266,10 +266,11 @@ impl Learner {
             stream_seq,
             reply,
         };
-        tokio::task::spawn_blocking(move || sender.send(command))
+        tokio::task::spawn_blocking(move || sender.send(command).is_ok())
             .await
             .map_err(|e| Error::Internal(e.to_string()))?
-            .map_err(|_| Error::ShuttingDown)?;
+            .then_some(())
+            .ok_or(Error::ShuttingDown)?;
         rx.await.map_err(|_| Error::ShuttingDown)?
     }
 
@@ -739,13 +740,19 @@ impl Writer {
                 JournalEntry::Learn { vector, label } => {
                     self.network.read().prepare_learning_refresh(vector, label)
                 }
-                _ => None,
+                // A replayed refresh (on a replica) is computed under the shared lock too.
+                JournalEntry::RefreshMetric => self.network.read().prepare_metric_refresh(),
+                JournalEntry::Forget { .. } => None,
             };
             let mut network = self.network.write();
             let applied = match (entry, prepared) {
                 (JournalEntry::Learn { vector, label }, Some(prepared)) => network
                     .learn_prepared(vector, label, Some(prepared))
                     .map(Applied::Learn),
+                (JournalEntry::RefreshMetric, Some(prepared)) => {
+                    network.install_metric_refresh(prepared);
+                    Ok(Applied::Refresh)
+                }
                 _ => apply(&mut network, entry),
             };
             self.bump();

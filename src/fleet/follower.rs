@@ -181,17 +181,34 @@ impl<R: Replay> Follower<R> {
                 return Ok(());
             }
         };
-        let mut crops = Vec::with_capacity(record.views.len());
-        for (id, _) in &record.views {
-            let crop = match self.member.nats.get_object(&nats::view_object(*id)).await? {
-                Some(bytes) => Some(decode::<ViewCrops>(&bytes)?),
-                // Forgotten on the writer since; a later batch in the stream removes the view anyway.
-                None => None,
-            };
-            crops.push(crop);
-        }
+        let started = std::time::Instant::now();
+        // Fetched side by side: each is a few round trips.
+        let fetches = record.views.iter().map(|(id, _)| {
+            let nats = &self.member.nats;
+            async move {
+                match nats.get_object(&nats::view_object(*id)).await? {
+                    Some(bytes) => Ok(Some(decode::<ViewCrops>(&bytes)?)),
+                    // Forgotten on the writer since; a later batch in the stream removes the view anyway.
+                    None => Ok(None),
+                }
+            }
+        });
+        let crops = futures::future::join_all(fetches)
+            .await
+            .into_iter()
+            .collect::<Result<Vec<_>>>()?;
         let committed_at = record.committed_at_ms;
-        match self.replay.apply(record, crops, seq).await {
+        let fetched = started.elapsed();
+        let received_lag = unix_millis().saturating_sub(committed_at);
+        let applied = self.replay.apply(record, crops, seq).await;
+        tracing::debug!(
+            seq,
+            received_lag_ms = received_lag,
+            crops_ms = fetched.as_secs_f64() * 1e3,
+            apply_ms = (started.elapsed() - fetched).as_secs_f64() * 1e3,
+            "replicated a batch"
+        );
+        match applied {
             Ok(hash) => {
                 if let Some(hash) = hash {
                     self.hashes.insert(seq, hash);

@@ -25,6 +25,9 @@ use crate::store::views::encode;
 
 /// Records read from the outbox at a time.
 const BATCH: usize = 64;
+/// How long one attempt to publish a record may take before NATS counts as unreachable (a disconnected
+/// client buffers requests rather than failing them).
+const ATTEMPT: Duration = Duration::from_secs(3);
 /// Outbox keys remembered with the stream sequence they were published at, for hashes and checkpoints that
 /// arrive after their record went out.
 const RECENT: usize = 4096;
@@ -37,12 +40,23 @@ pub struct HashMessage {
     pub hash: String,
 }
 
-/// Settles a writer's store with the stream before it serves: messages past what this store recorded as
-/// published must be its own (published just before a crash); anything else means another writer owns the
-/// stream, and this one refuses to start.
+/// Settles a writer's store with the stream before it serves: batches past what this store recorded as
+/// published (or, for a replica promoted to writer, applied) must be its own, published just before a crash;
+/// a batch of another store means another writer owns the stream, and this one refuses to start.
 pub async fn reconcile(nats: &Connection, fleet: &FleetStore, store_id: &str) -> Result<()> {
     let (_, last) = nats.stream_bounds().await?;
     let (mut published_seq, mut published_key) = fleet.published()?.unwrap_or((0, 0));
+    // A promoted replica has seen, and stands on, everything up to what it applied.
+    if let Some(applied) = fleet.applied()? {
+        if applied > published_seq {
+            published_seq = applied;
+            fleet.mark_published(published_seq, published_key)?;
+            tracing::info!(
+                stream_seq = applied,
+                "a former replica takes the fleet over as its writer"
+            );
+        }
+    }
     if last < published_seq {
         return Err(Error::Config(format!(
             "the fleet's stream {} holds {last} entries but this writer had {published_seq} of its own \
@@ -65,6 +79,12 @@ pub async fn reconcile(nats: &Connection, fleet: &FleetStore, store_id: &str) ->
                 .unwrap_or_default()
         };
         let writer = header(nats::WRITER);
+        // A hash changes nothing; the promoted replica may not have read the one after its last batch.
+        if writer != store_id && header(nats::KIND) == nats::KIND_HASH {
+            published_seq = seq;
+            fleet.mark_published(published_seq, published_key)?;
+            continue;
+        }
         if writer != store_id {
             return Err(Error::Config(format!(
                 "another writer (store {writer}, node {}) published entry {seq} of fleet stream {} that this \
@@ -182,9 +202,19 @@ impl Publisher {
                 return false;
             }
         };
+        // Shown as pending while it is not acknowledged, however long NATS stays away.
+        self.report();
         let mut backoff = Duration::from_millis(50);
         loop {
-            match self.try_publish(key, &record, &payload).await {
+            let attempt = tokio::time::timeout(ATTEMPT, self.try_publish(key, &record, &payload))
+                .await
+                .unwrap_or_else(|_| {
+                    Err(Refused::Unavailable(format!(
+                        "no acknowledgement from the fleet's stream within {} s",
+                        ATTEMPT.as_secs()
+                    )))
+                });
+            match attempt {
                 Ok(seq) => {
                     self.member.state.set_unreachable(None);
                     self.published(key, seq);
@@ -200,6 +230,7 @@ impl Publisher {
                 Err(Refused::Unavailable(reason)) => {
                     tracing::warn!(%reason, key, "cannot publish to the fleet's stream yet; retrying");
                     self.member.state.set_unreachable(Some(reason));
+                    self.report();
                     tokio::time::sleep(backoff).await;
                     backoff = (backoff * 2).min(Duration::from_secs(2));
                 }
@@ -256,7 +287,7 @@ impl Publisher {
             .header(nats::KIND, kind)
             .header(nats::WRITER, self.member.store_id.as_str())
             .header(nats::KEY, key.to_string().as_str())
-            .header(nats::NODE, self.member.node.as_str());
+            .header(nats::NODE, self.member.node().as_str());
         let refused = |e: async_nats::jetstream::context::PublishError| {
             match e.kind() {
             PublishErrorKind::WrongLastSequence => Refused::Fenced(format!(
@@ -267,14 +298,39 @@ impl Publisher {
             _ => Refused::Unavailable(e.to_string()),
         }
         };
-        let ack = nats
-            .jetstream
-            .send_publish(nats.journal_subject.clone(), message)
+        let sent = async {
+            nats.jetstream
+                .send_publish(nats.journal_subject.clone(), message)
+                .await?
+                .await
+        };
+        match sent.await {
+            Ok(ack) => Ok(ack.sequence),
+            Err(e) if e.kind() == PublishErrorKind::WrongLastSequence => {
+                // An attempt that timed out may have landed after all (past the de-duplication window, a retry
+                // is not recognised as a copy): then the stream's last message is this very one.
+                match self.own_tail(key, kind).await {
+                    Some(seq) => Ok(seq),
+                    None => Err(refused(e)),
+                }
+            }
+            Err(e) => Err(refused(e)),
+        }
+    }
+
+    /// The stream sequence of the stream's last message when this writer published it as `key`, `kind`.
+    async fn own_tail(&self, key: u64, kind: &str) -> Option<u64> {
+        let nats = &self.member.nats;
+        let stream = nats.stream().await.ok()?;
+        let last = stream
+            .get_last_raw_message_by_subject(&nats.journal_subject)
             .await
-            .map_err(refused)?
-            .await
-            .map_err(refused)?;
-        Ok(ack.sequence)
+            .ok()?;
+        let header = |name: &str| last.headers.get(name).map(|v| v.as_str().to_string());
+        let ours = header(nats::WRITER).as_deref() == Some(self.member.store_id.as_str())
+            && header(nats::KEY) == Some(key.to_string())
+            && header(nats::KIND).as_deref() == Some(kind);
+        ours.then_some(last.sequence)
     }
 
     /// Hashes and checkpoints whose record is out.
