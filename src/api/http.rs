@@ -1098,7 +1098,7 @@ async fn dismiss_unknown(
 async fn fit_calibration(
     Acting(engine): Acting,
 ) -> ApiResult<crate::engine::calibration::CalibrationFit> {
-    Ok(ApiJson(blocking(move || engine.fit_calibration()).await?))
+    Ok(ApiJson(engine.fit_calibration().await?))
 }
 
 #[cfg(test)]

@@ -347,9 +347,42 @@ impl Engine {
         report
     }
 
-    /// Fits the temperature on the evidence, applies it to every later per-view probability and persists it.
-    pub fn fit_calibration(&self) -> Result<CalibrationFit> {
+    /// Fits the temperature on the evidence, applies it to every later per-view probability and persists it
+    /// (through the learner, so a fleet's replicas get it too).
+    pub async fn fit_calibration(&self) -> Result<CalibrationFit> {
         self.check_writable()?;
+        let engine = self.clone();
+        let (temperature, evidence) = tokio::task::spawn_blocking(move || engine.fit_temperature())
+            .await
+            .map_err(|e| Error::Internal(format!("the fit stopped: {e}")))??;
+        let previous = self.temperature();
+        self.learner().record_temperature(temperature).await?;
+        self.audit_after(
+            "fit_calibration",
+            format!("temperature {previous} -> {temperature}"),
+        );
+        self.set_temperature(temperature, true);
+        tracing::info!(
+            previous,
+            temperature,
+            evidence,
+            "calibration temperature fitted and applied"
+        );
+        let engine = self.clone();
+        let calibration = tokio::task::spawn_blocking(move || engine.calibration())
+            .await
+            .map_err(|e| Error::Internal(format!("the report stopped: {e}")))?;
+        Ok(CalibrationFit {
+            previous_temperature: previous,
+            temperature,
+            evidence,
+            calibration,
+        })
+    }
+
+    /// The temperature the evidence fits, and how many samples it rests on; refused while the evidence is
+    /// too thin to fit.
+    fn fit_temperature(&self) -> Result<(f32, usize)> {
         let (_, records) = self.learner().store().evidence().snapshot();
         if records.len() < MIN_FIT_EVIDENCE {
             return Err(Error::Conflict(format!(
@@ -373,24 +406,6 @@ impl Engine {
                 "the fit gave an unusable temperature {temperature}"
             )));
         }
-        let previous = self.temperature();
-        self.learner().record_temperature_blocking(temperature)?;
-        self.audit_after(
-            "fit_calibration",
-            format!("temperature {previous} -> {temperature}"),
-        );
-        self.set_temperature(temperature, true);
-        tracing::info!(
-            previous,
-            temperature,
-            evidence = records.len(),
-            "calibration temperature fitted and applied"
-        );
-        Ok(CalibrationFit {
-            previous_temperature: previous,
-            temperature,
-            evidence: records.len(),
-            calibration: self.calibration(),
-        })
+        Ok((temperature, records.len()))
     }
 }

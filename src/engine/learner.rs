@@ -276,7 +276,7 @@ impl Learner {
 
     /// Persists a fitted calibration temperature through the journal's transaction (and, on a writer, the
     /// fleet's stream).
-    pub fn record_temperature_blocking(&self, temperature: f32) -> Result<()> {
+    pub async fn record_temperature(&self, temperature: f32) -> Result<()> {
         self.check_writable()?;
         let (reply, rx) = oneshot::channel();
         self.send(Command::Note {
@@ -286,14 +286,8 @@ impl Learner {
             },
             reply,
         })?;
-        rx.blocking_recv().map_err(|_| Error::ShuttingDown)??;
-        if self.fleet.as_ref().and_then(|m| m.outbound()).is_some() {
-            return match tokio::runtime::Handle::try_current() {
-                Ok(runtime) => runtime.block_on(self.confirmed()),
-                Err(_) => Ok(()),
-            };
-        }
-        Ok(())
+        rx.await.map_err(|_| Error::ShuttingDown)??;
+        self.confirmed().await
     }
 
     /// Why the learner cannot take changes now, if it cannot: shut down, or its thread has stopped.

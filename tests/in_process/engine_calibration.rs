@@ -15,7 +15,7 @@ async fn a_fresh_engine_reports_no_evidence_and_refuses_to_fit() {
     assert!(report.fitted_temperature.is_none());
 
     let temperature = engine.temperature();
-    let err = engine.fit_calibration().unwrap_err();
+    let err = engine.fit_calibration().await.unwrap_err();
     assert!(matches!(err, Error::Conflict(_)), "{err:?}");
     assert_eq!(engine.temperature(), temperature);
     assert!(!engine.temperature_fitted());
@@ -56,7 +56,7 @@ async fn corrections_become_evidence_but_too_few_mistakes_refuse_a_fit() {
     let report = engine.calibration();
     assert!(report.evidence >= 20, "{report:?}");
     assert_eq!(report.sources.corrections, report.evidence);
-    let err = engine.fit_calibration().unwrap_err();
+    let err = engine.fit_calibration().await.unwrap_err();
     assert!(matches!(err, Error::Conflict(_)), "{err:?}");
     assert!(!engine.temperature_fitted());
     engine.shutdown().await;
@@ -69,7 +69,7 @@ async fn a_fitted_temperature_is_applied_and_survives_a_restart() {
     mislabel_views(&engine, 3).await;
     let report = engine.calibration();
     assert!(report.mistakes >= 3, "{report:?}");
-    let fit = engine.fit_calibration().unwrap();
+    let fit = engine.fit_calibration().await.unwrap();
     assert!(fit.temperature.is_finite() && fit.temperature > 0.0);
     assert_eq!(fit.evidence, report.evidence);
     assert!(engine.temperature_fitted());

@@ -405,7 +405,7 @@ impl Recognition for RecognitionService {
     ) -> Result<Response<pb::CalibrationFit>, Status> {
         let engine = acting(&self.engine, &request, "FitCalibration")?;
         observed("FitCalibration", async move {
-            Ok(blocking(move || engine.fit_calibration()).await?.into())
+            Ok(engine.fit_calibration().await?.into())
         })
         .await
     }
