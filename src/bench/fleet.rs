@@ -821,12 +821,7 @@ impl FleetReport {
     pub fn render(&self) -> String {
         use std::fmt::Write;
         let mut out = String::new();
-        let m = &self.machine;
-        let _ = writeln!(
-            out,
-            "machine: {} ({} cores), load average {:.2} before, {:.2} after",
-            m.cpu, m.cores, m.load_before, m.load_after
-        );
+        let _ = writeln!(out, "{}", self.machine.summary());
         let _ = writeln!(
             out,
             "fleet: {} on loopback, one writer (ack {}), {} replicas, {} taught views\n",

@@ -19,6 +19,14 @@ pub struct Machine {
 }
 
 impl Machine {
+    /// The report's first line: which machine, and how busy it was.
+    pub fn summary(&self) -> String {
+        format!(
+            "machine: {} ({} cores), load average {:.2} before, {:.2} after",
+            self.cpu, self.cores, self.load_before, self.load_after
+        )
+    }
+
     pub fn read() -> Self {
         let cpu = std::fs::read_to_string("/proc/cpuinfo")
             .ok()
@@ -174,12 +182,7 @@ impl BenchReport {
     /// The report as a text table.
     pub fn render(&self) -> String {
         let mut out = String::new();
-        let m = &self.machine;
-        let _ = writeln!(
-            out,
-            "machine: {} ({} cores), load average {:.2} before, {:.2} after",
-            m.cpu, m.cores, m.load_before, m.load_after
-        );
+        let _ = writeln!(out, "{}", self.machine.summary());
         let _ = writeln!(
             out,
             "server: {} taught views, {} query crops, {} consoles watching ({} events read)\n",

@@ -99,10 +99,6 @@ impl Outbound {
         let _ = self.side.send(item);
     }
 
-    pub fn published_key(&self) -> u64 {
-        *self.published.borrow()
-    }
-
     fn set_published(&self, key: u64) {
         self.published.send_if_modified(|k| {
             let moved = key > *k;

@@ -114,12 +114,6 @@ impl State {
         Ok(())
     }
 
-    /// `(p50, p99)` of the recent lags, `None` before any.
-    pub fn lag_percentiles(&self) -> Option<LagReport> {
-        let s = self.inner.lock();
-        lag_report(&s.lags_ms)
-    }
-
     pub fn report(&self) -> StateReport {
         let s = self.inner.lock();
         StateReport {
@@ -207,7 +201,7 @@ pub struct PeerReport {
 }
 
 /// This member's place in its fleet.
-#[derive(Debug, Clone, Serialize, PartialEq, utoipa::ToSchema)]
+#[derive(Debug, Clone, Default, Serialize, PartialEq, utoipa::ToSchema)]
 pub struct FleetStatus {
     /// False when the server stands alone (no `--fleet`); every other field is then absent.
     pub enabled: bool,
@@ -267,28 +261,7 @@ pub struct FleetStatus {
 
 impl FleetStatus {
     pub fn standalone() -> Self {
-        Self {
-            enabled: false,
-            role: None,
-            node: None,
-            fleet: None,
-            ack: None,
-            writer: None,
-            stream_last_seq: None,
-            position: None,
-            pending: None,
-            lag_ms: None,
-            state_hash: None,
-            hash_checks: None,
-            diverged: None,
-            divergence: None,
-            fenced: None,
-            bootstraps: None,
-            checkpoint_seq: None,
-            unreachable: None,
-            ready: None,
-            peers: None,
-        }
+        Self::default()
     }
 }
 
