@@ -7,6 +7,7 @@ use std::path::PathBuf;
 
 use crate::features::FeatureError;
 use crate::soinn::SoinnError;
+use crate::vision::frame::FrameError;
 use crate::vision::ImageError;
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
@@ -15,6 +16,9 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 pub enum Error {
     #[error("{0}")]
     InvalidImage(String),
+    /// A camera frame or one of its boxes that cannot be cut into crops; `code` is the frame error's own.
+    #[error("{message}")]
+    InvalidFrame { code: &'static str, message: String },
     #[error("{0}")]
     InvalidRequest(String),
     #[error("{0}")]
@@ -106,6 +110,7 @@ impl Error {
     pub fn code(&self) -> &'static str {
         match self {
             Error::InvalidImage(_) => "invalid_image",
+            Error::InvalidFrame { code, .. } => code,
             Error::InvalidRequest(_) => "invalid_request",
             Error::InvalidLabel(_) => "invalid_label",
             Error::InvalidVector(_) => "invalid_vector",
@@ -188,6 +193,22 @@ impl From<ImageError> for Error {
             | ImageError::EmptyDepth
             | ImageError::EmptyMask
             | ImageError::InvalidOptions(_) => Error::InvalidImage(message),
+        }
+    }
+}
+
+impl From<FrameError> for Error {
+    fn from(e: FrameError) -> Self {
+        match e {
+            FrameError::Image(e) => e.into(),
+            FrameError::SizeMismatch { .. }
+            | FrameError::OutsideFrame { .. }
+            | FrameError::TooSmall { .. }
+            | FrameError::TooManyObjects { .. }
+            | FrameError::NoObjects => Error::InvalidFrame {
+                code: e.code(),
+                message: e.to_string(),
+            },
         }
     }
 }

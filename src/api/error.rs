@@ -26,6 +26,7 @@ impl From<Error> for ApiError {
 pub fn status_of(error: &Error) -> StatusCode {
     match error {
         Error::InvalidImage(_)
+        | Error::InvalidFrame { .. }
         | Error::InvalidRequest(_)
         | Error::InvalidLabel(_)
         | Error::InvalidVector(_) => StatusCode::BAD_REQUEST,

@@ -17,13 +17,15 @@ use serde::{Deserialize, Serialize};
 /// A 16-bit depth map in millimetres; 0 marks a missing measurement.
 pub type DepthImage = ImageBuffer<Luma<u16>, Vec<u16>>;
 
-/// Which of the three images of a crop an error or an input refers to.
+/// Which image of a crop (or of a whole frame) an error or an input refers to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ImageRole {
     Rgb,
     Depth,
     Mask,
+    /// A frame's label image: one value per object.
+    Labels,
 }
 
 impl fmt::Display for ImageRole {
@@ -32,6 +34,7 @@ impl fmt::Display for ImageRole {
             ImageRole::Rgb => "rgb",
             ImageRole::Depth => "depth",
             ImageRole::Mask => "mask",
+            ImageRole::Labels => "labels",
         })
     }
 }
@@ -432,6 +435,70 @@ pub fn decode_mask(input: &ImageInput, limits: &Limits) -> Result<GrayImage, Ima
             }
             check_raw(role, *width, *height, 1, data.len(), limits)?;
             GrayImage::from_raw(*width, *height, data.clone())
+                .ok_or_else(|| ImageError::invalid(role, "raw buffer does not match its size"))
+        }
+    }
+}
+
+/// A label image: 0 is background, every other value one object.
+pub type LabelImage = ImageBuffer<Luma<u16>, Vec<u16>>;
+
+/// Decodes a frame's label image, as a segmentation module gives it: an 8- or 16-bit greyscale PNG, or a raw
+/// one-channel buffer of u8 values (width × height bytes) or little-endian u16 values (twice that). Labels
+/// are identities, not intensities, so 8-bit values are kept as they are rather than scaled to 16 bits.
+pub fn decode_labels(input: &ImageInput, limits: &Limits) -> Result<LabelImage, ImageError> {
+    let role = ImageRole::Labels;
+    match input {
+        ImageInput::Encoded(bytes) => {
+            let img = decode_encoded(
+                role,
+                bytes,
+                &[ImageFormat::Png],
+                limits,
+                |c| matches!(c, ColorType::L8 | ColorType::L16),
+                "8- or 16-bit greyscale",
+            )?;
+            let (w, h) = (img.width(), img.height());
+            let values: Vec<u16> = match img {
+                DynamicImage::ImageLuma8(i) => i.into_raw().into_iter().map(u16::from).collect(),
+                DynamicImage::ImageLuma16(i) => i.into_raw(),
+                _ => return Err(ImageError::invalid(role, "expected 8- or 16-bit greyscale")),
+            };
+            LabelImage::from_raw(w, h, values)
+                .ok_or_else(|| ImageError::invalid(role, "decoded labels do not match their size"))
+        }
+        ImageInput::Raw {
+            width,
+            height,
+            channels,
+            data,
+        } => {
+            if *channels != 1 {
+                return Err(ImageError::invalid(
+                    role,
+                    format!(
+                        "raw labels have {channels} channels, expected 1 (u8 or u16 little-endian)"
+                    ),
+                ));
+            }
+            let pixels = u64::from(*width) * u64::from(*height);
+            let wide = data.len() as u64 == pixels * 2;
+            check_raw(
+                role,
+                *width,
+                *height,
+                if wide { 2 } else { 1 },
+                data.len(),
+                limits,
+            )?;
+            let values: Vec<u16> = if wide {
+                data.chunks_exact(2)
+                    .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                    .collect()
+            } else {
+                data.iter().map(|&v| u16::from(v)).collect()
+            };
+            LabelImage::from_raw(*width, *height, values)
                 .ok_or_else(|| ImageError::invalid(role, "raw buffer does not match its size"))
         }
     }

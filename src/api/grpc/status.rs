@@ -9,6 +9,7 @@ use crate::error::Error;
 pub fn status_of(error: &Error) -> Status {
     let code = match error {
         Error::InvalidImage(_)
+        | Error::InvalidFrame { .. }
         | Error::InvalidRequest(_)
         | Error::InvalidLabel(_)
         | Error::InvalidVector(_)
