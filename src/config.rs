@@ -203,6 +203,10 @@ pub struct Config {
     #[arg(long, env = "LORE_MAX_BODY_BYTES", default_value_t = 32 * 1024 * 1024)]
     pub max_body_bytes: usize,
 
+    /// Most objects one whole-frame request may ask about (each is one RGB-D crop's pass of the network).
+    #[arg(long, env = "LORE_MAX_FRAME_OBJECTS", default_value_t = 32)]
+    pub max_frame_objects: usize,
+
     /// Largest accepted image side in pixels.
     #[arg(long, env = "LORE_MAX_IMAGE_SIDE", default_value_t = 4096)]
     pub max_image_side: u32,

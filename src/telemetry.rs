@@ -173,6 +173,7 @@ pub struct Metrics {
     /// By [`LearnerStep`], in [`LearnerStep::ALL`] order.
     learner_steps: [Histogram; 4],
     store_flush: Histogram,
+    frame_objects: Histogram,
     /// By [`AnswerSource`] then [`Outcome`], in their `ALL` orders.
     outcomes: [[IntCounter; 3]; 2],
     fleet: FleetMetrics,
@@ -458,6 +459,11 @@ impl Metrics {
             "Time one flush of the store to disk took",
             STAGE_BUCKETS,
         );
+        let frame_objects = histogram(
+            "frame_objects",
+            "Objects asked about per whole-frame request",
+            &[1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0],
+        );
         let outcomes_vec = IntCounterVec::new(
             Opts::new(
                 "classify_outcomes_total",
@@ -499,6 +505,7 @@ impl Metrics {
             Box::new(inference_failures.clone()),
             Box::new(learner_step_duration),
             Box::new(store_flush.clone()),
+            Box::new(frame_objects.clone()),
             Box::new(outcomes_vec),
         ] {
             registry
@@ -537,6 +544,7 @@ impl Metrics {
             inference_failures,
             learner_steps,
             store_flush,
+            frame_objects,
             outcomes,
         }
     }
@@ -565,6 +573,12 @@ impl Metrics {
 
     pub fn observe_store_flush(&self, took: Duration) {
         self.store_flush.observe(took.as_secs_f64());
+    }
+
+    /// One whole-frame request and how many objects it asked about (each is also counted as a
+    /// classification under `classify_outcomes_total`).
+    pub fn count_frame(&self, objects: usize) {
+        self.frame_objects.observe(objects as f64);
     }
 
     pub fn count_outcome(&self, source: AnswerSource, outcome: Outcome) {

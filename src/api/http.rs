@@ -23,6 +23,7 @@ use super::auth::Acting;
 use super::error::{error_response, ApiError, ApiJson, ApiResult, ErrorBody};
 use super::wire::{self, JsonOrForm};
 use super::{blocking, openapi};
+use crate::engine::frames::FrameAnswer;
 use crate::engine::{Classification, Engine, LearnResult};
 use crate::error::Error;
 use crate::telemetry::metrics;
@@ -46,6 +47,7 @@ pub fn api_routes() -> OpenApiRouter<Engine> {
         .routes(routes!(forget_instance))
         .routes(routes!(forget_label))
         .routes(routes!(classify))
+        .routes(routes!(classify_frame))
         .routes(routes!(learn_examples))
         .routes(routes!(correct))
         .routes(routes!(open_observation, list_observations))
@@ -492,6 +494,34 @@ async fn classify(
         }
     };
     Ok(ApiJson(engine.classify(&crop, top_k).await?))
+}
+
+/// Label every object of one aligned camera frame: the crops are cut out server-side (the depth crop from
+/// the depth frame over the same box) and run through the network together; each object gets the answer
+/// `POST /v1/classify` gives for the same crop (novel ones join the unknown queue).
+#[utoipa::path(post, path = "/v1/frames", tag = "recognition", operation_id = "classify_frame",
+    request_body(content(
+        (wire::FrameJson = "application/json"),
+        (wire::FrameForm = "multipart/form-data"),
+    )),
+    responses(
+        (status = 200, description = "One answer per object, in box order (or ascending label order)", body = FrameAnswer),
+        (status = 400, description = "`invalid_image`, `invalid_request`, `frame_size_mismatch` (depth or labels not the size of rgb), `box_outside_frame`, `box_too_small`, `too_many_objects` (over `--max-frame-objects`), `no_objects`", body = ErrorBody),
+        (status = 413, description = "`payload_too_large`: body or image too large", body = ErrorBody),
+        (status = 415, description = "`unsupported_media_type`: neither JSON nor multipart", body = ErrorBody),
+        (status = 429, description = "`overloaded`: the inference queue is full", body = ErrorBody),
+        (status = 503, description = "`not_ready` or `shutting_down`", body = ErrorBody),
+        (status = 500, description = "Model or storage failure", body = ErrorBody),
+    ))]
+async fn classify_frame(
+    State(engine): State<Engine>,
+    body: JsonOrForm<wire::FrameJson>,
+) -> ApiResult<FrameAnswer> {
+    let query = match body {
+        JsonOrForm::Json(json) => json.to_query()?,
+        JsonOrForm::Form(form) => form.frame_query()?,
+    };
+    Ok(ApiJson(engine.classify_frame(query).await?))
 }
 
 #[derive(Serialize, ToSchema)]

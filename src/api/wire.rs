@@ -9,11 +9,13 @@ use utoipa::ToSchema;
 
 use super::error::quote;
 use super::error::{ApiError, ApiJson};
+use crate::engine::frames::{FrameBox, FrameInput, FrameQuery};
 use crate::engine::unknowns::{UnknownPage, UnknownSummary};
 use crate::engine::views::ViewSummary;
 use crate::engine::{existing_label, make_label, CropInput};
 use crate::error::Error;
 use crate::soinn::Label;
+use crate::vision::frame::Region;
 use crate::vision::ImageInput;
 
 /// An image in JSON: a base64 string of a PNG/JPEG file, `{"encoded": base64}`, or raw pixels.
@@ -130,6 +132,8 @@ impl CropJson {
 #[derive(Debug, Default)]
 pub struct MultipartBody {
     pub crops: Vec<CropInput>,
+    /// A whole frame's label image (`POST /v1/frames`).
+    pub labels: Option<ImageInput>,
     pub fields: Vec<(String, String)>,
 }
 
@@ -171,6 +175,13 @@ pub async fn read_multipart(mut multipart: Multipart) -> Result<MultipartBody, E
     while let Some(field) = multipart.next_field().await.map_err(multipart_error)? {
         let name = field.name().unwrap_or_default().to_string();
         match name.as_str() {
+            "labels" => {
+                if body.labels.is_some() {
+                    return Err(Error::InvalidRequest("two `labels` parts".into()));
+                }
+                let bytes = field.bytes().await.map_err(multipart_error)?;
+                body.labels = Some(ImageInput::encoded(bytes));
+            }
             "rgb" | "depth" | "mask" => {
                 let bytes = field.bytes().await.map_err(multipart_error)?;
                 let image = ImageInput::encoded(bytes);
@@ -278,6 +289,115 @@ pub struct ClassifyJson {
     #[serde(default)]
     #[schema(minimum = 1, maximum = 100)]
     pub top_k: Option<usize>,
+}
+
+/// A box of a whole frame, in frame pixels (top-left origin), with the caller's id for it.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(as = FrameBox)]
+pub struct FrameBoxJson {
+    pub x: u32,
+    pub y: u32,
+    pub width: u32,
+    pub height: u32,
+    /// Echoed back with the box's answer (a tracker's id, say); at most 256 characters.
+    #[serde(default)]
+    pub id: Option<String>,
+}
+
+impl FrameBoxJson {
+    fn to_box(&self) -> FrameBox {
+        FrameBox {
+            region: Region {
+                x: self.x,
+                y: self.y,
+                width: self.width,
+                height: self.height,
+            },
+            id: self.id.clone(),
+        }
+    }
+}
+
+/// One aligned camera frame and the objects in it: boxes, or a label image with one value per object.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(as = FrameRequest)]
+pub struct FrameJson {
+    /// The colour frame.
+    pub rgb: ImageJson,
+    /// The depth frame aligned with it (16-bit millimetres, 0 = missing).
+    #[serde(default)]
+    pub depth: Option<ImageJson>,
+    /// A label image aligned with it: 0 background, every other value one object (8- or 16-bit PNG; raw: one
+    /// channel of u8 or of little-endian u16).
+    #[serde(default)]
+    pub labels: Option<ImageJson>,
+    /// The objects' boxes; when empty, one object per label of `labels`.
+    #[serde(default)]
+    pub boxes: Vec<FrameBoxJson>,
+    /// Categories and finest labels to rank per object (default 5).
+    #[serde(default)]
+    #[schema(minimum = 1, maximum = 100)]
+    pub top_k: Option<usize>,
+    /// Echoed back (a camera timestamp, a sequence number); at most 256 characters.
+    #[serde(default)]
+    pub frame_id: Option<String>,
+}
+
+impl FrameJson {
+    pub fn to_query(&self) -> Result<FrameQuery, Error> {
+        Ok(FrameQuery {
+            frame: FrameInput {
+                rgb: self.rgb.to_input("rgb")?,
+                depth: self
+                    .depth
+                    .as_ref()
+                    .map(|d| d.to_input("depth"))
+                    .transpose()?,
+                labels: self
+                    .labels
+                    .as_ref()
+                    .map(|l| l.to_input("labels"))
+                    .transpose()?,
+            },
+            boxes: self.boxes.iter().map(FrameBoxJson::to_box).collect(),
+            top_k: self.top_k,
+            frame_id: self.frame_id.clone(),
+        })
+    }
+}
+
+impl MultipartBody {
+    /// A whole frame from its parts: one `rgb` file (its `depth` after it), an optional `labels` file, and
+    /// the `boxes` field as a JSON array of boxes.
+    pub fn frame_query(self) -> Result<FrameQuery, Error> {
+        let top_k = form_usize(&self, "top_k")?;
+        let boxes: Vec<FrameBoxJson> = match self.field("boxes") {
+            Some(text) => serde_json::from_str(text).map_err(|e| {
+                Error::InvalidRequest(format!("`boxes` is not a JSON array of boxes: {e}"))
+            })?,
+            None => Vec::new(),
+        };
+        let frame_id = self.field("frame_id").map(str::to_string);
+        let labels = self.labels.clone();
+        let (crop, _) = self.single_crop()?;
+        if crop.mask.is_some() {
+            return Err(Error::InvalidRequest(
+                "a frame takes a `labels` part, not a `mask`".into(),
+            ));
+        }
+        Ok(FrameQuery {
+            frame: FrameInput {
+                rgb: crop.rgb,
+                depth: crop.depth,
+                labels,
+            },
+            boxes: boxes.iter().map(FrameBoxJson::to_box).collect(),
+            top_k,
+            frame_id,
+        })
+    }
 }
 
 #[derive(Debug, Deserialize, ToSchema)]
@@ -547,6 +667,31 @@ pub struct ClassifyForm {
     /// Categories and finest labels to rank (default 5).
     #[schema(minimum = 1, maximum = 100, nullable = false)]
     pub top_k: Option<usize>,
+}
+
+/// A whole frame as multipart parts (`POST /v1/frames`).
+#[derive(ToSchema)]
+#[schema(as = FrameForm)]
+pub struct FrameForm {
+    /// PNG or JPEG colour frame.
+    #[schema(value_type = String, format = Binary)]
+    pub rgb: Vec<u8>,
+    /// 16-bit PNG depth frame (millimetres) aligned with it, after `rgb`.
+    #[schema(value_type = Option<String>, format = Binary, nullable = false)]
+    pub depth: Option<Vec<u8>>,
+    /// 8- or 16-bit PNG label image aligned with it: 0 background, every other value one object.
+    #[schema(value_type = Option<String>, format = Binary, nullable = false)]
+    pub labels: Option<Vec<u8>>,
+    /// A JSON array of boxes, `[{"x": 10, "y": 20, "width": 64, "height": 48, "id": "a"}]`; when absent,
+    /// one object per label of `labels`.
+    #[schema(nullable = false)]
+    pub boxes: Option<String>,
+    /// Categories and finest labels to rank per object (default 5).
+    #[schema(minimum = 1, maximum = 100, nullable = false)]
+    pub top_k: Option<usize>,
+    /// Echoed back; at most 256 characters.
+    #[schema(nullable = false)]
+    pub frame_id: Option<String>,
 }
 
 /// Crops of one label as multipart parts (`POST /v1/examples`): one `rgb` part per example, each followed

@@ -6,6 +6,7 @@ pub mod audit;
 pub mod calibration;
 pub mod changes;
 pub mod fleet;
+pub mod frames;
 pub mod heldout;
 pub mod history;
 pub mod knowledge;

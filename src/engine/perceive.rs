@@ -114,6 +114,55 @@ impl Perceiver {
         })
     }
 
+    /// Preprocessing of crops already decoded (cut out of a frame), the CPU-bound half: call off the async
+    /// workers. Returns each crop's network inputs and preprocessing time.
+    pub fn prepare_decoded(&self, crops: &[vision::Crop]) -> Result<Vec<(Prepared, f64)>> {
+        crops
+            .iter()
+            .map(|crop| {
+                let t = Instant::now();
+                let prepared = vision::prepare(crop, &self.options).map_err(Error::from)?;
+                Ok((prepared, ms(t)))
+            })
+            .collect()
+    }
+
+    /// The vectors of several prepared crops from ONE request to the inference queue, so their images are
+    /// batched together. Timings are per crop: its own preprocessing, the shared pass's feature time.
+    pub async fn perceive_prepared(
+        &self,
+        prepared: Vec<(Prepared, f64)>,
+        lane: Lane,
+    ) -> Result<(Vec<Perceived>, f64)> {
+        let started = Instant::now();
+        let mut counts = Vec::with_capacity(prepared.len());
+        let mut reports = Vec::with_capacity(prepared.len());
+        let mut images = Vec::new();
+        for (p, preprocess_ms) in prepared {
+            let (inputs, report) = network_inputs(p);
+            counts.push(inputs.len());
+            reports.push((report, preprocess_ms));
+            images.extend(inputs);
+        }
+        let embeddings = self
+            .features
+            .embed_in(lane, images)
+            .await
+            .map_err(Error::from)?;
+        let features_ms = ms(started);
+        let mut rest = embeddings.as_slice();
+        let mut perceived = Vec::with_capacity(counts.len());
+        for (count, (report, preprocess_ms)) in counts.into_iter().zip(reports) {
+            if rest.len() < count {
+                return Err(Error::Model("the model returned too few outputs".into()));
+            }
+            let (own, tail) = rest.split_at(count);
+            rest = tail;
+            perceived.push(self.finish(own, report, [0.0, preprocess_ms, features_ms], started)?);
+        }
+        Ok((perceived, features_ms))
+    }
+
     /// Decoding and preprocessing, the CPU-bound half (call off the async workers).
     pub fn prepare(&self, crop: &CropInput) -> Result<(Prepared, f64, f64)> {
         let t0 = Instant::now();

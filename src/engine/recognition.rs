@@ -40,16 +40,39 @@ fn unix_seconds() -> u64 {
         .unwrap_or(0)
 }
 
+/// How many ranked classes to answer with: the default when none is asked for, refused outside
+/// `1..=MAX_TOP_K`.
+pub fn checked_top_k(top_k: Option<usize>) -> Result<usize> {
+    let top_k = top_k.unwrap_or(DEFAULT_TOP_K);
+    if top_k == 0 || top_k > MAX_TOP_K {
+        return Err(Error::InvalidRequest(format!(
+            "top_k must lie in 1..={MAX_TOP_K}, got {top_k}"
+        )));
+    }
+    Ok(top_k)
+}
+
 impl Engine {
     pub async fn classify(&self, crop: &CropInput, top_k: Option<usize>) -> Result<Classification> {
-        let top_k = top_k.unwrap_or(DEFAULT_TOP_K);
-        if top_k == 0 || top_k > MAX_TOP_K {
-            return Err(Error::InvalidRequest(format!(
-                "top_k must lie in 1..={MAX_TOP_K}, got {top_k}"
-            )));
-        }
+        let top_k = checked_top_k(top_k)?;
         let started = Instant::now();
         let perceived = self.perceive(crop).await?;
+        let kept = crop.clone();
+        let mut result = self
+            .answer_perceived(perceived, top_k, move || Ok(kept))
+            .await?;
+        result.timings.total_ms = ms(started);
+        Ok(result)
+    }
+
+    /// The answer to one perceived crop as a robot gets it: classified, its steps named, queued for the
+    /// tutor when it is novel (`queued_crop` makes the crop to keep, only then), and counted.
+    pub(super) async fn answer_perceived(
+        &self,
+        perceived: super::perceive::Perceived,
+        top_k: usize,
+        queued_crop: impl FnOnce() -> Result<CropInput> + Send + 'static,
+    ) -> Result<Classification> {
         let t_search = Instant::now();
         let mut result = self.classify_perceived(&perceived, top_k)?;
         let mut timings = perceived.timings;
@@ -57,22 +80,28 @@ impl Engine {
         super::speed::record_search(timings.search_ms);
         result.steps = step_names(&perceived.report);
         if result.unknown || (result.new_instance && self.config().queue_new_instances) {
-            let pending = super::unknowns::Pending {
-                crop: crop.clone(),
-                vector: perceived.vector,
-                prediction: result.stored_prediction(),
-                source: crate::store::unknowns::UnknownSource::Classify,
-                model_id: self.model_id().to_string(),
-            };
+            let (vector, prediction) = (perceived.vector, result.stored_prediction());
             // Queueing flushes the store; off the async workers like every other blocking store write.
             let engine = self.clone();
-            result.unknown_id = tokio::task::spawn_blocking(move || engine.queue_unknown(pending))
-                .await
-                .ok()
-                .flatten()
-                .map(|q| q.id);
+            result.unknown_id = tokio::task::spawn_blocking(move || {
+                let crop = queued_crop()
+                    .map_err(
+                        |e| tracing::warn!(error = %e, "cannot keep a novel crop for the tutor"),
+                    )
+                    .ok()?;
+                engine.queue_unknown(super::unknowns::Pending {
+                    crop,
+                    vector,
+                    prediction,
+                    source: crate::store::unknowns::UnknownSource::Classify,
+                    model_id: engine.model_id().to_string(),
+                })
+            })
+            .await
+            .ok()
+            .flatten()
+            .map(|q| q.id);
         }
-        timings.total_ms = ms(started);
         result.timings = timings;
         self.counters().add_classification();
         crate::telemetry::metrics().count_outcome(

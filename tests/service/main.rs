@@ -11,6 +11,7 @@ mod auth_e2e;
 mod bench_command;
 mod calibration_e2e;
 mod console_api_e2e;
+mod frames_e2e;
 mod modality_e2e;
 mod observe_e2e;
 mod recognition_e2e;

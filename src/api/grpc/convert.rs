@@ -7,6 +7,7 @@ use super::pb;
 use crate::engine::calibration::{
     AnswerReliability, CalibrationFit, CalibrationReport, HeldOutSummary, LevelSummary,
 };
+use crate::engine::frames::{FrameAnswer, FrameBox, FrameInput, FrameQuery, FrameRegion};
 use crate::engine::observe::{ObservationClosed, ObservationOpened};
 use crate::engine::teach::{TeachCommitted, TeachStatus};
 use crate::engine::unknowns::{LabelledUnknown, SourceInfo, UnknownPage, UnknownSummary};
@@ -18,6 +19,7 @@ use crate::error::Error;
 use crate::observe::{BeliefReport, ObservationStop, ObservePolicy, StepRule, Viewpoint};
 use crate::soinn::Label;
 use crate::teach::{Selection, StopRule, TeachPolicy, TeachReport};
+use crate::vision::frame::Region;
 use crate::vision::{AugmentOptions, ImageInput};
 
 // --- requests ---------------------------------------------------------------------------------------------
@@ -76,6 +78,43 @@ pub fn predicted_label(label: Option<pb::Label>) -> Result<Option<Label>, Error>
 }
 
 /// A count where 0 stands for "the default".
+/// A whole-frame request; the frame and its colour image are required.
+pub fn frame_query(request: pb::ClassifyFrameRequest) -> Result<FrameQuery, Error> {
+    let frame = request
+        .frame
+        .ok_or_else(|| Error::InvalidRequest("`frame` is required".into()))?;
+    let boxes = request
+        .boxes
+        .into_iter()
+        .enumerate()
+        .map(|(index, b)| {
+            let region = b.region.ok_or_else(|| {
+                Error::InvalidRequest(format!("`boxes[{index}].region` is required"))
+            })?;
+            Ok(FrameBox {
+                region: Region {
+                    x: region.x,
+                    y: region.y,
+                    width: region.width,
+                    height: region.height,
+                },
+                id: (!b.id.is_empty()).then_some(b.id),
+            })
+        })
+        .collect::<Result<Vec<_>, Error>>()?;
+    Ok(FrameQuery {
+        frame: FrameInput {
+            rgb: image(frame.rgb, "frame.rgb")?
+                .ok_or_else(|| Error::InvalidRequest("`frame.rgb` is required".into()))?,
+            depth: image(frame.depth, "frame.depth")?,
+            labels: image(frame.labels, "frame.labels")?,
+        },
+        boxes,
+        top_k: nonzero(request.top_k),
+        frame_id: (!request.frame_id.is_empty()).then_some(request.frame_id),
+    })
+}
+
 pub fn nonzero(value: u32) -> Option<usize> {
     (value > 0).then_some(value as usize)
 }
@@ -296,6 +335,44 @@ impl From<Classification> for pb::ClassifyResponse {
             new_instance: c.new_instance,
             new_instance_score: c.new_instance_score,
             compared_on: c.compared_on.to_string(),
+        }
+    }
+}
+
+impl From<FrameRegion> for pb::Region {
+    fn from(r: FrameRegion) -> Self {
+        pb::Region {
+            x: r.x,
+            y: r.y,
+            width: r.width,
+            height: r.height,
+        }
+    }
+}
+
+impl From<FrameAnswer> for pb::ClassifyFrameResponse {
+    fn from(a: FrameAnswer) -> Self {
+        let t = a.timings;
+        pb::ClassifyFrameResponse {
+            frame_id: a.frame_id.unwrap_or_default(),
+            objects: a
+                .objects
+                .into_iter()
+                .map(|o| pb::FrameObjectAnswer {
+                    id: o.id.unwrap_or_default(),
+                    region: Some(o.region.into()),
+                    label: o.label.map(u32::from).unwrap_or(0),
+                    answer: Some(o.answer.into()),
+                })
+                .collect(),
+            timings: Some(pb::FrameTimings {
+                decode_ms: t.decode_ms,
+                cut_ms: t.cut_ms,
+                preprocess_ms: t.preprocess_ms,
+                features_ms: t.features_ms,
+                search_ms: t.search_ms,
+                total_ms: t.total_ms,
+            }),
         }
     }
 }

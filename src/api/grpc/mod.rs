@@ -34,6 +34,9 @@ pub mod pb {
 pub use pb::recognition_client::RecognitionClient;
 pub use pb::recognition_server::{Recognition, RecognitionServer};
 
+/// Frames of one `ClassifyFrames` stream being worked on at once.
+const FRAMES_IN_FLIGHT: usize = 2;
+
 pub struct RecognitionService {
     engine: Engine,
 }
@@ -98,6 +101,62 @@ impl Recognition for RecognitionService {
             Ok(engine.classify(&crop, top_k).await?.into())
         })
         .await
+    }
+
+    async fn classify_frame(
+        &self,
+        request: Request<pb::ClassifyFrameRequest>,
+    ) -> Result<Response<pb::ClassifyFrameResponse>, Status> {
+        let engine = acting(&self.engine, &request, "ClassifyFrame")?;
+        observed("ClassifyFrame", async move {
+            let query = convert::frame_query(request.into_inner())?;
+            Ok(engine.classify_frame(query).await?.into())
+        })
+        .await
+    }
+
+    type ClassifyFramesStream = std::pin::Pin<
+        Box<dyn futures::Stream<Item = Result<pb::ClassifyFrameResponse, Status>> + Send>,
+    >;
+
+    async fn classify_frames(
+        &self,
+        request: Request<tonic::Streaming<pb::ClassifyFrameRequest>>,
+    ) -> Result<Response<Self::ClassifyFramesStream>, Status> {
+        use futures::StreamExt;
+        let engine = acting(&self.engine, &request, "ClassifyFrames")?;
+        let started = Instant::now();
+        // Two frames in flight: the next one is decoded, cut and preprocessed while the network runs on
+        // this one, and the answers still leave in the order the frames came.
+        let answers = request
+            .into_inner()
+            .map(move |message| {
+                let engine = engine.clone();
+                async move {
+                    let query = convert::frame_query(message?).map_err(|e| status_of(&e))?;
+                    let answer = engine
+                        .classify_frame(query)
+                        .await
+                        .map_err(|e| status_of(&e))?;
+                    Ok::<_, Status>(pb::ClassifyFrameResponse::from(answer))
+                }
+            })
+            .buffered(FRAMES_IN_FLIGHT);
+        let stream = async_stream::stream! {
+            futures::pin_mut!(answers);
+            let mut code = tonic::Code::Ok;
+            while let Some(answer) = answers.next().await {
+                let failed = answer.as_ref().err().map(Status::code);
+                yield answer;
+                if let Some(failed) = failed {
+                    // The first refused frame ends the stream with its status.
+                    code = failed;
+                    break;
+                }
+            }
+            metrics().observe_grpc("ClassifyFrames", &format!("{code:?}"), started.elapsed());
+        };
+        Ok(Response::new(Box::pin(stream)))
     }
 
     async fn learn_examples(
