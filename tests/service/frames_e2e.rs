@@ -15,6 +15,16 @@ use reqwest::blocking::{multipart, Client};
 use serde_json::{json, Value};
 
 type Depth = ImageBuffer<Luma<u16>, Vec<u16>>;
+/// x, y, width, height in frame pixels.
+type Box2 = (u32, u32, u32, u32);
+
+/// A composed frame: colour, depth, the label image, and the objects' boxes.
+struct Composed {
+    rgb: RgbImage,
+    depth: Depth,
+    labels: GrayImage,
+    boxes: Vec<Box2>,
+}
 
 const FRAME_WIDTH: u32 = 640;
 const FRAME_HEIGHT: u32 = 480;
@@ -83,9 +93,8 @@ fn part(path: &std::path::Path) -> multipart::Part {
 }
 
 /// A synthetic frame: a textured background without depth, and the crops pasted side by side (colour and
-/// depth at the same place). Returns the frame, its depth, the label image (object k is label k + 1 on its
-/// mask's pixels) and the boxes.
-fn compose(objects: &[&Crop]) -> (RgbImage, Depth, GrayImage, Vec<(u32, u32, u32, u32)>) {
+/// depth at the same place); in the label image object k is label k + 1 on its mask's pixels.
+fn compose(objects: &[&Crop]) -> Composed {
     let mut rgb = RgbImage::from_fn(FRAME_WIDTH, FRAME_HEIGHT, |x, y| {
         let v = 90 + ((x * 7 + y * 3) % 40) as u8;
         Rgb([v, v.wrapping_add(10), v])
@@ -115,7 +124,12 @@ fn compose(objects: &[&Crop]) -> (RgbImage, Depth, GrayImage, Vec<(u32, u32, u32
         x += c.width() + 8;
         row_height = row_height.max(c.height());
     }
-    (rgb, depth, labels, boxes)
+    Composed {
+        rgb,
+        depth,
+        labels,
+        boxes,
+    }
 }
 
 fn png(image: image::DynamicImage) -> Vec<u8> {
@@ -130,7 +144,7 @@ fn b64(bytes: &[u8]) -> String {
     base64::engine::general_purpose::STANDARD.encode(bytes)
 }
 
-fn frame_json(rgb: &RgbImage, depth: &Depth, boxes: &[(u32, u32, u32, u32)]) -> Value {
+fn frame_json(rgb: &RgbImage, depth: &Depth, boxes: &[Box2]) -> Value {
     json!({
         "rgb": b64(&png(rgb.clone().into())),
         "depth": b64(&png(image::DynamicImage::ImageLuma16(depth.clone()))),
@@ -234,7 +248,12 @@ fn frames_answer_each_object_as_its_crop_alone() {
     // A fifth object: a second unseen view of the first category.
     asked.push(&crops[0][crops[0].len() - 1]);
     server.settle(&http);
-    let (rgb, depth, labels, boxes) = compose(&asked);
+    let Composed {
+        rgb,
+        depth,
+        labels,
+        boxes,
+    } = compose(&asked);
 
     // By boxes, as JSON.
     let (status, answer) = post_frame(&http, &server, &frame_json(&rgb, &depth, &boxes));
@@ -320,7 +339,7 @@ fn frames_answer_each_object_as_its_crop_alone() {
             width: FRAME_WIDTH,
             height: FRAME_HEIGHT,
             channels: 3,
-            data: rgb.as_raw().clone().into(),
+            data: rgb.as_raw().clone(),
         })),
     };
     let raw_depth = pb::Image {
@@ -332,11 +351,10 @@ fn frames_answer_each_object_as_its_crop_alone() {
                 .as_raw()
                 .iter()
                 .flat_map(|v| v.to_le_bytes())
-                .collect::<Vec<u8>>()
-                .into(),
+                .collect::<Vec<u8>>(),
         })),
     };
-    let request = |frame_id: &str, boxes: &[(u32, u32, u32, u32)]| pb::ClassifyFrameRequest {
+    let request = |frame_id: &str, boxes: &[Box2]| pb::ClassifyFrameRequest {
         frame: Some(pb::Frame {
             rgb: Some(raw_rgb.clone()),
             depth: Some(raw_depth.clone()),
