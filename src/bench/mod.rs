@@ -9,6 +9,7 @@
 
 pub mod bare;
 pub mod fleet;
+pub mod frames;
 pub mod load;
 pub mod report;
 pub mod stats;
@@ -54,6 +55,9 @@ pub struct BenchArgs {
     /// Timed requests of each single-client phase (and bare-model runs per batch size and round).
     #[arg(long, default_value_t = 300)]
     pub requests: usize,
+    /// Objects per frame of the whole-frame phases (query crops pasted into one 640×480 frame).
+    #[arg(long, default_value_t = 5)]
+    pub frame_objects: usize,
     /// Concurrent clients of the throughput phases.
     #[arg(long, default_value_t = 4)]
     pub clients: usize,
@@ -182,6 +186,31 @@ fn measure(args: &BenchArgs) -> anyhow::Result<BenchReport> {
             grpc_robot.classify(&queries[i % queries.len()])
         })?);
     }
+    let frame_phases = [
+        format!("http rgbd frame {} objects", args.frame_objects),
+        format!("grpc rgbd frame {} objects", args.frame_objects),
+    ];
+    if frame_phases.iter().any(|p| wanted(p)) {
+        let loads = frames::frames(&queries, args.frame_objects, 40)?;
+        let http_frames = frames::HttpFrameRobot::new(&url)?;
+        let mut grpc_frames = frames::GrpcFrameRobot::new(&grpc)?;
+        for frame in loads.iter().take(WARM_UP_REQUESTS / 4) {
+            http_frames.classify(frame)?;
+            grpc_frames.classify(frame)?;
+        }
+        if wanted(&frame_phases[0]) {
+            eprintln!("{}", frame_phases[0]);
+            phases.push(sequential(&frame_phases[0], args.requests, |i| {
+                http_frames.classify(&loads[i % loads.len()])
+            })?);
+        }
+        if wanted(&frame_phases[1]) {
+            eprintln!("{}", frame_phases[1]);
+            phases.push(sequential(&frame_phases[1], args.requests, |i| {
+                grpc_frames.classify(&loads[i % loads.len()])
+            })?);
+        }
+    }
     if wanted("http rgb 1 client") {
         eprintln!("http rgb 1 client");
         phases.push(sequential("http rgb 1 client", args.requests, |i| {
@@ -237,6 +266,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<BenchReport> {
         clients: args.clients,
         consoles: args.consoles,
         console_events,
+        frame_objects: args.frame_objects,
         taught_views: taught.len(),
         query_crops: queries.len(),
         bare: bare::BareModel::pooled(&rounds, runtime)?,

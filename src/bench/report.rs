@@ -111,6 +111,8 @@ pub struct BenchReport {
     /// Consoles watching throughout (event streams held open), and the events they read.
     pub consoles: usize,
     pub console_events: u64,
+    /// Objects per frame of the whole-frame phases.
+    pub frame_objects: usize,
     pub taught_views: usize,
     pub query_crops: usize,
     pub bare: BareModel,
@@ -163,6 +165,21 @@ impl BenchReport {
                     &format!("{phase} frames/s / {what}"),
                     p.frames_per_s / floor,
                     0.8,
+                ));
+            }
+        }
+        // A frame's objects go through the network as one request: the goal is what batching saves a robot
+        // over posting its crops one by one.
+        for transport in ["http", "grpc"] {
+            let frame = format!("{transport} rgbd frame {} objects", self.frame_objects);
+            if let (Some(frame), Some(crop)) = (
+                self.phase(&frame),
+                self.phase(&format!("{transport} rgbd 1 client")),
+            ) {
+                goals.push(Goal::at_most(
+                    &format!("{} p50 / {} p50", frame.name, crop.name),
+                    frame.latency.p50_ms / crop.latency.p50_ms,
+                    1.6,
                 ));
             }
         }
