@@ -85,3 +85,24 @@ def test_frame_refusals_carry_their_codes(client: Client) -> None:
     with pytest.raises(InvalidInputError) as sizes:
         client.classify_frame(rgb, small_depth, boxes=[(0, 0, 50, 50)])
     assert sizes.value.code == "frame_size_mismatch"
+
+
+def test_label_image_cuts_one_object_per_label(client: Client) -> None:
+    rgb, depth, placed = _frame()
+    labels = blank(FRAME_W, FRAME_H, 1)
+    # Label values out of placement order: the answers come in ascending label order.
+    values = (3, 1, 2)
+    for value, (crop, _, box) in zip(values, placed):
+        fill = RawImage(crop.width, crop.height, 1, bytes([value]) * (crop.width * crop.height))
+        paste(labels, FRAME_W, 1, fill, box.x, box.y)
+    result = client.classify_frame(rgb, depth, labels=RawImage(FRAME_W, FRAME_H, 1, bytes(labels)))
+    assert [o.label for o in result.objects] == [1, 2, 3]
+    for obj in result.objects:
+        crop, crop_depth, box = placed[values.index(obj.label or 0)]
+        assert (obj.region.x, obj.region.y, obj.region.width, obj.region.height) == (
+            box.x, box.y, box.width, box.height,
+        )
+        full = RawImage(crop.width, crop.height, 1, b"\xff" * (crop.width * crop.height))
+        alone = client.classify(crop, crop_depth, full)
+        assert (obj.answer.category, obj.answer.instance) == (alone.category, alone.instance)
+        assert obj.answer.confidence == pytest.approx(alone.confidence, abs=1e-4)

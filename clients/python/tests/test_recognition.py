@@ -48,6 +48,18 @@ def test_classify_unseen_instances_of_learned_categories(taught: Client) -> None
     assert answers[True] >= 0.8 * sum(answers.values()), answers
 
 
+def test_stats_count_what_was_done(taught: Client) -> None:
+    before = taught.stats()
+    assert before.classes >= 2 and before.nodes > 0 and before.bytes_on_disk > 0
+    assert before.stored_views == sum(len(taught.views(c.category)) for c in taught.classes())
+    taught.classify(eth80_files("apple", "apple3")[3])
+    taught.classify(eth80_files("apple", "apple3")[5])
+    after = taught.stats()
+    assert after.classifications == before.classifications + 2
+    assert after.stored_views == before.stored_views
+    assert after.model_id.startswith("efficientnet-lite0")
+
+
 def test_learned_view_is_recognised_as_its_instance(taught: Client) -> None:
     answer = taught.classify(eth80_files("car", "car1")[0])
     assert (answer.category, answer.instance) == ("car", "car1")
