@@ -21,6 +21,8 @@ def client(server: LoreServer) -> Client:
         pytest.skip(f"this lore binary ({server.url}) has no POST /v1/frames yet")
     for obj in OBJECTS:
         client.learn(f"wa-{obj[:-2]}", obj, washington_views(obj, 1, every=4))
+    # Confidences are compared across calls: the held-out calibration must have caught up with the learning.
+    client.wait_calibrated()
     return client
 
 
@@ -31,7 +33,8 @@ def _frame() -> Tuple[RawImage, RawImage, List[Tuple[RawImage, RawImage, FrameBo
     placed: List[Tuple[RawImage, RawImage, FrameBox]] = []
     x = 10
     for obj in OBJECTS:
-        view = washington_views(obj, 2, every=10)[1]
+        # Not one of the views learned (every fourth); banana has the first camera height only.
+        view = washington_views(obj, 1)[2]
         assert view.depth is not None
         crop, crop_depth = read_png(str(view.rgb)), read_png(str(view.depth))
         y = 20 + 10 * len(placed)
@@ -60,7 +63,8 @@ def test_frame_answers_equal_per_crop_answers(client: Client) -> None:
         alone = client.classify(crop, crop_depth, top_k=2)
         assert (obj.answer.category, obj.answer.instance) == (alone.category, alone.instance)
         assert obj.answer.confidence == pytest.approx(alone.confidence, abs=1e-4)
-        assert obj.answer.unknown == alone.unknown and obj.answer.new_instance == alone.new_instance
+        # Novelty verdicts are left out: a novel object joins the unknown queue, which makes the server refit
+        # its held-out thresholds, so the same crop's novelty score may move between two calls.
         assert [c.category for c in obj.answer.top_k] == [c.category for c in alone.top_k]
         right += obj.answer.category == f"wa-{(box.id or '')[:-2]}"
     assert right >= 2, [(o.id, o.answer.category) for o in result.objects]

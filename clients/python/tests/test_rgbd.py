@@ -18,6 +18,8 @@ def client(server: LoreServer) -> Client:
         assert views and all(v.depth is not None for v in views)
         results = client.learn(f"wa-{obj[:-2]}", obj, views)
         assert len(results) == len(views)
+    # Confidences are compared across calls: the held-out calibration must have caught up with the learning.
+    client.wait_calibrated()
     return client
 
 
@@ -45,7 +47,9 @@ def test_raw_pixels_answer_as_the_png_files(client: Client) -> None:
     for other in (from_raw, from_tuple, from_bytes):
         assert (other.category, other.instance) == (from_files.category, from_files.instance)
         assert other.confidence == pytest.approx(from_files.confidence, abs=1e-6)
-        assert other.unknown_score == pytest.approx(from_files.unknown_score, abs=1e-6)
+        # Not the novelty scores: queueing a novel crop makes the server refit its held-out thresholds, so
+        # the same crop's unknown_score may move between two calls.
+        assert [c.category for c in other.top_k] == [c.category for c in from_files.top_k]
     # A raw image whose data is a byte short is refused, not guessed at.
     with pytest.raises(InvalidInputError) as refused:
         client.classify(RawImage(rgb.width, rgb.height, 3, rgb.data[:-1]))

@@ -13,6 +13,8 @@ def client(server: LoreServer) -> Client:
     client = Client(server.url)
     for category in ("cup", "apple", "car"):
         client.learn(category, f"{category}1", eth80_files(category, f"{category}1")[::2])
+    # Novelty thresholds come from the held-out calibration: let it catch up with the learning first.
+    client.wait_calibrated()
     return client
 
 

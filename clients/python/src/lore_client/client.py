@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import ssl
+import time
 from typing import (
     Any,
     Callable,
@@ -289,6 +290,18 @@ class Client:
 
     def stats(self) -> Stats:
         return Stats.from_json(self._json("GET", "/v1/stats"))
+
+    def wait_calibrated(self, timeout: float = 30.0, interval: float = 0.1) -> Stats:
+        """Waits until the held-out calibration describes the network as it is now, so that the same crop
+        gets the same confidence from one call to the next (needs an operator's key, as ``stats``)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            stats = self.stats()
+            if stats.calibration_current:
+                return stats
+            if time.monotonic() >= deadline:
+                raise errors.TimeoutError(None, "timeout", f"calibration not current after {timeout} s")
+            time.sleep(interval)
 
     # -- teaching sessions
 

@@ -510,12 +510,16 @@ class Stats:
     unknowns_queued: int
     classifications: int
     corrections: int
+    #: Whether the held-out calibration describes the network as it is now (it is refitted shortly after
+    #: learning goes quiet; until then confidences may still move).
+    calibration_current: bool
     raw: Json = field(repr=False, compare=False)
 
     @classmethod
     def from_json(cls, data: Json) -> Stats:
         accuracy = dict(data.get("accuracy", {}))
         unknowns = dict(data.get("unknowns", {}))
+        held_out = dict(dict(data.get("calibration", {})).get("held_out") or {})
         return cls(
             classes=int(data["classes"]),
             labels=int(data["labels"]),
@@ -529,6 +533,7 @@ class Stats:
             unknowns_queued=int(unknowns.get("queued", 0)),
             classifications=int(accuracy.get("classifications", 0)),
             corrections=int(accuracy.get("corrections", 0)),
+            calibration_current=bool(held_out.get("current", True)),
             raw=data,
         )
 
