@@ -1,4 +1,4 @@
-"""Teaching and observation sessions through the loop helpers, on ETH-80 views with their viewpoints."""
+"""Teaching and observation sessions through `teach` and `observe`, on ETH-80 views with viewpoints."""
 
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ def test_teach_stops_before_the_views_run_out_and_keeps_only_trained_views(clien
     result = client.teach(("cup", "cup3"), arriving())
 
     assert result.offered < len(views), "the session never plateaued on 41 views"
-    # The helper stopped reading the robot's views as soon as the server said so.
+    # `teach` stopped reading the robot's views as soon as the server said so.
     assert len(pulled) == result.offered
     assert not result.status.capture_more
     assert result.status.state == "plateaued" and result.status.stop == "plateau"
@@ -104,7 +104,7 @@ def test_observe_follows_next_view_until_done(client: Client) -> None:
     assert result.closed.category == "apple"
     assert result.closed.views == len(steps)
     assert [s.views for s in steps] == list(range(1, len(steps) + 1))
-    # Every step but the last suggested where to look, and the helper went there.
+    # Every step but the last suggested where to look, and `observe` went there.
     assert len(asked) == len(steps) - 1
     for step, suggestion in zip(steps, asked):
         assert step.next_view == suggestion
