@@ -67,7 +67,11 @@ impl FrameLoad {
         Ok(Some(Self {
             rgb_png: png(rgb.clone().into())?,
             depth_png: png(image::DynamicImage::ImageLuma16(depth.clone()))?,
-            depth_raw: depth.as_raw().iter().flat_map(|v| v.to_le_bytes()).collect(),
+            depth_raw: depth
+                .as_raw()
+                .iter()
+                .flat_map(|v| v.to_le_bytes())
+                .collect(),
             rgb_raw: rgb.into_raw(),
             boxes,
         }))

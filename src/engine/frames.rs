@@ -102,7 +102,7 @@ pub struct FrameTimings {
     pub decode_ms: f64,
     /// Cutting the crops out of the frame.
     pub cut_ms: f64,
-    /// Preprocessing of all the crops.
+    /// Preprocessing of all the crops (wall time: they are prepared two at a time).
     pub preprocess_ms: f64,
     /// The one pass of the network over every crop's images.
     pub features_ms: f64,
@@ -147,7 +147,7 @@ impl Engine {
         let max_objects = self.config().max_frame_objects;
         let perceiver = self.perceiver().clone();
         let frame = query.frame;
-        let (objects, prepared, decode_ms, cut_ms) = tokio::task::spawn_blocking(move || {
+        let (objects, prepared, stage_ms) = tokio::task::spawn_blocking(move || {
             let t0 = Instant::now();
             let decoded = decode_frame(
                 &frame.rgb,
@@ -159,13 +159,14 @@ impl Engine {
             let t1 = Instant::now();
             let objects = cut_objects(&decoded, &regions, max_objects, &limits)?;
             let cut_ms = ms(t1);
+            let t2 = Instant::now();
             let crops: Vec<vision::Crop> = objects.iter().map(|o| o.crop.clone()).collect();
             let prepared = perceiver.prepare_decoded(&crops)?;
-            Ok::<_, Error>((objects, prepared, decode_ms, cut_ms))
+            Ok::<_, Error>((objects, prepared, [decode_ms, cut_ms, ms(t2)]))
         })
         .await
         .map_err(|e| Error::Internal(format!("frame preprocessing task failed: {e}")))??;
-        let preprocess_ms = prepared.iter().map(|(_, t)| t).sum();
+        let [decode_ms, cut_ms, preprocess_ms] = stage_ms;
         let (perceived, features_ms) = self
             .perceiver()
             .perceive_prepared(prepared, Lane::Recognition)

@@ -117,14 +117,32 @@ impl Perceiver {
     /// Preprocessing of crops already decoded (cut out of a frame), the CPU-bound half: call off the async
     /// workers. Returns each crop's network inputs and preprocessing time.
     pub fn prepare_decoded(&self, crops: &[vision::Crop]) -> Result<Vec<(Prepared, f64)>> {
-        crops
-            .iter()
-            .map(|crop| {
-                let t = Instant::now();
-                let prepared = vision::prepare(crop, &self.options).map_err(Error::from)?;
-                Ok((prepared, ms(t)))
-            })
-            .collect()
+        let prepare = |crops: &[vision::Crop]| -> Result<Vec<(Prepared, f64)>> {
+            crops
+                .iter()
+                .map(|crop| {
+                    let t = Instant::now();
+                    let prepared = vision::prepare(crop, &self.options).map_err(Error::from)?;
+                    Ok((prepared, ms(t)))
+                })
+                .collect()
+        };
+        if crops.len() < 2 {
+            return prepare(crops);
+        }
+        // The network waits for every crop of the frame, so the crops are prepared on two threads (the
+        // machines lore targets have two cores or more).
+        let (first, second) = crops.split_at(crops.len().div_ceil(2));
+        std::thread::scope(|scope| {
+            let other = scope.spawn(|| prepare(second));
+            let mut prepared = prepare(first)?;
+            prepared.extend(
+                other
+                    .join()
+                    .map_err(|_| Error::Internal("crop preprocessing panicked".into()))??,
+            );
+            Ok(prepared)
+        })
     }
 
     /// The vectors of several prepared crops from ONE request to the inference queue, so their images are
