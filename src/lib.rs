@@ -19,6 +19,7 @@ pub mod fleet;
 pub mod logging;
 pub mod observe;
 pub mod openset;
+pub mod ros2;
 pub mod soinn;
 pub mod store;
 pub mod teach;

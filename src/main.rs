@@ -131,6 +131,12 @@ enum Command {
     /// Measure the classify path against the bare feature model in one run: starts a real server on loopback,
     /// drives it over HTTP and gRPC as robots do, and prints every latency and throughput ratio.
     Bench(Box<lore::bench::BenchArgs>),
+    /// Run a ROS 2 node: classify the boxes of a detector topic with a running server (gRPC), publish the
+    /// answers as vision_msgs/Detection2DArray, and run teaching and observation sessions from services.
+    Ros2(Box<lore::ros2::node::NodeArgs>),
+    /// Run a rosbag2 recording (sqlite3 or MCAP) through the ROS 2 node's pipeline against a running server
+    /// and write the answers as JSON lines and/or an MCAP bag; prints a summary.
+    Replay(Box<lore::ros2::replay::ReplayArgs>),
     /// Manage API keys.
     Keys {
         #[command(subcommand)]
@@ -238,15 +244,38 @@ fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
 }
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
-    lore::client::use_tls(lore::client::TlsFiles {
+    let tls = lore::client::TlsFiles {
         ca_cert: cli.tls.ca_cert,
         client_cert: cli.tls.client_cert,
         client_key: cli.tls.client_key,
-    })?;
-    if let Some(key) = cli.api_key {
+    };
+    lore::client::use_tls(tls.clone())?;
+    if let Some(key) = cli.api_key.clone() {
         lore::client::set_api_key(key);
     }
+    let api_key = cli.api_key.as_deref();
     match cli.command {
+        Command::Ros2(args) => {
+            lore::logging::init("info", config::LogFormat::Text);
+            lore::ros2::node::run(&args, &tls, api_key)?;
+        }
+        Command::Replay(args) => {
+            lore::logging::init("warn", config::LogFormat::Text);
+            let summary = lore::ros2::replay::run(&args, &tls, api_key)?;
+            eprintln!(
+                "replayed {} file(s): {} output message(s), {} object(s), {} detection message(s) unmatched, in {:.1} s",
+                summary.files,
+                summary.outputs,
+                summary.objects,
+                summary.sync.unmatched_detections,
+                summary.seconds
+            );
+            if args.jsonl.as_ref().is_some_and(|p| p.as_os_str() == "-") {
+                eprintln!("{}", serde_json::to_string_pretty(&summary)?);
+            } else {
+                print_json(&summary)?;
+            }
+        }
         Command::Keys {
             action: KeysAction::New { name, role },
         } => {

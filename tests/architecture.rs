@@ -33,8 +33,9 @@ const LAYERS: &[&[&str]] = &[
     &["engine", "logging"],
     // Front-ends and the research harness, which drive the engine.
     &["api", "eval"],
-    // The speed benchmark: drives a server through the front-ends' own client and the research harness's launcher.
-    &["bench"],
+    // The speed benchmark: drives a server through the front-ends' own client and the research harness's launcher;
+    // the ROS 2 node and rosbag2 replay, which drive a server through the gRPC client.
+    &["bench", "ros2"],
 ];
 
 /// The crate roots: they declare every module and may use any.
