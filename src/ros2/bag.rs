@@ -17,10 +17,7 @@ pub struct BagMessage {
 
 /// The storage files of a bag, in order.
 pub fn storage_files(bag: &Path) -> anyhow::Result<Vec<PathBuf>> {
-    let is_storage = |p: &Path| {
-        p.extension()
-            .is_some_and(|e| e == "db3" || e == "mcap")
-    };
+    let is_storage = |p: &Path| p.extension().is_some_and(|e| e == "db3" || e == "mcap");
     if bag.is_file() {
         if !is_storage(bag) {
             bail!(
@@ -37,7 +34,10 @@ pub fn storage_files(bag: &Path) -> anyhow::Result<Vec<PathBuf>> {
         .collect();
     // Split files sort by their number, not as text (NAME_10 after NAME_9).
     files.sort_by_key(|p| {
-        let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        let stem = p
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
         let number = stem
             .rsplit('_')
             .next()
@@ -69,8 +69,9 @@ fn read_sqlite(
     topics: &[&str],
     each: &mut dyn FnMut(BagMessage) -> anyhow::Result<()>,
 ) -> anyhow::Result<()> {
-    let db = rusqlite::Connection::open_with_flags(file, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
-        .with_context(|| format!("cannot open {}", file.display()))?;
+    let db =
+        rusqlite::Connection::open_with_flags(file, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
+            .with_context(|| format!("cannot open {}", file.display()))?;
     let mut statement = db
         .prepare(
             "SELECT topics.name, topics.serialization_format, messages.timestamp, messages.data \

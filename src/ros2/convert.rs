@@ -20,7 +20,10 @@ pub const NEW_INSTANCE_CLASS: &str = "new_instance";
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum ConvertError {
     #[error("unsupported {role} encoding `{encoding}` (colour: rgb8, bgr8, rgba8, bgra8, mono8; depth: 16UC1 in millimetres, 32FC1 in metres)")]
-    Encoding { role: &'static str, encoding: String },
+    Encoding {
+        role: &'static str,
+        encoding: String,
+    },
     #[error("{role} image {width}x{height} with step {step} needs {needed} bytes, has {got}")]
     Size {
         role: &'static str,
@@ -179,8 +182,8 @@ pub fn iou(a: &Region, b: &Region) -> f64 {
         return 0.0;
     }
     let inter = f64::from(x1 - x0) * f64::from(y1 - y0);
-    let union = f64::from(a.width) * f64::from(a.height) + f64::from(b.width) * f64::from(b.height)
-        - inter;
+    let union =
+        f64::from(a.width) * f64::from(a.height) + f64::from(b.width) * f64::from(b.height) - inter;
     inter / union
 }
 

@@ -15,7 +15,11 @@ pub mod sync;
 #[derive(clap::Args, Debug, Clone)]
 pub struct Topics {
     /// Colour image (sensor_msgs/Image: rgb8, bgr8, rgba8, bgra8 or mono8).
-    #[arg(long, env = "LORE_ROS_COLOR_TOPIC", default_value = "/camera/color/image_raw")]
+    #[arg(
+        long,
+        env = "LORE_ROS_COLOR_TOPIC",
+        default_value = "/camera/color/image_raw"
+    )]
     pub color_topic: String,
     /// Depth image registered to the colour one (sensor_msgs/Image: 16UC1 millimetres or 32FC1 metres).
     #[arg(
@@ -28,7 +32,11 @@ pub struct Topics {
     #[arg(long, env = "LORE_ROS_DETECTIONS_TOPIC", default_value = "/detections")]
     pub detections_topic: String,
     /// lore's answers (vision_msgs/Detection2DArray).
-    #[arg(long, env = "LORE_ROS_OUTPUT_TOPIC", default_value = "/lore/detections")]
+    #[arg(
+        long,
+        env = "LORE_ROS_OUTPUT_TOPIC",
+        default_value = "/lore/detections"
+    )]
     pub output_topic: String,
     /// Largest stamp difference between the detections and each image of a matched triple.
     #[arg(long, env = "LORE_ROS_SYNC_TOLERANCE_MS", default_value_t = 50)]

@@ -26,7 +26,11 @@ use super::Topics;
 #[derive(clap::Args, Debug, Clone)]
 pub struct NodeArgs {
     /// gRPC URL of lore (http:// or https://).
-    #[arg(long, env = "LORE_GRPC_SERVER", default_value = "http://127.0.0.1:50051")]
+    #[arg(
+        long,
+        env = "LORE_GRPC_SERVER",
+        default_value = "http://127.0.0.1:50051"
+    )]
     pub server: String,
     #[command(flatten)]
     pub topics: Topics,
@@ -231,13 +235,20 @@ impl State {
         if let Some(old) = self.teaching.take() {
             let _ = self.lore.abort_teach(&old.id).await;
         }
-        match self.lore.open_teach(&request.category, &request.instance).await {
+        match self
+            .lore
+            .open_teach(&request.category, &request.instance)
+            .await
+        {
             Ok(status) => {
                 let response = StartResponse {
                     accepted: true,
                     session_id: status.id.clone(),
                     detection_id: track.id.clone(),
-                    message: format!("teaching `{}` from detection `{}`", request.category, track.id),
+                    message: format!(
+                        "teaching `{}` from detection `{}`",
+                        request.category, track.id
+                    ),
                 };
                 self.teaching = Some(Teaching {
                     id: status.id,
@@ -402,8 +413,13 @@ pub fn run(args: &NodeArgs, tls: &TlsFiles, api_key: Option<&str>) -> anyhow::Re
     let lore = runtime.block_on(Lore::connect(&args.server, tls, api_key))?;
     let context = Context::with_options(ContextOptions::new().domain_id(args.domain_id))
         .map_err(|e| anyhow!("starting DDS on domain {}: {e:?}", args.domain_id))?;
-    let node_name = NodeName::new(&args.namespace, &args.node_name)
-        .map_err(|e| anyhow!("`{}` in `{}` is no node name: {e:?}", args.node_name, args.namespace))?;
+    let node_name = NodeName::new(&args.namespace, &args.node_name).map_err(|e| {
+        anyhow!(
+            "`{}` in `{}` is no node name: {e:?}",
+            args.node_name,
+            args.namespace
+        )
+    })?;
     let private = resolve(&args.namespace, &args.node_name);
     let mut node = context
         .new_node(node_name, NodeOptions::new().enable_rosout(true))
@@ -424,12 +440,28 @@ pub fn run(args: &NodeArgs, tls: &TlsFiles, api_key: Option<&str>) -> anyhow::Re
     let topics = &args.topics;
     let topic = |node: &mut Node, name: &str, package: &str, type_name: &str, qos: &QosProfile| {
         let full = resolve(&args.namespace, name);
-        node.create_topic(&ros_name(&full)?, MessageTypeName::new(package, type_name), qos)
-            .map_err(|e| anyhow!("creating the topic {full}: {e:?}"))
+        node.create_topic(
+            &ros_name(&full)?,
+            MessageTypeName::new(package, type_name),
+            qos,
+        )
+        .map_err(|e| anyhow!("creating the topic {full}: {e:?}"))
     };
     let in_qos = input_qos(topics.sync_queue);
-    let colour_topic = topic(&mut node, &topics.color_topic, "sensor_msgs", "Image", &in_qos)?;
-    let depth_topic = topic(&mut node, &topics.depth_topic, "sensor_msgs", "Image", &in_qos)?;
+    let colour_topic = topic(
+        &mut node,
+        &topics.color_topic,
+        "sensor_msgs",
+        "Image",
+        &in_qos,
+    )?;
+    let depth_topic = topic(
+        &mut node,
+        &topics.depth_topic,
+        "sensor_msgs",
+        "Image",
+        &in_qos,
+    )?;
     let detections_topic = topic(
         &mut node,
         &topics.detections_topic,

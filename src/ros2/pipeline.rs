@@ -40,7 +40,11 @@ fn rgb_message(rgb: &RgbImage) -> pb::Image {
 }
 
 fn depth_message(depth: &DepthImage) -> pb::Image {
-    let data = depth.as_raw().iter().flat_map(|v| v.to_le_bytes()).collect();
+    let data = depth
+        .as_raw()
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
     raw(depth.width(), depth.height(), 1, data)
 }
 
@@ -256,7 +260,10 @@ pub enum Skip {
     #[error(transparent)]
     Image(#[from] convert::ConvertError),
     #[error("colour {colour:?} and depth {depth:?} differ in size")]
-    SizeMismatch { colour: (u32, u32), depth: (u32, u32) },
+    SizeMismatch {
+        colour: (u32, u32),
+        depth: (u32, u32),
+    },
     #[error("{0}")]
     Frame(String),
     #[error("no box inside the frame")]
@@ -333,11 +340,7 @@ pub struct Answered {
 }
 
 /// Classifies every box of `decoded` with one `ClassifyFrame` call.
-pub async fn answer(
-    lore: &mut Lore,
-    decoded: &Decoded,
-    top_k: u32,
-) -> anyhow::Result<Answered> {
+pub async fn answer(lore: &mut Lore, decoded: &Decoded, top_k: u32) -> anyhow::Result<Answered> {
     let header = &decoded.detections.header;
     let frame_id = format!(
         "{}@{}.{:09}",

@@ -22,7 +22,11 @@ pub struct ReplayArgs {
     /// The recording: a rosbag2 folder (metadata.yaml and .db3 or .mcap files) or one storage file.
     pub bag: PathBuf,
     /// gRPC URL of lore (http:// or https://).
-    #[arg(long, env = "LORE_GRPC_SERVER", default_value = "http://127.0.0.1:50051")]
+    #[arg(
+        long,
+        env = "LORE_GRPC_SERVER",
+        default_value = "http://127.0.0.1:50051"
+    )]
     pub server: String,
     #[command(flatten)]
     pub topics: Topics,
@@ -70,9 +74,9 @@ impl Run<'_> {
                 return Ok(());
             }
         };
-        let answered = self
-            .runtime
-            .block_on(pipeline::answer(&mut self.lore, &decoded, self.top_k))?;
+        let answered =
+            self.runtime
+                .block_on(pipeline::answer(&mut self.lore, &decoded, self.top_k))?;
         self.summary.outputs += 1;
         for object in &answered.record.objects {
             self.summary.objects += 1;

@@ -88,7 +88,11 @@ impl<C: Clone, D: Clone, B> ApproxSync<C, D, B> {
     }
 
     pub fn push_detections(&mut self, stamp: i64, value: B) -> Vec<Matched<C, D, B>> {
-        if push_bounded(&mut self.detections, Stamped { stamp, value }, self.capacity) {
+        if push_bounded(
+            &mut self.detections,
+            Stamped { stamp, value },
+            self.capacity,
+        ) {
             self.counts.overflowed += 1;
             self.counts.unmatched_detections += 1;
         }
@@ -135,11 +139,7 @@ impl<C: Clone, D: Clone, B> ApproxSync<C, D, B> {
             }
         }
         // Images too old for the oldest waiting detection (or for any later one) are dropped.
-        let horizon = self
-            .detections
-            .front()
-            .map(|m| m.stamp)
-            .unwrap_or(i64::MIN);
+        let horizon = self.detections.front().map(|m| m.stamp).unwrap_or(i64::MIN);
         let keep_after = horizon.saturating_sub(self.tolerance);
         if !self.detections.is_empty() {
             while self.colour.front().is_some_and(|m| m.stamp < keep_after) {

@@ -55,7 +55,9 @@ pub fn views(data: &Path, object: &str, sequence: u32) -> Vec<View> {
                 .parse()
                 .ok()?;
             let depth = path.with_file_name(name.replace("_crop.png", "_depthcrop.png"));
-            depth.is_file().then_some((frame, View { rgb: path, depth }))
+            depth
+                .is_file()
+                .then_some((frame, View { rgb: path, depth }))
         })
         .collect();
     found.sort_by_key(|(f, _)| *f);
@@ -84,10 +86,7 @@ impl Server {
     pub fn start() -> Self {
         let dir = tempfile::tempdir().unwrap();
         let process = LoreProcess::start(dir.path(), &[]);
-        Self {
-            process,
-            _dir: dir,
-        }
+        Self { process, _dir: dir }
     }
 
     pub fn grpc_url(&self) -> String {
@@ -118,6 +117,14 @@ impl Server {
                 .await
                 .unwrap();
         });
+    }
+}
+
+impl Server {
+    /// Waits until the server's answers describe everything taught (its held-out model refits shortly after
+    /// learning goes quiet; until then novelty scores are not final).
+    pub fn settle(&self) {
+        self.process.settle(&reqwest::blocking::Client::new());
     }
 }
 
@@ -190,7 +197,12 @@ impl Scene {
             encoding: "16UC1".into(),
             is_bigendian: 0,
             step: FRAME_WIDTH * 2,
-            data: self.depth.as_raw().iter().flat_map(|v| v.to_le_bytes()).collect(),
+            data: self
+                .depth
+                .as_raw()
+                .iter()
+                .flat_map(|v| v.to_le_bytes())
+                .collect(),
         };
         let detections = Detection2DArray {
             header: header.clone(),
@@ -347,5 +359,6 @@ pub fn wait_for<T>(
 /// their DDS traffic make the waits flaky.
 pub fn exclusive() -> std::sync::MutexGuard<'static, ()> {
     static ONE: Mutex<()> = Mutex::new(());
-    ONE.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    ONE.lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
 }

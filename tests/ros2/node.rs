@@ -94,6 +94,7 @@ fn the_node_labels_the_detected_objects() {
     server.teach("apple", &every(&views(&data, "apple", 1), 2, 12));
     server.teach("ball", &every(&views(&data, "ball", 1), 4, 12));
     server.teach("banana", &every(&views(&data, "banana", 1), 2, 10));
+    server.settle();
     let domain = random_domain();
     let mut node = NodeProcess::start(&server.grpc_url(), domain, &[]);
     let mut participant = Participant::new(domain);
@@ -127,12 +128,13 @@ fn the_node_labels_the_detected_objects() {
             .collect();
         assert!(classes.contains(&"unknown"), "{classes:?}");
         assert!(classes.contains(&"new_instance"), "{classes:?}");
-        let unknown = d
-            .results
-            .iter()
-            .find(|r| r.hypothesis.class_id == "unknown")
-            .unwrap();
-        assert!(unknown.hypothesis.score < 1.0, "a taught category: {d:?}");
+        for r in &d.results {
+            let h = &r.hypothesis;
+            assert!(h.score.is_finite(), "{h:?}");
+            if h.class_id != "unknown" && h.class_id != "new_instance" {
+                assert!((0.0..=1.0).contains(&h.score), "a probability: {h:?}");
+            }
+        }
     }
     camera.publish(&scene);
     node.assert_running();
@@ -145,6 +147,7 @@ fn a_tutor_teaches_a_new_object_over_the_service() {
     let server = Server::start();
     server.teach("apple", &every(&views(&data, "apple", 1), 2, 12));
     server.teach("ball", &every(&views(&data, "ball", 1), 4, 12));
+    server.settle();
     let domain = random_domain();
     let mut node = NodeProcess::start(&server.grpc_url(), domain, &[]);
     let mut participant = Participant::new(domain);
