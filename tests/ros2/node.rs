@@ -5,8 +5,8 @@
 use std::time::{Duration, Instant};
 
 use lore::ros2::msgs::{
-    Detection2DArray, EndSessionRequest, EndSessionResponse, Image, StartResponse,
-    StartTeachRequest, TeachStatus,
+    Detection2DArray, EndSessionRequest, EndSessionResponse, Image, ObservationBelief,
+    StartObservationRequest, StartResponse, StartTeachRequest, TeachStatus,
 };
 use ros2_client::{Name, Publisher, ServiceMapping, ServiceTypeName, Subscription};
 
@@ -252,4 +252,80 @@ fn a_tutor_teaches_a_new_object_over_the_service() {
     let answer = camera.answer(&scene, &mut node);
     assert_eq!(top_class(&answer, "bowl"), "bowl", "{answer:?}");
     assert_eq!(top_class(&answer, "a"), "apple", "{answer:?}");
+}
+
+#[test]
+fn an_observation_session_fuses_views_of_one_box() {
+    let Some(data) = washington() else { return };
+    let _one = exclusive();
+    let server = Server::start();
+    server.teach("apple", &every(&views(&data, "apple", 1), 2, 12));
+    server.teach("ball", &every(&views(&data, "ball", 1), 4, 12));
+    server.settle();
+    let domain = random_domain();
+    let mut node = NodeProcess::start(&server.grpc_url(), domain, &[]);
+    let mut participant = Participant::new(domain);
+    let mut camera = Camera::new(&mut participant);
+    let belief_topic = participant.topic("/lore/observation", "lore_msgs", "ObservationBelief");
+    let beliefs: Subscription<ObservationBelief> = participant
+        .node
+        .create_subscription(&belief_topic, None)
+        .unwrap();
+    let start = participant
+        .node
+        .create_client::<StartObservationRequest, StartResponse>(
+            ServiceMapping::Enhanced,
+            &Name::parse("/lore/start_observation").unwrap(),
+            &ServiceTypeName::new("lore_msgs", "StartObservation"),
+            reliable(),
+            reliable(),
+        )
+        .unwrap();
+
+    let apples = views(&data, "apple", 2);
+    let ball = views(&data, "ball", 2)[0].clone();
+    camera.answer(&Scene::compose(&[("x", &ball), ("y", &apples[0])]), &mut node);
+    // The box at index 1 (the apple), by index since the request names no id.
+    let request = StartObservationRequest {
+        detection_id: String::new(),
+        box_index: 1,
+    };
+    let mut asked = Instant::now() - Duration::from_secs(10);
+    let response = wait_for(
+        Duration::from_secs(30),
+        || start.receive_response().ok().flatten().map(|(_, r)| r),
+        || {
+            if asked.elapsed() > Duration::from_secs(2) {
+                asked = Instant::now();
+                let _ = start.send_request(request.clone());
+            }
+        },
+    )
+    .unwrap_or_else(|| panic!("start_observation never answered:\n{}", node.log_text()));
+    assert!(response.accepted, "{response:?}");
+    assert_eq!(response.detection_id, "y");
+
+    let mut last = None;
+    'views: for view in apples.iter().skip(1) {
+        camera.publish(&Scene::compose(&[("x", &ball), ("y", view)]));
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while Instant::now() < deadline {
+            if let Ok(Some((b, _))) = beliefs.take() {
+                assert_eq!(b.session_id, response.session_id);
+                let done = b.done;
+                last = Some(b);
+                if done {
+                    break 'views;
+                }
+                continue 'views;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        node.assert_running();
+    }
+    let last = last.unwrap_or_else(|| panic!("no belief published:\n{}", node.log_text()));
+    assert!(last.done, "the session stops within the views: {last:?}");
+    assert!(last.views >= 1, "{last:?}");
+    assert_eq!(last.category, "apple", "{last:?}");
+    assert_eq!(last.detection_id, "y");
 }
