@@ -217,8 +217,12 @@ mod tests {
         assert!(sync.push_detections(50 * MS, 50).is_empty());
         assert_eq!(sync.counts.unmatched_detections, 1);
         assert_eq!(sync.counts.matched, 0);
-        let out = sync.push_detections(101 * MS, 101);
+        // Images just before the stamp: a nearer one may still come, until both streams move past it.
+        assert!(sync.push_detections(101 * MS, 101).is_empty());
+        assert!(sync.push_colour(140 * MS, 140).is_empty());
+        let out = sync.push_depth(140 * MS, 140);
         assert_eq!(out.len(), 1);
+        assert_eq!((out[0].colour.value, out[0].depth.value), (100, 100));
     }
 
     #[test]

@@ -284,7 +284,10 @@ fn an_observation_session_fuses_views_of_one_box() {
 
     let apples = views(&data, "apple", 2);
     let ball = views(&data, "ball", 2)[0].clone();
-    camera.answer(&Scene::compose(&[("x", &ball), ("y", &apples[0])]), &mut node);
+    camera.answer(
+        &Scene::compose(&[("x", &ball), ("y", &apples[0])]),
+        &mut node,
+    );
     // The box at index 1 (the apple), by index since the request names no id.
     let request = StartObservationRequest {
         detection_id: String::new(),
