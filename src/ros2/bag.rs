@@ -149,7 +149,8 @@ impl McapOut<BufWriter<std::fs::File>> {
             .create(BufWriter::new(file))?;
         let schema = writer.add_schema(type_name, "ros2msg", schema.as_bytes())?;
         let mut metadata = BTreeMap::new();
-        metadata.insert("offered_qos_profiles".to_string(), String::new());
+        // rosbag2 parses this as a YAML list; an empty one makes players use their default QoS.
+        metadata.insert("offered_qos_profiles".to_string(), "[]".to_string());
         let channel = writer.add_channel(schema, topic, "cdr", &metadata)?;
         Ok(Self {
             writer,
