@@ -448,14 +448,15 @@ fn serve(config: Config) -> anyhow::Result<()> {
         tracing::info!("no API keys configured: every caller is `anonymous`");
     }
     let fleet = engine.fleet().cloned();
-    runtime.block_on(lore::api::server::serve(
-        engine,
-        lore::api::server::shutdown_signal(),
-        move |bound| {
+    runtime.block_on(async move {
+        // Installed inside the runtime, before the server binds and logs its addresses.
+        let shutdown = lore::api::server::shutdown_signal();
+        lore::api::server::serve(engine, shutdown, move |bound| {
             if let Some(member) = fleet {
                 member.bound(bound.http);
             }
-        },
-    ))?;
+        })
+        .await
+    })?;
     Ok(())
 }

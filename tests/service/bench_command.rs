@@ -57,6 +57,8 @@ fn the_benchmark_reports_every_phase_and_goal_against_the_bare_model() {
         "http rgbd 2 clients",
         "http rgb 2 clients",
         "http rgbd while teaching",
+        "http rgbd frame 5 objects",
+        "grpc rgbd frame 5 objects",
     ] {
         assert!(phases.contains(&phase), "{phase} missing from {phases:?}");
     }
@@ -71,7 +73,7 @@ fn the_benchmark_reports_every_phase_and_goal_against_the_bare_model() {
     assert!(bare_p50("batch8") > bare_p50("batch2"), "{bare}");
     assert!(bare_p50("batch8") > bare_p50("batch1"), "{bare}");
     let goals = report["goals"].as_array().unwrap();
-    assert_eq!(goals.len(), 9, "{goals:?}");
+    assert_eq!(goals.len(), 11, "{goals:?}");
     for g in goals {
         let value = g["value"].as_f64().unwrap();
         assert!(value.is_finite() && value > 0.0, "{g}");
