@@ -499,7 +499,7 @@ async fn classify(
 /// Label every object of one aligned camera frame: the crops are cut out server-side (the depth crop from
 /// the depth frame over the same box) and run through the network together; each object gets the answer
 /// `POST /v1/classify` gives for the same crop (novel ones join the unknown queue).
-#[utoipa::path(post, path = "/v1/frames", tag = "recognition", operation_id = "classify_frame",
+#[utoipa::path(post, path = "/v1/frames", tag = "recognition", operation_id = "classifyFrame",
     request_body(content(
         (wire::FrameJson = "application/json"),
         (wire::FrameForm = "multipart/form-data"),
