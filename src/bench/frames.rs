@@ -3,16 +3,15 @@
 //! over HTTP (PNG files, as a robot that encodes its frames sends them) or gRPC (raw pixels, as a ROS node
 //! holding the camera's buffers sends them).
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use anyhow::{bail, Context};
+use anyhow::bail;
 use image::{ImageBuffer, Luma, Rgb, RgbImage};
-use reqwest::blocking::{multipart, Client};
+use reqwest::blocking::multipart;
 use serde_json::Value;
 
-use super::load::Crop;
+use super::load::{Crop, GrpcRobot, HttpRobot};
 use crate::api::grpc::pb;
-use crate::api::grpc::RecognitionClient;
 
 const FRAME_WIDTH: u32 = 640;
 const FRAME_HEIGHT: u32 = 480;
@@ -81,6 +80,13 @@ impl FrameLoad {
         self.boxes.len()
     }
 
+    fn check(&self, answered: usize) -> anyhow::Result<()> {
+        if answered != self.objects() {
+            bail!("{answered} answers for {} objects", self.objects());
+        }
+        Ok(())
+    }
+
     fn boxes_json(&self) -> String {
         let boxes: Vec<Value> = self
             .boxes
@@ -144,98 +150,26 @@ pub fn frames(queries: &[Crop], objects: usize, count: usize) -> anyhow::Result<
     Ok(out)
 }
 
-/// An HTTP robot posting frames with its own keep-alive connection.
-pub struct HttpFrameRobot {
-    client: Client,
-    url: String,
+/// Posts one frame over HTTP (multipart, PNG files) and checks it was answered object for object.
+pub fn classify_http(robot: &HttpRobot, frame: &FrameLoad) -> anyhow::Result<Duration> {
+    let form = multipart::Form::new()
+        .part(
+            "rgb",
+            multipart::Part::bytes(frame.rgb_png.clone()).file_name("rgb.png"),
+        )
+        .part(
+            "depth",
+            multipart::Part::bytes(frame.depth_png.clone()).file_name("depth.png"),
+        )
+        .text("boxes", frame.boxes_json());
+    let (took, body) = robot.post("/v1/frames", form)?;
+    frame.check(body["objects"].as_array().map_or(0, Vec::len))?;
+    Ok(took)
 }
 
-impl HttpFrameRobot {
-    pub fn new(server: &str) -> anyhow::Result<Self> {
-        Ok(Self {
-            client: crate::client::client()?,
-            url: format!("{}/v1/frames", server.trim_end_matches('/')),
-        })
-    }
-
-    /// Posts one frame; the latency is the client's wall time, request built to body read.
-    pub fn classify(&self, frame: &FrameLoad) -> anyhow::Result<Duration> {
-        let started = Instant::now();
-        let form = multipart::Form::new()
-            .part(
-                "rgb",
-                multipart::Part::bytes(frame.rgb_png.clone()).file_name("rgb.png"),
-            )
-            .part(
-                "depth",
-                multipart::Part::bytes(frame.depth_png.clone()).file_name("depth.png"),
-            )
-            .text("boxes", frame.boxes_json());
-        let response = self.client.post(&self.url).multipart(form).send()?;
-        let status = response.status();
-        let body: Value = response.json().context("frames answered without JSON")?;
-        let took = started.elapsed();
-        if !status.is_success() {
-            bail!("frames answered {status}: {body}");
-        }
-        let answered = body["objects"].as_array().map_or(0, Vec::len);
-        if answered != frame.objects() {
-            bail!("{answered} answers for {} objects", frame.objects());
-        }
-        Ok(took)
-    }
-}
-
-/// A gRPC robot posting frames one after another on one channel.
-pub struct GrpcFrameRobot {
-    runtime: tokio::runtime::Runtime,
-    client: RecognitionClient<tonic::transport::Channel>,
-    authorization: Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>,
-}
-
-impl GrpcFrameRobot {
-    pub fn new(endpoint: &str) -> anyhow::Result<Self> {
-        let authorization = crate::client::api_key()
-            .map(|k| format!("Bearer {k}").parse())
-            .transpose()
-            .context("the API key is not a valid metadata value")?;
-        let runtime = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()?;
-        let client = runtime
-            .block_on(RecognitionClient::connect(endpoint.to_string()))
-            .with_context(|| format!("connecting to {endpoint}"))?
-            .max_encoding_message_size(64 << 20)
-            .max_decoding_message_size(64 << 20);
-        Ok(Self {
-            runtime,
-            client,
-            authorization,
-        })
-    }
-
-    pub fn classify(&mut self, frame: &FrameLoad) -> anyhow::Result<Duration> {
-        let mut request = tonic::Request::new(frame.message());
-        if let Some(value) = &self.authorization {
-            request
-                .metadata_mut()
-                .insert("authorization", value.clone());
-        }
-        let started = Instant::now();
-        let client = &mut self.client;
-        let answer = self
-            .runtime
-            .block_on(client.classify_frame(request))
-            .context("gRPC classify frame")?
-            .into_inner();
-        let took = started.elapsed();
-        if answer.objects.len() != frame.objects() {
-            bail!(
-                "{} answers for {} objects",
-                answer.objects.len(),
-                frame.objects()
-            );
-        }
-        Ok(took)
-    }
+/// Sends one frame over gRPC (raw pixels) and checks it was answered object for object.
+pub fn classify_grpc(robot: &mut GrpcRobot, frame: &FrameLoad) -> anyhow::Result<Duration> {
+    let (took, answer) = robot.classify_frame(frame.message())?;
+    frame.check(answer.objects.len())?;
+    Ok(took)
 }

@@ -83,7 +83,7 @@ impl Stages {
 /// An HTTP robot with its own keep-alive connection.
 pub struct HttpRobot {
     client: Client,
-    url: String,
+    server: String,
 }
 
 impl HttpRobot {
@@ -91,21 +91,34 @@ impl HttpRobot {
     pub fn new(server: &str) -> anyhow::Result<Self> {
         Ok(Self {
             client: crate::client::client()?,
-            url: format!("{}/v1/classify", server.trim_end_matches('/')),
+            server: server.trim_end_matches('/').to_string(),
         })
     }
 
     /// Classifies one crop; the latency is the client's wall time, request built to body read.
     pub fn classify(&self, crop: &Crop) -> anyhow::Result<(Duration, Stages)> {
+        let (took, body) = self.post("/v1/classify", crop.form())?;
+        Ok((took, Stages::from_json(&body["timings"])))
+    }
+
+    /// Posts a multipart form to `path` and reads the JSON answer, which must be a success; the latency is
+    /// the client's wall time, request built to body read.
+    pub fn post(&self, path: &str, form: multipart::Form) -> anyhow::Result<(Duration, Value)> {
         let started = Instant::now();
-        let response = self.client.post(&self.url).multipart(crop.form()).send()?;
+        let response = self
+            .client
+            .post(format!("{}{path}", self.server))
+            .multipart(form)
+            .send()?;
         let status = response.status();
-        let body: Value = response.json().context("classify answered without JSON")?;
+        let body: Value = response
+            .json()
+            .with_context(|| format!("{path} answered without JSON"))?;
         let took = started.elapsed();
         if !status.is_success() {
-            bail!("classify answered {status}: {body}");
+            bail!("{path} answered {status}: {body}");
         }
-        Ok((took, Stages::from_json(&body["timings"])))
+        Ok((took, body))
     }
 }
 
@@ -139,21 +152,43 @@ impl GrpcRobot {
     }
 
     pub fn classify(&mut self, crop: &Crop) -> anyhow::Result<Duration> {
-        let mut request = tonic::Request::new(pb::ClassifyRequest {
+        let request = self.request(pb::ClassifyRequest {
             crop: Some(crop.message()),
             top_k: 5,
         });
-        if let Some(value) = &self.authorization {
-            request
-                .metadata_mut()
-                .insert("authorization", value.clone());
-        }
         let started = Instant::now();
         let client = &mut self.client;
         self.runtime
             .block_on(client.classify(request))
             .context("gRPC classify")?;
         Ok(started.elapsed())
+    }
+
+    /// Classifies one whole frame; the latency is the client's wall time.
+    pub fn classify_frame(
+        &mut self,
+        message: pb::ClassifyFrameRequest,
+    ) -> anyhow::Result<(Duration, pb::ClassifyFrameResponse)> {
+        let request = self.request(message);
+        let started = Instant::now();
+        let client = &mut self.client;
+        let answer = self
+            .runtime
+            .block_on(client.classify_frame(request))
+            .context("gRPC classify frame")?
+            .into_inner();
+        Ok((started.elapsed(), answer))
+    }
+
+    /// The message with the command's key.
+    fn request<T>(&self, message: T) -> tonic::Request<T> {
+        let mut request = tonic::Request::new(message);
+        if let Some(value) = &self.authorization {
+            request
+                .metadata_mut()
+                .insert("authorization", value.clone());
+        }
+        request
     }
 }
 

@@ -192,22 +192,20 @@ fn measure(args: &BenchArgs) -> anyhow::Result<BenchReport> {
     ];
     if frame_phases.iter().any(|p| wanted(p)) {
         let loads = frames::frames(&queries, args.frame_objects, 40)?;
-        let http_frames = frames::HttpFrameRobot::new(&url)?;
-        let mut grpc_frames = frames::GrpcFrameRobot::new(&grpc)?;
         for frame in loads.iter().take(WARM_UP_REQUESTS / 4) {
-            http_frames.classify(frame)?;
-            grpc_frames.classify(frame)?;
+            frames::classify_http(&http, frame)?;
+            frames::classify_grpc(&mut grpc_robot, frame)?;
         }
         if wanted(&frame_phases[0]) {
             eprintln!("{}", frame_phases[0]);
             phases.push(sequential(&frame_phases[0], args.requests, |i| {
-                http_frames.classify(&loads[i % loads.len()])
+                frames::classify_http(&http, &loads[i % loads.len()])
             })?);
         }
         if wanted(&frame_phases[1]) {
             eprintln!("{}", frame_phases[1]);
             phases.push(sequential(&frame_phases[1], args.requests, |i| {
-                grpc_frames.classify(&loads[i % loads.len()])
+                frames::classify_grpc(&mut grpc_robot, &loads[i % loads.len()])
             })?);
         }
     }

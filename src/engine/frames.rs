@@ -2,14 +2,13 @@
 //! the other objects' in one request to the inference queue, and each answered exactly as the same crop
 //! posted on its own would be (same preprocessing, same comparison, queued for the tutor when novel).
 
-use std::io::Cursor;
 use std::time::Instant;
 
 use serde::Serialize;
 
 use super::answer::Classification;
-use super::perceive::{ms, CropInput};
-use super::recognition::checked_top_k;
+use super::perceive::ms;
+use super::recognition::{checked_top_k, NovelCrop};
 use super::Engine;
 use crate::error::{Error, Result};
 use crate::features::Lane;
@@ -46,38 +45,6 @@ pub struct FrameQuery {
     pub frame_id: Option<String>,
 }
 
-/// A box in frame pixels, top-left origin.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize, utoipa::ToSchema)]
-#[schema(as = FrameRegion)]
-pub struct FrameRegion {
-    pub x: u32,
-    pub y: u32,
-    pub width: u32,
-    pub height: u32,
-}
-
-impl From<Region> for FrameRegion {
-    fn from(r: Region) -> Self {
-        FrameRegion {
-            x: r.x,
-            y: r.y,
-            width: r.width,
-            height: r.height,
-        }
-    }
-}
-
-impl From<FrameRegion> for Region {
-    fn from(r: FrameRegion) -> Self {
-        Region {
-            x: r.x,
-            y: r.y,
-            width: r.width,
-            height: r.height,
-        }
-    }
-}
-
 /// The answer about one object of a frame.
 #[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct ObjectAnswer {
@@ -86,7 +53,7 @@ pub struct ObjectAnswer {
     #[schema(nullable = false)]
     pub id: Option<String>,
     /// The box it was cut from (for objects of a label image, the label's bounding box).
-    pub region: FrameRegion,
+    pub region: Region,
     /// The label of the label image whose pixels made its mask.
     #[serde(skip_serializing_if = "Option::is_none")]
     #[schema(nullable = false)]
@@ -160,7 +127,7 @@ impl Engine {
             let objects = cut_objects(&decoded, &regions, max_objects, &limits)?;
             let cut_ms = ms(t1);
             let t2 = Instant::now();
-            let crops: Vec<vision::Crop> = objects.iter().map(|o| o.crop.clone()).collect();
+            let crops: Vec<&vision::Crop> = objects.iter().map(|o| &o.crop).collect();
             let prepared = perceiver.prepare_decoded(&crops)?;
             Ok::<_, Error>((objects, prepared, [decode_ms, cut_ms, ms(t2)]))
         })
@@ -176,12 +143,12 @@ impl Engine {
         for (object, perceived) in objects.into_iter().zip(perceived) {
             let crop = object.crop;
             let mut answer = self
-                .answer_perceived(perceived, top_k, move || stored_crop(&crop))
+                .answer_perceived(perceived, top_k, move || NovelCrop::Cut(crop))
                 .await?;
             answer.timings.total_ms = ms(started);
             answers.push(ObjectAnswer {
                 id: ids.get(object.index).cloned().flatten(),
-                region: object.region.into(),
+                region: object.region,
                 label: object.label,
                 answer,
             });
@@ -201,27 +168,4 @@ impl Engine {
             },
         })
     }
-}
-
-/// A crop cut from a frame as the unknown queue keeps crops: lossless PNG files, as a client would have
-/// posted them.
-fn stored_crop(crop: &vision::Crop) -> Result<CropInput> {
-    fn png(image: ::image::DynamicImage) -> Result<ImageInput> {
-        let mut out = Vec::new();
-        image
-            .write_to(&mut Cursor::new(&mut out), ::image::ImageFormat::Png)
-            .map_err(|e| Error::Internal(format!("cannot encode a cut crop: {e}")))?;
-        Ok(ImageInput::encoded(out))
-    }
-    Ok(CropInput {
-        rgb: png(::image::DynamicImage::ImageRgb8(crop.rgb().clone()))?,
-        depth: crop
-            .depth()
-            .map(|d| png(::image::DynamicImage::ImageLuma16(d.clone())))
-            .transpose()?,
-        mask: crop
-            .mask()
-            .map(|m| png(::image::DynamicImage::ImageLuma8(m.clone())))
-            .transpose()?,
-    })
 }

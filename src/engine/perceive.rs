@@ -22,6 +22,28 @@ pub struct CropInput {
 }
 
 impl CropInput {
+    /// A decoded crop (one cut from a frame) as lossless PNG files, as a client would have posted it.
+    pub fn png(crop: &vision::Crop) -> Result<Self> {
+        fn encode(image: image::DynamicImage) -> Result<ImageInput> {
+            let mut out = Vec::new();
+            image
+                .write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
+                .map_err(|e| Error::Internal(format!("cannot encode a cut crop: {e}")))?;
+            Ok(ImageInput::encoded(out))
+        }
+        Ok(CropInput {
+            rgb: encode(image::DynamicImage::ImageRgb8(crop.rgb().clone()))?,
+            depth: crop
+                .depth()
+                .map(|d| encode(image::DynamicImage::ImageLuma16(d.clone())))
+                .transpose()?,
+            mask: crop
+                .mask()
+                .map(|m| encode(image::DynamicImage::ImageLuma8(m.clone())))
+                .transpose()?,
+        })
+    }
+
     pub fn stored(&self) -> (StoredImage, Option<StoredImage>, Option<StoredImage>) {
         (
             StoredImage::from(&self.rgb),
@@ -116,8 +138,8 @@ impl Perceiver {
 
     /// Preprocessing of crops already decoded (cut out of a frame), the CPU-bound half: call off the async
     /// workers. Returns each crop's network inputs and preprocessing time.
-    pub fn prepare_decoded(&self, crops: &[vision::Crop]) -> Result<Vec<(Prepared, f64)>> {
-        let prepare = |crops: &[vision::Crop]| -> Result<Vec<(Prepared, f64)>> {
+    pub fn prepare_decoded(&self, crops: &[&vision::Crop]) -> Result<Vec<(Prepared, f64)>> {
+        let prepare = |crops: &[&vision::Crop]| -> Result<Vec<(Prepared, f64)>> {
             crops
                 .iter()
                 .map(|crop| {

@@ -52,26 +52,42 @@ pub fn checked_top_k(top_k: Option<usize>) -> Result<usize> {
     Ok(top_k)
 }
 
+/// The crop a novel answer keeps for the tutor, made only when the answer is novel.
+pub(super) enum NovelCrop {
+    /// The crop as the client posted it.
+    Posted(CropInput),
+    /// A crop cut from a frame, kept as the PNG files a client would have posted.
+    Cut(crate::vision::Crop),
+}
+
+impl NovelCrop {
+    fn into_input(self) -> Result<CropInput> {
+        match self {
+            NovelCrop::Posted(crop) => Ok(crop),
+            NovelCrop::Cut(crop) => CropInput::png(&crop),
+        }
+    }
+}
+
 impl Engine {
     pub async fn classify(&self, crop: &CropInput, top_k: Option<usize>) -> Result<Classification> {
         let top_k = checked_top_k(top_k)?;
         let started = Instant::now();
         let perceived = self.perceive(crop).await?;
-        let kept = crop.clone();
         let mut result = self
-            .answer_perceived(perceived, top_k, move || Ok(kept))
+            .answer_perceived(perceived, top_k, || NovelCrop::Posted(crop.clone()))
             .await?;
         result.timings.total_ms = ms(started);
         Ok(result)
     }
 
     /// The answer to one perceived crop as a robot gets it: classified, its steps named, queued for the
-    /// tutor when it is novel (`queued_crop` makes the crop to keep, only then), and counted.
+    /// tutor when it is novel (`novel_crop` gives the crop to keep, only then), and counted.
     pub(super) async fn answer_perceived(
         &self,
         perceived: super::perceive::Perceived,
         top_k: usize,
-        queued_crop: impl FnOnce() -> Result<CropInput> + Send + 'static,
+        novel_crop: impl FnOnce() -> NovelCrop,
     ) -> Result<Classification> {
         let t_search = Instant::now();
         let mut result = self.classify_perceived(&perceived, top_k)?;
@@ -81,10 +97,13 @@ impl Engine {
         result.steps = step_names(&perceived.report);
         if result.unknown || (result.new_instance && self.config().queue_new_instances) {
             let (vector, prediction) = (perceived.vector, result.stored_prediction());
-            // Queueing flushes the store; off the async workers like every other blocking store write.
+            let novel = novel_crop();
+            // Queueing flushes the store (and a cut crop is encoded first); off the async workers like every
+            // other blocking store write.
             let engine = self.clone();
             result.unknown_id = tokio::task::spawn_blocking(move || {
-                let crop = queued_crop()
+                let crop = novel
+                    .into_input()
                     .map_err(
                         |e| tracing::warn!(error = %e, "cannot keep a novel crop for the tutor"),
                     )

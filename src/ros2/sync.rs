@@ -118,7 +118,9 @@ impl<C: Clone, D: Clone, B> ApproxSync<C, D, B> {
                 || self.depth.back().is_some_and(|m| m.stamp >= stamp);
             match (colour, depth) {
                 (Some(c), Some(d)) if colour_final && depth_final => {
-                    let detections = self.detections.pop_front().expect("front exists");
+                    let Some(detections) = self.detections.pop_front() else {
+                        break;
+                    };
                     let colour = self.colour[c].clone();
                     let depth = self.depth[d].clone();
                     // Images older than the ones taken serve no later detection better.

@@ -17,7 +17,8 @@ use super::image::{
 };
 
 /// A box in frame pixels, top-left origin.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[schema(as = FrameRegion)]
 pub struct Region {
     pub x: u32,
     pub y: u32,

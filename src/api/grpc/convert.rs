@@ -7,7 +7,7 @@ use super::pb;
 use crate::engine::calibration::{
     AnswerReliability, CalibrationFit, CalibrationReport, HeldOutSummary, LevelSummary,
 };
-use crate::engine::frames::{FrameAnswer, FrameBox, FrameInput, FrameQuery, FrameRegion};
+use crate::engine::frames::{FrameAnswer, FrameBox, FrameInput, FrameQuery};
 use crate::engine::observe::{ObservationClosed, ObservationOpened};
 use crate::engine::teach::{TeachCommitted, TeachStatus};
 use crate::engine::unknowns::{LabelledUnknown, SourceInfo, UnknownPage, UnknownSummary};
@@ -339,8 +339,8 @@ impl From<Classification> for pb::ClassifyResponse {
     }
 }
 
-impl From<FrameRegion> for pb::Region {
-    fn from(r: FrameRegion) -> Self {
+impl From<Region> for pb::Region {
+    fn from(r: Region) -> Self {
         pb::Region {
             x: r.x,
             y: r.y,
