@@ -247,10 +247,6 @@ pub struct Config {
     #[arg(long, env = "LORE_CHECKPOINT_EVERY", default_value_t = 256)]
     pub checkpoint_every: usize,
 
-    /// Milliseconds of learner quiet after which recent inputs are folded into the whitened metric (0: never).
-    #[arg(long, env = "LORE_IDLE_REFRESH_MS", default_value_t = 500)]
-    pub idle_refresh_ms: u64,
-
     /// Most labelled crops accepted in one learning request.
     #[arg(long, env = "LORE_MAX_EXAMPLES_PER_REQUEST", default_value_t = 64)]
     pub max_examples_per_request: usize,
@@ -292,10 +288,6 @@ pub struct Config {
     /// minus this.
     #[arg(long, env = "LORE_NOVELTY_COVERAGE", default_value_t = 0.9)]
     pub novelty_coverage: f32,
-
-    /// Expected share of queries showing an object never taught; instance confidences are weighed to it.
-    #[arg(long, env = "LORE_NEW_INSTANCE_PRIOR", default_value_t = 0.2)]
-    pub new_instance_prior: f32,
 
     /// Learned views per label the held-out model is fitted on (a deterministic sample of each label's views).
     #[arg(long, env = "LORE_HELD_OUT_VIEWS_PER_LABEL", default_value_t = 16)]
@@ -396,16 +388,9 @@ impl Config {
                 "held_out_views_per_label must be at least 2".into(),
             ));
         }
-        if !(self.new_instance_prior > 0.0 && self.new_instance_prior < 1.0) {
-            return Err(Error::Config(format!(
-                "new_instance_prior must lie in (0, 1), got {}",
-                self.new_instance_prior
-            )));
-        }
         Ok(crate::openset::OpenSetConfig {
             coverage: self.novelty_coverage,
             fallback_temperature: self.temperature,
-            new_instance_prior: self.new_instance_prior,
             ..crate::openset::OpenSetConfig::default()
         })
     }
@@ -442,10 +427,6 @@ impl Config {
                 key.display()
             ))),
         }
-    }
-
-    pub fn idle_refresh(&self) -> Option<std::time::Duration> {
-        (self.idle_refresh_ms > 0).then(|| std::time::Duration::from_millis(self.idle_refresh_ms))
     }
 
     /// A configuration with every default, rooted at `data_dir`; for tools and tests.

@@ -99,7 +99,8 @@ pub enum LearnerStep {
     Learn,
     Forget,
     Checkpoint,
-    RefreshMetric,
+    /// Refitting the open-set model after a batch, before the batch is acknowledged.
+    OpenSet,
 }
 
 impl LearnerStep {
@@ -107,7 +108,7 @@ impl LearnerStep {
         LearnerStep::Learn,
         LearnerStep::Forget,
         LearnerStep::Checkpoint,
-        LearnerStep::RefreshMetric,
+        LearnerStep::OpenSet,
     ];
 
     pub fn name(self) -> &'static str {
@@ -115,7 +116,7 @@ impl LearnerStep {
             LearnerStep::Learn => "learn",
             LearnerStep::Forget => "forget",
             LearnerStep::Checkpoint => "checkpoint",
-            LearnerStep::RefreshMetric => "refresh_metric",
+            LearnerStep::OpenSet => "open_set",
         }
     }
 }

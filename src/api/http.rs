@@ -612,6 +612,8 @@ async fn correct(
 struct ForgetResult {
     nodes_removed: usize,
     views_removed: usize,
+    /// The knowledge generation the forget made.
+    generation: u64,
 }
 
 /// Forget a category: its nodes and stored views.
@@ -633,6 +635,7 @@ async fn forget_category(
     Ok(ApiJson(ForgetResult {
         nodes_removed: done.nodes_removed,
         views_removed: done.views_removed,
+        generation: done.generation,
     }))
 }
 
@@ -658,6 +661,7 @@ async fn forget_instance(
     Ok(ApiJson(ForgetResult {
         nodes_removed: done.nodes_removed,
         views_removed: done.views_removed,
+        generation: done.generation,
     }))
 }
 
@@ -680,6 +684,7 @@ async fn forget_instance_named_views(
     Ok(ApiJson(ForgetResult {
         nodes_removed: done.nodes_removed,
         views_removed: done.views_removed,
+        generation: done.generation,
     }))
 }
 
@@ -708,6 +713,7 @@ async fn forget_label(
     Ok(ApiJson(ForgetResult {
         nodes_removed: done.nodes_removed,
         views_removed: done.views_removed,
+        generation: done.generation,
     }))
 }
 

@@ -96,7 +96,7 @@ impl OnlineClassifier for SoinnLearner {
     }
 
     /// Brings the whitening up to date with all statistics seen, as streaming
-    /// LDA's prediction does (the learning schedule refreshes only at doubling
+    /// LDA's prediction does (the learning schedule refreshes only at growing
     /// counts).
     fn finish(&mut self) -> Result<(), SoinnError> {
         self.net.refresh_metric();

@@ -30,14 +30,19 @@ pub struct Classification {
     #[serde(skip_serializing_if = "Option::is_none")]
     #[schema(nullable = false)]
     pub instance: Option<String>,
-    /// Probability of `category`, given that the object is of a learned category (calibrated on learned
-    /// views scored as new instances).
+    /// Probability of `category` for an object of a learned category (calibrated on learned views scored as
+    /// new instances); when `unknown` is set, times `1 − p_unknown`, so then always below one half.
     pub confidence: f64,
     /// Probability that the object is `instance`: new instances taken into account, so a view of an object
     /// never taught gets a low one (0 without an instance).
     pub instance_confidence: f64,
-    /// The object belongs to no learned category.
+    /// The object belongs to no learned category: `unknown_score` above 1, where `p_unknown` passes one half.
     pub unknown: bool,
+    /// Probability that the object belongs to no learned category (1 while nothing is learned).
+    pub p_unknown: f64,
+    /// Probability that the object is none of the learned instances, a new instance of a learned category or
+    /// unknown (so at least `p_unknown`).
+    pub p_new_instance: f64,
     /// Category novelty: 0 for a typical new instance of a learned category, above 1 beyond the threshold
     /// that sets `unknown`; absent while the learner knows nothing.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -60,6 +65,11 @@ pub struct Classification {
     #[serde(skip_serializing_if = "Option::is_none")]
     #[schema(nullable = false)]
     pub unknown_id: Option<u64>,
+    /// The knowledge generation the answer was computed on: committed learning batches (examples,
+    /// corrections, labelled unknowns, teaching commits, forgets) over the store's life. An answer given
+    /// after a learning call was acknowledged has at least the generation that call returned; the same crop
+    /// asked at the same generation gets the same answer, on any replica and after a restart.
+    pub generation: u64,
     pub steps: Vec<String>,
     pub timings: Timings,
 }
@@ -72,6 +82,8 @@ pub struct LearnResult {
     pub nodes: u64,
     pub view_id: Option<u64>,
     pub new_class: bool,
+    /// The knowledge generation this learning made: every answer computed from now on has at least it.
+    pub generation: u64,
 }
 
 fn action_name(action: LearnAction) -> &'static str {
@@ -90,6 +102,7 @@ impl From<Learned> for LearnResult {
             nodes: l.nodes as u64,
             view_id: l.view_id,
             new_class: l.outcome.new_class,
+            generation: l.generation,
         }
     }
 }
@@ -104,6 +117,8 @@ impl Classification {
             confidence: 0.0,
             instance_confidence: 0.0,
             unknown: true,
+            p_unknown: 1.0,
+            p_new_instance: 1.0,
             unknown_score: None,
             new_instance: true,
             new_instance_score: None,
@@ -111,6 +126,7 @@ impl Classification {
             top_k_instances: Vec::new(),
             compared_on: "rgb",
             unknown_id: None,
+            generation: 0,
             steps: Vec::new(),
             timings: Timings::default(),
         };
@@ -146,6 +162,8 @@ impl Classification {
         };
         result.confidence = answer.confidence;
         result.unknown = answer.unknown;
+        result.p_unknown = answer.unknown_probability;
+        result.p_new_instance = answer.new_instance_probability;
         result.unknown_score = Some(answer.unknown_score);
         result.new_instance = answer.new_instance;
         result.new_instance_score = Some(answer.new_instance_score);

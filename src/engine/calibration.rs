@@ -99,8 +99,14 @@ pub struct AnswerReliability {
 /// What the held-out model was fitted on and what it set.
 #[derive(Debug, Clone, Serialize, PartialEq, utoipa::ToSchema)]
 pub struct HeldOutSummary {
-    /// Whether it describes the network as it is now (it is refitted shortly after the learner goes quiet).
+    /// Whether it is the model the knowledge as it is now calls for: the learner brings it up to date with
+    /// every batch before acknowledging the batch, so this is false only while a batch is being applied.
     pub current: bool,
+    /// The knowledge generation of the batch after which it was fitted (it is refitted after each refresh
+    /// of the whitened metric and when the label set grows by a quarter or shrinks).
+    pub generation: u64,
+    /// What the category threshold was set against.
+    pub category_evidence: crate::openset::CategoryEvidence,
     /// Learned views it was fitted on, and how long the fit took.
     pub views: usize,
     pub seconds: f64,
@@ -298,7 +304,7 @@ impl Engine {
         if self.temperature_fitted() {
             return (self.temperature(), "fitted");
         }
-        let fitted = self.held_out().current();
+        let fitted = self.held_out();
         match fitted.model.category.temperature_source {
             crate::openset::TemperatureSource::HeldOut => {
                 (fitted.model.category.temperature, "held_out")
@@ -308,9 +314,11 @@ impl Engine {
     }
 
     fn held_out_summary(&self) -> HeldOutSummary {
-        let fitted = self.held_out().current();
+        let (fitted, published) = self.learner().open_set();
         HeldOutSummary {
-            current: fitted.generation == self.learner().generation(),
+            current: published == self.learner().knowledge_generation(),
+            generation: fitted.generation,
+            category_evidence: fitted.model.category_evidence,
             views: fitted.views,
             seconds: fitted.seconds,
             samples: fitted.model.samples.clone(),

@@ -1,18 +1,18 @@
-//! The held-out model ([`crate::openset`]) kept up to date as the network grows.
+//! The held-out model ([`crate::openset`]) as part of the learned state.
 //!
-//! A background thread refits it once the learner has been quiet for a moment after a change (after the idle
-//! metric refresh, which would otherwise invalidate a fit at once), from a deterministic sample of the stored
-//! views: the same store always gives the same model, so answers after a restart equal those before it. Each
-//! label's views are scored under a short read lock of their own, so learning never waits long; a change
-//! between two labels abandons the fit, which starts again once the learner is quiet.
+//! The single learner thread keeps it, on a schedule of the learned state ([`HeldOutModel`]), before it
+//! acknowledges a batch, fitting on a deterministic sample of the stored views: the model is a function of
+//! what was learned, never of when anybody asked. So an answer computed after an acknowledged learn already
+//! reflects it, the same crop asked twice with nothing learned in between gets the same answer, and a restart
+//! (which replays the journal into the same network), a second server fed the same batches, or a fleet
+//! replica applying the writer's batches all arrive at the same model.
 
 use std::collections::BTreeMap;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use parking_lot::{Mutex, RwLock};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
 use crate::openset::{OpenSetConfig, OpenSetModel};
@@ -24,14 +24,13 @@ use crate::store::learner::LearnerStore;
 const CANDIDATE_LABELS: usize = 16;
 /// Views fitted on at most; labels keep fewer each beyond it.
 const MAX_VIEWS: usize = 8192;
-/// How often the thread looks for a change.
-const POLL: Duration = Duration::from_millis(100);
 
 /// A fitted model and what it was fitted on.
 #[derive(Debug, Clone, Serialize)]
 pub struct Fitted {
     pub model: OpenSetModel,
-    /// Learner generation the model describes.
+    /// Knowledge generation of the batch after which it was fitted (see
+    /// [`LearnerStore::knowledge_generation`]).
     pub generation: u64,
     /// Stored views it was fitted on.
     pub views: usize,
@@ -40,9 +39,48 @@ pub struct Fitted {
     pub per_label: BTreeMap<Label, HeldOutAccuracy>,
 }
 
+impl Fitted {
+    /// The answer for a query vector on `network` (the network this model was fitted on), `None` while the
+    /// network knows nothing. `category_temperature` is an operator's fitted temperature, which wins.
+    pub fn answer(
+        &self,
+        network: &Soinn,
+        query: &[f32],
+        category_temperature: Option<f32>,
+    ) -> Result<Option<crate::openset::Answer>> {
+        if network.node_count() == 0 {
+            return Ok(None);
+        }
+        let hits = network
+            .label_hits(query)
+            .map_err(crate::error::Error::from)?;
+        let nearest = hits
+            .iter()
+            .min_by(|a, b| a.distance.total_cmp(&b.distance))
+            .map(|h| (h.distance, h.node));
+        // The learner's own novelty test, asked only while the held-out model has no threshold.
+        let fallback = || match nearest {
+            Some((d, node)) => {
+                let t = network.similarity_threshold(node);
+                if t > 0.0 {
+                    d / t
+                } else {
+                    f32::INFINITY
+                }
+            }
+            None => f32::INFINITY,
+        };
+        let distances: Vec<(Label, f32)> =
+            hits.iter().map(|h| (h.label.clone(), h.distance)).collect();
+        Ok(self
+            .model
+            .answer(&distances, fallback, category_temperature))
+    }
+}
+
 /// Leave-one-view-out accuracy of one label: each of its sampled stored views scored with the view's own share
 /// taken out of the network, counted right when the nearest label is of the view's category.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct HeldOutAccuracy {
     pub samples: u64,
     pub correct: u64,
@@ -70,23 +108,6 @@ fn accuracy_by_label(set: &HeldOutSet) -> BTreeMap<Label, HeldOutAccuracy> {
         }
     }
     out
-}
-
-/// Shared between the engine and the refitting thread.
-pub struct HeldOutModel {
-    fitted: RwLock<Arc<Fitted>>,
-    stop: AtomicBool,
-    worker: Mutex<Option<std::thread::JoinHandle<()>>>,
-}
-
-/// What a fit reads: the network, its generation counter and the view store.
-#[derive(Clone)]
-pub struct Sources {
-    pub network: Arc<RwLock<Soinn>>,
-    pub generation: Arc<AtomicU64>,
-    pub store: LearnerStore,
-    pub config: OpenSetConfig,
-    pub views_per_label: usize,
 }
 
 /// The views a fit uses, kept between fits so that only new ones are read from the store.
@@ -133,7 +154,7 @@ impl Sample {
             if self.views.contains_key(&id) {
                 continue;
             }
-            if let Some(view) = store.view(id)? {
+            if let Some(view) = store.view_record(id)? {
                 self.views.insert(id, (view.label, view.features));
             }
         }
@@ -141,14 +162,95 @@ impl Sample {
     }
 }
 
-impl Sources {
-    /// One fit; `None` when the network changed while it ran.
-    fn fit(&self, sample: &mut Sample) -> Result<Option<Fitted>> {
+/// What the fit reads besides the network: the settings and the view store.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OpenSetSettings {
+    pub config: OpenSetConfig,
+    /// Stored views sampled per label (at most [`MAX_VIEWS`] in all).
+    pub views_per_label: usize,
+}
+
+/// A fit as persisted: the model with what it was fitted on, and the state of the network that schedules
+/// the next one.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct PersistedFit {
+    model: OpenSetModel,
+    generation: u64,
+    views: usize,
+    seconds: f64,
+    per_label: Vec<(Label, HeldOutAccuracy)>,
+    schedule: Schedule,
+    /// The settings it was fitted with: other settings at the next start call for a refit.
+    config: OpenSetConfig,
+    views_per_label: usize,
+}
+
+/// What decides when the model is refitted, read from the network after a batch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+struct Schedule {
+    /// Refreshes of the whitened metric so far: a refresh rescales every distance, so the model is refitted
+    /// after each (they come each time the inputs grow by a quarter).
+    metric_refreshes: u64,
+    /// Labels the network had; a quarter more (or any fewer, after a forget) also asks for a refit, which
+    /// keeps new labels' scales coming once the metric is frozen.
+    labels: usize,
+}
+
+impl Schedule {
+    fn of(network: &Soinn) -> Self {
+        let stats = network.stats();
+        Self {
+            metric_refreshes: stats.metric_refreshes,
+            labels: stats.classes.len(),
+        }
+    }
+
+    /// Whether a network in state `now` needs a model newer than one fitted at `self`.
+    fn refit_due(&self, now: &Schedule) -> bool {
+        now.metric_refreshes != self.metric_refreshes
+            || now.labels < self.labels
+            || now.labels * 4 >= self.labels * 5 + 4
+    }
+}
+
+/// The model every answer uses, with the knowledge generation answers name.
+#[derive(Clone)]
+struct Published {
+    fitted: Arc<Fitted>,
+    generation: u64,
+}
+
+/// The open-set model of the knowledge, kept by the learner thread.
+///
+/// A full fit scores every sampled view without itself and without its instance: about 0.3 ms a view, far
+/// more than a learning step, so refitting after every batch would multiply what learning costs. The model
+/// is refitted instead on a schedule that depends on the learned state alone ([`Schedule`]): after each
+/// refresh of the whitened metric (which rescales every distance the model was fitted on) and when the
+/// label set grows by a quarter or shrinks. Between refits the model's thresholds, scales and temperatures
+/// stay those of the last fit while the network's distances take in every batch at once; labels newer than
+/// the fit take the pooled scales. A fit is persisted before the batch that caused it is acknowledged, so a
+/// restart, which replays the journal into the same network, resumes with the same model, and a replica,
+/// which applies the writer's batches, refits at the same points (a bundle carries the model).
+pub struct HeldOutModel {
+    published: RwLock<Published>,
+    /// Only the learner thread fits; `None` for a learner that answers no query.
+    fitter: Mutex<Option<Fitter>>,
+}
+
+struct Fitter {
+    store: LearnerStore,
+    settings: OpenSetSettings,
+    sample: Sample,
+    schedule: Schedule,
+}
+
+impl Fitter {
+    fn fit(&mut self, network: &Soinn, generation: u64) -> Result<Fitted> {
         let started = Instant::now();
-        let generation = self.generation.load(Ordering::Acquire);
-        sample.refresh(&self.store, self.views_per_label)?;
+        self.sample
+            .refresh(&self.store, self.settings.views_per_label)?;
         let mut by_label: BTreeMap<&Label, Vec<(&[f32], &Label)>> = BTreeMap::new();
-        for (label, vector) in sample.views.values() {
+        for (label, vector) in self.sample.views.values() {
             by_label
                 .entry(label)
                 .or_default()
@@ -156,105 +258,182 @@ impl Sources {
         }
         let mut set = HeldOutSet::default();
         for views in by_label.values() {
-            let network = self.network.read();
-            if self.generation.load(Ordering::Acquire) != generation {
-                return Ok(None);
-            }
             // A view of another dimension (a store rebuilt for another model) cannot be scored; skip it.
             let Ok(part) = network.held_out(views, CANDIDATE_LABELS) else {
                 continue;
             };
-            drop(network);
             if set.labels.is_empty() {
                 set.labels = part.labels;
             }
             set.samples.extend(part.samples);
         }
-        let model = OpenSetModel::fit(&set, &self.config);
-        Ok(Some(Fitted {
+        let model = OpenSetModel::fit(&set, &self.settings.config);
+        Ok(Fitted {
             model,
             generation,
             views: set.samples.len(),
             seconds: started.elapsed().as_secs_f64(),
             per_label: accuracy_by_label(&set),
-        }))
+        })
+    }
+
+    /// Fits and persists; the schedule moves on only once the fit is durable.
+    fn fit_and_keep(&mut self, network: &Soinn, generation: u64) -> Result<Fitted> {
+        let fitted = self.fit(network, generation)?;
+        let schedule = Schedule::of(network);
+        let persisted = PersistedFit {
+            model: fitted.model.clone(),
+            generation,
+            views: fitted.views,
+            seconds: fitted.seconds,
+            per_label: fitted
+                .per_label
+                .iter()
+                .map(|(l, a)| (l.clone(), *a))
+                .collect(),
+            schedule,
+            config: self.settings.config.clone(),
+            views_per_label: self.settings.views_per_label,
+        };
+        self.store
+            .set_open_set(&crate::store::views::encode(&persisted)?)?;
+        self.schedule = schedule;
+        Ok(fitted)
     }
 }
 
 impl HeldOutModel {
-    /// Fits once now (so the first answers are already calibrated) and starts the refitting thread, which
-    /// waits for `quiet` without changes before each fit.
-    pub fn start(sources: Sources, quiet: Duration) -> Result<Arc<Self>> {
-        let mut sample = Sample::default();
-        let first = loop {
-            if let Some(f) = sources.fit(&mut sample)? {
-                break f;
+    /// The model for the network as recovered: the persisted one when the network is where it was fitted
+    /// (nothing learned since has called for a refit), else a fit now.
+    pub fn fitted(
+        store: LearnerStore,
+        settings: OpenSetSettings,
+        network: &Soinn,
+        generation: u64,
+    ) -> Result<Self> {
+        let now = Schedule::of(network);
+        let stored = match store.open_set()? {
+            Some(bytes) => match crate::store::views::decode::<PersistedFit>(&bytes) {
+                Ok(p) => Some(p),
+                Err(e) => {
+                    tracing::warn!(error = %e, "the stored open-set model cannot be read; refitting");
+                    None
+                }
+            },
+            None => None,
+        };
+        let stored = stored.filter(|p| {
+            !p.schedule.refit_due(&now)
+                && p.config == settings.config
+                && p.views_per_label == settings.views_per_label
+        });
+        let mut fitter = Fitter {
+            store,
+            settings,
+            sample: Sample::default(),
+            schedule: now,
+        };
+        let fitted = match stored {
+            Some(p) => {
+                fitter.schedule = p.schedule;
+                Fitted {
+                    model: p.model,
+                    generation: p.generation,
+                    views: p.views,
+                    seconds: p.seconds,
+                    per_label: p.per_label.into_iter().collect(),
+                }
+            }
+            None => {
+                let f = fitter.fit_and_keep(network, generation)?;
+                tracing::info!(
+                    views = f.views,
+                    seconds = f.seconds,
+                    generation,
+                    "held-out model fitted"
+                );
+                f
             }
         };
-        tracing::info!(
-            views = first.views,
-            seconds = first.seconds,
-            "held-out model fitted"
-        );
-        let this = Arc::new(Self {
-            fitted: RwLock::new(Arc::new(first)),
-            stop: AtomicBool::new(false),
-            worker: Mutex::new(None),
-        });
-        let keeper = this.clone();
-        let worker = std::thread::Builder::new()
-            .name("lore-held-out".into())
-            // Not in the background like the learner: until a refit catches up with a metric refresh, answers
-            // compare new distances with old thresholds, so the refit is part of answering correctly.
-            .spawn(move || keeper.run(sources, sample, quiet))
-            .map_err(|e| {
-                crate::error::Error::Internal(format!("cannot start the held-out thread: {e}"))
-            })?;
-        *this.worker.lock() = Some(worker);
-        Ok(this)
+        Ok(Self {
+            published: RwLock::new(Published {
+                fitted: Arc::new(fitted),
+                generation,
+            }),
+            fitter: Mutex::new(Some(fitter)),
+        })
     }
 
-    fn run(&self, sources: Sources, mut sample: Sample, quiet: Duration) {
-        let mut seen = sources.generation.load(Ordering::Acquire);
-        let mut changed_at = Instant::now();
-        while !self.stop.load(Ordering::Acquire) {
-            std::thread::sleep(POLL);
-            let now = sources.generation.load(Ordering::Acquire);
-            if now != seen {
-                seen = now;
-                changed_at = Instant::now();
-                continue;
-            }
-            if now == self.fitted.read().generation || changed_at.elapsed() < quiet {
-                continue;
-            }
-            match sources.fit(&mut sample) {
-                Ok(Some(fitted)) => {
-                    tracing::debug!(
-                        views = fitted.views,
-                        seconds = fitted.seconds,
-                        generation = fitted.generation,
-                        "held-out model refitted"
-                    );
-                    *self.fitted.write() = Arc::new(fitted);
-                }
-                Ok(None) => {}
-                Err(e) => {
-                    tracing::warn!(error = %e, "cannot refit the held-out model");
-                    changed_at = Instant::now();
-                }
-            }
+    /// A model that is never fitted (a learner opened for a rebuild, which answers no query): the fallback
+    /// temperature and the learner's own novelty test.
+    pub fn unfitted(config: &OpenSetConfig, generation: u64) -> Self {
+        Self {
+            published: RwLock::new(Published {
+                fitted: Arc::new(Fitted {
+                    model: OpenSetModel::empty(config),
+                    generation,
+                    views: 0,
+                    seconds: 0.0,
+                    per_label: BTreeMap::new(),
+                }),
+                generation,
+            }),
+            fitter: Mutex::new(None),
         }
     }
 
-    pub fn current(&self) -> Arc<Fitted> {
-        self.fitted.read().clone()
+    /// After a batch that made `generation`: refits on `network` if the schedule asks for it, then publishes
+    /// the model with the generation. Called by the learner thread, the only writer, before it acknowledges
+    /// the batch. A failed fit keeps the previous model (and retries at the next batch).
+    pub(super) fn after_batch(&self, network: &Soinn, generation: u64) {
+        let mut guard = self.fitter.lock();
+        let mut fitted = self.published.read().fitted.clone();
+        if let Some(fitter) = guard.as_mut() {
+            if fitter.schedule.refit_due(&Schedule::of(network)) {
+                match fitter.fit_and_keep(network, generation) {
+                    Ok(f) => {
+                        tracing::debug!(
+                            views = f.views,
+                            seconds = f.seconds,
+                            generation,
+                            "held-out model refitted"
+                        );
+                        fitted = Arc::new(f);
+                    }
+                    Err(e) => tracing::warn!(error = %e, "cannot refit the held-out model"),
+                }
+            }
+        }
+        *self.published.write() = Published { fitted, generation };
     }
 
-    pub fn shutdown(&self) {
-        self.stop.store(true, Ordering::Release);
-        if let Some(worker) = self.worker.lock().take() {
-            let _ = worker.join();
+    /// The model answers use now and the knowledge generation it stands for.
+    pub fn current(&self) -> (Arc<Fitted>, u64) {
+        let p = self.published.read();
+        (p.fitted.clone(), p.generation)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Schedule;
+
+    fn at(metric_refreshes: u64, labels: usize) -> Schedule {
+        Schedule {
+            metric_refreshes,
+            labels,
         }
+    }
+
+    /// Refits follow the learned state: a metric refresh, a quarter more labels, or fewer labels.
+    #[test]
+    fn refits_follow_refreshes_and_label_growth() {
+        let fitted = at(3, 8);
+        assert!(!fitted.refit_due(&at(3, 8)));
+        assert!(!fitted.refit_due(&at(3, 10)), "fewer than a quarter more");
+        assert!(fitted.refit_due(&at(3, 11)));
+        assert!(fitted.refit_due(&at(4, 8)), "the metric was refreshed");
+        assert!(fitted.refit_due(&at(3, 7)), "a label was forgotten");
+        assert!(at(0, 0).refit_due(&at(0, 1)), "the first label");
     }
 }

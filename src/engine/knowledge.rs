@@ -64,7 +64,7 @@ impl Engine {
                 .or_default();
             *at = (*at).max(meta.created_at);
         }
-        let fitted = self.held_out().current();
+        let fitted = self.held_out();
         let mut held_out: BTreeMap<LabelKey, HeldOutAccuracy> = BTreeMap::new();
         for (label, accuracy) in &fitted.per_label {
             held_out.insert((label.category.clone(), label.instance.clone()), *accuracy);
@@ -108,7 +108,7 @@ impl Engine {
         }
         Ok(Knowledge {
             categories: categories.into_values().collect(),
-            held_out_current: fitted.generation == self.learner().generation(),
+            held_out_current: self.learner().open_set().1 == self.learner().knowledge_generation(),
         })
     }
 }

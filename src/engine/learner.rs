@@ -1,6 +1,10 @@
 //! The single writer. One thread owns every change to the LB-SOINN network: it makes each change durable
-//! (journal entry plus the learned views, flushed) before applying it and answering. Readers classify under a
-//! short read lock that is only contended for the duration of one in-memory learning step.
+//! (journal entry plus the learned views, flushed) before applying it, brings the open-set model up to date
+//! with the result ([`super::heldout`]), and only then answers. Readers classify under a short read lock that is only
+//! contended for the duration of one in-memory learning step.
+//!
+//! Nothing here runs on a timer: the network, its whitening and the open-set model are functions of the
+//! batches learned, so answers depend on what was learned and never on when the question came.
 
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -9,6 +13,7 @@ use crossbeam_channel::{Receiver, Sender};
 use parking_lot::{Mutex, RwLock};
 use tokio::sync::oneshot;
 
+use super::heldout::{HeldOutModel, OpenSetSettings};
 use crate::error::{Error, Result};
 use crate::fleet::{Member, SideItem};
 use crate::soinn::Label;
@@ -34,12 +39,16 @@ pub struct Learned {
     pub outcome: LearnOutcome,
     pub view_id: Option<u64>,
     pub nodes: usize,
+    /// The knowledge generation the batch made.
+    pub generation: u64,
 }
 
 #[derive(Debug, Clone, Copy)]
 pub struct Forgotten {
     pub nodes_removed: usize,
     pub views_removed: usize,
+    /// The knowledge generation the forget made.
+    pub generation: u64,
 }
 
 enum Command {
@@ -56,10 +65,6 @@ enum Command {
     },
     Checkpoint {
         reply: oneshot::Sender<Result<()>>,
-    },
-    /// Fold the inputs since the last whitening estimate into it now (journaled), if there are any.
-    RefreshMetric {
-        reply: oneshot::Sender<()>,
     },
     /// Persist what `alongside` holds with no journal entry (a fitted temperature), so a fleet gets it too.
     Note {
@@ -87,6 +92,8 @@ pub struct Learner {
     last_outbox: Arc<std::sync::atomic::AtomicU64>,
     /// The network hash and the generation it was computed at.
     hash_cache: Mutex<Option<(u64, String)>>,
+    /// The open-set model of the network as it stands after the last batch.
+    open_set: Arc<HeldOutModel>,
 }
 
 /// Checks an item the way the learner would, without touching it, so nothing invalid reaches the journal.
@@ -120,26 +127,22 @@ impl Learner {
         dim: usize,
         config: SoinnConfig,
         checkpoint_every: usize,
-        idle_refresh: Option<std::time::Duration>,
+        open_set: Option<OpenSetSettings>,
     ) -> Result<Self> {
-        Self::open_in_fleet(store, dim, config, checkpoint_every, idle_refresh, None)
+        Self::open_in_fleet(store, dim, config, checkpoint_every, open_set, None)
     }
 
     /// As [`Learner::open`], as a member of a fleet: a writer also commits every batch to its outbox, a
-    /// replica takes batches only from the fleet (and refreshes its metric only when the writer's stream
-    /// says so).
+    /// replica takes batches only from the fleet. Without `open_set` the open-set model is never fitted (a
+    /// learner that answers no query, such as a rebuild's).
     pub fn open_in_fleet(
         store: LearnerStore,
         dim: usize,
         config: SoinnConfig,
         checkpoint_every: usize,
-        idle_refresh: Option<std::time::Duration>,
+        open_set: Option<OpenSetSettings>,
         fleet: Option<Arc<Member>>,
     ) -> Result<Self> {
-        let idle_refresh = match &fleet {
-            Some(member) if member.is_replica() => None,
-            _ => idle_refresh,
-        };
         let recovered = store.recover()?;
         let mut network = match recovered.checkpoint {
             Some(snapshot) => Soinn::from_snapshot(snapshot).map_err(Error::from)?,
@@ -160,6 +163,11 @@ impl Learner {
         }
         network.prepare_metric();
         tracing::info!(nodes = network.node_count(), replayed, "learner recovered");
+        let knowledge = store.knowledge_generation()?;
+        let open_set = Arc::new(match open_set {
+            Some(settings) => HeldOutModel::fitted(store.clone(), settings, &network, knowledge)?,
+            None => HeldOutModel::unfitted(&Default::default(), knowledge),
+        });
         let last_outbox = Arc::new(std::sync::atomic::AtomicU64::new(
             store.fleet().last_outbox_key()?,
         ));
@@ -186,8 +194,7 @@ impl Learner {
             since_checkpoint: replayed,
             checkpoint_every: checkpoint_every.max(1),
             rewrite_all: false,
-            inputs_at_refresh: 0,
-            idle_refresh,
+            open_set: open_set.clone(),
         };
         let worker = std::thread::Builder::new()
             .name("lore-learner".into())
@@ -205,7 +212,19 @@ impl Learner {
             fleet,
             last_outbox,
             hash_cache: Mutex::new(None),
+            open_set,
         })
+    }
+
+    /// Committed batches over the store's life (see [`LearnerStore::knowledge_generation`]); 0 if the store
+    /// cannot be read, which [`Learner::health`] reports on its own.
+    pub fn knowledge_generation(&self) -> u64 {
+        self.store.knowledge_generation().unwrap_or(0)
+    }
+
+    /// The open-set model every answer uses, and the knowledge generation of the last batch applied.
+    pub fn open_set(&self) -> (Arc<super::heldout::Fitted>, u64) {
+        self.open_set.current()
     }
 
     /// SHA-256 of the network as it stands (see [`crate::fleet::hash`]); recomputed only after a change.
@@ -377,16 +396,6 @@ impl Learner {
         Ok(forgotten)
     }
 
-    /// Brings the whitened metric up to date with every input learned (as the idle refresh would), so that a
-    /// copy taken now measures distances as the network will once it goes quiet. Journaled, so replay stays
-    /// exact.
-    pub async fn refresh_metric(&self) -> Result<()> {
-        self.check_writable()?;
-        let (reply, rx) = oneshot::channel();
-        self.send(Command::RefreshMetric { reply })?;
-        rx.await.map_err(|_| Error::ShuttingDown)
-    }
-
     pub fn checkpoint_blocking(&self) -> Result<()> {
         let (reply, rx) = oneshot::channel();
         self.send(Command::Checkpoint { reply })?;
@@ -439,10 +448,7 @@ struct Writer {
     checkpoint_every: usize,
     /// Set when a checkpoint failed, so the next one rewrites every node record.
     rewrite_all: bool,
-    /// Inputs the network had seen at the last idle refresh.
-    inputs_at_refresh: u64,
-    /// Quiet time after which recent inputs are folded into the whitening; `None` never.
-    idle_refresh: Option<std::time::Duration>,
+    open_set: Arc<HeldOutModel>,
 }
 
 impl Writer {
@@ -451,21 +457,23 @@ impl Writer {
             .fetch_add(1, std::sync::atomic::Ordering::Release);
     }
 
+    /// Brings the open-set model up to the network as the last batch left it (refitting when its schedule
+    /// asks for it), before that batch is answered.
+    fn refit(&self) {
+        let started = std::time::Instant::now();
+        let generation = match self.store.knowledge_generation() {
+            Ok(g) => g,
+            Err(e) => {
+                tracing::warn!(error = %e, "cannot read the knowledge generation");
+                return;
+            }
+        };
+        self.open_set.after_batch(&self.network.read(), generation);
+        step_took(LearnerStep::OpenSet, started);
+    }
+
     fn run(&mut self, commands: Receiver<Command>) {
-        loop {
-            let wait = self
-                .idle_refresh
-                .unwrap_or(std::time::Duration::from_secs(3600));
-            let command = match commands.recv_timeout(wait) {
-                Ok(command) => command,
-                Err(crossbeam_channel::RecvTimeoutError::Timeout) => {
-                    if self.idle_refresh.is_some() {
-                        self.refresh_when_idle();
-                    }
-                    continue;
-                }
-                Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
-            };
+        while let Ok(command) = commands.recv() {
             // Timed up to the answer, not the send: the step is what a caller waits for.
             let started = std::time::Instant::now();
             match command {
@@ -476,6 +484,7 @@ impl Writer {
                 } => {
                     let learned = self.learn(items, alongside);
                     step_took(LearnerStep::Learn, started);
+                    self.refit();
                     let _ = reply.send(learned);
                 }
                 Command::Forget {
@@ -486,6 +495,9 @@ impl Writer {
                 } => {
                     let forgotten = self.forget(category, instance, audit);
                     step_took(LearnerStep::Forget, started);
+                    if forgotten.is_ok() {
+                        self.refit();
+                    }
                     let _ = reply.send(forgotten);
                 }
                 Command::Checkpoint { reply } => {
@@ -493,17 +505,12 @@ impl Writer {
                     step_took(LearnerStep::Checkpoint, started);
                     let _ = reply.send(written);
                 }
-                Command::RefreshMetric { reply } => {
-                    // `--idle-refresh-ms 0` keeps the metric on its doubling schedule only.
-                    if self.idle_refresh.is_some() {
-                        self.refresh_when_idle();
-                    }
-                    let _ = reply.send(());
-                }
                 Command::Note { alongside, reply } => {
                     let noted = self.commit(&[], &[], &alongside).map(|(_, hash_after)| {
                         self.after_apply(0, hash_after);
                     });
+                    // A temperature changes answers: a new generation, published like a batch's.
+                    self.refit();
                     let _ = reply.send(noted);
                 }
                 Command::Replicate {
@@ -514,6 +521,7 @@ impl Writer {
                 } => {
                     let applied = self.replicate(*record, crops, stream_seq);
                     step_took(LearnerStep::Learn, started);
+                    self.refit();
                     let _ = reply.send(applied);
                 }
             }
@@ -529,47 +537,6 @@ impl Writer {
             if let Err(e) = self.checkpoint() {
                 tracing::error!(error = %e, "final learner checkpoint failed; the journal will be replayed");
             }
-        }
-    }
-
-    /// The whitening is re-estimated on a doubling schedule while learning; once the learner goes quiet (or a
-    /// teaching session is about to copy the network), the inputs since the last estimate are folded in too,
-    /// so distances reflect everything that was taught.
-    fn refresh_when_idle(&mut self) {
-        let stale = {
-            let network = self.network.read();
-            network.config().metric == crate::soinn::Metric::Whitened
-                && network.stats().inputs > self.inputs_at_refresh
-        };
-        if !stale {
-            return;
-        }
-        let started = std::time::Instant::now();
-        // The factorisation and the re-whitened rows are computed under the shared lock (this thread is the
-        // only writer, so nothing changes meanwhile): classification goes on, and the exclusive lock is held
-        // only to move the results in.
-        let Some(prepared) = self.network.read().prepare_metric_refresh() else {
-            return;
-        };
-        let entry = JournalEntry::RefreshMetric;
-        match self.commit(std::slice::from_ref(&entry), &[], &Alongside::default()) {
-            Ok((seqs, hash_after)) => {
-                {
-                    let mut network = self.network.write();
-                    network.install_metric_refresh(prepared);
-                    self.bump();
-                    self.inputs_at_refresh = network.stats().inputs;
-                }
-                self.last_seq = seqs[0];
-                self.since_checkpoint += 1;
-                self.after_apply(1, hash_after);
-                tracing::debug!(
-                    inputs = self.inputs_at_refresh,
-                    "metric refreshed while idle"
-                );
-                step_took(LearnerStep::RefreshMetric, started);
-            }
-            Err(e) => tracing::warn!(error = %e, "cannot journal a metric refresh"),
         }
     }
 
@@ -606,7 +573,11 @@ impl Writer {
             });
         }
         let (seqs, hash_after) = self.commit(&entries, &views, &alongside)?;
-        let (learned, first_error) = self.apply_committed(&entries, &seqs, view_ids);
+        let generation = self.store.knowledge_generation()?;
+        let (mut learned, first_error) = self.apply_committed(&entries, &seqs, view_ids);
+        for l in &mut learned {
+            l.generation = generation;
+        }
         self.after_apply(entries.len(), hash_after);
         match first_error {
             Some(e) => Err(e),
@@ -709,9 +680,6 @@ impl Writer {
         let no_views = vec![None; entries.len()];
         // Failed entries failed on the writer too; what matters is that both applied the same ones.
         let _ = self.apply_committed(&entries, &committed.seqs, no_views);
-        if let Some(JournalEntry::RefreshMetric) = entries.last() {
-            self.inputs_at_refresh = self.network.read().stats().inputs;
-        }
         Ok(hash_after.then(|| crate::fleet::hash::state_hash(&self.network.read().snapshot())))
     }
 
@@ -755,6 +723,7 @@ impl Writer {
                     outcome,
                     view_id,
                     nodes: network.node_count(),
+                    generation: 0,
                 }),
                 Ok(Applied::Forget(_) | Applied::Refresh) => {}
                 Err(e) => {
@@ -819,6 +788,7 @@ impl Writer {
         Ok(Forgotten {
             nodes_removed,
             views_removed,
+            generation: self.store.knowledge_generation()?,
         })
     }
 

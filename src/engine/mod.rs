@@ -70,7 +70,6 @@ struct Inner {
     perceiver: Perceiver,
     model_id: String,
     learner: Learner,
-    held_out: Arc<heldout::HeldOutModel>,
     counters: ServiceCounters,
     history: crate::store::history::HistoryStore,
     observations: Sessions<ObservationEntry>,
@@ -162,24 +161,12 @@ impl Engine {
             dim,
             config.soinn_config()?,
             config.checkpoint_every,
-            config.idle_refresh(),
+            Some(heldout::OpenSetSettings {
+                config: config.open_set()?,
+                views_per_label: config.held_out_views_per_label,
+            }),
             fleet.clone(),
         )?;
-        let held_out = {
-            let (network, generation) = learner.handles();
-            let quiet =
-                config.idle_refresh().unwrap_or_default() + std::time::Duration::from_millis(250);
-            heldout::HeldOutModel::start(
-                heldout::Sources {
-                    network,
-                    generation,
-                    store: learner.store().clone(),
-                    config: config.open_set()?,
-                    views_per_label: config.held_out_views_per_label,
-                },
-                quiet,
-            )?
-        };
         let counters = ServiceCounters::open(&store)?;
         let config_sessions = (
             config.max_sessions,
@@ -233,7 +220,6 @@ impl Engine {
                 perceiver,
                 model_id,
                 learner,
-                held_out,
                 counters,
                 history,
                 observations,
@@ -318,9 +304,9 @@ impl Engine {
         &self.inner.learner
     }
 
-    /// The open-set and calibration model, refitted as the network grows.
-    pub fn held_out(&self) -> &heldout::HeldOutModel {
-        &self.inner.held_out
+    /// The open-set and calibration model of the knowledge as it stands (refitted with every batch).
+    pub fn held_out(&self) -> Arc<heldout::Fitted> {
+        self.inner.learner.open_set().0
     }
 
     pub fn observations(&self) -> &Sessions<ObservationEntry> {
@@ -417,7 +403,6 @@ impl Engine {
 
     /// Finishes queued learning, writes a final checkpoint and flushes; called once the front-ends stopped.
     pub fn shutdown(&self) -> Result<()> {
-        self.inner.held_out.shutdown();
         self.inner.learner.shutdown();
         self.inner.perceiver.features.shutdown();
         self.inner.store.flush()?;

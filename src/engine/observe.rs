@@ -204,7 +204,7 @@ impl Engine {
         let view_new_instance = answer.new_instance;
         let evidence = ViewEvidence {
             categories: answer
-                .categories
+                .categories_if_known
                 .iter()
                 .map(|(c, p)| (c.clone(), *p as f32))
                 .collect(),

@@ -153,40 +153,27 @@ impl Engine {
 
     /// The held-out model's answer for a query vector, `None` while the learner knows nothing.
     pub fn answer(&self, query: &[f32]) -> Result<Option<crate::openset::Answer>> {
-        let fitted = self.held_out().current();
+        Ok(self.answer_with_generation(query)?.0)
+    }
+
+    /// The answer with the knowledge generation it was computed on, which the learner publishes (with the
+    /// open-set model) only after the network has taken in the whole batch that made it.
+    pub fn answer_with_generation(
+        &self,
+        query: &[f32],
+    ) -> Result<(Option<crate::openset::Answer>, u64)> {
+        let (fitted, generation) = self.learner().open_set();
         let network = self.learner().read();
-        if network.node_count() == 0 {
-            return Ok(None);
-        }
-        let hits = network.label_hits(query).map_err(Error::from)?;
-        let nearest = hits
-            .iter()
-            .min_by(|a, b| a.distance.total_cmp(&b.distance))
-            .map(|h| (h.distance, h.node));
-        // The learner's own novelty test, asked only while the held-out model has no threshold.
-        let fallback = || match nearest {
-            Some((d, node)) => {
-                let t = network.similarity_threshold(node);
-                if t > 0.0 {
-                    d / t
-                } else {
-                    f32::INFINITY
-                }
-            }
-            None => f32::INFINITY,
-        };
-        let distances: Vec<(crate::soinn::Label, f32)> =
-            hits.iter().map(|h| (h.label.clone(), h.distance)).collect();
         let override_t = self.temperature_fitted().then(|| self.temperature());
-        Ok(fitted.model.answer(&distances, fallback, override_t))
+        Ok((fitted.answer(&network, query, override_t)?, generation))
     }
 
     /// Classification of an already extracted feature vector.
     pub fn classify_vector(&self, vector: &[f32], top_k: usize) -> Result<Classification> {
-        Ok(Classification::from_answer(
-            self.answer(vector)?.as_ref(),
-            top_k,
-        ))
+        let (answer, generation) = self.answer_with_generation(vector)?;
+        let mut result = Classification::from_answer(answer.as_ref(), top_k);
+        result.generation = generation;
+        Ok(result)
     }
 
     /// Learns labelled crops immediately and keeps them in the view store.

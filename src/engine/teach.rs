@@ -285,18 +285,9 @@ impl Engine {
         for (crop, viewpoint) in &views {
             vectors.push((self.perceive_to_learn(crop).await?.vector, *viewpoint));
         }
-        let (label, first) = {
-            let guard = entry.lock();
-            (
-                guard.session.label().clone(),
-                guard.session.network().is_none(),
-            )
-        };
-        if first {
-            // The session copies the live network on its first view; its margins should come from a metric
-            // that has taken in everything learned, not the one of the last scheduled refresh.
-            self.learner().refresh_metric().await?;
-        }
+        // The session copies the live network, metric included, as it stands: refreshing the metric for it
+        // would change every robot's answers without anything learned.
+        let label = entry.lock().session.label().clone();
         let evidence: Vec<_> = vectors
             .iter()
             .filter_map(|(v, _)| {

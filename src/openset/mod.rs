@@ -2,9 +2,9 @@
 //! all set from what the network has learned.
 //!
 //! A robot meets three situations: a new view of an object it knows, a new object of a category it knows,
-//! and a category it has never seen. The held-out samples of [`crate::soinn::HeldOutSet`] stand for the
-//! first two (a learned view scored without itself, and without its whole instance label), and the third
-//! appears as a view whose category is left with no other instance. From them this module fits, per level:
+//! and a category it has never seen. The held-out samples of [`crate::soinn::HeldOutSet`] stand for all
+//! three: a learned view scored without itself, without its whole instance label, and (leaving out every
+//! label of its category) without its category. From them this module fits, per level:
 //!
 //! - a **scale** per group (category, or finest label): a quantile of how far its held-out members lie from
 //!   it, shrunk towards the pooled scale, so that tight groups (three apples) and spread ones (ten dog
@@ -15,19 +15,21 @@
 //!   leave-one-category-out (Leibe & Schiele 2003; 9 instances × 10 views per known category) the AUROC of
 //!   new-category views against new instances of known categories rises from 0.93 for the plain nearest
 //!   distance to 0.96;
-//! - a **threshold**: the `coverage` quantile of the held-out scores, so that about that share of new
-//!   instances of known categories (category level) or of new views of known instances (instance level)
-//!   score below it. Scores are reported relative to it: 0 for a typical held-out sample, above 1 flagged;
+//! - a **threshold**: the `coverage` quantile of the held-out new instances' category scores (new views'
+//!   instance scores at the instance level), so that about that share of them scores below it; while no
+//!   category has two instances, the point below which only the least novel `1 − coverage` of the held-out
+//!   new categories lie ([`CategoryEvidence`]). Scores are reported relative to it: 0 for a typical held-out
+//!   sample, above 1 flagged;
+//! - the **probability of novelty** at each level, logistic in the score, its slope fitted on the held-out
+//!   novel samples against the known ones and its midpoint at the threshold, so a flag, its score and its
+//!   probability always agree;
 //! - a **temperature** for `softmax(−distance/T)`, fitted by likelihood on the held-out samples, and a
-//!   ceiling that keeps a probability estimated from `n` held-out answers about `1/n` away from certainty;
-//! - at the instance level, the **probability that the object is a new instance**, a logistic function of
-//!   the instance score fitted on both kinds of held-out samples, weighed to a prior share of new objects
-//!   among queries: an instance answer is only as probable as the object being a known instance at all.
+//!   ceiling that keeps a probability estimated from `n` held-out answers about `1/n` away from certainty.
 //!
 //! Until a category has a second instance nothing says how far its other instances lie; its scale is then
-//! its instances' spread times the ratio other categories show, or the spread itself, so a new instance of
-//! it reads as unknown until a second one is taught. With no held-out samples at all the learner's own
-//! novelty test (distance over the nearest node's similarity threshold) stands in.
+//! its instances' spread times the ratio other categories show, or the spread itself. With no held-out
+//! samples at all the learner's own novelty test (distance over the nearest node's similarity threshold)
+//! stands in.
 
 use std::collections::BTreeMap;
 
@@ -45,9 +47,6 @@ pub struct OpenSetConfig {
     pub scale_quantile: f32,
     /// Temperature used while the held-out samples cannot fit one.
     pub fallback_temperature: f32,
-    /// Expected share of queries that show an object never taught: the new-instance probability is fitted
-    /// on as many held-out new views as new instances, and weighed to this prior.
-    pub new_instance_prior: f32,
 }
 
 impl Default for OpenSetConfig {
@@ -56,7 +55,6 @@ impl Default for OpenSetConfig {
             coverage: 0.9,
             scale_quantile: 0.9,
             fallback_temperature: 0.33,
-            new_instance_prior: 0.2,
         }
     }
 }
@@ -118,6 +116,17 @@ impl Threshold {
         (at > median).then_some(Self { at, median })
     }
 
+    /// A threshold below which all but the least novel `1 − coverage` of the `novel` scores lie, measured
+    /// from the median of `typical` (scores of known objects).
+    fn below_novel(novel: &mut [f32], typical: &mut [f32], coverage: f32) -> Option<Self> {
+        if novel.len() < MIN_THRESHOLD_SAMPLES || typical.len() < MIN_THRESHOLD_SAMPLES {
+            return None;
+        }
+        let at = quantile(novel, 1.0 - coverage)?;
+        let median = median(typical)?;
+        (at > median).then_some(Self { at, median })
+    }
+
     /// 0 for a typical held-out sample, above 1 beyond the threshold.
     pub fn relative(&self, score: f32) -> f64 {
         f64::from(score - self.median) / f64::from(self.at - self.median)
@@ -167,6 +176,16 @@ impl Logistic {
     pub fn probability(&self, score: f64) -> f64 {
         1.0 / (1.0 + (-self.slope * (score - self.offset)).exp())
     }
+
+    /// The slope of a balanced fit of `novel` against `known` scores, centred at `at`: a probability whose
+    /// decision point is the documented threshold, and whose steepness is what the held-out samples show.
+    fn centred(known: &[f32], novel: &[f32], at: f32) -> Option<Self> {
+        let fit = fit_logistic(known, novel, 0.5)?;
+        Some(Self {
+            slope: fit.slope,
+            offset: f64::from(at),
+        })
+    }
 }
 
 /// The fitted model: computed from a network and the views it learned, used by every answer until the next
@@ -175,9 +194,42 @@ impl Logistic {
 pub struct OpenSetModel {
     pub category: Level,
     pub instance: Level,
+    /// `P(new instance | instance score)`: its slope fitted on held-out new instances against new views,
+    /// its midpoint at the instance threshold, so `new_instance` ⟺ `p_new_instance > 0.5`.
     pub new_instance: Option<Logistic>,
+    /// `P(unknown | category score)`: its slope fitted on held-out new categories against new instances
+    /// (or new views), its midpoint at the category threshold, so `unknown` ⟺ `p_unknown > 0.5`.
+    pub unknown: Option<Logistic>,
+    /// Where the category threshold came from.
+    pub category_evidence: CategoryEvidence,
     /// Held-out samples of each kind the fit saw.
     pub samples: SampleCounts,
+}
+
+/// What the category-level threshold was set against.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum CategoryEvidence {
+    /// Held-out new instances of categories that keep another instance: the `coverage` share of them
+    /// scores below the threshold.
+    NewInstances,
+    /// No category has two instances, so nothing says how far a category's other instances lie: an object
+    /// is called unknown only when it is as far from every category as the held-out new categories are (all
+    /// but the least novel `1 − coverage` of them score above the threshold); nearer ones are new instances.
+    NewCategories,
+    /// Too few held-out samples: the learner's own novelty test stands in.
+    #[default]
+    None,
+}
+
+impl CategoryEvidence {
+    pub fn name(self) -> &'static str {
+        match self {
+            CategoryEvidence::NewInstances => "new_instances",
+            CategoryEvidence::NewCategories => "new_categories",
+            CategoryEvidence::None => "none",
+        }
+    }
 }
 
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -193,8 +245,12 @@ pub struct SampleCounts {
 /// One answer, before the front-ends shape it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Answer {
-    /// Categories with calibrated probabilities, best first.
+    /// Categories with calibrated probabilities, best first: those of an object of a learned category, times
+    /// `1 − unknown_probability` when `unknown` is set.
     pub categories: Vec<(String, f64)>,
+    /// The same ranking with the probabilities of an object known to be of a learned category (what
+    /// fusing several views of one object combines).
+    pub categories_if_known: Vec<(String, f64)>,
     /// Finest labels with the probability that the object is that one (new instances taken into account),
     /// best first.
     pub labels: Vec<(Label, f64)>,
@@ -208,8 +264,11 @@ pub struct Answer {
     pub unknown_score: f64,
     pub new_instance: bool,
     pub new_instance_score: f64,
-    /// Probability that the object is none of the learned instances.
+    /// Probability that the object is none of the learned instances (at least `unknown_probability`).
     pub new_instance_probability: f64,
+    /// Probability that the object belongs to no learned category; the category probabilities sum to one
+    /// minus it.
+    pub unknown_probability: f64,
 }
 
 /// Key of a finest label in the instance level's tables.
@@ -361,6 +420,8 @@ impl OpenSetModel {
             category: level.clone(),
             instance: level,
             new_instance: None,
+            unknown: None,
+            category_evidence: CategoryEvidence::None,
             samples: SampleCounts::default(),
         }
     }
@@ -438,16 +499,40 @@ impl OpenSetModel {
             .flatten()
             .filter_map(|cats| category_score(&category, cats))
             .collect();
-        if cat_scores.len() < MIN_THRESHOLD_SAMPLES {
-            cat_scores = set
+        // New categories: every sampled view scored without its whole category (its instance's removal is
+        // exact; its sibling instances only lose their nodes).
+        let mut novel_scores: Vec<f32> = set
+            .samples
+            .iter()
+            .filter_map(|s| {
+                let mut cats = category_distances(labels, &s.without_label);
+                cats.remove(&labels[s.label].category);
+                category_score(&category, &cats)
+            })
+            .collect();
+        let (mut unknown, mut category_evidence) = (None, CategoryEvidence::None);
+        if cat_scores.len() >= MIN_THRESHOLD_SAMPLES {
+            category.threshold_samples = cat_scores.len();
+            category.threshold = Threshold::from_scores(&mut cat_scores, config.coverage);
+            if let Some(t) = category.threshold {
+                category_evidence = CategoryEvidence::NewInstances;
+                unknown = Logistic::centred(&cat_scores, &novel_scores, t.at);
+            }
+        } else {
+            let mut view_scores: Vec<f32> = set
                 .samples
                 .iter()
                 .filter_map(|s| s.without_view.as_ref())
                 .filter_map(|d| category_score(&category, &category_distances(labels, d)))
                 .collect();
+            category.threshold_samples = novel_scores.len();
+            category.threshold =
+                Threshold::below_novel(&mut novel_scores, &mut view_scores, config.coverage);
+            if let Some(t) = category.threshold {
+                category_evidence = CategoryEvidence::NewCategories;
+                unknown = Logistic::centred(&view_scores, &novel_scores, t.at);
+            }
         }
-        category.threshold_samples = cat_scores.len();
-        category.threshold = Threshold::from_scores(&mut cat_scores, config.coverage);
         let mut view_scores: Vec<f32> = set
             .samples
             .iter()
@@ -460,12 +545,10 @@ impl OpenSetModel {
             .filter_map(|s| label_score(&instance, labels, &s.without_label))
             .collect();
         instance.threshold_samples = view_scores.len();
-        let new_instance = fit_logistic(
-            &view_scores,
-            &instance_positive,
-            f64::from(config.new_instance_prior),
-        );
         instance.threshold = Threshold::from_scores(&mut view_scores, config.coverage);
+        let new_instance = instance
+            .threshold
+            .and_then(|t| Logistic::centred(&view_scores, &instance_positive, t.at));
         // Temperatures: categories on new instances, finest labels on new views.
         let cat_samples: Vec<DistanceSample> = set
             .samples
@@ -492,6 +575,8 @@ impl OpenSetModel {
             category,
             instance,
             new_instance,
+            unknown,
+            category_evidence,
             samples: counts,
         }
     }
@@ -525,19 +610,10 @@ impl OpenSetModel {
         for (l, p) in labels.iter().zip(&p_labels) {
             *cats.entry(l.category.as_str()).or_insert(0.0) += p;
         }
-        let k = cats.len();
-        let mut categories: Vec<(String, f64)> = cats
-            .into_iter()
-            .map(|(c, p)| (c.to_string(), ceiling(p, ceiling_cat, k)))
-            .collect();
-        categories.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
-        let (category, confidence) = categories[0].clone();
         // Novelty at both levels.
         let cat_d = category_distances(&labels, &distances);
-        let unknown_score = match (
-            self.category.threshold,
-            category_score(&self.category, &cat_d),
-        ) {
+        let cat_raw = category_score(&self.category, &cat_d);
+        let unknown_score = match (self.category.threshold, cat_raw) {
             (Some(t), Some(s)) => t.relative(s),
             _ => f64::from(fallback_novelty()),
         };
@@ -548,10 +624,37 @@ impl OpenSetModel {
         };
         let unknown = unknown_score > 1.0;
         let new_instance = unknown || new_instance_score > 1.0;
+        // Without a fitted curve the flag is all that is known, which a probability of 0 or 1 says.
+        let p_unknown = match (self.unknown, cat_raw) {
+            (Some(f), Some(s)) => f.probability(f64::from(s)),
+            _ => f64::from(u8::from(unknown)),
+        };
+        // An object of no learned category is none of the learned instances either.
         let p_new = match (self.new_instance, inst_raw) {
             (Some(f), Some(s)) => f.probability(f64::from(s)),
             _ => f64::from(u8::from(new_instance)),
-        };
+        }
+        .max(p_unknown);
+        // Category probabilities are those of an object of a learned category. Once the answer says the object
+        // is of none, they are weighed by the chance that it is one after all, so `confidence` is below one
+        // half whenever `unknown` is set. (Weighing every answer so would make the answers on known objects
+        // under-confident: the held-out new categories, scored without their category's inputs in the
+        // covariance only approximately, lie nearer the known ones than real new categories do, which keeps
+        // `p_unknown` of a typical new instance near 0.2 on ETH-80 where it should be near 0.)
+        let k = cats.len();
+        let mut categories: Vec<(String, f64)> = cats
+            .into_iter()
+            .map(|(c, p)| (c.to_string(), ceiling(p, ceiling_cat, k)))
+            .collect();
+        // Ranked before scaling, so a certain unknown (every probability 0) keeps the ranking.
+        categories.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+        let categories_if_known = categories.clone();
+        if unknown {
+            for (_, p) in &mut categories {
+                *p *= 1.0 - p_unknown;
+            }
+        }
+        let (category, confidence) = categories[0].clone();
         let p_inst = softmax(&distances, self.instance.temperature);
         let n = labels.len();
         let mut ranked: Vec<(Label, f64)> = labels
@@ -567,6 +670,7 @@ impl OpenSetModel {
             .unwrap_or((Label::category(category.clone()), 0.0));
         Some(Answer {
             categories,
+            categories_if_known,
             labels: ranked,
             category,
             confidence,
@@ -577,6 +681,7 @@ impl OpenSetModel {
             new_instance,
             new_instance_score,
             new_instance_probability: p_new,
+            unknown_probability: p_unknown,
         })
     }
 }

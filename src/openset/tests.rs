@@ -91,8 +91,57 @@ fn answers_separate_the_three_situations() {
         );
         assert!(a.confidence < 1.0);
         let total: f64 = a.categories.iter().map(|c| c.1).sum();
-        assert!((total - 1.0).abs() < 1e-9);
+        let expected = if a.unknown {
+            1.0 - a.unknown_probability
+        } else {
+            1.0
+        };
+        assert!((total - expected).abs() < 1e-9);
+        // One probability model: each flag is its probability past one half, its score past 1.
+        assert_eq!(a.unknown, a.unknown_probability > 0.5);
+        assert_eq!(a.unknown, a.unknown_score > 1.0);
+        assert_eq!(a.new_instance, a.new_instance_probability > 0.5);
+        assert!(a.new_instance_probability >= a.unknown_probability);
+        if a.unknown {
+            assert!(a.confidence < 0.5, "{a:?}");
+        }
     }
+    assert!(known.unknown_probability < 0.5 && known.new_instance_probability < 0.5);
+}
+
+/// One instance per category: held-out new instances do not exist, so only an object as far from every
+/// category as the categories are from each other is unknown; a new object nearer one category is a new
+/// instance of it.
+#[test]
+fn with_one_instance_per_category_a_near_object_is_a_new_instance() {
+    let labels = vec![label("cup", "a"), label("box", "a")];
+    let mut samples = Vec::new();
+    for own in 0..2 {
+        for k in 0..16 {
+            let jitter = (k as f32) * 0.1;
+            let mut view = vec![20.0 + jitter; 2];
+            view[own] = 2.0 + jitter;
+            let mut label_out = view.clone();
+            label_out[own] = f32::INFINITY;
+            samples.push(HeldOut {
+                view: samples.len(),
+                label: own,
+                without_view: Some(view),
+                without_label: label_out,
+            });
+        }
+    }
+    let model = OpenSetModel::fit(&HeldOutSet { labels, samples }, &OpenSetConfig::default());
+    assert_eq!(model.category_evidence, CategoryEvidence::NewCategories);
+    assert_eq!(model.samples.new_categories, 32);
+    let hits = |d: [f32; 2]| vec![(label("cup", "a"), d[0]), (label("box", "a"), d[1])];
+    let never = || panic!("the model has thresholds");
+    // Farther from its cup than any learned view, much nearer than the box is.
+    let new_cup = model.answer(&hits([7.0, 21.0]), never, None).unwrap();
+    assert_eq!(new_cup.category, "cup");
+    assert!(!new_cup.unknown && new_cup.new_instance, "{new_cup:?}");
+    let far = model.answer(&hits([40.0, 41.0]), never, None).unwrap();
+    assert!(far.unknown, "{far:?}");
 }
 
 #[test]

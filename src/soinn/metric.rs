@@ -43,8 +43,9 @@ pub enum CovarianceLevel {
 pub struct WhitenConfig {
     /// Ridge added to the covariance before inversion.
     pub shrinkage: f64,
-    /// First refresh of the factor after this many inputs; later refreshes at
-    /// doubling counts, which keeps the amortised cost of refreshing low.
+    /// First refresh of the factor after this many inputs; later refreshes each
+    /// time the count has grown by a quarter ([`REFRESH_GROWTH`]), which keeps the
+    /// amortised cost of refreshing low.
     pub refresh_base: u64,
     /// No scheduled refresh once this many inputs were seen (the estimate is
     /// stable by then); `refresh_metric` still works on demand.
@@ -62,6 +63,18 @@ impl Default for WhitenConfig {
             level: CovarianceLevel::Category,
         }
     }
+}
+
+/// Growth of the input count between two scheduled refreshes, as a fraction `num/den`. The schedule is the
+/// only thing that refreshes the factor while the service runs: it depends on the inputs alone, never on
+/// timing, so the same learning sequence always gives the same metric (and the same answers). A quarter keeps
+/// the factor within 25 % of the inputs learned at about three refreshes per doubling of the inputs.
+pub const REFRESH_GROWTH: (u64, u64) = (5, 4);
+
+/// The next scheduled refresh count after `at`.
+fn grown(at: u64) -> u64 {
+    let (num, den) = REFRESH_GROWTH;
+    (at.saturating_mul(num) / den).max(at.saturating_add(1))
 }
 
 /// Index into a packed lower triangle, `j ≤ i`.
@@ -202,7 +215,7 @@ impl WhitenState {
             a[tri(i, i)] += cfg.shrinkage;
         }
         while self.next_refresh <= self.count {
-            self.next_refresh = self.next_refresh.saturating_mul(2);
+            self.next_refresh = grown(self.next_refresh);
         }
         match cholesky_packed(&mut a, self.dim) {
             true => {

@@ -15,7 +15,7 @@
 //! [`Metric::Whitened`] a label with one node is exactly streaming LDA's class
 //! mean, and further nodes appear only where the means fail. Call
 //! [`Soinn::refresh_metric`] when the caller has idle time (or before an
-//! evaluation): learning refreshes the whitening only at doubling input counts.
+//! evaluation): learning refreshes the whitening only each time the input count grows by a quarter.
 //!
 //! The parts, one job each: `types` and `config` hold the values the network
 //! exchanges; `query` turns inputs into rows and finds nearest nodes; `learn`

@@ -184,7 +184,7 @@ impl Soinn {
     }
 
     /// Recomputes the whitening factor now (on demand; learning also does it on
-    /// its doubling schedule). Returns whether a new factor was installed.
+    /// its growth schedule). Returns whether a new factor was installed.
     pub fn refresh_metric(&mut self) -> bool {
         if self.whiten.is_none() {
             return false;

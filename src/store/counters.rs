@@ -14,6 +14,8 @@ pub const CORRECTIONS_KEY: &str = CORRECTIONS;
 pub const UNKNOWNS_LABELLED: &str = "unknowns_labelled";
 pub const UNKNOWNS_DISMISSED: &str = "unknowns_dismissed";
 pub const UNKNOWNS_EVICTED: &str = "unknowns_evicted";
+/// Committed batches that changed the network (see `LearnerStore::knowledge_generation`).
+pub const KNOWLEDGE_GENERATION: &str = "knowledge_generation";
 
 #[derive(Clone)]
 pub struct ServiceCounters {

@@ -51,6 +51,8 @@ pub struct Bundle {
     pub evidence: Vec<EvidenceRecord>,
     pub counters: Vec<(String, u64)>,
     pub temperature: Option<f32>,
+    /// The writer's open-set model, encoded: a replica answers with the very model the writer uses.
+    pub open_set: Option<Vec<u8>>,
 }
 
 /// A bundle as stored in the object store: where in the stream it stands and who wrote it.

@@ -6,7 +6,7 @@
 use sled::transaction::{ConflictableTransactionError, TransactionError, Transactional};
 
 use super::audit::{AuditNote, AuditStore};
-use super::counters::{bump_in, COUNTERS_TREE};
+use super::counters::{bump_in, COUNTERS_TREE, KNOWLEDGE_GENERATION};
 use super::evidence::{EvidenceRecord, EvidenceStore};
 use super::fleet::{outbox_key, unix_millis, Bundle, FleetRecord, FleetStore, APPLIED_KEY};
 use super::migrate::META_TREE;
@@ -27,6 +27,9 @@ const JOURNAL_TREE: &str = "learner_journal";
 const GLOBAL_KEY: &[u8] = b"global";
 /// Key in the `meta` tree of the fitted calibration temperature (f32, big-endian).
 pub const TEMPERATURE_KEY: &[u8] = b"temperature";
+/// The open-set model the learner fitted last, so a restart (and a replica starting from a bundle) uses the
+/// very model the running service used, not one refitted on a later network.
+const OPEN_SET_KEY: &[u8] = b"open_set";
 const METRIC_KEY: &[u8] = b"metric";
 /// Highest journal sequence number the checkpoint includes.
 const CHECKPOINT_SEQ_KEY: &[u8] = b"checkpoint_seq";
@@ -376,6 +379,11 @@ impl LearnerStore {
                     for key in &alongside.counters {
                         bump_in(counters, key, 1)?;
                     }
+                    // Every batch that changes what answers are computed from is a new generation of
+                    // knowledge (on a replica too, which commits the writer's batches one for one).
+                    if !entries.is_empty() || alongside.temperature.is_some() {
+                        bump_in(counters, KNOWLEDGE_GENERATION, 1)?;
+                    }
                     for key in &evicted {
                         evidence_tx.remove(&view_key(*key))?;
                     }
@@ -538,6 +546,7 @@ impl LearnerStore {
         }
         let evicted: Vec<u64> = ring.records.iter().map(|(k, _)| *k).collect();
         ring.apply(&evicted, Vec::new());
+        self.meta.remove(OPEN_SET_KEY)?;
         self.store.flush()
     }
 
@@ -599,7 +608,20 @@ impl LearnerStore {
             evidence: self.evidence.snapshot().1,
             counters,
             temperature,
+            open_set: self.meta.get(OPEN_SET_KEY)?.map(|v| v.to_vec()),
         })
+    }
+
+    /// The encoded open-set model last persisted by [`LearnerStore::set_open_set`].
+    pub fn open_set(&self) -> Result<Option<Vec<u8>>> {
+        Ok(self.meta.get(OPEN_SET_KEY)?.map(|v| v.to_vec()))
+    }
+
+    /// Persists the encoded open-set model, durably: it is written before the batch that made it is
+    /// acknowledged.
+    pub fn set_open_set(&self, encoded: &[u8]) -> Result<()> {
+        self.meta.insert(OPEN_SET_KEY, encoded)?;
+        self.store.flush()
     }
 
     /// Replaces the learner's state with `bundle` (a replica starting over), positioned at `stream_seq`.
@@ -628,6 +650,7 @@ impl LearnerStore {
             evidence,
             counters,
             temperature,
+            open_set,
         } = bundle;
         let mut kept = Vec::with_capacity(views.len());
         for ((id, record), crop) in views.into_iter().zip(crops) {
@@ -650,6 +673,10 @@ impl LearnerStore {
             Some(t) => self.meta.insert(TEMPERATURE_KEY, &t.to_be_bytes())?,
             None => self.meta.remove(TEMPERATURE_KEY)?,
         };
+        match open_set {
+            Some(m) => self.meta.insert(OPEN_SET_KEY, m)?,
+            None => self.meta.remove(OPEN_SET_KEY)?,
+        };
         let records: Vec<NodeRecord> = snapshot.nodes;
         self.checkpoint(&snapshot.global, snapshot.metric.as_ref(), &records, &[], 0)?;
         self.fleet.set_applied(stream_seq)
@@ -662,6 +689,25 @@ impl LearnerStore {
 
     pub fn journal_len(&self) -> usize {
         self.journal.len()
+    }
+
+    /// A stored view's record (label and features) without its crops, which live in files of their own.
+    pub fn view_record(&self, id: u64) -> Result<Option<ViewRecord>> {
+        self.views
+            .get(view_key(id))?
+            .map(|raw| decode::<ViewRecord>(&raw))
+            .transpose()
+    }
+
+    /// The knowledge generation: committed batches that changed the network, over the store's life. It is a
+    /// counter bumped in each batch's own transaction, so it survives a crash exactly as the batch does, and
+    /// replicas and bundles carry it like every other counter.
+    pub fn knowledge_generation(&self) -> Result<u64> {
+        Ok(self
+            .counters
+            .get(KNOWLEDGE_GENERATION)?
+            .and_then(|raw| <[u8; 8]>::try_from(raw.as_ref()).ok())
+            .map_or(0, u64::from_be_bytes))
     }
 
     pub fn view(&self, id: u64) -> Result<Option<StoredView>> {

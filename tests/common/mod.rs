@@ -168,8 +168,9 @@ impl LoreProcess {
             .unwrap()
     }
 
-    /// Waits until answers describe everything learned: the server refits its held-out model shortly
-    /// after learning goes quiet, and says so in its statistics.
+    /// Checks that answers describe everything learned: the learner brings its held-out model up to date
+    /// before it acknowledges a batch, so after an acknowledged learn this returns at once (a fleet replica
+    /// is current once it has applied the writer's batches).
     pub fn settle(&self, http: &reqwest::blocking::Client) {
         let deadline = std::time::Instant::now() + Duration::from_secs(120);
         while self.stats(http)["calibration"]["held_out"]["current"] != true {

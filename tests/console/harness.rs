@@ -218,7 +218,7 @@ impl Console {
         self.get(OPERATOR.1, "/v1/stats")
     }
 
-    /// Waits until the held-out model describes everything learned, so figures stop moving.
+    /// Checks that the held-out model describes everything learned (true once learning is acknowledged).
     pub fn settle(&self) {
         wait_for("the held-out model to catch up", MODEL, || {
             (self.stats()["calibration"]["held_out"]["current"] == true).then_some(())

@@ -120,7 +120,13 @@ async fn nothing_learned_means_nothing_to_observe() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn closing_unsure_queues_one_view_of_the_session() {
     let engine = taught().await;
-    let id = engine.open_observation(None).unwrap().id;
+    // A stopping rule three clear views cannot meet, so the session is still unsure when it is closed.
+    let policy = ObservePolicy {
+        confidence_threshold: 1.0,
+        entropy_threshold: 0.0,
+        ..ObservePolicy::default()
+    };
+    let id = engine.open_observation(Some(policy)).unwrap().id;
     for view in [1, 3, 5] {
         engine
             .observe_view(&id, &crop("ball", view), None)

@@ -121,8 +121,8 @@ impl Server {
 }
 
 impl Server {
-    /// Waits until the server's answers describe everything taught (its held-out model refits shortly after
-    /// learning goes quiet; until then novelty scores are not final).
+    /// Checks that the server's answers describe everything taught (true as soon as learning is
+    /// acknowledged).
     pub fn settle(&self) {
         self.process.settle(&reqwest::blocking::Client::new());
     }

@@ -60,7 +60,7 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
-    let server = LoreProcess::start(data.path(), &["--idle-refresh-ms", "50"]);
+    let server = LoreProcess::start(data.path(), &[]);
     for (category, instance) in [("car", "car1"), ("pear", "pear1")] {
         let form = form_with_masks(&eth80_views(category, instance)[..10])
             .text("category", category)
@@ -185,10 +185,7 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
 
     // A crash: the restarted server rebuilds the network from checkpoint and journal, copies included.
     server.kill();
-    let restarted = LoreProcess::start(
-        data.path(),
-        &["--idle-refresh-ms", "50", "--teach-augment-copies", "1"],
-    );
+    let restarted = LoreProcess::start(data.path(), &["--teach-augment-copies", "1"]);
     let replayed = restarted.stats(&http);
     assert_eq!(replayed["nodes"], after["nodes"]);
     assert_eq!(replayed["stored_views"], after["stored_views"]);
@@ -231,13 +228,26 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
     let first = rebuild();
     assert_eq!(first["views"], after["stored_views"], "{first}");
     assert_eq!(first["augmented"], committed["augmented"], "{first}");
-    let rebuilt = LoreProcess::start(data.path(), &["--idle-refresh-ms", "0"]);
+    let rebuilt = LoreProcess::start(data.path(), &[]);
     let rebuilt_answers = answers(&http, &rebuilt, &probes);
     assert!(rebuilt.terminate());
     let second = rebuild();
     assert_eq!(second, first);
-    let again = LoreProcess::start(data.path(), &["--idle-refresh-ms", "0"]);
-    assert_eq!(answers(&http, &again, &probes), rebuilt_answers);
+    let again = LoreProcess::start(data.path(), &[]);
+    // Each rebuild relearns every view, so each is a new knowledge generation; the answers are the same.
+    let without_generation = |answers: Vec<Value>| -> Vec<Value> {
+        answers
+            .into_iter()
+            .map(|mut v| {
+                v.as_object_mut().unwrap().remove("generation");
+                v
+            })
+            .collect()
+    };
+    assert_eq!(
+        without_generation(answers(&http, &again, &probes)),
+        without_generation(rebuilt_answers)
+    );
     assert!(again.terminate());
 
     // A default over the maximum is a configuration error at start-up.

@@ -18,6 +18,7 @@ mod recognition_e2e;
 mod robot_eval;
 mod service_e2e;
 mod session_memory_e2e;
+mod stability_e2e;
 mod teach_e2e;
 mod tls_e2e;
 mod unknowns_e2e;

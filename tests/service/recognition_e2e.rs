@@ -83,7 +83,7 @@ fn learns_classifies_forgets_and_survives_a_crash() {
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
-    let server = LoreProcess::start(data.path(), &["--idle-refresh-ms", "50"]);
+    let server = LoreProcess::start(data.path(), &[]);
 
     let classes = [
         ("cup", "cup1"),
@@ -96,8 +96,6 @@ fn learns_classifies_forgets_and_survives_a_crash() {
         let learned = learn(&http, &server, category, instance, &views);
         assert_eq!(learned["results"].as_array().unwrap().len(), views.len());
     }
-    // Let the idle learner fold the last inputs into the whitened metric.
-    std::thread::sleep(std::time::Duration::from_millis(400));
     let before = server.stats(&http);
     assert_eq!(before["classes"], 4);
     assert_eq!(before["stored_views"], 48);
@@ -113,7 +111,16 @@ fn learns_classifies_forgets_and_survives_a_crash() {
         let answer = server.classify_file(&http, &file);
         assert_eq!(answer["category"], category, "{answer}");
         assert_eq!(answer["instance"], instance);
-        assert!(answer["confidence"].as_f64().unwrap() > 0.5);
+        // With one instance per category a far view may read unknown, and then says so in its confidence.
+        let unknown = answer["unknown"].as_bool().unwrap();
+        assert!(
+            unknown || answer["confidence"].as_f64().unwrap() > 0.5,
+            "{answer}"
+        );
+        assert!(
+            !unknown || answer["confidence"].as_f64().unwrap() < 0.5,
+            "{answer}"
+        );
         assert_eq!(answer["top_k"][0]["category"], category);
     }
 
@@ -183,7 +190,7 @@ fn learns_classifies_forgets_and_survives_a_crash() {
 
     // Crash right after the acknowledgements: nothing acknowledged may be lost.
     server.kill();
-    let restarted = LoreProcess::start(data.path(), &["--idle-refresh-ms", "50"]);
+    let restarted = LoreProcess::start(data.path(), &[]);
     let recovered = restarted.stats(&http);
     assert_eq!(fingerprint(&recovered), fingerprint(&after_forget));
     let answer = restarted.classify_file(&http, &file);

@@ -25,7 +25,7 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
-    let server = LoreProcess::start(data.path(), &["--idle-refresh-ms", "50"]);
+    let server = LoreProcess::start(data.path(), &[]);
     for (category, instance) in [("car", "car1"), ("pear", "pear1")] {
         let form = rgb_form(&eth80_views(category, instance)[..20])
             .text("category", category)

@@ -419,9 +419,11 @@ fn an_observation_that_ends_unsure_queues_one_view() {
     assert_eq!(entry["source"]["session"], session.as_str());
     assert!(entry["source"]["view"].as_u64().unwrap() < 2);
 
-    // A confident session of a taught object queues nothing.
+    // A confident session of a taught object queues nothing (three views of one learned instance reach
+    // 0.96 fused: a stopping rule at 0.9 is met).
     let opened: Value = http
         .post(server.url("/v1/observe"))
+        .json(&json!({"policy": {"confidence_threshold": 0.9}}))
         .send()
         .unwrap()
         .json()

@@ -335,6 +335,9 @@ impl From<Classification> for pb::ClassifyResponse {
             new_instance: c.new_instance,
             new_instance_score: c.new_instance_score,
             compared_on: c.compared_on.to_string(),
+            p_unknown: c.p_unknown,
+            p_new_instance: c.p_new_instance,
+            generation: c.generation,
         }
     }
 }
@@ -385,6 +388,7 @@ impl From<LearnResult> for pb::LearnResponse {
             nodes: r.nodes,
             view_id: r.view_id.unwrap_or(0),
             new_class: r.new_class,
+            generation: r.generation,
         }
     }
 }
@@ -394,6 +398,7 @@ impl From<Forgotten> for pb::ForgetResponse {
         pb::ForgetResponse {
             nodes_removed: done.nodes_removed as u64,
             views_removed: done.views_removed as u64,
+            generation: done.generation,
         }
     }
 }
@@ -539,6 +544,8 @@ impl From<&HeldOutSummary> for pb::HeldOutModel {
     fn from(h: &HeldOutSummary) -> Self {
         pb::HeldOutModel {
             current: h.current,
+            generation: h.generation,
+            category_evidence: h.category_evidence.name().to_string(),
             views: h.views as u64,
             seconds: h.seconds,
             new_views: h.samples.new_views as u64,

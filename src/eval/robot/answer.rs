@@ -20,6 +20,12 @@ pub struct ServedAnswer {
     pub novelty: Option<f64>,
     pub new_instance: Option<bool>,
     pub new_instance_score: Option<f64>,
+    /// Probability that the object is of no learned category; newer servers only.
+    pub p_unknown: Option<f64>,
+    /// Probability that the object is none of the learned instances; newer servers only.
+    pub p_new_instance: Option<f64>,
+    /// The knowledge generation the answer was computed on; newer servers only.
+    pub generation: Option<u64>,
     /// `Some(false)` when `category` is not the best of the ranked list (`top_k`, or an observation's
     /// `categories`); `None` without a ranked list.
     pub top_consistent: Option<bool>,
@@ -126,6 +132,9 @@ fn common(v: &Value) -> ServedAnswer {
         novelty: v["novelty"].as_f64(),
         new_instance: v["new_instance"].as_bool(),
         new_instance_score: v["new_instance_score"].as_f64(),
+        p_unknown: v["p_unknown"].as_f64(),
+        p_new_instance: v["p_new_instance"].as_f64(),
+        generation: v["generation"].as_u64(),
         ..ServedAnswer::default()
     }
 }
@@ -182,6 +191,11 @@ pub struct AnswerChecks {
     pub failed_requests: usize,
     /// Answers lacking each expected field.
     pub missing: BTreeMap<String, usize>,
+    /// Answers carrying each optional field of newer servers (`p_unknown`, `p_new_instance`,
+    /// `generation`); absent ones are not failures, so they are counted apart from `missing`.
+    pub optional: BTreeMap<String, usize>,
+    /// Lowest and highest `generation` answered on, where answers carried one.
+    pub generations: Option<(u64, u64)>,
     /// The first few violations: what was asked, the answer's category and its ranked list.
     pub violation_examples: Vec<String>,
 }
@@ -213,6 +227,25 @@ impl AnswerChecks {
         for f in &a.missing {
             *self.missing.entry((*f).to_string()).or_insert(0) += 1;
         }
+        for (f, present) in [
+            ("p_unknown", a.p_unknown.is_some()),
+            ("p_new_instance", a.p_new_instance.is_some()),
+            ("generation", a.generation.is_some()),
+        ] {
+            if present {
+                *self.optional.entry(f.to_string()).or_insert(0) += 1;
+            }
+        }
+        if let Some(g) = a.generation {
+            self.widen_generations(g, g);
+        }
+    }
+
+    fn widen_generations(&mut self, lo: u64, hi: u64) {
+        self.generations = Some(match self.generations {
+            Some((a, b)) => (a.min(lo), b.max(hi)),
+            None => (lo, hi),
+        });
     }
 
     pub fn merge(&mut self, other: &AnswerChecks) {
@@ -222,6 +255,12 @@ impl AnswerChecks {
         self.failed_requests += other.failed_requests;
         for (f, n) in &other.missing {
             *self.missing.entry(f.clone()).or_insert(0) += n;
+        }
+        for (f, n) in &other.optional {
+            *self.optional.entry(f.clone()).or_insert(0) += n;
+        }
+        if let Some((lo, hi)) = other.generations {
+            self.widen_generations(lo, hi);
         }
         let room = EXAMPLES_KEPT.saturating_sub(self.violation_examples.len());
         self.violation_examples
@@ -254,6 +293,7 @@ mod tests {
         assert_eq!(a.top_consistent, Some(true));
         assert_eq!(a.category_score(), Some(0.4));
         assert_eq!(a.new_instance, None);
+        assert_eq!((a.p_unknown, a.generation), (None, None));
         assert_eq!(
             a.missing,
             vec!["unknown_score", "new_instance", "new_instance_score"]
@@ -288,6 +328,18 @@ mod tests {
         );
         let fused = json!({"category": "cup", "done": true, "views": 2,
             "categories": [["cup", 0.97], ["pear", 0.03]]});
+        let newer = json!({"category": "cup", "p_unknown": 0.01, "p_new_instance": 0.2,
+            "generation": 7, "top_k": [{"category": "cup", "confidence": 1.0}]});
+        let n = ServedAnswer::classification(&newer);
+        assert_eq!(
+            (n.p_unknown, n.p_new_instance, n.generation),
+            (Some(0.01), Some(0.2), Some(7))
+        );
+        checks.add(&n, std::path::Path::new("cup1.jpg"));
+        assert_eq!(
+            (checks.optional["generation"], checks.generations),
+            (1, Some((7, 7)))
+        );
         let o = ServedAnswer::observation(&fused);
         assert_eq!(
             (o.top_consistent, o.done, o.views),

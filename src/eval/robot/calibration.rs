@@ -6,7 +6,8 @@ use rand::seq::SliceRandom;
 use serde::Serialize;
 
 use super::answer::AnswerChecks;
-use super::metrics::{calibration, ratio, Calibration};
+use super::metrics::{calibration, event_calibration, ratio, Calibration};
+use super::pooled::Sample;
 use super::split;
 use super::Ctx;
 use crate::eval::View;
@@ -24,6 +25,14 @@ pub struct CalibrationRun {
     pub accuracy: Option<f64>,
     pub category: Calibration,
     pub instance: Calibration,
+    /// Reliability of `p_unknown` (every view asked is of a learned category, so the event never
+    /// holds here: this is how far `p_unknown` stays from 0) and of `p_new_instance` (held-out
+    /// instances new, not-learned views of learned instances not); `None` from servers without them.
+    pub p_unknown: Option<Calibration>,
+    pub p_new_instance: Option<Calibration>,
+    /// Every answer with its truth, for the figures pooled over runs.
+    #[serde(skip)]
+    pub samples: Vec<Sample>,
     #[serde(skip)]
     pub category_samples: Vec<(Option<f64>, bool)>,
     #[serde(skip)]
@@ -64,8 +73,10 @@ pub fn run(
     let (held, unlearned) = answers.split_at(held_views.len());
     let mut category_samples = Vec::new();
     let mut instance_samples = Vec::new();
+    let mut samples = Vec::new();
     for (&v, a) in held_views.iter().zip(held) {
         if let Some(a) = a {
+            samples.push(Sample::new(a, &ctx.views[v], true, false));
             category_samples.push((a.confidence, a.category_right(&ctx.views[v].category)));
             // No instance answer can be right for an instance never learned.
             instance_samples.push((a.instance_confidence, false));
@@ -73,12 +84,20 @@ pub fn run(
     }
     for (&v, a) in unlearned_views.iter().zip(unlearned) {
         if let Some(a) = a {
+            samples.push(Sample::new(a, &ctx.views[v], true, true));
             instance_samples.push((
                 a.instance_confidence,
                 a.instance_right(&ctx.views[v].instance),
             ));
         }
     }
+    let probability = |p: fn(&Sample) -> (Option<f64>, bool)| {
+        let events: Vec<(Option<f64>, bool)> = samples.iter().map(p).collect();
+        let c = event_calibration(&events);
+        (c.absent < events.len()).then_some(c)
+    };
+    let p_unknown = probability(|s| (s.answer.p_unknown, !s.category_learned));
+    let p_new_instance = probability(|s| (s.answer.p_new_instance, !s.instance_learned));
     let out = CalibrationRun {
         seed,
         views_per_instance,
@@ -89,6 +108,9 @@ pub fn run(
         ),
         category: calibration(&category_samples),
         instance: calibration(&instance_samples),
+        p_unknown,
+        p_new_instance,
+        samples,
         category_samples,
         instance_samples,
     };

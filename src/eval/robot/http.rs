@@ -26,6 +26,82 @@ const WAIT_UNKNOWN: u8 = 0;
 const WAIT_HONOURED: u8 = 1;
 const WAIT_IGNORED: u8 = 2;
 
+/// A crop the evaluation made (a relit or re-backgrounded copy), PNG-encoded.
+#[derive(Debug, Clone)]
+pub struct MemoryCrop {
+    /// What it is a copy of, for messages and checks.
+    pub name: std::path::PathBuf,
+    pub rgb_png: Vec<u8>,
+}
+
+/// `f` of every item from `threads` threads at once, in the order of `items`; `None` only where a
+/// thread stopped (a panic in `f`).
+pub fn parallel<T: Sync, R: Send>(
+    items: &[T],
+    threads: usize,
+    f: impl Fn(&T) -> R + Sync,
+) -> Vec<Option<R>> {
+    let next = AtomicUsize::new(0);
+    let mut slots: Vec<Option<R>> = (0..items.len()).map(|_| None).collect();
+    std::thread::scope(|s| {
+        let workers: Vec<_> = (0..threads.max(1))
+            .map(|_| {
+                s.spawn(|| {
+                    let mut got = Vec::new();
+                    loop {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        if i >= items.len() {
+                            break got;
+                        }
+                        got.push((i, f(&items[i])));
+                    }
+                })
+            })
+            .collect();
+        for w in workers {
+            // A worker only panics if `f` does; its items stay `None`.
+            for (i, r) in w.join().unwrap_or_default() {
+                slots[i] = Some(r);
+            }
+        }
+    });
+    slots
+}
+
+/// Answers from results, failures counted in `checks` and the first one reported.
+fn tally<'a>(
+    got: Vec<Option<anyhow::Result<ServedAnswer>>>,
+    names: impl Iterator<Item = &'a std::path::Path>,
+    checks: &mut AnswerChecks,
+) -> Vec<Option<ServedAnswer>> {
+    let total = got.len();
+    let mut failures = Vec::new();
+    let slots: Vec<Option<ServedAnswer>> = got
+        .into_iter()
+        .zip(names)
+        .map(|(r, name)| {
+            match r.unwrap_or_else(|| Err(anyhow::anyhow!("a client thread stopped"))) {
+                Ok(a) => {
+                    checks.add(&a, name);
+                    Some(a)
+                }
+                Err(e) => {
+                    failures.push(e);
+                    None
+                }
+            }
+        })
+        .collect();
+    checks.failed_requests += failures.len();
+    if let Some(e) = failures.first() {
+        eprintln!(
+            "warning: {} of {total} classifications failed, first: {e:#}",
+            failures.len()
+        );
+    }
+    slots
+}
+
 pub struct Api {
     http: Client,
     base: String,
@@ -88,6 +164,34 @@ impl Api {
         Ok(ServedAnswer::classification(&body))
     }
 
+    /// The whole `POST /v1/classify` answer for one view, as sent (for comparing answers verbatim).
+    pub fn classify_raw(&self, view: &View) -> anyhow::Result<Value> {
+        send(
+            self.http
+                .post(self.at("/v1/classify"))
+                .multipart(form(view)?),
+        )
+        .with_context(|| format!("classifying {}", view.rgb.display()))
+    }
+
+    /// `POST /v1/classify` of a crop made in memory, posted as a PNG `rgb` part the way a robot
+    /// posts a file.
+    pub fn classify_memory(&self, crop: &MemoryCrop) -> anyhow::Result<ServedAnswer> {
+        let name = crop
+            .name
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "crop.png".into());
+        let part = multipart::Part::bytes(crop.rgb_png.clone()).file_name(name);
+        let body = send(
+            self.http
+                .post(self.at("/v1/classify"))
+                .multipart(multipart::Form::new().part("rgb", part)),
+        )
+        .with_context(|| format!("classifying {}", crop.name.display()))?;
+        Ok(ServedAnswer::classification(&body))
+    }
+
     /// Classifies `views` from `threads` clients at once; answers in the order of `views`, `None`
     /// where the request failed (counted in `checks`, since one unreadable view should not end a
     /// long evaluation).
@@ -97,47 +201,19 @@ impl Api {
         threads: usize,
         checks: &mut AnswerChecks,
     ) -> Vec<Option<ServedAnswer>> {
-        let next = AtomicUsize::new(0);
-        let mut slots: Vec<Option<ServedAnswer>> = vec![None; views.len()];
-        let mut failures = Vec::new();
-        std::thread::scope(|s| {
-            let workers: Vec<_> = (0..threads.max(1))
-                .map(|_| {
-                    s.spawn(|| {
-                        let mut got = Vec::new();
-                        loop {
-                            let i = next.fetch_add(1, Ordering::Relaxed);
-                            if i >= views.len() {
-                                break got;
-                            }
-                            got.push((i, self.classify(views[i])));
-                        }
-                    })
-                })
-                .collect();
-            for w in workers {
-                for (i, r) in w.join().unwrap_or_default() {
-                    match r {
-                        Ok(a) => slots[i] = Some(a),
-                        Err(e) => failures.push(e),
-                    }
-                }
-            }
-        });
-        for (a, v) in slots.iter().zip(views) {
-            if let Some(a) = a {
-                checks.add(a, &v.rgb);
-            }
-        }
-        checks.failed_requests += views.len() - slots.iter().flatten().count();
-        if let Some(e) = failures.first() {
-            eprintln!(
-                "warning: {} of {} classifications failed, first: {e:#}",
-                failures.len(),
-                views.len()
-            );
-        }
-        slots
+        let got = parallel(views, threads, |v| self.classify(v));
+        tally(got, views.iter().map(|v| v.rgb.as_path()), checks)
+    }
+
+    /// [`classify_all`](Self::classify_all) for crops made in memory.
+    pub fn classify_all_memory(
+        &self,
+        crops: &[MemoryCrop],
+        threads: usize,
+        checks: &mut AnswerChecks,
+    ) -> Vec<Option<ServedAnswer>> {
+        let got = parallel(crops, threads, |c| self.classify_memory(c));
+        tally(got, crops.iter().map(|c| c.name.as_path()), checks)
     }
 
     /// `POST /v1/examples`: a tutor bulk-loading labelled views, in batches. Returns the views the

@@ -4,6 +4,7 @@
 use serde::Serialize;
 
 use super::metrics::{auroc, rate, ratio};
+use super::pooled::Sample;
 use super::split::{self, Layout};
 use super::teach::Taught;
 use super::Ctx;
@@ -39,6 +40,9 @@ pub struct InstancesRun {
     pub instance_accuracy_seen: Option<f64>,
     #[serde(skip)]
     pub scores: (Vec<f64>, Vec<f64>),
+    /// Every answer with its truth, for the figures pooled over runs.
+    #[serde(skip)]
+    pub samples: Vec<Sample>,
 }
 
 pub fn instances(ctx: &Ctx, taught: &mut Taught, run: usize) -> InstancesRun {
@@ -89,6 +93,16 @@ pub fn instances(ctx: &Ctx, taught: &mut Taught, run: usize) -> InstancesRun {
         .iter()
         .filter(|(v, ans)| ans.instance_right(&ctx.views[*v].instance))
         .count();
+    // (a) are new instances, and new categories too where every category has one instance.
+    let new_category_learned = ctx.layout == Layout::Instances;
+    let samples = a
+        .iter()
+        .map(|(v, x)| Sample::new(x, &ctx.views[*v], new_category_learned, false))
+        .chain(
+            b.iter()
+                .map(|(v, x)| Sample::new(x, &ctx.views[*v], true, true)),
+        )
+        .collect();
     let out = InstancesRun {
         seed: taught.seed,
         negatives,
@@ -101,6 +115,7 @@ pub fn instances(ctx: &Ctx, taught: &mut Taught, run: usize) -> InstancesRun {
         unknown_rate_seen: rate(b.iter().map(|(_, x)| x.unknown)),
         instance_accuracy_seen: ratio(right, b.len()),
         scores,
+        samples,
     };
     eprintln!(
         "[instances run {run}] {} new-object views, {} unseen views of taught objects, AUROC {}",

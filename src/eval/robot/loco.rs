@@ -9,6 +9,7 @@ use serde::Serialize;
 
 use super::answer::{AnswerChecks, ServedAnswer};
 use super::metrics::{auroc, rate, ratio};
+use super::pooled::Sample;
 use super::split;
 use super::Ctx;
 use crate::eval::View;
@@ -37,6 +38,9 @@ pub struct LocoFold {
     pub with_unknown_score: usize,
     #[serde(skip)]
     pub scores: (Vec<f64>, Vec<f64>),
+    /// Every answer with its truth, for the figures pooled over folds.
+    #[serde(skip)]
+    pub samples: Vec<Sample>,
 }
 
 /// Fold `index` of the run with `seed`: `held_category` is never learned.
@@ -89,6 +93,16 @@ pub fn fold(
         .iter()
         .filter(|(v, a)| a.category_right(&ctx.views[*v].category))
         .count();
+    // Known views: the category was learned, the instance not; novel views: neither.
+    let samples = known
+        .iter()
+        .map(|(v, a)| Sample::new(a, &ctx.views[*v], true, false))
+        .chain(
+            novel
+                .iter()
+                .map(|(v, a)| Sample::new(a, &ctx.views[*v], false, false)),
+        )
+        .collect();
     let out = LocoFold {
         seed,
         held_out_category: held_category.to_string(),
@@ -105,6 +119,7 @@ pub fn fold(
             .filter(|(_, a)| a.unknown_score.is_some())
             .count(),
         scores,
+        samples,
     };
     eprintln!(
         "[loco seed {seed}] {held_category} held out: {learned} learned, AUROC {}, TPR {}, FPR {} ({:.1} s)",

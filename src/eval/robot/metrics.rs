@@ -163,6 +163,26 @@ pub fn calibration(samples: &[(Option<f64>, bool)]) -> Calibration {
     }
 }
 
+/// Calibration of the probability of an event (`p_unknown`: the object is of no learned category)
+/// against whether it held: the same bins, with "right" meaning the event held. A wrong answer at
+/// confidence ≥ `OVERCONFIDENT` is one on the wrong side of the event: probability ≥ 0.999 where it
+/// did not hold, or ≤ 0.001 where it did.
+pub fn event_calibration(samples: &[(Option<f64>, bool)]) -> Calibration {
+    let mut c = calibration(samples);
+    c.overconfident_wrong = samples
+        .iter()
+        .filter_map(|(p, event)| p.map(|p| (p, *event)))
+        .filter(|&(p, event)| {
+            if event {
+                1.0 - p >= OVERCONFIDENT
+            } else {
+                p >= OVERCONFIDENT
+            }
+        })
+        .count();
+    c
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -198,5 +218,7 @@ mod tests {
         assert_eq!(MeanStd::of([None]).pct(), "–");
         let c = calibration(&[(Some(1.0), false), (Some(0.5), true), (None, true)]);
         assert_eq!((c.overconfident_wrong, c.absent), (1, 1));
+        let e = event_calibration(&[(Some(0.0), true), (Some(1.0), true), (Some(0.9995), false)]);
+        assert_eq!((e.overconfident_wrong, e.absent), (2, 0));
     }
 }

@@ -6,24 +6,30 @@
 //! fed one view at a time ([`teach`]), classification of views the server never saw, observation
 //! sessions ([`observe`]), and bulk learning where a tutor would bulk-load. Novelty is measured at
 //! both levels, new categories ([`loco`]) and new instances ([`instances`]), and the answers'
-//! confidences are checked for calibration ([`calibration`]).
+//! confidences are checked for calibration ([`calibration`]), per fold and pooled over folds
+//! ([`pooled`]). Objects learned in one condition are asked in another ([`cross`]), and the same
+//! questions are asked again, of a twin server and after a crash ([`stability`]). Every question is
+//! asked right after the last acknowledged learn, as a robot asks.
 
 pub mod answer;
 pub mod calibration;
+pub mod cross;
 pub mod http;
 pub mod instances;
 pub mod loco;
 pub mod metrics;
 pub mod observe;
 pub mod plot;
+pub mod pooled;
 pub mod report;
 pub mod server;
 pub mod split;
+pub mod stability;
 pub mod teach;
 
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -50,15 +56,22 @@ pub enum RobotProtocol {
     Loco,
     /// Reliability of the answers' confidences, learning few views per instance.
     Calibration,
+    /// Recognition in a condition other than the learned one (camera height, modality, mask,
+    /// lighting, background).
+    Cross,
+    /// The same question asked again, on a twin network and after a crash: are answers stable?
+    Stability,
 }
 
 impl RobotProtocol {
-    pub const ALL: [RobotProtocol; 5] = [
+    pub const ALL: [RobotProtocol; 7] = [
         RobotProtocol::Teach,
         RobotProtocol::Instances,
         RobotProtocol::Observe,
         RobotProtocol::Loco,
         RobotProtocol::Calibration,
+        RobotProtocol::Cross,
+        RobotProtocol::Stability,
     ];
 
     pub fn name(self) -> &'static str {
@@ -68,6 +81,8 @@ impl RobotProtocol {
             RobotProtocol::Observe => "observe",
             RobotProtocol::Loco => "loco",
             RobotProtocol::Calibration => "calibration",
+            RobotProtocol::Cross => "cross",
+            RobotProtocol::Stability => "stability",
         }
     }
 
@@ -80,7 +95,7 @@ impl RobotProtocol {
     }
 
     /// Why it cannot run on a dataset of this layout, if it cannot.
-    fn not_applicable(self, layout: Layout, objects: &[Object]) -> Option<String> {
+    fn not_applicable(self, layout: Layout, objects: &[Object], views: &[View]) -> Option<String> {
         let cats = split::by_category(objects);
         let fewest = cats.values().map(Vec::len).min().unwrap_or(0);
         match self {
@@ -94,6 +109,7 @@ impl RobotProtocol {
             RobotProtocol::Loco | RobotProtocol::Calibration if fewest < 2 => {
                 Some("needs two or more instances in every category".into())
             }
+            RobotProtocol::Cross => cross::not_applicable(views, layout),
             _ => None,
         }
     }
@@ -119,6 +135,9 @@ impl Networks {
 /// What every protocol reads.
 pub struct Ctx<'a> {
     pub views: &'a [View],
+    /// The views as scanned, masks kept even under `--robot-no-masks`: for protocols whose
+    /// conditions are the masks themselves (`cross`). Same order as `views`.
+    pub scanned: &'a [View],
     pub objects: &'a [Object],
     pub layout: Layout,
     pub clients: usize,
@@ -127,7 +146,7 @@ pub struct Ctx<'a> {
 
 impl Ctx<'_> {
     /// A fresh network that a tutor has bulk-loaded through `/v1/examples` with each object's views, in
-    /// the order given, settled; with the number of views it learned.
+    /// the order given; with the number of views it learned.
     pub fn bulk_loaded(
         &self,
         seed: u64,
@@ -141,7 +160,8 @@ impl Ctx<'_> {
             let refs: Vec<&View> = views.iter().map(|&v| &self.views[v]).collect();
             learned += api.learn(&object.category, Some(&object.instance), &refs)?;
         }
-        settle(&api);
+        // No waiting: a robot asks right after the tutor's last acknowledged learn, and every answer
+        // computed after an acknowledgement already reflects it.
         Ok((server, api, learned))
     }
 }
@@ -152,6 +172,8 @@ pub enum Stream {
     Observe,
     Loco(usize),
     Calibration(usize),
+    Cross,
+    Stability,
 }
 
 pub fn rng(seed: u64, stream: Stream) -> ChaCha8Rng {
@@ -161,40 +183,11 @@ pub fn rng(seed: u64, stream: Stream) -> ChaCha8Rng {
         Stream::Observe => 2,
         Stream::Loco(k) => 0x100 + k as u64,
         Stream::Calibration(v) => 0x200 + v as u64,
+        Stream::Cross => 3,
+        Stream::Stability => 4,
     });
     r
 }
-
-/// Waits until the server's answers describe everything it was taught: after learning goes quiet the
-/// server folds recent inputs into its whitening and refits its held-out (open-set and calibration)
-/// model, and says so in `/v1/stats` (`calibration.held_out.current`). A robot is tested on the settled
-/// network, not the instant after teaching. A server that does not report it gets a fixed second.
-pub fn settle(api: &http::Api) {
-    let deadline = std::time::Instant::now() + SETTLE_LIMIT;
-    loop {
-        let current = api
-            .stats()
-            .ok()
-            .map(|s| s["calibration"]["held_out"]["current"].clone());
-        match current {
-            Some(serde_json::Value::Bool(true)) => return,
-            Some(serde_json::Value::Bool(false)) if std::time::Instant::now() < deadline => {
-                std::thread::sleep(Duration::from_millis(100));
-            }
-            Some(serde_json::Value::Bool(false)) => {
-                eprintln!("the server's held-out model is still not current; testing anyway");
-                return;
-            }
-            _ => {
-                std::thread::sleep(Duration::from_millis(1000));
-                return;
-            }
-        }
-    }
-}
-
-/// Longest wait for the held-out model to catch up.
-const SETTLE_LIMIT: Duration = Duration::from_secs(300);
 
 /// How the dataset should be cited in a report, by its folder name.
 fn citation(root: &Path) -> Option<String> {
@@ -223,13 +216,14 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
 /// Runs every selected protocol that applies; progress goes to stderr.
 pub fn evaluate(args: &EvalArgs) -> anyhow::Result<RobotReport> {
     let started = Instant::now();
-    let mut views = dataset::scan(
+    let scanned = dataset::scan(
         &args.dataset,
         Subset {
             categories: args.max_categories,
             instances: args.max_instances,
         },
     )?;
+    let mut views = scanned.clone();
     if args.robot_no_masks {
         for v in &mut views {
             v.mask = None;
@@ -249,10 +243,21 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<RobotReport> {
         Some(url) => Networks::External(url.clone()),
         None => Networks::Spawn(Launcher::current(&args.model_dir)?),
     };
-    let (protocols, skipped) = select(&requested, layout, &objects, args.server.is_some());
+    let (protocols, skipped) = select(
+        &requested,
+        layout,
+        &objects,
+        &scanned,
+        args.server.is_some(),
+    );
     let mut notes = Vec::new();
     if args.robot_no_masks {
         notes.push("crops were posted without their masks (`--robot-no-masks`)".into());
+        if protocols.contains(&RobotProtocol::Cross) {
+            notes.push(
+                "`cross` posts the dataset's masks where its conditions are with and without masks, whatever `--robot-no-masks` says".into(),
+            );
+        }
     }
     let mut seeds: Vec<u64> = (0..args.runs.max(1)).map(|r| args.seed + r).collect();
     let mut server_info = ServerInfo {
@@ -292,6 +297,7 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<RobotReport> {
     }
     let ctx = Ctx {
         views: &views,
+        scanned: &scanned,
         objects: &objects,
         layout,
         clients: args.robot_clients.max(1),
@@ -326,6 +332,8 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<RobotReport> {
         observe: Vec::new(),
         loco: Vec::new(),
         calibration: Vec::new(),
+        cross: Vec::new(),
+        stability: Vec::new(),
         server_calibration: Vec::new(),
         checks: BTreeMap::new(),
         aggregates: Aggregates::default(),
@@ -403,6 +411,21 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<RobotReport> {
                 )?);
             }
         }
+        if has(RobotProtocol::Cross) {
+            report
+                .cross
+                .push(cross::run(&ctx, seed, checks.entry("cross").or_default())?);
+        }
+        if has(RobotProtocol::Stability) {
+            if let Networks::Spawn(launcher) = &networks {
+                report.stability.push(stability::run(
+                    &ctx,
+                    launcher,
+                    seed,
+                    checks.entry("stability").or_default(),
+                )?);
+            }
+        }
         eprintln!(
             "run {run}/{} done after {:.0} s",
             seeds.len(),
@@ -424,11 +447,12 @@ fn select(
     requested: &[RobotProtocol],
     layout: Layout,
     objects: &[Object],
+    views: &[View],
     running_server: bool,
 ) -> (Vec<RobotProtocol>, Vec<String>) {
     let (mut run, mut skipped) = (Vec::new(), Vec::new());
     for &p in requested {
-        if let Some(why) = p.not_applicable(layout, objects) {
+        if let Some(why) = p.not_applicable(layout, objects, views) {
             skipped.push(format!("{}: {why}", p.name()));
         } else if running_server && !p.on_teaching_network() {
             skipped.push(format!(
@@ -472,6 +496,6 @@ fn closing_notes(report: &mut RobotReport) {
         ));
     }
     report.notes.push(
-        "tests start once the server reports its held-out model current (after its idle refresh of the whitening and the refit that follows)".into(),
+        "every question is asked immediately after the last acknowledged learn (no waiting for background work), as a robot asks right after its tutor".into(),
     );
 }

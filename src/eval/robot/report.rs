@@ -8,11 +8,14 @@ use serde::Serialize;
 
 use super::answer::AnswerChecks;
 use super::calibration::{CalibrationRun, VIEW_COUNTS};
+use super::cross::CrossRun;
 use super::instances::{InstancesRun, SeenViews};
 use super::loco::{LocoFold, VIEWS_PER_INSTANCE};
 use super::metrics::{auroc, calibration, roc_curve, Calibration, MeanStd, OVERCONFIDENT};
 use super::observe::{Group, ObserveRun, MAX_VIEWS};
+use super::pooled::{self, Pooled};
 use super::split::Layout;
+use super::stability::StabilityRun;
 use super::teach::TeachRun;
 use super::RobotProtocol;
 use crate::calibration::RELIABILITY_BINS;
@@ -48,6 +51,8 @@ pub struct RobotReport {
     pub observe: Vec<ObserveRun>,
     pub loco: Vec<LocoFold>,
     pub calibration: Vec<CalibrationRun>,
+    pub cross: Vec<CrossRun>,
+    pub stability: Vec<StabilityRun>,
     /// The `calibration` block of `/v1/stats` on each teaching network after its sessions, verbatim
     /// (teaching sessions are what gives the server held-out evidence).
     pub server_calibration: Vec<ServerCalibration>,
@@ -104,6 +109,8 @@ pub struct InstancesAggregate {
     pub unknown_rate_seen: MeanStd,
     pub instance_accuracy_seen: MeanStd,
     pub roc: Vec<(f64, f64)>,
+    /// Every run's answers together, at the server's one threshold.
+    pub pooled: Pooled,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -138,6 +145,8 @@ pub struct LocoAggregate {
     /// The score the AUROC was computed on.
     pub score: String,
     pub roc: Vec<(f64, f64)>,
+    /// Every fold's answers together, at the server's one threshold.
+    pub pooled: Pooled,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -151,6 +160,11 @@ pub struct CalibrationAggregate {
     /// Per run.
     pub category_ece: MeanStd,
     pub instance_ece: MeanStd,
+    /// Per run, where the server sent them.
+    pub p_unknown_ece: MeanStd,
+    pub p_new_instance_ece: MeanStd,
+    /// Every run's answers together, at the server's one threshold.
+    pub pooled: Pooled,
 }
 
 fn teach_aggregate(runs: &[TeachRun]) -> Option<TeachAggregate> {
@@ -206,6 +220,7 @@ fn instances_aggregate(runs: &[InstancesRun]) -> Option<InstancesAggregate> {
         unknown_rate_seen: MeanStd::of(runs.iter().map(|r| r.unknown_rate_seen)),
         instance_accuracy_seen: MeanStd::of(runs.iter().map(|r| r.instance_accuracy_seen)),
         roc: roc_curve(&pos, &neg, ROC_POINTS),
+        pooled: pooled::pooled(runs.iter().flat_map(|r| &r.samples)),
     })
 }
 
@@ -281,6 +296,7 @@ fn loco_aggregate(folds: &[LocoFold]) -> Option<LocoAggregate> {
         pooled_auroc: auroc(&pos, &neg),
         score: score.to_string(),
         roc: roc_curve(&pos, &neg, ROC_POINTS),
+        pooled: pooled::pooled(folds.iter().flat_map(|f| &f.samples)),
     })
 }
 
@@ -315,6 +331,16 @@ fn calibration_aggregate(runs: &[CalibrationRun]) -> Vec<CalibrationAggregate> {
                     rs.iter()
                         .map(|r| Some(f64::from(r.instance.reliability.ece))),
                 ),
+                p_unknown_ece: MeanStd::of(
+                    rs.iter()
+                        .map(|r| r.p_unknown.as_ref().map(|c| f64::from(c.reliability.ece))),
+                ),
+                p_new_instance_ece: MeanStd::of(rs.iter().map(|r| {
+                    r.p_new_instance
+                        .as_ref()
+                        .map(|c| f64::from(c.reliability.ece))
+                })),
+                pooled: pooled::pooled(rs.iter().flat_map(|r| &r.samples)),
             })
         })
         .collect()
@@ -498,6 +524,7 @@ impl RobotReport {
             i.unknown_rate_seen.pct(),
             i.instance_accuracy_seen.pct()
         );
+        pooled::markdown(o, "every run's answers", &i.pooled);
     }
 
     fn observe_markdown(&self, o: &mut String) {
@@ -565,6 +592,7 @@ impl RobotReport {
             "\nPooled over every fold's answers: AUROC {}.\n",
             opt3(l.pooled_auroc)
         );
+        pooled::markdown(o, "every fold's answers", &l.pooled);
     }
 
     fn calibration_markdown(&self, o: &mut String) {
@@ -605,6 +633,183 @@ impl RobotReport {
                     ece.fixed(4),
                     cal.overconfident_wrong
                 );
+            }
+            // The probabilities of newer servers, against the events they are about.
+            for (level, cal, ece) in [
+                (
+                    "`p_unknown` (event: new category; never here)",
+                    &c.pooled.category.probability,
+                    &c.p_unknown_ece,
+                ),
+                (
+                    "`p_new_instance` (event: held-out instance)",
+                    &c.pooled.instance.probability,
+                    &c.p_new_instance_ece,
+                ),
+            ] {
+                if let Some(cal) = cal {
+                    let _ = writeln!(
+                        o,
+                        "| {} | {level} | {} | – | {:.4} | {:.3} | {} | {} |",
+                        c.views_per_instance,
+                        cal.reliability.count,
+                        cal.reliability.ece,
+                        cal.reliability.mce,
+                        ece.fixed(4),
+                        cal.overconfident_wrong
+                    );
+                }
+            }
+        }
+        let _ = writeln!(o);
+        for c in &self.aggregates.calibration {
+            pooled::markdown(
+                o,
+                &format!("every run's answers at V = {}", c.views_per_instance),
+                &c.pooled,
+            );
+        }
+    }
+
+    fn cross_markdown(&self, o: &mut String) {
+        if self.cross.is_empty() {
+            return;
+        }
+        let _ = writeln!(
+            o,
+            "### Cross-condition recognition (`cross`)\n\nA fresh server per learned condition, bulk-loaded through `/v1/examples`, then asked at once after the last acknowledged learn: every crop in the new condition, and the same objects' unlearned views in the learned condition (\"same\"). RGB-D Object Dataset: {} evenly spaced crops per object learned at the lowest camera height, and again {} (the modality test's count), RGB-D with masks or RGB only; every crop of the other heights asked, and the learned height's other crops in the other modality. ETH-80: per category {} instances learned from {} random views each, one held out; asked its views and the learned instances' other views. COIL-100: {} random objects learned from {} evenly spaced poses, plain; every {}th other pose asked plain, relit (L*a*b* offsets) and on other backgrounds (the foreground, everything brighter than the black backdrop, pasted on a plain colour, gradient or texture), copies made with the server's own `vision::augment` and posted as PNG. \"unknown when right\": share of `unknown: true` among answers whose category is right; \"new instance when right\": `new_instance: true` among those of learned instances.\n",
+            super::cross::HEIGHT_LEARNED,
+            super::cross::HEIGHT_LEARNED_FEW,
+            super::cross::MASK_INSTANCES,
+            super::cross::MASK_VIEWS,
+            super::cross::LIGHT_OBJECTS,
+            super::cross::LIGHT_POSES,
+            super::cross::LIGHT_QUERY_STEP,
+        );
+        let _ = writeln!(
+            o,
+            "| seed | learned | per object | asked | answers (same) | accuracy % | same-condition accuracy % | ratio | `unknown` when right % (same) | `new_instance` when right % (same) |"
+        );
+        let _ = writeln!(o, "|---|---|---|---|---|---|---|---|---|---|");
+        for r in &self.cross {
+            for c in &r.conditions {
+                let _ = writeln!(
+                    o,
+                    "| {} | {} | {} | {} | {} ({}) | {} | {} | {} | {} ({}) | {} ({}) |",
+                    r.seed,
+                    c.learned,
+                    c.learned_per_object,
+                    c.asked,
+                    c.asked_views,
+                    c.same_views,
+                    opt_pct(c.accuracy),
+                    opt_pct(c.same_accuracy),
+                    opt3(c.ratio),
+                    opt_pct(c.unknown_when_right),
+                    opt_pct(c.same_unknown_when_right),
+                    opt_pct(c.new_instance_when_right),
+                    opt_pct(c.same_new_instance_when_right),
+                );
+            }
+        }
+        let _ = writeln!(o);
+    }
+
+    fn stability_markdown(&self, o: &mut String) {
+        if self.stability.is_empty() {
+            return;
+        }
+        let _ = writeln!(
+            o,
+            "### Answer stability (`stability`)\n\nA fresh server learns {} categories ({} instances, {} random views each) through `/v1/examples`; {} crops (unlearned views of learned categories, {} of an unlearned category) are asked right after the last acknowledged learn, then again and again for {} s. A second fresh server is fed the identical learning sequence and asked the same crops; then the first is killed with SIGKILL, restarted on its data directory and asked again. Answers are compared as JSON without `timings`; `calibration` of `/v1/stats` without time-like fields (twin: after the first answers on each; restart: just before the kill against just after the restart). Goal: 0 everywhere.\n",
+            super::stability::CATEGORIES,
+            super::stability::INSTANCES,
+            super::stability::VIEWS,
+            super::stability::CROPS,
+            super::stability::UNLEARNED_CROPS,
+            super::stability::REASK_FOR.as_secs(),
+        );
+        let _ = writeln!(
+            o,
+            "| seed | check | answers compared | differing | crops differing | failed | fields that differed | `calibration` paths differing |"
+        );
+        let _ = writeln!(o, "|---|---|---|---|---|---|---|---|");
+        for r in &self.stability {
+            let fields = |d: &super::stability::Differences| {
+                if d.fields.is_empty() {
+                    "–".to_string()
+                } else {
+                    d.fields
+                        .iter()
+                        .map(|(k, n)| format!("{k} {n}"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                }
+            };
+            let cal = |c: &super::stability::CalibrationComparison| {
+                if c.compared {
+                    c.differing.len().to_string()
+                } else {
+                    "– (not reported)".into()
+                }
+            };
+            for (check, d, c) in [
+                (
+                    format!(
+                        "re-asked, {} rounds over {:.1} s",
+                        r.reask_rounds, r.reask_seconds
+                    ),
+                    &r.reask,
+                    "–".to_string(),
+                ),
+                ("twin server".to_string(), &r.twin, cal(&r.twin_calibration)),
+                (
+                    "after SIGKILL and restart".to_string(),
+                    &r.restart,
+                    cal(&r.restart_calibration),
+                ),
+            ] {
+                let _ = writeln!(
+                    o,
+                    "| {} | {check} | {} | {} | {} | {} | {} | {c} |",
+                    r.seed,
+                    d.compared,
+                    d.differing,
+                    d.crops_differing,
+                    d.failed,
+                    fields(d)
+                );
+            }
+        }
+        let _ = writeln!(o);
+        for r in &self.stability {
+            for (check, d) in [
+                ("re-ask", &r.reask),
+                ("twin", &r.twin),
+                ("restart", &r.restart),
+            ] {
+                for e in &d.examples {
+                    let _ = writeln!(o, "- seed {} {check}: {e}", r.seed);
+                }
+            }
+            for (check, c) in [
+                ("twin", &r.twin_calibration),
+                ("restart", &r.restart_calibration),
+            ] {
+                if !c.differing.is_empty() {
+                    let shown: Vec<&str> = c.differing.iter().take(8).map(String::as_str).collect();
+                    let _ = writeln!(
+                        o,
+                        "- seed {} {check} `calibration` differs at {}{}",
+                        r.seed,
+                        shown.join(", "),
+                        if c.differing.len() > shown.len() {
+                            ", ..."
+                        } else {
+                            ""
+                        }
+                    );
+                }
             }
         }
         let _ = writeln!(o);
@@ -659,6 +864,8 @@ impl RobotReport {
         self.server_calibration_markdown(&mut o);
         self.loco_markdown(&mut o);
         self.calibration_markdown(&mut o);
+        self.cross_markdown(&mut o);
+        self.stability_markdown(&mut o);
         self.checks_markdown(&mut o);
         o
     }

@@ -43,6 +43,8 @@ pub struct Server {
     child: Option<Child>,
     data_dir: Option<PathBuf>,
     log: Arc<Mutex<VecDeque<String>>>,
+    /// How a spawned server was started, to start it again on the same data.
+    relaunch: Option<(Launcher, u64, Vec<String>)>,
 }
 
 impl Server {
@@ -57,6 +59,41 @@ impl Server {
         let data_dir = std::env::temp_dir().join(format!("lore-robot-{}", uuid::Uuid::new_v4()));
         std::fs::create_dir(&data_dir)
             .with_context(|| format!("creating {}", data_dir.display()))?;
+        let mut server = Self {
+            url: String::new(),
+            grpc: Arc::new(Mutex::new(None)),
+            child: None,
+            data_dir: Some(data_dir),
+            log: Arc::new(Mutex::new(VecDeque::with_capacity(LOG_TAIL))),
+            relaunch: Some((launcher.clone(), seed, extra.to_vec())),
+        };
+        server.start()?;
+        Ok(server)
+    }
+
+    /// Kills the spawned server with SIGKILL, as a power cut or the OOM killer would (no graceful
+    /// shutdown, nothing flushed on the way out), and starts it again on the same data directory.
+    /// Its ports are ephemeral, so [`url`](Self::url) changes.
+    pub fn kill_and_restart(&mut self) -> anyhow::Result<()> {
+        let Some(mut child) = self.child.take() else {
+            bail!("only a spawned server can be killed and restarted");
+        };
+        // `Child::kill` is SIGKILL on Unix.
+        child.kill().context("killing the server")?;
+        child.wait().context("waiting for the killed server")?;
+        self.start()
+    }
+
+    /// Starts `lore serve` on this server's data directory and waits until it is ready.
+    fn start(&mut self) -> anyhow::Result<()> {
+        let (Some((launcher, seed, extra)), Some(data_dir)) =
+            (self.relaunch.clone(), self.data_dir.clone())
+        else {
+            bail!("a running server given by address cannot be started");
+        };
+        // A fresh log and gRPC slot: the old reader thread may still hold the old ones.
+        self.grpc = Arc::new(Mutex::new(None));
+        self.log = Arc::new(Mutex::new(VecDeque::with_capacity(LOG_TAIL)));
         let mut command = Command::new(&launcher.exe);
         command
             .arg("serve")
@@ -66,20 +103,14 @@ impl Server {
             .arg("--model-dir")
             .arg(&launcher.model_dir)
             .args(["--seed", &seed.to_string(), "--log-format", "text"])
-            .args(extra)
+            .args(&extra)
             // The address line is logged at info; a stricter inherited filter would hide it.
             .env("RUST_LOG", "info")
             .env("NO_COLOR", "1")
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::piped());
-        let mut server = Self {
-            url: String::new(),
-            grpc: Arc::new(Mutex::new(None)),
-            child: None,
-            data_dir: Some(data_dir),
-            log: Arc::new(Mutex::new(VecDeque::with_capacity(LOG_TAIL))),
-        };
+        let server = self;
         let mut child = command
             .spawn()
             .with_context(|| format!("starting {} serve", launcher.exe.display()))?;
@@ -116,8 +147,7 @@ impl Server {
             ),
         };
         server.url = format!("http://{addr}");
-        server.wait_ready()?;
-        Ok(server)
+        server.wait_ready()
     }
 
     /// A running server; it must be ready.
@@ -128,6 +158,7 @@ impl Server {
             child: None,
             data_dir: None,
             log: Arc::new(Mutex::new(VecDeque::new())),
+            relaunch: None,
         };
         if !crate::client::probe(&server.url) {
             bail!("{} does not answer /readyz with 200", server.url);

@@ -238,7 +238,7 @@ pub fn teach(ctx: &Ctx, seed: u64, run: usize) -> anyhow::Result<(Taught, TeachR
         );
         sessions.push(record);
     }
-    super::settle(&api);
+    // Asked at once after the last commit, as a robot would.
     let mut taught = Taught {
         seed,
         server,
@@ -290,7 +290,7 @@ pub fn all_views(
         let views: Vec<&crate::eval::View> = offered.iter().map(|&v| &ctx.views[v]).collect();
         learned += api.learn(&object.category, Some(&object.instance), &views)?;
     }
-    super::settle(&api);
+    // Asked at once after the last acknowledged learn, as a robot would.
     let test: Vec<&crate::eval::View> = plan.test.iter().map(|&v| &ctx.views[v]).collect();
     let answers = api.classify_all(&test, ctx.clients, checks);
     let answered: Vec<(&crate::eval::View, &ServedAnswer)> = test

@@ -292,8 +292,9 @@ class Client:
         return Stats.from_json(self._json("GET", "/v1/stats"))
 
     def wait_calibrated(self, timeout: float = 30.0, interval: float = 0.1) -> Stats:
-        """Waits until the held-out calibration describes the network as it is now, so that the same crop
-        gets the same confidence from one call to the next (needs an operator's key, as ``stats``)."""
+        """Waits until the held-out calibration describes the knowledge as it is now (needs an operator's key,
+        as ``stats``). The server refits it with every learning batch before acknowledging the batch, so after
+        an acknowledged learn this returns at once; it is kept for servers that refitted in the background."""
         deadline = time.monotonic() + timeout
         while True:
             stats = self.stats()

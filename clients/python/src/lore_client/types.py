@@ -124,7 +124,13 @@ class Classification:
     unknown_id: Optional[int]
     steps: List[str]
     timings: Dict[str, float]
-    raw: Json = field(repr=False, compare=False)
+    #: Probability that the object is of no learned category (``unknown`` is ``p_unknown > 0.5``).
+    p_unknown: Optional[float] = None
+    #: Probability that the object is none of the learned instances (at least ``p_unknown``).
+    p_new_instance: Optional[float] = None
+    #: The knowledge generation the answer was computed on.
+    generation: Optional[int] = None
+    raw: Json = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
     def from_json(cls, data: Json) -> Classification:
@@ -143,6 +149,9 @@ class Classification:
             unknown_id=_opt_int(data.get("unknown_id")),
             steps=[str(s) for s in data.get("steps", [])],
             timings={str(k): float(v) for k, v in dict(data.get("timings", {})).items()},
+            p_unknown=_opt_float(data.get("p_unknown")),
+            p_new_instance=_opt_float(data.get("p_new_instance")),
+            generation=_opt_int(data.get("generation")),
             raw=data,
         )
 
@@ -154,6 +163,8 @@ class LearnResult:
     nodes: int
     view_id: Optional[int]
     new_class: bool
+    #: The knowledge generation this learning made; every later answer has at least it.
+    generation: Optional[int] = None
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> LearnResult:
@@ -163,6 +174,7 @@ class LearnResult:
             nodes=int(data["nodes"]),
             view_id=_opt_int(data.get("view_id")),
             new_class=bool(data["new_class"]),
+            generation=_opt_int(data.get("generation")),
         )
 
 
@@ -510,8 +522,8 @@ class Stats:
     unknowns_queued: int
     classifications: int
     corrections: int
-    #: Whether the held-out calibration describes the network as it is now (it is refitted shortly after
-    #: learning goes quiet; until then confidences may still move).
+    #: Whether the held-out calibration describes the knowledge as it is now (the server refits it with every
+    #: batch before acknowledging the batch, so this is false only while a batch is being applied).
     calibration_current: bool
     raw: Json = field(repr=False, compare=False)
 

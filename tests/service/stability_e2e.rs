@@ -1,0 +1,159 @@
+//! An answer is a function of what was learned and of the crop: asked right after the last acknowledged
+//! learn, asked again and again with nothing learned in between, asked of a second server fed the same
+//! batches, and asked after a crash and restart, the same crop gets the same answer (apart from its
+//! timings), and every answer names the knowledge generation the learning acknowledged.
+
+use crate::common;
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use common::{eth80_views, shared_data, LoreProcess};
+use reqwest::blocking::{multipart, Client};
+use serde_json::Value;
+
+/// The README's quick start: every view of one cup and one apple, one request each.
+const TAUGHT: [(&str, &str); 2] = [("cup", "cup1"), ("apple", "apple1")];
+
+fn data_or_skip() -> bool {
+    let ok = shared_data().join("eth80").is_dir();
+    if !ok {
+        eprintln!(
+            "skipping: ETH-80 not found under {} (set LORE_SHARED_DATA)",
+            shared_data().display()
+        );
+    }
+    ok
+}
+
+/// Learns each taught instance in one request; the generation each acknowledgement names.
+fn teach(http: &Client, server: &LoreProcess) -> Vec<u64> {
+    TAUGHT
+        .iter()
+        .map(|(category, instance)| {
+            let mut form = multipart::Form::new()
+                .text("category", category.to_string())
+                .text("instance", instance.to_string());
+            for file in eth80_views(category, instance) {
+                form = form.part("rgb", multipart::Part::bytes(std::fs::read(file).unwrap()));
+            }
+            let response = http
+                .post(server.url("/v1/examples"))
+                .multipart(form)
+                .send()
+                .unwrap();
+            assert_eq!(response.status().as_u16(), 200);
+            let body: Value = response.json().unwrap();
+            let generations: Vec<u64> = body["results"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|r| r["generation"].as_u64().expect("a generation per result"))
+                .collect();
+            assert!(
+                generations.windows(2).all(|w| w[0] == w[1]),
+                "one batch, one generation"
+            );
+            generations[0]
+        })
+        .collect()
+}
+
+/// Views never learned: new views and new instances of the taught categories, and other categories.
+fn questions() -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for (category, instance) in [
+        ("cup", "cup2"),
+        ("cup", "cup3"),
+        ("apple", "apple2"),
+        ("horse", "horse1"),
+        ("car", "car1"),
+    ] {
+        out.extend(eth80_views(category, instance).into_iter().step_by(20));
+    }
+    out.push(shared_data().join("eth80/cup/cup2/cup2-022-000.jpg"));
+    out
+}
+
+/// The answer without what may differ between two identical questions: how long it took.
+fn answer(http: &Client, server: &LoreProcess, file: &Path) -> Value {
+    let mut v = server.classify_file(http, file);
+    v.as_object_mut().unwrap().remove("timings");
+    v
+}
+
+/// The calibration a server reports, without the fit's duration.
+fn calibration(http: &Client, server: &LoreProcess) -> Value {
+    let mut c = server.stats(http)["calibration"].clone();
+    c["held_out"].as_object_mut().unwrap().remove("seconds");
+    c
+}
+
+#[test]
+fn answers_depend_on_the_knowledge_alone() {
+    if !data_or_skip() {
+        return;
+    }
+    let http = Client::new();
+    let (dir_a, dir_b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let a = LoreProcess::start(dir_a.path(), &[]);
+    let generations = teach(&http, &a);
+    assert!(generations[1] > generations[0]);
+    let files = questions();
+    // Asked at once, right after the last acknowledgement.
+    let first: Vec<Value> = files.iter().map(|f| answer(&http, &a, f)).collect();
+    for v in &first {
+        assert_eq!(v["generation"].as_u64(), Some(generations[1]), "{v}");
+        let p_unknown = v["p_unknown"].as_f64().unwrap();
+        assert_eq!(v["unknown"].as_bool(), Some(p_unknown > 0.5), "{v}");
+        if v["unknown"] == true {
+            assert!(v["confidence"].as_f64().unwrap() < 0.5, "{v}");
+        }
+        assert!(
+            v["p_new_instance"].as_f64().unwrap() >= p_unknown - 1e-12,
+            "{v}"
+        );
+    }
+    // The quick start's example: a new cup, with only one instance per category, is a cup and a new
+    // instance, not an unknown category.
+    let cup2 = first.last().unwrap();
+    assert_eq!(cup2["category"], "cup", "{cup2}");
+    assert_eq!(cup2["unknown"], false, "{cup2}");
+    assert_eq!(cup2["new_instance"], true, "{cup2}");
+    assert!(calibration(&http, &a)["held_out"]["current"] == true);
+
+    // Asked again for a while: nothing changes by itself.
+    let until = Instant::now() + Duration::from_secs(4);
+    let mut rounds = 0;
+    while Instant::now() < until {
+        for (f, expected) in files.iter().zip(&first) {
+            assert_eq!(&answer(&http, &a, f), expected, "{} moved", f.display());
+        }
+        rounds += 1;
+    }
+    assert!(rounds >= 2);
+    let calibrated = calibration(&http, &a);
+
+    // A second server fed the same batches agrees exactly.
+    let b = LoreProcess::start(dir_b.path(), &[]);
+    assert_eq!(teach(&http, &b), generations);
+    for (f, expected) in files.iter().zip(&first) {
+        assert_eq!(&answer(&http, &b, f), expected, "{} differs", f.display());
+    }
+    assert_eq!(calibration(&http, &b), calibrated);
+    drop(b);
+
+    // A crash and a restart: the journal replays into the same knowledge.
+    a.kill();
+    let restarted = LoreProcess::start(dir_a.path(), &[]);
+    for (f, expected) in files.iter().zip(&first) {
+        assert_eq!(
+            &answer(&http, &restarted, f),
+            expected,
+            "{} differs after the restart",
+            f.display()
+        );
+    }
+    assert_eq!(calibration(&http, &restarted), calibrated);
+    assert!(restarted.terminate());
+}
