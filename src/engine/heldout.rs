@@ -26,7 +26,7 @@ const CANDIDATE_LABELS: usize = 16;
 const MAX_VIEWS: usize = 8192;
 
 /// A fitted model and what it was fitted on.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Fitted {
     pub model: OpenSetModel,
     /// Knowledge generation of the batch after which it was fitted (see
@@ -173,12 +173,8 @@ pub struct OpenSetSettings {
 /// A fit as persisted: the model with what it was fitted on, and the state of the network that schedules
 /// the next one.
 #[derive(Debug, Clone, Serialize, Deserialize)]
-struct PersistedFit {
-    model: OpenSetModel,
-    generation: u64,
-    views: usize,
-    seconds: f64,
-    per_label: Vec<(Label, HeldOutAccuracy)>,
+struct PersistedFit<'a> {
+    fitted: std::borrow::Cow<'a, Fitted>,
     schedule: Schedule,
     /// The settings it was fitted with: other settings at the next start call for a refit.
     config: OpenSetConfig,
@@ -282,15 +278,7 @@ impl Fitter {
         let fitted = self.fit(network, generation)?;
         let schedule = Schedule::of(network);
         let persisted = PersistedFit {
-            model: fitted.model.clone(),
-            generation,
-            views: fitted.views,
-            seconds: fitted.seconds,
-            per_label: fitted
-                .per_label
-                .iter()
-                .map(|(l, a)| (l.clone(), *a))
-                .collect(),
+            fitted: std::borrow::Cow::Borrowed(&fitted),
             schedule,
             config: self.settings.config.clone(),
             views_per_label: self.settings.views_per_label,
@@ -313,7 +301,7 @@ impl HeldOutModel {
     ) -> Result<Self> {
         let now = Schedule::of(network);
         let stored = match store.open_set()? {
-            Some(bytes) => match crate::store::views::decode::<PersistedFit>(&bytes) {
+            Some(bytes) => match crate::store::views::decode::<PersistedFit<'static>>(&bytes) {
                 Ok(p) => Some(p),
                 Err(e) => {
                     tracing::warn!(error = %e, "the stored open-set model cannot be read; refitting");
@@ -336,13 +324,7 @@ impl HeldOutModel {
         let fitted = match stored {
             Some(p) => {
                 fitter.schedule = p.schedule;
-                Fitted {
-                    model: p.model,
-                    generation: p.generation,
-                    views: p.views,
-                    seconds: p.seconds,
-                    per_label: p.per_label.into_iter().collect(),
-                }
+                p.fitted.into_owned()
             }
             None => {
                 let f = fitter.fit_and_keep(network, generation)?;

@@ -130,18 +130,19 @@ impl LoreProcess {
         format!("http://{}", self.grpc)
     }
 
-    /// `POST /v1/examples` with a multipart body; the server must take it.
+    /// `POST /v1/examples` with a multipart body; the server must take it. Its answer.
     pub fn learn(
         &self,
         http: &reqwest::blocking::Client,
         form: reqwest::blocking::multipart::Form,
-    ) {
+    ) -> serde_json::Value {
         let response = http
             .post(self.url("/v1/examples"))
             .multipart(form)
             .send()
             .unwrap();
         assert!(response.status().is_success(), "{:?}", response.text());
+        response.json().unwrap()
     }
 
     /// `POST /v1/classify` of one RGB file; the answer must be 200.

@@ -8,8 +8,8 @@ use crate::common;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use common::{eth80_views, shared_data, LoreProcess};
-use reqwest::blocking::{multipart, Client};
+use common::{eth80_views, rgb_form, shared_data, LoreProcess};
+use reqwest::blocking::Client;
 use serde_json::Value;
 
 /// The README's quick start: every view of one cup and one apple, one request each.
@@ -31,19 +31,10 @@ fn teach(http: &Client, server: &LoreProcess) -> Vec<u64> {
     TAUGHT
         .iter()
         .map(|(category, instance)| {
-            let mut form = multipart::Form::new()
+            let form = rgb_form(&eth80_views(category, instance))
                 .text("category", category.to_string())
                 .text("instance", instance.to_string());
-            for file in eth80_views(category, instance) {
-                form = form.part("rgb", multipart::Part::bytes(std::fs::read(file).unwrap()));
-            }
-            let response = http
-                .post(server.url("/v1/examples"))
-                .multipart(form)
-                .send()
-                .unwrap();
-            assert_eq!(response.status().as_u16(), 200);
-            let body: Value = response.json().unwrap();
+            let body = server.learn(http, form);
             let generations: Vec<u64> = body["results"]
                 .as_array()
                 .unwrap()
