@@ -218,7 +218,7 @@ struct Published {
 
 /// The open-set model of the knowledge, kept by the learner thread.
 ///
-/// A full fit scores every sampled view without itself and without its instance: about 0.3 ms a view, far
+/// A full fit scores every sampled view without itself and without its instance: about 0.5 ms a view, far
 /// more than a learning step, so refitting after every batch would multiply what learning costs. The model
 /// is refitted instead on a schedule that depends on the learned state alone ([`Schedule`]): after each
 /// refresh of the whitened metric (which rescales every distance the model was fitted on) and when the
