@@ -78,21 +78,9 @@ pub fn negative_log_likelihood(samples: &[DistanceSample], temperature: f32) -> 
 /// point. Returns 1.0 when the samples carry no information (no sample with both a correct and a wrong
 /// class).
 pub fn fit_temperature(samples: &[DistanceSample]) -> f32 {
-    let mut gaps: Vec<f64> = samples
-        .iter()
-        .filter(|s| s.correct.iter().any(|&c| c) && s.correct.iter().any(|&c| !c))
-        .filter_map(|s| {
-            let mut d: Vec<f64> = s.distances.iter().map(|&d| f64::from(d)).collect();
-            d.sort_by(f64::total_cmp);
-            (d.len() >= 2).then(|| d[1] - d[0])
-        })
-        .filter(|g| g.is_finite() && *g > 0.0)
-        .collect();
-    if gaps.is_empty() {
+    let Some(scale) = typical_gap(samples) else {
         return 1.0;
-    }
-    gaps.sort_by(f64::total_cmp);
-    let scale = gaps[gaps.len() / 2];
+    };
     let nll = |log_t: f64| negative_log_likelihood(samples, log_t.exp() as f32);
     let (lo, hi) = ((scale * 1e-4).ln(), (scale * 1e2).ln());
     const GRID: usize = 48;
@@ -125,6 +113,70 @@ pub fn fit_temperature(samples: &[DistanceSample]) -> f32 {
         }
     }
     ((a + b) / 2.0).exp() as f32
+}
+
+/// The temperature at which the samples' mean probability of their right classes is `target`.
+///
+/// With few mistakes among the samples the likelihood keeps rising as the temperature falls, so
+/// [`fit_temperature`] cannot be used; matching the mean confidence to a smoothed held-out accuracy (say
+/// `(right + 1)/(n + 2)`) still sets the temperature from what the samples show. The mean falls as the
+/// temperature rises wherever the nearest class is right, so bisection over `log T` (the same bracket as
+/// [`fit_temperature`]) finds it; a target beyond the bracket's reach gets the bracket's end.
+pub fn temperature_for_accuracy(samples: &[DistanceSample], target: f64) -> f32 {
+    let Some(scale) = typical_gap(samples) else {
+        return 1.0;
+    };
+    let mean_right = |log_t: f64| {
+        let t = log_t.exp() as f32;
+        let (mut total, mut n) = (0.0, 0usize);
+        for s in samples {
+            if !s.correct.iter().any(|&c| c) {
+                continue;
+            }
+            let p: f64 = log_softmax_distances(&s.distances, t)
+                .iter()
+                .zip(&s.correct)
+                .filter(|(_, &c)| c)
+                .map(|(l, _)| l.exp())
+                .sum();
+            total += p;
+            n += 1;
+        }
+        if n == 0 {
+            0.0
+        } else {
+            total / n as f64
+        }
+    };
+    let (mut lo, mut hi) = ((scale * 1e-4).ln(), (scale * 1e2).ln());
+    for _ in 0..40 {
+        let mid = (lo + hi) / 2.0;
+        if mean_right(mid) > target {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    ((lo + hi) / 2.0).exp() as f32
+}
+
+/// The median gap between a sample's two nearest classes, over the samples with a right and a wrong class.
+fn typical_gap(samples: &[DistanceSample]) -> Option<f64> {
+    let mut gaps: Vec<f64> = samples
+        .iter()
+        .filter(|s| s.correct.iter().any(|&c| c) && s.correct.iter().any(|&c| !c))
+        .filter_map(|s| {
+            let mut d: Vec<f64> = s.distances.iter().map(|&d| f64::from(d)).collect();
+            d.sort_by(f64::total_cmp);
+            (d.len() >= 2).then(|| d[1] - d[0])
+        })
+        .filter(|g| g.is_finite() && *g > 0.0)
+        .collect();
+    if gaps.is_empty() {
+        return None;
+    }
+    gaps.sort_by(f64::total_cmp);
+    Some(gaps[gaps.len() / 2])
 }
 
 /// One bin of a reliability diagram: predictions whose confidence lies in `(lower, upper]` (the first bin
@@ -264,6 +316,34 @@ mod tests {
         let t = fit_temperature(&samples);
         assert!((t - t0).abs() / t0 < 0.1, "fitted {t}");
         assert!(negative_log_likelihood(&samples, t) <= negative_log_likelihood(&samples, t0));
+    }
+
+    #[test]
+    fn a_temperature_for_an_accuracy_gives_that_mean_confidence() {
+        // Every nearest class right: the likelihood has no optimum, the accuracy target still sets one.
+        let samples: Vec<DistanceSample> = (0..30)
+            .map(|i| DistanceSample {
+                distances: vec![10.0, 12.0 + (i % 5) as f32, 20.0],
+                correct: vec![true, false, false],
+            })
+            .collect();
+        let mean_right = |t: f32| {
+            samples
+                .iter()
+                .map(|s| f64::from(softmax_distances(&s.distances, t)[0]))
+                .sum::<f64>()
+                / samples.len() as f64
+        };
+        for target in [0.9, 0.97] {
+            let t = temperature_for_accuracy(&samples, target);
+            assert!(
+                (mean_right(t) - target).abs() < 1e-4,
+                "T {t}: {}",
+                mean_right(t)
+            );
+        }
+        // A higher accuracy asks for a colder softmax.
+        assert!(temperature_for_accuracy(&samples, 0.97) < temperature_for_accuracy(&samples, 0.9));
     }
 
     #[test]

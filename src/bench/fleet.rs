@@ -12,10 +12,7 @@
 //! - classify throughput of concurrent robots against the writer alone, then spread over every node, with the
 //!   CPU time each process used, so a run on one small machine shows the processes sharing its cores.
 
-use std::io::Read;
-use std::net::{TcpListener, TcpStream};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -30,6 +27,7 @@ use super::report::{load_average, Machine};
 use super::stats::Percentiles;
 use super::BenchArgs;
 use crate::eval::dataset::{self, Subset};
+use crate::eval::robot::nats::NatsServer;
 use crate::eval::robot::server::{Launcher, Server};
 
 /// The fleet's name: stream `LORE_BENCH` on a NATS server of its own.
@@ -40,8 +38,6 @@ const POLL_EVERY: Duration = Duration::from_millis(2);
 const LEARN_SENDERS: usize = 4;
 /// How long the replicas may take to reach the writer's last position after a phase.
 const CATCH_UP_TIMEOUT: Duration = Duration::from_secs(60);
-/// How long nats-server may take to accept connections.
-const NATS_START_TIMEOUT: Duration = Duration::from_secs(20);
 /// Classify requests per node before timing starts (connections, allocator, runtime caches).
 const WARM_UP_REQUESTS: usize = 10;
 
@@ -177,8 +173,8 @@ fn measure(args: &BenchArgs) -> anyhow::Result<FleetReport> {
         args.fleet_learn_dataset.display()
     );
 
-    let nats = Nats::start(&args.fleet_nats_server)?;
-    eprintln!("{} on {}", nats.version, nats.url);
+    let nats = NatsServer::start(&args.fleet_nats_server)?;
+    eprintln!("{} on {}", nats.version(), nats.url());
     let mut launcher = Launcher::current(&args.model_dir)?;
     if let Some(exe) = &args.server_exe {
         launcher.exe = exe.clone();
@@ -186,7 +182,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<FleetReport> {
     let mut common = vec![
         format!("--inference-threads={}", args.inference_threads),
         format!("--inference-spinning={}", args.inference_spinning),
-        format!("--fleet={}", nats.url),
+        format!("--fleet={}", nats.url()),
         format!("--fleet-name={FLEET_NAME}"),
     ];
     common.extend(args.serve_args.iter().cloned());
@@ -221,7 +217,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<FleetReport> {
         .chain(&replicas)
         .map(|n| (n.name.clone(), n.pid))
         .collect();
-    processes.push(("nats-server".into(), nats.child.id()));
+    processes.push(("nats-server".into(), nats.pid()));
     processes.push(("bench (clients)".into(), std::process::id()));
 
     eprintln!(
@@ -673,82 +669,6 @@ fn gcd(a: usize, b: usize) -> usize {
         a
     } else {
         gcd(b, a % b)
-    }
-}
-
-/// A JetStream-enabled nats-server of this run: its own store directory and a free loopback port.
-struct Nats {
-    child: Child,
-    store: PathBuf,
-    url: String,
-    version: String,
-}
-
-impl Nats {
-    fn start(exe: &Path) -> anyhow::Result<Self> {
-        let version = Command::new(exe)
-            .arg("--version")
-            .output()
-            .with_context(|| {
-                format!(
-                    "running {} (install nats-server or give --fleet-nats-server)",
-                    exe.display()
-                )
-            })?;
-        let version = String::from_utf8_lossy(&version.stdout).trim().to_string();
-        // The port is free when asked; nats-server binds it a moment later, a race lost only to another
-        // process binding ports at that very moment.
-        let port = TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
-        let store = std::env::temp_dir().join(format!("lore-bench-nats-{}", uuid::Uuid::new_v4()));
-        std::fs::create_dir(&store).with_context(|| format!("creating {}", store.display()))?;
-        let child = Command::new(exe)
-            .args(["-js", "-a", "127.0.0.1", "-p", &port.to_string(), "-sd"])
-            .arg(&store)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .with_context(|| format!("starting {}", exe.display()))?;
-        let mut nats = Self {
-            child,
-            store,
-            url: format!("nats://127.0.0.1:{port}"),
-            version,
-        };
-        let started = Instant::now();
-        loop {
-            // A NATS server greets every connection with its INFO line.
-            let greeted = TcpStream::connect(("127.0.0.1", port)).is_ok_and(|mut s| {
-                let mut first = [0u8; 4];
-                let _ = s.set_read_timeout(Some(Duration::from_secs(1)));
-                s.read_exact(&mut first).is_ok() && &first == b"INFO"
-            });
-            if greeted {
-                return Ok(nats);
-            }
-            if let Ok(Some(status)) = nats.child.try_wait() {
-                let mut log = String::new();
-                if let Some(mut err) = nats.child.stderr.take() {
-                    let _ = err.read_to_string(&mut log);
-                }
-                bail!("nats-server exited ({status}):\n{log}");
-            }
-            if started.elapsed() > NATS_START_TIMEOUT {
-                bail!(
-                    "nats-server did not accept connections on port {port} within {} s",
-                    NATS_START_TIMEOUT.as_secs()
-                );
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    }
-}
-
-impl Drop for Nats {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-        let _ = std::fs::remove_dir_all(&self.store);
     }
 }
 

@@ -217,6 +217,7 @@ impl Engine {
             novelty: Some(Novelty {
                 unknown_score: answer.unknown_score,
                 new_instance_score: answer.new_instance_score,
+                unknown_probability: answer.unknown_probability,
                 new_instance_probability: answer.new_instance_probability,
             }),
             viewpoint,

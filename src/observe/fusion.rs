@@ -114,8 +114,33 @@ pub struct ViewEvidence {
 pub struct Novelty {
     pub unknown_score: f64,
     pub new_instance_score: f64,
+    /// Probability that the object is of no learned category.
+    pub unknown_probability: f64,
     /// Probability that the object is none of the learned instances.
     pub new_instance_probability: f64,
+}
+
+/// Probabilities pooled as log-odds are kept this far from 0 and 1, so that a view whose answer had no fitted
+/// curve (a probability of exactly 0 or 1) weighs like a very sure one rather than infinitely.
+const POOLED_PROBABILITY_FLOOR: f64 = 1e-6;
+
+fn log_odds(p: f64) -> f64 {
+    let p = p.clamp(POOLED_PROBABILITY_FLOOR, 1.0 - POOLED_PROBABILITY_FLOOR);
+    (p / (1.0 - p)).ln()
+}
+
+fn from_log_odds(l: f64) -> f64 {
+    1.0 / (1.0 + (-l).exp())
+}
+
+/// Sums of the views' novelty, for their means.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct NoveltySums {
+    unknown_score: f64,
+    new_instance_score: f64,
+    unknown_log_odds: f64,
+    new_instance_log_odds: f64,
+    views: usize,
 }
 
 impl ViewEvidence {
@@ -166,16 +191,22 @@ pub struct BeliefReport {
     /// Entropy of the mean per-view distribution minus the mean per-view entropy: how much the views
     /// disagree, as opposed to each being unsure.
     pub mutual_information: f32,
-    /// The object belongs to no learned category: the views' mean category novelty is above 1 (without
-    /// novelty scores, most views were called unknown).
+    /// The object belongs to no learned category: `p_unknown` is above one half (without novelty scores,
+    /// most views were called unknown).
     pub unknown: bool,
     pub unknown_views: usize,
-    /// Mean category novelty over the views.
+    /// Mean category novelty over the views (above 1 wherever `unknown` is set, as long as the views were
+    /// answered by one open-set model).
     pub unknown_score: Option<f32>,
-    /// The object is none of the learned instances: unknown, or the views' mean instance novelty above 1.
+    /// The views' `p_unknown` pooled as the mean of their log-odds (a logarithmic opinion pool: views of
+    /// one object are far from independent, so their evidence is averaged, not summed).
+    pub p_unknown: Option<f32>,
+    /// The object is none of the learned instances: `p_new_instance` is above one half.
     pub new_instance: bool,
     /// Mean instance novelty over the views.
     pub new_instance_score: Option<f32>,
+    /// The views' `p_new_instance` pooled as `p_unknown` is, and at least `p_unknown`.
+    pub p_new_instance: Option<f32>,
     /// The stopping rule says enough evidence has been gathered.
     pub done: bool,
     pub stop_reason: Option<ObservationStop>,
@@ -258,8 +289,7 @@ pub struct ObservationSession {
     /// Sum of the per-view category distributions and of their entropies, for the mutual information.
     view_mass: BTreeMap<String, f64>,
     view_entropy: f64,
-    /// Sums of the views' novelty (unknown, new instance, new-instance probability) and their count.
-    novelty: (f64, f64, f64, usize),
+    novelty: NoveltySums,
 }
 
 impl ObservationSession {
@@ -280,7 +310,7 @@ impl ObservationSession {
             view_tops: Vec::new(),
             view_mass: BTreeMap::new(),
             view_entropy: 0.0,
-            novelty: (0.0, 0.0, 0.0, 0),
+            novelty: NoveltySums::default(),
         }
     }
 
@@ -310,10 +340,12 @@ impl ObservationSession {
         self.views += 1;
         self.unknown_views += usize::from(view.unknown);
         if let Some(n) = view.novelty {
-            self.novelty.0 += n.unknown_score;
-            self.novelty.1 += n.new_instance_score;
-            self.novelty.2 += n.new_instance_probability;
-            self.novelty.3 += 1;
+            let sums = &mut self.novelty;
+            sums.unknown_score += n.unknown_score;
+            sums.new_instance_score += n.new_instance_score;
+            sums.unknown_log_odds += log_odds(n.unknown_probability);
+            sums.new_instance_log_odds += log_odds(n.new_instance_probability);
+            sums.views += 1;
         }
         if let Some(v) = view.viewpoint {
             self.visited.push(v);
@@ -354,34 +386,44 @@ impl ObservationSession {
 
     /// The belief after the views so far.
     pub fn report(&self) -> BeliefReport {
-        let cats = self.categories.distribution();
+        let mut cats = self.categories.distribution();
+        // Of the categories given that the object is of a learned one (the weighing below scales them all).
+        let h = entropy(cats.iter().map(|c| &c.1));
+        // Novelty is evidence over views, like log-likelihoods: its mean decides. Each view's probability is
+        // logistic in its score with the flag at one half, so under one open-set model the mean log-odds are
+        // above 0 exactly where the mean score is above 1.
+        let sums = self.novelty;
+        let scored = sums.views;
+        let mean = |sum: f64| sum / scored.max(1) as f64;
+        let unknown_score = (scored > 0).then(|| mean(sums.unknown_score));
+        let new_instance_score = (scored > 0).then(|| mean(sums.new_instance_score));
+        let p_unknown = (scored > 0).then(|| from_log_odds(mean(sums.unknown_log_odds)));
+        let p_new_instance = (scored > 0)
+            .then(|| from_log_odds(mean(sums.new_instance_log_odds)).max(p_unknown.unwrap_or(0.0)));
+        let unknown = match p_unknown {
+            Some(p) => p > 0.5,
+            None => 2 * self.unknown_views > self.views,
+        };
+        let new_instance = unknown || p_new_instance.is_some_and(|p| p > 0.5);
+        // The fused categories are those of an object of a learned category; once the belief is that it is of
+        // none, they are weighed by the chance that it is one after all, as a single answer's are.
+        if let (true, Some(p)) = (unknown, p_unknown) {
+            for (_, q) in &mut cats {
+                *q *= 1.0 - p;
+            }
+        }
         let (category, confidence) = cats
             .first()
             .map_or((String::new(), 0.0), |(c, p)| (c.clone(), *p));
         let second = cats.get(1).map_or(0.0, |c| c.1);
-        let h = entropy(cats.iter().map(|c| &c.1));
+
         let instance = self
             .labels
             .distribution()
             .into_iter()
             .find(|(l, _)| l.category == category);
-        // Novelty is evidence summed over views, like log-likelihoods: its mean decides.
-        let (scored, mean) = (self.novelty.3, |sum: f64| {
-            sum / self.novelty.3.max(1) as f64
-        });
-        let unknown_score = (scored > 0).then(|| mean(self.novelty.0));
-        let new_instance_score = (scored > 0).then(|| mean(self.novelty.1));
-        let unknown = match unknown_score {
-            Some(s) => s > 1.0,
-            None => 2 * self.unknown_views > self.views,
-        };
-        let new_instance = unknown || new_instance_score.is_some_and(|s| s > 1.0);
         // An instance answer is only as probable as the object being a learned instance at all.
-        let known_instance = if scored > 0 {
-            1.0 - mean(self.novelty.2)
-        } else {
-            1.0
-        };
+        let known_instance = 1.0 - p_new_instance.unwrap_or(0.0);
         let evidence_views = self.view_tops.len();
         let variation_ratio = if evidence_views == 0 {
             0.0
@@ -430,8 +472,10 @@ impl ObservationSession {
             unknown,
             unknown_views: self.unknown_views,
             unknown_score: unknown_score.map(|s| s as f32),
+            p_unknown: p_unknown.map(|p| p as f32),
             new_instance,
             new_instance_score: new_instance_score.map(|s| s as f32),
+            p_new_instance: p_new_instance.map(|p| p as f32),
             done,
             stop_reason,
             next_view,
@@ -503,6 +547,54 @@ mod tests {
         assert!(!r.unknown);
         let r = s.add_view(view(&[("cup", 0.5), ("car", 0.5)], true, None));
         assert!(r.unknown);
+    }
+
+    /// A view whose novelty comes from one open-set model: probability logistic in the score, one half at 1.
+    fn novel_view(
+        cats: &[(&str, f32)],
+        unknown_score: f64,
+        new_instance_score: f64,
+    ) -> ViewEvidence {
+        let p = |s: f64| 1.0 / (1.0 + (-3.0 * (s - 1.0)).exp());
+        ViewEvidence {
+            unknown: unknown_score > 1.0,
+            novelty: Some(Novelty {
+                unknown_score,
+                new_instance_score,
+                unknown_probability: p(unknown_score),
+                new_instance_probability: p(new_instance_score).max(p(unknown_score)),
+            }),
+            ..view(cats, false, None)
+        }
+    }
+
+    #[test]
+    fn fused_novelty_flags_agree_with_their_pooled_probabilities() {
+        let mut s = ObservationSession::new(ObservePolicy {
+            confidence_threshold: 1.0,
+            entropy_threshold: 0.0,
+            unknown_weight: 1.0,
+            ..ObservePolicy::default()
+        });
+        let r = s.add_view(novel_view(&[("cup", 0.9), ("car", 0.1)], 0.2, 1.4));
+        assert!(!r.unknown && r.new_instance, "{r:?}");
+        assert!(r.p_unknown.unwrap() < 0.5 && r.p_new_instance.unwrap() > 0.5);
+        assert!(
+            (r.confidence - 0.9).abs() < 1e-6,
+            "a known object keeps its confidence"
+        );
+        // Mean score 1.3 over the two views: unknown, and the pooled log-odds say so too.
+        let r = s.add_view(novel_view(&[("cup", 0.8), ("car", 0.2)], 2.4, 2.4));
+        assert!((r.unknown_score.unwrap() - 1.3).abs() < 1e-6);
+        assert!(r.unknown && r.new_instance, "{r:?}");
+        let p = r.p_unknown.unwrap();
+        assert!(p > 0.5 && r.p_new_instance.unwrap() >= p, "{r:?}");
+        // Known-category probabilities are weighed by the chance that the object is of one after all.
+        assert_eq!(r.category, "cup");
+        assert!(r.confidence < 0.5, "{r:?}");
+        let known = 0.9 * 0.8 / (0.9 * 0.8 + 0.1 * 0.2);
+        assert!((f64::from(r.confidence) - known * (1.0 - f64::from(p))).abs() < 1e-5);
+        assert!((r.instance_confidence) <= 1.0 - r.p_new_instance.unwrap() + 1e-6);
     }
 
     #[test]

@@ -16,7 +16,8 @@
 //!   new-category views against new instances of known categories rises from 0.93 for the plain nearest
 //!   distance to 0.96;
 //! - a **threshold**: the `coverage` quantile of the held-out new instances' category scores (new views'
-//!   instance scores at the instance level), so that about that share of them scores below it; while no
+//!   instance scores at the instance level), taken with a one-sided binomial margin so that at least that
+//!   share of the population they stand for scores below it; while no
 //!   category has two instances, the point below which only the least novel `1 − coverage` of the held-out
 //!   new categories lie ([`CategoryEvidence`]). Scores are reported relative to it: 0 for a typical held-out
 //!   sample, above 1 flagged;
@@ -63,8 +64,8 @@ impl Default for OpenSetConfig {
 const MIN_SCALE_SAMPLES: usize = 3;
 /// A threshold needs this many held-out scores.
 const MIN_THRESHOLD_SAMPLES: usize = 10;
-/// A temperature fit needs this many samples and wrong answers among them (without mistakes the likelihood
-/// keeps rising as the temperature falls).
+/// A temperature fit needs this many samples; a fit by likelihood also needs this many wrong answers among
+/// them (without mistakes the likelihood keeps rising as the temperature falls).
 const MIN_FIT_SAMPLES: usize = 20;
 const MIN_FIT_MISTAKES: usize = 3;
 /// Each kind of sample the new-instance probability needs.
@@ -74,9 +75,10 @@ const MIN_LOGISTIC_SAMPLES: usize = 5;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum TemperatureSource {
-    /// Fitted on the held-out samples.
+    /// Fitted on the held-out samples: by likelihood, or, with too few mistakes among them to pin that
+    /// down, so that their mean confidence is their smoothed accuracy.
     HeldOut,
-    /// Too few held-out samples or mistakes: the configured (or operator-fitted) value.
+    /// Too few held-out samples: the configured (or operator-fitted) value.
     Fallback,
 }
 
@@ -107,11 +109,15 @@ pub struct Threshold {
 }
 
 impl Threshold {
+    /// The threshold that `coverage` of the population the held-out `scores` were drawn from lies below,
+    /// with [`THRESHOLD_CONFIDENCE`]: not the sample quantile, which half of the time leaves more than
+    /// `1 − coverage` above it, but the order statistic a one-sided binomial bound puts above the population
+    /// quantile. The margin shrinks as samples accumulate.
     fn from_scores(scores: &mut [f32], coverage: f32) -> Option<Self> {
         if scores.len() < MIN_THRESHOLD_SAMPLES {
             return None;
         }
-        let at = quantile(scores, coverage)?;
+        let at = upper_quantile(scores, coverage)?;
         let median = median(scores)?;
         (at > median).then_some(Self { at, median })
     }
@@ -146,7 +152,7 @@ impl Level {
     }
 
     /// Fits the temperature on `samples` (those with a right and a wrong label), or keeps `fallback` when
-    /// too few of them, or too few mistakes among them, can pin one down.
+    /// too few of them can pin one down.
     fn fit_temperature(&mut self, samples: &[DistanceSample], fallback: f32) {
         let samples: Vec<DistanceSample> = samples
             .iter()
@@ -154,8 +160,18 @@ impl Level {
             .cloned()
             .collect();
         let mistakes = calibration::mistakes(&samples);
-        let fitted = (samples.len() >= MIN_FIT_SAMPLES && mistakes >= MIN_FIT_MISTAKES)
-            .then(|| fit_temperature(&samples))
+        let n = samples.len();
+        let fitted = (n >= MIN_FIT_SAMPLES)
+            .then(|| {
+                if mistakes >= MIN_FIT_MISTAKES {
+                    fit_temperature(&samples)
+                } else {
+                    // Laplace's rule of succession: `n − mistakes` right of `n` says the next is right
+                    // with probability `(n − mistakes + 1)/(n + 2)`.
+                    let accuracy = (n - mistakes + 1) as f64 / (n + 2) as f64;
+                    calibration::temperature_for_accuracy(&samples, accuracy)
+                }
+            })
             .filter(|t| t.is_finite() && *t > 0.0);
         (self.temperature, self.temperature_source) = match fitted {
             Some(t) => (t, TemperatureSource::HeldOut),
@@ -286,6 +302,24 @@ fn quantile(values: &mut [f32], q: f32) -> Option<f32> {
     values.sort_by(f32::total_cmp);
     let pos = (q.clamp(0.0, 1.0) * (values.len() - 1) as f32).round() as usize;
     Some(values[pos.min(values.len() - 1)])
+}
+
+/// One-sided confidence that a threshold from [`Threshold::from_scores`] lies above the population quantile.
+pub const THRESHOLD_CONFIDENCE: f64 = 0.9;
+/// The standard normal quantile of [`THRESHOLD_CONFIDENCE`].
+const THRESHOLD_Z: f64 = 1.281_551_565_5;
+
+/// The order statistic of `values` that lies above their population's `q` quantile with
+/// [`THRESHOLD_CONFIDENCE`]: the number of samples below that quantile is Binomial(n, q), and the rank is its
+/// upper bound `nq + z·√(nq(1 − q))` (normal approximation, rounded up, at most the largest value).
+fn upper_quantile(values: &mut [f32], q: f32) -> Option<f32> {
+    if values.is_empty() {
+        return None;
+    }
+    values.sort_by(f32::total_cmp);
+    let (n, q) = (values.len() as f64, f64::from(q.clamp(0.0, 1.0)));
+    let rank = (n * q + THRESHOLD_Z * (n * q * (1.0 - q)).sqrt()).ceil() as usize;
+    Some(values[rank.clamp(1, values.len()) - 1])
 }
 
 fn median(values: &mut [f32]) -> Option<f32> {

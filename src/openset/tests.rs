@@ -184,3 +184,21 @@ fn logistic_orders_scores() {
     let rare = fit_logistic(&neg, &pos, 0.1).unwrap();
     assert!(rare.offset > f.offset);
 }
+
+#[test]
+fn thresholds_lie_above_the_sample_quantile_by_a_margin_that_shrinks() {
+    // Uniform scores: the sample 0.9 quantile of n is about 0.9; the bound is above it, by less as n grows.
+    let margin = |n: usize| {
+        let mut v: Vec<f32> = (0..n).map(|i| i as f32 / n as f32).collect();
+        upper_quantile(&mut v, 0.9).unwrap() - 0.9
+    };
+    assert!(margin(50) > 0.04 && margin(50) < 0.08, "{}", margin(50));
+    assert!(
+        margin(5000) > 0.0 && margin(5000) < 0.01,
+        "{}",
+        margin(5000)
+    );
+    // Too few samples for a margin: the largest one.
+    let mut few = vec![0.3, 0.1, 0.2];
+    assert_eq!(upper_quantile(&mut few, 0.9), Some(0.3));
+}

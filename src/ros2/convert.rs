@@ -205,7 +205,8 @@ fn hypothesis(class_id: String, score: f64) -> ObjectHypothesisWithPose {
 
 /// The ranked hypotheses of one answer (docs/ros2.md, "Message conventions"): the category with its
 /// calibrated confidence, `category/instance` with the instance confidence, the other ranked categories,
-/// then `unknown` and `new_instance` with their novelty scores (above 1 means the flag is set).
+/// then `unknown` and `new_instance` with their probabilities `p_unknown` and `p_new_instance` (the flag is
+/// set exactly when its probability is above one half), so every score is a probability.
 pub fn hypotheses(answer: &pb::ClassifyResponse) -> Vec<ObjectHypothesisWithPose> {
     let mut out = Vec::new();
     if !answer.category.is_empty() {
@@ -222,11 +223,9 @@ pub fn hypotheses(answer: &pb::ClassifyResponse) -> Vec<ObjectHypothesisWithPose
             out.push(hypothesis(scored.category.clone(), scored.confidence));
         }
     }
-    if let Some(score) = answer.unknown_score {
-        out.push(hypothesis(UNKNOWN_CLASS.into(), score));
-    }
-    if let Some(score) = answer.new_instance_score {
-        out.push(hypothesis(NEW_INSTANCE_CLASS.into(), score));
+    if !answer.category.is_empty() {
+        out.push(hypothesis(UNKNOWN_CLASS.into(), answer.p_unknown));
+        out.push(hypothesis(NEW_INSTANCE_CLASS.into(), answer.p_new_instance));
     }
     out
 }

@@ -318,8 +318,12 @@ pub struct ObjectRecord {
     pub instance_confidence: f64,
     pub unknown: bool,
     pub unknown_score: Option<f64>,
+    /// Probability of no learned category; `unknown` is `p_unknown > 0.5`.
+    pub p_unknown: f64,
     pub new_instance: bool,
     pub new_instance_score: Option<f64>,
+    /// Probability of none of the learned instances; `new_instance` is `p_new_instance > 0.5`.
+    pub p_new_instance: f64,
 }
 
 /// One output message in the JSONL output.
@@ -375,8 +379,10 @@ pub async fn answer(lore: &mut Lore, decoded: &Decoded, top_k: u32) -> anyhow::R
             instance_confidence: answer.instance_confidence,
             unknown: answer.unknown,
             unknown_score: answer.unknown_score,
+            p_unknown: answer.p_unknown,
             new_instance: answer.new_instance,
             new_instance_score: answer.new_instance_score,
+            p_new_instance: answer.p_new_instance,
         });
         answers.push((*index, *region, answer));
     }

@@ -24,19 +24,6 @@ pub fn exclusive() -> MutexGuard<'static, ()> {
     ONE.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
-/// The `nats-server` to run: `LORE_NATS_SERVER`, else the first on `PATH` (or in the Debian package's
-/// directories, which a non-root `PATH` may leave out).
-fn nats_binary() -> Option<PathBuf> {
-    if let Some(path) = std::env::var_os("LORE_NATS_SERVER") {
-        return Some(PathBuf::from(path)).filter(|p| p.is_file());
-    }
-    let path = std::env::var_os("PATH").unwrap_or_default();
-    std::env::split_paths(&path)
-        .chain(["/usr/sbin".into(), "/usr/bin".into()])
-        .map(|dir| dir.join("nats-server"))
-        .find(|candidate| candidate.is_file())
-}
-
 fn free_port() -> u16 {
     TcpListener::bind("127.0.0.1:0")
         .unwrap()
@@ -59,7 +46,7 @@ impl Nats {
     /// A running server, or `None` (with the reason printed) when `nats-server` is not installed; with
     /// `LORE_REQUIRE_NATS=1` a missing server fails the test instead.
     pub fn start() -> Option<Self> {
-        let Some(binary) = nats_binary() else {
+        let Some(binary) = lore::eval::robot::nats::installed() else {
             let message = format!(
                 "skipping: nats-server not found ({}; install Debian's nats-server or set \
                  LORE_NATS_SERVER to its path)",

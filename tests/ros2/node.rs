@@ -128,13 +128,23 @@ fn the_node_labels_the_detected_objects() {
             .collect();
         assert!(classes.contains(&"unknown"), "{classes:?}");
         assert!(classes.contains(&"new_instance"), "{classes:?}");
+        // Every score is a probability, the novelty ones included.
         for r in &d.results {
             let h = &r.hypothesis;
-            assert!(h.score.is_finite(), "{h:?}");
-            if h.class_id != "unknown" && h.class_id != "new_instance" {
-                assert!((0.0..=1.0).contains(&h.score), "a probability: {h:?}");
-            }
+            assert!((0.0..=1.0).contains(&h.score), "a probability: {h:?}");
         }
+        let score_of = |class: &str| {
+            d.results
+                .iter()
+                .find(|r| r.hypothesis.class_id == class)
+                .map(|r| r.hypothesis.score)
+                .unwrap()
+        };
+        assert!(
+            score_of("new_instance") >= score_of("unknown"),
+            "an object of no learned category is no learned instance: {:?}",
+            d.results
+        );
     }
     camera.publish(&scene);
     node.assert_running();

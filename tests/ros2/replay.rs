@@ -173,13 +173,23 @@ fn replay_labels_recorded_frames_in_both_storages() {
                     object.category, category,
                     "{storage} frame {i} object {id}: {object:?}"
                 );
-                // The flag and its score agree (docs/ros2.md: above 1 means unknown).
+                // The flag, its score and its probability agree (docs/ros2.md: a score above 1, a
+                // probability above one half).
                 let score = object
                     .unknown_score
                     .expect("a taught server scores novelty");
                 assert_eq!(
                     object.unknown,
                     score > 1.0,
+                    "{storage} frame {i}: {object:?}"
+                );
+                assert_eq!(
+                    object.unknown,
+                    object.p_unknown > 0.5,
+                    "{storage} frame {i}: {object:?}"
+                );
+                assert!(
+                    object.p_new_instance >= object.p_unknown,
                     "{storage} frame {i}: {object:?}"
                 );
             }

@@ -85,9 +85,21 @@ fn fuses_views_advises_the_next_and_refuses_bad_input() {
             .iter()
             .map(|c| c[1].as_f64().unwrap())
             .sum();
+        // Those of an object of a learned category, weighed by the chance that it is one once the belief
+        // says unknown.
+        let expected = if last["unknown"] == true {
+            1.0 - last["p_unknown"].as_f64().unwrap()
+        } else {
+            1.0
+        };
         assert!(
-            (p - 1.0).abs() < 1e-3,
-            "fused probabilities sum to one: {last}"
+            (p - expected).abs() < 1e-3,
+            "fused probabilities sum to {expected}: {last}"
+        );
+        assert_eq!(
+            last["unknown"],
+            last["p_unknown"].as_f64().unwrap() > 0.5,
+            "{last}"
         );
         if last["done"] == true {
             assert!(last["stop_reason"].is_string());

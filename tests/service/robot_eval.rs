@@ -228,7 +228,8 @@ fn robot_mode_teaches_and_tests_real_servers() {
 
 /// `--robot-protocols stability` on 5 ETH-80 categories (4 learned, 1 never learned): the same crops
 /// re-asked for 10 s after the last acknowledged learn must get the same answers (without
-/// `timings`). The twin and restart comparisons are reported; only their structure is checked here.
+/// `timings`), and a fleet replica the answers of its writer. The twin and restart comparisons are
+/// reported; only their structure is checked here.
 #[test]
 fn robot_mode_answers_do_not_drift() {
     let args = [
@@ -258,6 +259,19 @@ fn robot_mode_answers_do_not_drift() {
     );
     for check in ["twin", "restart"] {
         assert_eq!(as_usize(&run[check]["compared"]), 50, "{check}: {run}");
+    }
+    // With a nats-server (CI installs one) a fleet replica is asked too, and must answer as its writer.
+    if lore::eval::robot::nats::installed().is_some() {
+        let replica = &run["replica"];
+        assert_eq!(as_usize(&replica["compared"]), 50, "{run}");
+        assert_eq!(
+            as_usize(&replica["differing"]),
+            0,
+            "the replica answers otherwise than its writer: {}",
+            replica["examples"]
+        );
+    } else {
+        assert!(run["replica"].is_null(), "{run}");
     }
     assert!(markdown.contains("### Answer stability"));
 }

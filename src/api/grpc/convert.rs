@@ -611,6 +611,8 @@ pub fn belief(id: &str, b: BeliefReport) -> pb::Belief {
         unknown_score: b.unknown_score.map(f64::from),
         new_instance: b.new_instance,
         new_instance_score: b.new_instance_score.map(f64::from),
+        p_unknown: b.p_unknown.map(f64::from),
+        p_new_instance: b.p_new_instance.map(f64::from),
         done: b.done,
         stop_reason: b
             .stop_reason

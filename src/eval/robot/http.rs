@@ -372,6 +372,11 @@ impl Api {
         send(self.http.get(self.at("/v1/stats"))).context("reading /v1/stats")
     }
 
+    /// This server's place in its fleet (`GET /v1/fleet`).
+    pub fn fleet(&self) -> anyhow::Result<Value> {
+        send(self.http.get(self.at("/v1/fleet"))).context("reading /v1/fleet")
+    }
+
     /// Classes the network already knows (a running server may not be empty).
     pub fn class_count(&self) -> anyhow::Result<usize> {
         let body = send(self.http.get(self.at("/v1/classes"))).context("reading /v1/classes")?;

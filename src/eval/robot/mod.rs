@@ -18,6 +18,7 @@ pub mod http;
 pub mod instances;
 pub mod loco;
 pub mod metrics;
+pub mod nats;
 pub mod observe;
 pub mod plot;
 pub mod pooled;

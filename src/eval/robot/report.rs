@@ -721,7 +721,7 @@ impl RobotReport {
         }
         let _ = writeln!(
             o,
-            "### Answer stability (`stability`)\n\nA fresh server learns {} categories ({} instances, {} random views each) through `/v1/examples`; {} crops (unlearned views of learned categories, {} of an unlearned category) are asked right after the last acknowledged learn, then again and again for {} s. A second fresh server is fed the identical learning sequence and asked the same crops; then the first is killed with SIGKILL, restarted on its data directory and asked again. Answers are compared as JSON without `timings`; `calibration` of `/v1/stats` without time-like fields (twin: after the first answers on each; restart: just before the kill against just after the restart). Goal: 0 everywhere.\n",
+            "### Answer stability (`stability`)\n\nA fresh server learns {} categories ({} instances, {} random views each) through `/v1/examples`; {} crops (unlearned views of learned categories, {} of an unlearned category) are asked right after the last acknowledged learn, then again and again for {} s. A second fresh server is fed the identical learning sequence and asked the same crops; then the first is killed with SIGKILL, restarted on its data directory and asked again; then a fleet writer is fed the sequence and, once its replica has applied every acknowledged entry, both are asked (when a `nats-server` is installed). Answers are compared as JSON without `timings`; `calibration` of `/v1/stats` without time-like fields (twin: after the first answers on each; restart: just before the kill against just after the restart; replica: against its writer, after both answered; the replica's answers leave out `unknown_id`, because a replica sends its unknowns to the writer's queue, which numbers them). Goal: 0 everywhere.\n",
             super::stability::CATEGORIES,
             super::stability::INSTANCES,
             super::stability::VIEWS,
@@ -753,6 +753,13 @@ impl RobotReport {
                     "– (not reported)".into()
                 }
             };
+            let replica = r.replica.as_ref().map(|d| {
+                (
+                    "fleet replica against its writer".to_string(),
+                    d,
+                    r.replica_calibration.as_ref().map_or("–".into(), cal),
+                )
+            });
             for (check, d, c) in [
                 (
                     format!(
@@ -768,7 +775,10 @@ impl RobotReport {
                     &r.restart,
                     cal(&r.restart_calibration),
                 ),
-            ] {
+            ]
+            .into_iter()
+            .chain(replica)
+            {
                 let _ = writeln!(
                     o,
                     "| {} | {check} | {} | {} | {} | {} | {} | {c} |",
@@ -787,7 +797,10 @@ impl RobotReport {
                 ("re-ask", &r.reask),
                 ("twin", &r.twin),
                 ("restart", &r.restart),
-            ] {
+            ]
+            .into_iter()
+            .chain(r.replica.as_ref().map(|d| ("replica", d)))
+            {
                 for e in &d.examples {
                     let _ = writeln!(o, "- seed {} {check}: {e}", r.seed);
                 }
@@ -795,7 +808,10 @@ impl RobotReport {
             for (check, c) in [
                 ("twin", &r.twin_calibration),
                 ("restart", &r.restart_calibration),
-            ] {
+            ]
+            .into_iter()
+            .chain(r.replica_calibration.as_ref().map(|c| ("replica", c)))
+            {
                 if !c.differing.is_empty() {
                     let shown: Vec<&str> = c.differing.iter().take(8).map(String::as_str).collect();
                     let _ = writeln!(

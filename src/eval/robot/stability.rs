@@ -1,6 +1,7 @@
 //! Are answers stable? The same crops asked right after the last acknowledged learn, then again and
-//! again for a while; on a twin network fed the identical learning sequence; and after the first
-//! server was killed with SIGKILL and restarted on its data.
+//! again for a while; on a twin network fed the identical learning sequence; after the first server
+//! was killed with SIGKILL and restarted on its data; and on a fleet replica against its writer (when a
+//! `nats-server` is installed).
 //!
 //! A robot that asks twice about one view, or a fleet with two replicas, should get one answer: an
 //! answer that drifts while nothing is learned means the server's state moves behind the tutor's
@@ -14,6 +15,7 @@ use serde_json::Value;
 
 use super::answer::{AnswerChecks, ServedAnswer};
 use super::http::{parallel, Api};
+use super::nats::NatsServer;
 use super::server::{Launcher, Server};
 use super::split;
 use super::Ctx;
@@ -72,13 +74,19 @@ pub struct StabilityRun {
     pub restart: Differences,
     /// Its `calibration` just before the kill against just after the restart.
     pub restart_calibration: CalibrationComparison,
+    /// (4) A fleet replica against its writer, both fed through the writer; `None` without a `nats-server`.
+    pub replica: Option<Differences>,
+    pub replica_calibration: Option<CalibrationComparison>,
     pub seconds: f64,
 }
 
 impl StabilityRun {
     /// Differing answers over every check.
     pub fn differing(&self) -> usize {
-        self.reask.differing + self.twin.differing + self.restart.differing
+        self.reask.differing
+            + self.twin.differing
+            + self.restart.differing
+            + self.replica.as_ref().map_or(0, |d| d.differing)
     }
 }
 
@@ -343,6 +351,21 @@ pub fn run(
     restart.crops_differing = restart.differing;
     first_server.stop()?;
 
+    // (4) A fleet replica against its writer.
+    let (replica, replica_calibration) = match NatsServer::start_installed()? {
+        Some(nats) => {
+            let (d, c) =
+                replica_against_writer(ctx, launcher, seed, &learn, &crops, &nats, checks)?;
+            (Some(d), Some(c))
+        }
+        None => {
+            eprintln!(
+                "[stability seed {seed}] no nats-server installed (or LORE_NATS_SERVER): the fleet replica check is skipped"
+            );
+            (None, None)
+        }
+    };
+
     let out = StabilityRun {
         seed,
         learned,
@@ -354,19 +377,110 @@ pub fn run(
         twin_calibration,
         restart,
         restart_calibration,
+        replica,
+        replica_calibration,
         seconds: started.elapsed().as_secs_f64(),
     };
     eprintln!(
-        "[stability seed {seed}] {learned} learned, {} crops: {} of {} re-asks differ, {} twin answers, {} after restart; calibration paths differing: twin {}, restart {}",
+        "[stability seed {seed}] {learned} learned, {} crops: {} of {} re-asks differ, {} twin answers, {} after restart, {} on the replica; calibration paths differing: twin {}, restart {}, replica {}",
         out.crops,
         out.reask.differing,
         out.reask.compared,
         out.twin.differing,
         out.restart.differing,
+        out.replica.as_ref().map_or("–".into(), |d| d.differing.to_string()),
         out.twin_calibration.differing.len(),
-        out.restart_calibration.differing.len()
+        out.restart_calibration.differing.len(),
+        out.replica_calibration.as_ref().map_or("–".into(), |c| c.differing.len().to_string()),
     );
     Ok(out)
+}
+
+/// How long a replica may take to apply what its writer acknowledged.
+const REPLICA_CATCH_UP: Duration = Duration::from_secs(120);
+
+/// A writer and a replica on one fleet; the writer is fed the learning sequence and asked the crops once the
+/// replica has applied every entry the writer acknowledged (a replica follows its writer's stream, so that is
+/// when a robot on it sees what was learned), then the replica is asked them.
+fn replica_against_writer(
+    ctx: &Ctx,
+    launcher: &Launcher,
+    seed: u64,
+    learn: &[Lesson],
+    crops: &[&View],
+    nats: &NatsServer,
+    checks: &mut AnswerChecks,
+) -> anyhow::Result<(Differences, CalibrationComparison)> {
+    let fleet = format!("stability{}", uuid::Uuid::new_v4().simple());
+    let writer = Server::spawn_with(
+        launcher,
+        seed,
+        &nats.member_args(&fleet, "writer", "writer"),
+    )?;
+    let writer_api = Api::new(writer.url())?;
+    let replica = Server::spawn_with(
+        launcher,
+        seed,
+        &nats.member_args(&fleet, "replica", "replica"),
+    )?;
+    let replica_api = Api::new(replica.url())?;
+    for (category, instance, views) in learn {
+        let refs: Vec<&View> = views.iter().map(|&v| &ctx.views[v]).collect();
+        writer_api.learn(category, Some(instance), &refs)?;
+    }
+    let caught_up = |lead: &Value| -> anyhow::Result<bool> {
+        let follower = replica_api.fleet()?;
+        Ok(lead["position"].is_u64()
+            && follower["position"] == lead["position"]
+            && follower["pending"] == 0)
+    };
+    let wait = |what: &str| -> anyhow::Result<()> {
+        let deadline = Instant::now() + REPLICA_CATCH_UP;
+        loop {
+            let lead = writer_api.fleet()?;
+            if caught_up(&lead)? {
+                return Ok(());
+            }
+            if Instant::now() > deadline {
+                anyhow::bail!(
+                    "the replica did not reach the writer's position {what} within {} s: writer {lead}, replica {}",
+                    REPLICA_CATCH_UP.as_secs(),
+                    replica_api.fleet()?
+                );
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    };
+    wait("after the learning sequence")?;
+    let expected = ask(1, &writer_api, crops, Some(checks));
+    // Asking the writer may have queued unknowns, which the replica follows too.
+    wait("after the writer's answers")?;
+    let got = ask(1, &replica_api, crops, Some(checks));
+    // A replica sends its unknowns to the writer's queue, which numbers them: only the writer's answer can
+    // name the entry.
+    let without_queue_id = |answers: Vec<Option<Value>>| -> Vec<Option<Value>> {
+        answers
+            .into_iter()
+            .map(|a| {
+                a.map(|mut v| {
+                    if let Some(o) = v.as_object_mut() {
+                        o.remove("unknown_id");
+                    }
+                    v
+                })
+            })
+            .collect()
+    };
+    let mut differences = Differences::default();
+    differences.add(crops, &without_queue_id(expected), &without_queue_id(got));
+    differences.crops_differing = differences.differing;
+    let calibration = compare_calibration(
+        calibration_of(&writer_api).as_ref(),
+        calibration_of(&replica_api).as_ref(),
+    );
+    replica.stop()?;
+    writer.stop()?;
+    Ok((differences, calibration))
 }
 
 #[cfg(test)]

@@ -350,6 +350,10 @@ class Belief:
     margin: float
     unknown: bool
     new_instance: bool
+    #: The views' ``p_unknown`` pooled as their mean log-odds (``unknown`` is ``p_unknown > 0.5``).
+    p_unknown: Optional[float]
+    #: The views' ``p_new_instance`` pooled the same way (``new_instance`` is ``p_new_instance > 0.5``).
+    p_new_instance: Optional[float]
     done: bool
     stop_reason: Optional[str]
     next_view: Optional[Viewpoint]
@@ -368,6 +372,8 @@ class Belief:
             "margin": float(data["margin"]),
             "unknown": bool(data["unknown"]),
             "new_instance": bool(data["new_instance"]),
+            "p_unknown": _opt_float(data.get("p_unknown")),
+            "p_new_instance": _opt_float(data.get("p_new_instance")),
             "done": bool(data["done"]),
             "stop_reason": _opt_str(data.get("stop_reason")),
             "next_view": Viewpoint.from_optional(data.get("next_view")),
