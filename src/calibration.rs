@@ -44,30 +44,34 @@ pub fn softmax_distances(distances: &[f32], temperature: f32) -> Vec<f32> {
         .collect()
 }
 
-/// Mean negative log-likelihood of the correct classes at `temperature`.
-pub fn negative_log_likelihood(samples: &[DistanceSample], temperature: f32) -> f64 {
-    let mut total = 0.0;
-    let mut n = 0usize;
-    for s in samples {
-        let logp = log_softmax_distances(&s.distances, temperature);
-        let right: Vec<f64> = logp
-            .iter()
-            .zip(&s.correct)
-            .filter(|(_, &c)| c)
-            .map(|(&l, _)| l)
-            .collect();
-        if right.is_empty() {
-            continue;
-        }
-        let m = right.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        total -= m + right.iter().map(|l| (l - m).exp()).sum::<f64>().ln();
-        n += 1;
-    }
+/// Log of the probability a sample's correct classes get together at `temperature`; `None` without one.
+fn log_probability_of_right(sample: &DistanceSample, temperature: f32) -> Option<f64> {
+    let right: Vec<f64> = log_softmax_distances(&sample.distances, temperature)
+        .into_iter()
+        .zip(&sample.correct)
+        .filter(|(_, &c)| c)
+        .map(|(l, _)| l)
+        .collect();
+    let m = right.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    (!right.is_empty()).then(|| m + right.iter().map(|l| (l - m).exp()).sum::<f64>().ln())
+}
+
+/// The mean of `f` over the samples' log-probabilities of their correct classes (0 without any).
+fn mean_over_right(samples: &[DistanceSample], temperature: f32, f: impl Fn(f64) -> f64) -> f64 {
+    let (total, n) = samples
+        .iter()
+        .filter_map(|s| log_probability_of_right(s, temperature))
+        .fold((0.0, 0usize), |(t, n), l| (t + f(l), n + 1));
     if n == 0 {
         0.0
     } else {
         total / n as f64
     }
+}
+
+/// Mean negative log-likelihood of the correct classes at `temperature`.
+pub fn negative_log_likelihood(samples: &[DistanceSample], temperature: f32) -> f64 {
+    mean_over_right(samples, temperature, |l| -l)
 }
 
 /// The temperature minimising the held-out NLL.
@@ -126,28 +130,7 @@ pub fn temperature_for_accuracy(samples: &[DistanceSample], target: f64) -> f32 
     let Some(scale) = typical_gap(samples) else {
         return 1.0;
     };
-    let mean_right = |log_t: f64| {
-        let t = log_t.exp() as f32;
-        let (mut total, mut n) = (0.0, 0usize);
-        for s in samples {
-            if !s.correct.iter().any(|&c| c) {
-                continue;
-            }
-            let p: f64 = log_softmax_distances(&s.distances, t)
-                .iter()
-                .zip(&s.correct)
-                .filter(|(_, &c)| c)
-                .map(|(l, _)| l.exp())
-                .sum();
-            total += p;
-            n += 1;
-        }
-        if n == 0 {
-            0.0
-        } else {
-            total / n as f64
-        }
-    };
+    let mean_right = |log_t: f64| mean_over_right(samples, log_t.exp() as f32, f64::exp);
     let (mut lo, mut hi) = ((scale * 1e-4).ln(), (scale * 1e2).ln());
     for _ in 0..40 {
         let mid = (lo + hi) / 2.0;

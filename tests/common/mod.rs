@@ -45,7 +45,7 @@ pub fn eth80_present() -> bool {
     let present = shared_data().join("eth80").is_dir();
     if !present {
         eprintln!(
-            "skipping: ETH-80 not found under {}",
+            "skipping: ETH-80 not found under {} (set LORE_SHARED_DATA)",
             shared_data().display()
         );
     }

@@ -136,19 +136,7 @@ impl Drop for Nats {
 
 /// The flags that join a server to the fleet `name` on `nats` as `node`.
 pub fn fleet_args(nats: &Nats, name: &str, role: &str, node: &str) -> Vec<String> {
-    [
-        "--fleet",
-        &nats.url(),
-        "--role",
-        role,
-        "--fleet-name",
-        name,
-        "--fleet-node",
-        node,
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect()
+    lore::eval::robot::nats::member_args(&nats.url(), name, role, node)
 }
 
 /// A fleet name of its own per test, so no two tests could share a stream even on one server.

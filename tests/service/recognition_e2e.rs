@@ -23,17 +23,6 @@ fn eth80_views(category: &str, instance: &str, count: usize) -> Option<Vec<PathB
     Some(views.into_iter().step_by(2).take(count).collect())
 }
 
-fn data_or_skip() -> bool {
-    let ok = shared_data().join("eth80").is_dir();
-    if !ok {
-        eprintln!(
-            "skipping: ETH-80 not found under {} (set LORE_SHARED_DATA)",
-            shared_data().display()
-        );
-    }
-    ok
-}
-
 fn learn(
     http: &Client,
     server: &LoreProcess,
@@ -78,7 +67,7 @@ fn expect_error(response: reqwest::blocking::Response, status: u16, code: &str) 
 
 #[test]
 fn learns_classifies_forgets_and_survives_a_crash() {
-    if !data_or_skip() {
+    if !common::eth80_present() {
         return;
     }
     let data = tempfile::tempdir().unwrap();
@@ -270,7 +259,7 @@ fn restarted_ok(server: LoreProcess) -> bool {
 
 #[test]
 fn bad_input_gets_typed_errors_and_changes_nothing() {
-    if !data_or_skip() {
+    if !common::eth80_present() {
         return;
     }
     let data = tempfile::tempdir().unwrap();

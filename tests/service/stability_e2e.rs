@@ -15,17 +15,6 @@ use serde_json::Value;
 /// The README's quick start: every view of one cup and one apple, one request each.
 const TAUGHT: [(&str, &str); 2] = [("cup", "cup1"), ("apple", "apple1")];
 
-fn data_or_skip() -> bool {
-    let ok = shared_data().join("eth80").is_dir();
-    if !ok {
-        eprintln!(
-            "skipping: ETH-80 not found under {} (set LORE_SHARED_DATA)",
-            shared_data().display()
-        );
-    }
-    ok
-}
-
 /// Learns each taught instance in one request; the generation each acknowledgement names.
 fn teach(http: &Client, server: &LoreProcess) -> Vec<u64> {
     TAUGHT
@@ -82,7 +71,7 @@ fn calibration(http: &Client, server: &LoreProcess) -> Value {
 
 #[test]
 fn answers_depend_on_the_knowledge_alone() {
-    if !data_or_skip() {
+    if !common::eth80_present() {
         return;
     }
     let http = Client::new();

@@ -12,17 +12,6 @@ use lore::api::grpc::{pb, RecognitionClient};
 use reqwest::blocking::{multipart, Client};
 use serde_json::{json, Value};
 
-fn data_or_skip() -> bool {
-    let ok = shared_data().join("eth80").is_dir();
-    if !ok {
-        eprintln!(
-            "skipping: ETH-80 not found under {} (set LORE_SHARED_DATA)",
-            shared_data().display()
-        );
-    }
-    ok
-}
-
 fn eth80(category: &str, instance: &str, file: &str) -> PathBuf {
     shared_data()
         .join("eth80")
@@ -97,7 +86,7 @@ fn label(http: &Client, server: &LoreProcess, id: u64, body: Value) -> reqwest::
 
 #[test]
 fn tutor_lists_labels_and_dismisses_unknowns() {
-    if !data_or_skip() {
+    if !common::eth80_present() {
         return;
     }
     let data = tempfile::tempdir().unwrap();
@@ -365,7 +354,7 @@ fn tutor_lists_labels_and_dismisses_unknowns() {
 
 #[test]
 fn an_observation_that_ends_unsure_queues_one_view() {
-    if !data_or_skip() {
+    if !common::eth80_present() {
         return;
     }
     let data = tempfile::tempdir().unwrap();
@@ -459,7 +448,7 @@ fn an_observation_that_ends_unsure_queues_one_view() {
 
 #[test]
 fn an_acknowledged_label_survives_a_crash_exactly_once() {
-    if !data_or_skip() {
+    if !common::eth80_present() {
         return;
     }
     let data = tempfile::tempdir().unwrap();
@@ -513,7 +502,7 @@ fn an_acknowledged_label_survives_a_crash_exactly_once() {
 
 #[test]
 fn an_abandoned_unsure_observation_queues_its_view_when_it_expires() {
-    if !data_or_skip() {
+    if !common::eth80_present() {
         return;
     }
     let data = tempfile::tempdir().unwrap();

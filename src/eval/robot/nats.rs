@@ -109,22 +109,28 @@ impl NatsServer {
         self.child.id()
     }
 
-    /// The `lore serve` flags that join fleet `name` as `role` under the member name `node`.
+    /// The `lore serve` flags that join fleet `name` on this server as `role` under the member name `node`.
     pub fn member_args(&self, name: &str, role: &str, node: &str) -> Vec<String> {
-        [
-            "--fleet",
-            &self.url,
-            "--role",
-            role,
-            "--fleet-name",
-            name,
-            "--fleet-node",
-            node,
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect()
+        member_args(&self.url, name, role, node)
     }
+}
+
+/// The `lore serve` flags that join fleet `name` on the NATS server at `url` as `role` under the member name
+/// `node`.
+pub fn member_args(url: &str, name: &str, role: &str, node: &str) -> Vec<String> {
+    [
+        "--fleet",
+        url,
+        "--role",
+        role,
+        "--fleet-name",
+        name,
+        "--fleet-node",
+        node,
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect()
 }
 
 impl Drop for NatsServer {

@@ -252,6 +252,16 @@ fn plan(ctx: &Ctx, seed: u64) -> (Vec<Lesson>, Vec<usize>) {
     (learn, crops)
 }
 
+/// The learning sequence posted to `api`, one request per instance; the views it acknowledged.
+fn feed(ctx: &Ctx, api: &Api, learn: &[Lesson]) -> anyhow::Result<usize> {
+    let mut learned = 0;
+    for (category, instance, views) in learn {
+        let refs: Vec<&View> = views.iter().map(|&v| &ctx.views[v]).collect();
+        learned += api.learn(category, Some(instance), &refs)?;
+    }
+    Ok(learned)
+}
+
 /// A fresh server fed the learning sequence; the views it acknowledged.
 fn fed(
     ctx: &Ctx,
@@ -261,11 +271,7 @@ fn fed(
 ) -> anyhow::Result<(Server, Api, usize)> {
     let server = Server::spawn(launcher, seed)?;
     let api = Api::new(server.url())?;
-    let mut learned = 0;
-    for (category, instance, views) in learn {
-        let refs: Vec<&View> = views.iter().map(|&v| &ctx.views[v]).collect();
-        learned += api.learn(category, Some(instance), &refs)?;
-    }
+    let learned = feed(ctx, &api, learn)?;
     Ok((server, api, learned))
 }
 
@@ -424,10 +430,7 @@ fn replica_against_writer(
         &nats.member_args(&fleet, "replica", "replica"),
     )?;
     let replica_api = Api::new(replica.url())?;
-    for (category, instance, views) in learn {
-        let refs: Vec<&View> = views.iter().map(|&v| &ctx.views[v]).collect();
-        writer_api.learn(category, Some(instance), &refs)?;
-    }
+    feed(ctx, &writer_api, learn)?;
     let caught_up = |lead: &Value| -> anyhow::Result<bool> {
         let follower = replica_api.fleet()?;
         Ok(lead["position"].is_u64()
