@@ -74,6 +74,7 @@ struct Inner {
     history: crate::store::history::HistoryStore,
     observations: Sessions<ObservationEntry>,
     teaching: Sessions<teach::TeachEntry>,
+    session_base: teach::SessionBase,
     /// What open sessions of both kinds hold, against `--session-memory-bytes`.
     session_memory: Arc<SessionMemory>,
     /// Softmax temperature of per-view probabilities (f32 bits): `--temperature` until a fit is applied.
@@ -224,6 +225,7 @@ impl Engine {
                 history,
                 observations,
                 teaching: Sessions::new("teaching", config_sessions.0, config_sessions.1),
+                session_base: teach::SessionBase::default(),
                 session_memory,
                 temperature: std::sync::atomic::AtomicU32::new(temperature.to_bits()),
                 temperature_fitted: std::sync::atomic::AtomicBool::new(fitted.is_some()),
@@ -315,6 +317,10 @@ impl Engine {
 
     pub fn teaching(&self) -> &Sessions<teach::TeachEntry> {
         &self.inner.teaching
+    }
+
+    fn session_base(&self) -> &teach::SessionBase {
+        &self.inner.session_base
     }
 
     pub fn session_memory(&self) -> &Arc<SessionMemory> {

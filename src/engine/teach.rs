@@ -25,7 +25,7 @@ use super::sessions::{self, Held};
 use super::Engine;
 use crate::error::{Error, Result};
 use crate::observe::Viewpoint;
-use crate::soinn::Label;
+use crate::soinn::{Label, Soinn};
 use crate::store::views::{StoredView, ViewSource};
 use crate::teach::{SessionState, TeachError, TeachPolicy, TeachReport, TeachSession};
 use crate::vision::AugmentOptions;
@@ -46,7 +46,37 @@ fn captured_view_bytes(crop: &CropInput, dim: usize) -> u64 {
 
 /// What the private network adds over the live one it shares the whitening statistics with: each node's
 /// weight, its row and the row's int8 code.
-fn fork_bytes(live: &crate::soinn::Soinn) -> u64 {
+/// The network every teaching session starts from: the live one with its metric brought up to date and held
+/// ([`Soinn::hold_metric`]), made once per knowledge generation. Sessions fork it, so they share its refreshed
+/// whitening statistics (about 16 MB at 1280 dimensions) instead of each holding its own; it is kept until
+/// something is learned. The live network's metric is not touched: robots' answers change only when something
+/// is learned.
+#[derive(Default)]
+pub(super) struct SessionBase(Mutex<Option<(u64, Soinn)>>);
+
+impl SessionBase {
+    /// A private copy for a session's first view.
+    fn fork(&self, learner: &super::Learner) -> Soinn {
+        let mut cached = self.0.lock();
+        let (generation, mut base) = {
+            let live = learner.read();
+            // Read under the network's lock, so the generation names the state copied.
+            let generation = learner.generation();
+            match cached.as_ref() {
+                Some((at, base)) if *at == generation => return base.fork(),
+                _ => (generation, live.fork()),
+            }
+        };
+        // The refresh (hundreds of milliseconds) runs on the copy, outside the live network's lock; sessions
+        // starting meanwhile wait for it here rather than each doing their own.
+        base.hold_metric();
+        let fork = base.fork();
+        *cached = Some((generation, base));
+        fork
+    }
+}
+
+fn fork_bytes(live: &Soinn) -> u64 {
     (live.node_count() * (2 * std::mem::size_of::<f32>() + 1) * live.dim()) as u64
 }
 
@@ -285,8 +315,6 @@ impl Engine {
         for (crop, viewpoint) in &views {
             vectors.push((self.perceive_to_learn(crop).await?.vector, *viewpoint));
         }
-        // The session copies the live network, metric included, as it stands: refreshing the metric for it
-        // would change every robot's answers without anything learned.
         let label = entry.lock().session.label().clone();
         let evidence: Vec<_> = vectors
             .iter()
@@ -303,9 +331,9 @@ impl Engine {
             // The live network is read-locked only to copy it: training and measuring on the copy can take
             // tens of milliseconds, and a learner write queued behind a long read would stall classification.
             let dim = engine.learner().read().dim();
-            let offered = guard
-                .session
-                .offer_with(vectors, dim, || engine.learner().read().fork());
+            let offered = guard.session.offer_with(vectors, dim, || {
+                engine.session_base().fork(engine.learner())
+            });
             let outcome = offered.map(|()| {
                 guard.crops.extend(crops);
                 guard.evidence.extend(evidence);

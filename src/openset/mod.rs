@@ -658,14 +658,22 @@ impl OpenSetModel {
         };
         let unknown = unknown_score > 1.0;
         let new_instance = unknown || new_instance_score > 1.0;
-        // Without a fitted curve the flag is all that is known, which a probability of 0 or 1 says.
+        // A fitted curve is bounded as the categories are, by the held-out answers it was fitted on (the
+        // bound's midpoint is one half, so the flags stay where they are); without one the flag is all that is
+        // known, which a probability of 0 or 1 says.
         let p_unknown = match (self.unknown, cat_raw) {
-            (Some(f), Some(s)) => f.probability(f64::from(s)),
+            (Some(f), Some(s)) => {
+                ceiling(f.probability(f64::from(s)), self.unknown_fit_samples(), 2)
+            }
             _ => f64::from(u8::from(unknown)),
         };
         // An object of no learned category is none of the learned instances either.
         let p_new = match (self.new_instance, inst_raw) {
-            (Some(f), Some(s)) => f.probability(f64::from(s)),
+            (Some(f), Some(s)) => ceiling(
+                f.probability(f64::from(s)),
+                self.new_instance_fit_samples(),
+                2,
+            ),
             _ => f64::from(u8::from(new_instance)),
         }
         .max(p_unknown);
@@ -717,6 +725,24 @@ impl OpenSetModel {
             new_instance_probability: p_new,
             unknown_probability: p_unknown,
         })
+    }
+}
+
+impl OpenSetModel {
+    /// Held-out answers behind `P(unknown)`: the new categories against the new instances (or, without any,
+    /// the new views).
+    fn unknown_fit_samples(&self) -> usize {
+        let known = match self.category_evidence {
+            CategoryEvidence::NewInstances => self.samples.new_instances,
+            CategoryEvidence::NewCategories | CategoryEvidence::None => self.samples.new_views,
+        };
+        self.samples.new_categories + known
+    }
+
+    /// Held-out answers behind `P(new instance)`: every view scored without its instance against the views
+    /// scored without themselves.
+    fn new_instance_fit_samples(&self) -> usize {
+        self.samples.new_views + self.samples.new_instances + self.samples.new_categories
     }
 }
 

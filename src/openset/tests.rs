@@ -45,6 +45,16 @@ fn synthetic() -> HeldOutSet {
     HeldOutSet { labels, samples }
 }
 
+/// Distances to the synthetic set's six labels, in its order.
+fn hits(d: [f32; 6]) -> Vec<(Label, f32)> {
+    synthetic().labels.into_iter().zip(d).collect()
+}
+
+/// The learner's novelty, for a model that must not ask for it.
+fn never() -> f32 {
+    panic!("the model has thresholds; the fallback must not be asked")
+}
+
 #[test]
 fn fit_sets_scales_thresholds_and_temperatures() {
     let model = OpenSetModel::fit(&synthetic(), &OpenSetConfig::default());
@@ -64,9 +74,6 @@ fn fit_sets_scales_thresholds_and_temperatures() {
 #[test]
 fn answers_separate_the_three_situations() {
     let model = OpenSetModel::fit(&synthetic(), &OpenSetConfig::default());
-    let hits =
-        |d: [f32; 6]| -> Vec<(Label, f32)> { synthetic().labels.into_iter().zip(d).collect() };
-    let never = || panic!("the model has thresholds; the fallback must not be asked");
     let known = model
         .answer(&hits([2.5, 6.5, 6.8, 20.0, 20.0, 20.0]), never, None)
         .unwrap();
@@ -107,6 +114,35 @@ fn answers_separate_the_three_situations() {
         }
     }
     assert!(known.unknown_probability < 0.5 && known.new_instance_probability < 0.5);
+}
+
+/// `p_unknown` and `p_new_instance` claim no more certainty than the held-out answers they were fitted on
+/// can show, however far the object lies, and the flags stay at one half.
+#[test]
+fn novelty_probabilities_are_bounded_by_their_evidence() {
+    let model = OpenSetModel::fit(&synthetic(), &OpenSetConfig::default());
+    let far = model
+        .answer(&hits([1e4, 1e4, 1e4, 1e4, 1e4, 1e4]), never, None)
+        .unwrap();
+    let near = model
+        .answer(&hits([0.0, 6.5, 6.8, 20.0, 20.0, 20.0]), never, None)
+        .unwrap();
+    // 72 new instances against no new category; 144 answers without an instance or a view.
+    let unknown_bound = 0.5 / (72.0 + 2.0);
+    let new_instance_bound = 0.5 / (144.0 + 2.0);
+    assert!(far.unknown && far.new_instance);
+    assert!(
+        (far.unknown_probability - (1.0 - unknown_bound)).abs() < 1e-9,
+        "{far:?}"
+    );
+    assert!(far.new_instance_probability >= far.unknown_probability);
+    assert!(!near.unknown && !near.new_instance);
+    assert!(
+        near.unknown_probability >= unknown_bound - 1e-12,
+        "{near:?}"
+    );
+    assert!(near.new_instance_probability >= new_instance_bound - 1e-12);
+    assert!(near.new_instance_probability < 1e-2);
 }
 
 /// One instance per category: held-out new instances do not exist, so only an object as far from every

@@ -255,6 +255,15 @@ impl Soinn {
         fork
     }
 
+    /// Makes a private copy one to measure on (a teaching session's): its metric takes in every input
+    /// learned so far (the live one may be up to a quarter behind them) and is then held, with no scheduled
+    /// refresh, so margins measured at different times are measured in one metric. Forks of it share the
+    /// refreshed statistics and hold the metric too; their covariance updates are still kept.
+    pub fn hold_metric(&mut self) {
+        self.refresh_metric();
+        self.config.whiten.freeze_after = 0;
+    }
+
     /// Folds one input into the covariance statistics, or, in a fork, notes it for later. A fork that
     /// deferred as many bytes as half the covariance holds takes its own copy instead.
     pub(super) fn observe_metric(&mut self, x: &[f32], key: String) {

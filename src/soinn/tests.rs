@@ -446,6 +446,47 @@ fn a_fork_learns_exactly_like_a_clone_without_copying_the_covariance() {
     assert_eq!(live.snapshot(), before);
 }
 
+/// A held metric is the one a refresh on every input learned so far gives; forks of the held copy share it
+/// and keep it while they learn past the schedule's next refresh (where a plain fork refreshes); the original
+/// is left as it was.
+#[test]
+fn a_held_metric_is_refreshed_once_and_then_kept_by_its_forks() {
+    let data = dataset(9, 3, 2, 40);
+    let live = train(Metric::Whitened, &data[..50]);
+    let before = live.snapshot();
+    let mut refreshed = live.clone();
+    refreshed.refresh_metric();
+    let mut base = live.fork();
+    base.hold_metric();
+    let mut held = base.fork();
+    assert!(std::sync::Arc::ptr_eq(
+        held.whiten.as_ref().unwrap(),
+        base.whiten.as_ref().unwrap()
+    ));
+    let query = &data[3].0;
+    assert_eq!(
+        held.metric_row(query).unwrap(),
+        refreshed.metric_row(query).unwrap(),
+        "the held metric is the one a refresh on everything learned gives"
+    );
+    let mut plain = live.fork();
+    let (refreshes_held, refreshes_plain) = (
+        held.stats().metric_refreshes,
+        plain.stats().metric_refreshes,
+    );
+    for (x, l) in &data[50..] {
+        held.learn(x, l).unwrap();
+        plain.learn(x, l).unwrap();
+    }
+    assert!(plain.stats().metric_refreshes > refreshes_plain);
+    assert_eq!(held.stats().metric_refreshes, refreshes_held);
+    assert_eq!(
+        held.metric_row(query).unwrap(),
+        refreshed.metric_row(query).unwrap()
+    );
+    assert_eq!(live.snapshot(), before);
+}
+
 /// A refresh prepared from a shared network and installed afterwards leaves exactly the network an in-place
 /// refresh leaves, scheduled (inside a learning step) or on demand, in the live network and in a fork.
 #[test]

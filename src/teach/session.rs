@@ -86,7 +86,8 @@ pub struct TeachReport {
 }
 
 /// What commit must do to the live network: learning `views[i]` for each `i` of `learn_order`, in order,
-/// reproduces the session's network when nothing else was learned meanwhile.
+/// reproduces the session's network when nothing else was learned meanwhile and the session started from the
+/// live network as it stood (a copy whose metric was refreshed first can place nodes differently).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CommitPlan {
     pub label: Label,
