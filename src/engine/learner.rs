@@ -775,8 +775,14 @@ impl Writer {
                 ..Alongside::default()
             },
         )?;
-        let applied = apply(&mut self.network.write(), &entry);
-        self.bump();
+        let applied = {
+            // Bumped before the lock is released, as every change is, so a reader that sees the new state
+            // also sees its new generation.
+            let mut network = self.network.write();
+            let applied = apply(&mut network, &entry);
+            self.bump();
+            applied
+        };
         self.last_seq = seqs[0];
         self.since_checkpoint += 1;
         self.after_apply(1, hash_after);

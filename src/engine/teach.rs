@@ -44,8 +44,6 @@ fn captured_view_bytes(crop: &CropInput, dim: usize) -> u64 {
     sessions::crop_bytes(crop) + 2 * sessions::vector_bytes(dim) + VIEW_BOOKKEEPING_BYTES
 }
 
-/// What the private network adds over the live one it shares the whitening statistics with: each node's
-/// weight, its row and the row's int8 code.
 /// The network every teaching session starts from: the live one with its metric brought up to date and held
 /// ([`Soinn::hold_metric`]), made once per knowledge generation. Sessions fork it, so they share its refreshed
 /// whitening statistics (about 16 MB at 1280 dimensions) instead of each holding its own; it is kept until
@@ -60,7 +58,8 @@ impl SessionBase {
         let mut cached = self.0.lock();
         let (generation, mut base) = {
             let live = learner.read();
-            // Read under the network's lock, so the generation names the state copied.
+            // Read under the network's lock: the learner bumps it before releasing its write lock, so it
+            // names the state copied.
             let generation = learner.generation();
             match cached.as_ref() {
                 Some((at, base)) if *at == generation => return base.fork(),
@@ -76,6 +75,8 @@ impl SessionBase {
     }
 }
 
+/// What the private network adds over the live one it shares the whitening statistics with: each node's
+/// weight, its row and the row's int8 code.
 fn fork_bytes(live: &Soinn) -> u64 {
     (live.node_count() * (2 * std::mem::size_of::<f32>() + 1) * live.dim()) as u64
 }
