@@ -418,18 +418,14 @@ fn replica_against_writer(
     checks: &mut AnswerChecks,
 ) -> anyhow::Result<(Differences, CalibrationComparison)> {
     let fleet = format!("stability{}", uuid::Uuid::new_v4().simple());
-    let writer = Server::spawn_with(
-        launcher,
-        seed,
-        &nats.member_args(&fleet, "writer", "writer"),
-    )?;
-    let writer_api = Api::new(writer.url())?;
-    let replica = Server::spawn_with(
-        launcher,
-        seed,
-        &nats.member_args(&fleet, "replica", "replica"),
-    )?;
-    let replica_api = Api::new(replica.url())?;
+    // Each member is named after its role.
+    let member = |role: &str| -> anyhow::Result<(Server, Api)> {
+        let server = Server::spawn_with(launcher, seed, &nats.member_args(&fleet, role, role))?;
+        let api = Api::new(server.url())?;
+        Ok((server, api))
+    };
+    let (writer, writer_api) = member("writer")?;
+    let (replica, replica_api) = member("replica")?;
     feed(ctx, &writer_api, learn)?;
     let caught_up = |lead: &Value| -> anyhow::Result<bool> {
         let follower = replica_api.fleet()?;
