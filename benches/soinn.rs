@@ -392,5 +392,42 @@ fn bench_query(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench_classify, bench_learn, bench_query);
+/// The whitened metric's refresh at the feature dimension: the shared covariance factorised and the
+/// factor inverted, what the learner runs each time its input count grows by a quarter; and the
+/// streaming covariance update every learned input pays.
+fn bench_metric(c: &mut Criterion) {
+    let mut g = c.benchmark_group("metric");
+    g.sample_size(10).measurement_time(Duration::from_secs(10));
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let features = Features::new(&mut rng, 100);
+    let config = bench_config(Metric::Whitened, 20_000);
+    let state = features.whitening(&mut rng, &config);
+    g.bench_function("refresh/1280", |b| {
+        b.iter_batched(
+            || state.clone(),
+            |mut st| assert!(st.refresh(&config.whiten)),
+            BatchSize::LargeInput,
+        )
+    });
+    g.bench_function("observe/1280", |b| {
+        let mut st = state.clone();
+        b.iter_batched(
+            || {
+                let c = rng.random_range(0..100);
+                features.sample(&mut rng, c)
+            },
+            |x| st.observe(&x, "class-0"),
+            BatchSize::SmallInput,
+        )
+    });
+    g.finish();
+}
+
+criterion_group!(
+    benches,
+    bench_classify,
+    bench_learn,
+    bench_query,
+    bench_metric
+);
 criterion_main!(benches);

@@ -6,6 +6,10 @@
 //! Mahalanobis metric. The whitened map `z = C⁻¹ x` (with `Σ + sI = C Cᵀ`) is
 //! linear, so the learning rule applied to raw weights applies unchanged to rows.
 
+#[cfg(test)]
+use super::packed::dot_f64;
+pub(crate) use super::packed::{cholesky_packed, cholesky_solve, tri};
+use super::packed::{invert_lower_packed, scatter_update};
 use super::triangle::lower_mat_vec;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -75,12 +79,6 @@ pub const REFRESH_GROWTH: (u64, u64) = (5, 4);
 fn grown(at: u64) -> u64 {
     let (num, den) = REFRESH_GROWTH;
     (at.saturating_mul(num) / den).max(at.saturating_add(1))
-}
-
-/// Index into a packed lower triangle, `j ≤ i`.
-#[inline]
-pub(crate) fn tri(i: usize, j: usize) -> usize {
-    i * (i + 1) / 2 + j
 }
 
 /// Streaming covariance statistics plus the Cholesky factor currently used to
@@ -182,13 +180,7 @@ impl WhitenState {
         let nc = *n_c as f64;
         let a = n / (n + 1.0);
         let b = nc / ((nc + 1.0) * (n + 1.0));
-        for i in 0..d {
-            let row = &mut self.sigma[tri(i, 0)..=tri(i, i)];
-            let bi = b * dev[i];
-            for (s, &dj) in row.iter_mut().zip(&dev[..=i]) {
-                *s = a * *s + bi * dj;
-            }
-        }
+        scatter_update(&mut self.sigma, &dev, a, b);
         for (m, &xi) in mean.iter_mut().zip(x) {
             *m = (*m * nc + f64::from(xi)) / (nc + 1.0);
         }
@@ -270,91 +262,6 @@ impl WhitenState {
         }
         Some(z)
     }
-}
-
-/// `C⁻¹` of a packed lower factor, packed the same way and rounded to f32.
-/// Row `i` of `M = C⁻¹` is `(eᵢ − Σ_{k<i} C_ik M_k) / C_ii`, each term an axpy
-/// over an earlier row, accumulated in f64.
-fn invert_lower_packed(c: &[f64], n: usize) -> Vec<f32> {
-    let mut m = vec![0.0f64; c.len()];
-    for i in 0..n {
-        let (done, rest) = m.split_at_mut(tri(i, 0));
-        let row = &mut rest[..=i];
-        for k in 0..i {
-            let cik = c[tri(i, k)];
-            if cik == 0.0 {
-                continue;
-            }
-            for (r, &mk) in row.iter_mut().zip(&done[tri(k, 0)..=tri(k, k)]) {
-                *r -= cik * mk;
-            }
-        }
-        row[i] = 1.0;
-        let inv = 1.0 / c[tri(i, i)];
-        row.iter_mut().for_each(|r| *r *= inv);
-    }
-    m.into_iter().map(|v| v as f32).collect()
-}
-
-#[inline]
-fn dot_f64(a: &[f64], b: &[f64]) -> f64 {
-    let mut acc = [0.0f64; 4];
-    let ca = a.chunks_exact(4);
-    let cb = b.chunks_exact(4);
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for k in 0..4 {
-            acc[k] += x[k] * y[k];
-        }
-    }
-    let mut s = (acc[0] + acc[1]) + (acc[2] + acc[3]);
-    for (x, y) in ra.iter().zip(rb) {
-        s += x * y;
-    }
-    s
-}
-
-/// In-place Cholesky of a packed lower triangle (row-major rows, so every inner
-/// product runs over contiguous memory). Returns false if not positive definite.
-pub(crate) fn cholesky_packed(a: &mut [f64], n: usize) -> bool {
-    for i in 0..n {
-        for j in 0..=i {
-            let (head, tail) = a.split_at_mut(tri(i, 0));
-            let row_i = &tail[..=i];
-            let s = if j == i {
-                row_i[i] - dot_f64(&row_i[..i], &row_i[..i])
-            } else {
-                let row_j = &head[tri(j, 0)..=tri(j, j)];
-                (row_i[j] - dot_f64(&row_i[..j], &row_j[..j])) / row_j[j]
-            };
-            if j == i {
-                if !(s > 0.0 && s.is_finite()) {
-                    return false;
-                }
-                tail[i] = s.sqrt();
-            } else {
-                tail[j] = s;
-            }
-        }
-    }
-    true
-}
-
-/// Solves `(C Cᵀ) y = b` given the packed lower factor.
-pub(crate) fn cholesky_solve(c: &[f64], n: usize, b: &[f64]) -> Vec<f64> {
-    let mut y = vec![0.0; n];
-    for i in 0..n {
-        let acc = dot_f64(&c[tri(i, 0)..tri(i, i)], &y[..i]);
-        y[i] = (b[i] - acc) / c[tri(i, i)];
-    }
-    for i in (0..n).rev() {
-        let mut acc = 0.0;
-        for (k, yk) in y.iter().enumerate().skip(i + 1) {
-            acc += c[tri(k, i)] * yk;
-        }
-        y[i] = (y[i] - acc) / c[tri(i, i)];
-    }
-    y
 }
 
 #[cfg(test)]

@@ -21,7 +21,8 @@
 //! exchanges; `query` turns inputs into rows and finds nearest nodes; `learn`
 //! is the learning step and `maintain` the per-label period; `nodes` keeps the
 //! graph, the row matrix and the index in step; `classify` answers queries;
-//! `state` saves and restores. Below them `distance` holds the metric's
+//! `state` saves and restores. Below them `metric` keeps the whitening statistics
+//! (on the f64 triangle kernels of `packed`), `distance` holds the metric's
 //! kernels, `space` the exact search over the rows (with the int8 `codes` that
 //! narrow it) and `search` the approximate index, each building only on those
 //! named before it.
@@ -37,6 +38,7 @@ mod learn;
 mod maintain;
 pub mod metric;
 mod nodes;
+mod packed;
 mod query;
 mod refresh;
 pub mod search;

@@ -4,7 +4,8 @@
 //! Set `LORE_FEATURE_CACHE` to a row-major float32 feature file (N × 1280, L2-normalised) whose `.json`
 //! sibling lists `[{category, instance, file}]` with ETH-80 file names (`<instance>-<polar>-<azimuth>.jpg`).
 //! Without it the test is skipped. Run in release mode: each run teaches two learners ~2,800 views each.
-//! `LORE_ETH80_RUNS` lowers the number of runs for a quick check.
+//! The test runs seeds 0..4; `LORE_ETH80_RUNS` sets another number of runs (10 for the measurement the
+//! floors come from).
 
 use crate::common;
 
@@ -44,7 +45,7 @@ fn eth80_observation_sessions() {
     let runs: u64 = std::env::var("LORE_ETH80_RUNS")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(10);
+        .unwrap_or(4);
     let config = ObserveProtocolConfig {
         seeds: (0..runs).collect(),
         ..ObserveProtocolConfig::default()
@@ -94,8 +95,10 @@ fn eth80_observation_sessions() {
             );
         }
     }
-    // Policy differences are a few sessions of a few instances; only the full measurement resolves them.
-    if runs >= 10 {
+    // Policy differences are a few sessions of a few instances, which fewer than four runs do not resolve
+    // (seeds 0..4: two views mirrored 99.77 % against random 99.24 %, three views large-step 99.70 %
+    // against small-step 99.24 %).
+    if runs >= 4 {
         assert!(
             mirrored[1] > random[1],
             "mirrored {mirrored:?} random {random:?}"

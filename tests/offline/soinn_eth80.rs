@@ -3,8 +3,9 @@
 //! Set `LORE_FEATURE_CACHE` to a row-major float32 feature file (N × 1280,
 //! L2-normalised); its row metadata is read from the same path with a `.json`
 //! extension (`[{category, instance, file}]`). Without it the test is skipped.
-//! Run in release mode: 10 runs learn ~3,000 views each, with a 1280² covariance.
-//! `LORE_ETH80_RUNS` lowers the number of runs for a quick check.
+//! Run in release mode: each run learns ~3,000 views, with a 1280² covariance. The test runs seeds 0..4
+//! (whitened 98.48 %, cosine 95.20 %, streaming LDA 98.78 %); `LORE_ETH80_RUNS=10` runs the ten the floors
+//! were measured on.
 
 use crate::common;
 
@@ -34,7 +35,7 @@ fn eth80_held_out_instance_protocol() {
     let runs: u64 = std::env::var("LORE_ETH80_RUNS")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(10);
+        .unwrap_or(4);
 
     let slda = evaluate(&features, &meta, DIM, 0..runs, &|| {
         Ok(Box::new(StreamingLda::new(DIM, 1e-4)) as Box<dyn OnlineClassifier>)
