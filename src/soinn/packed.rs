@@ -260,7 +260,7 @@ fn subtract_rows(done: &[f64], c_row: &[f64], row: &mut [f64], k_from: usize, k_
             (k..k + GROUP).for_each(|kk| axpy(row, kk));
         } else {
             let m: [&[f64]; GROUP] = std::array::from_fn(|q| row_of(done, k + q));
-            subtract_block(std::slice::from_mut(&mut &mut *row), &[c], m, k);
+            subtract_block(&mut [&mut *row], &[c], m, k);
         }
         k += GROUP;
     }
