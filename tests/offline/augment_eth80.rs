@@ -296,7 +296,11 @@ fn photo_background(photos: &[RgbImage], rgb: &RgbImage, mask: &GrayImage, seed:
     out
 }
 
+/// An offline comparison, not part of the suite: on a clean build it first extracts 13,120 augmented views
+/// (most of the suite's time on a 2-core machine). `cargo test --release --test offline augment_eth80 --
+/// --ignored --nocapture`.
 #[test]
+#[ignore = "offline comparison that extracts 13,120 augmented views first; run it with --ignored"]
 fn augmentation_helps_in_another_setting() {
     let Some(cache) = common::eth80_feature_cache() else {
         return;
