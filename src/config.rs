@@ -293,6 +293,13 @@ pub struct Config {
     #[arg(long, env = "LORE_HELD_OUT_VIEWS_PER_LABEL", default_value_t = 16)]
     pub held_out_views_per_label: usize,
 
+    /// Novelty relative to the background: the part of a query's distance to the learned inputs' mean beyond
+    /// what new views of learned objects reach is taken for a change of scene and left out of `unknown` and
+    /// `new_instance`. Helps where robots meet learned objects on other backgrounds; costs where every
+    /// category has a single instance (docs/unknowns.md).
+    #[arg(long, env = "LORE_NOVELTY_BACKGROUND", default_value_t = false, action = clap::ArgAction::Set)]
+    pub novelty_background: bool,
+
     /// Also queue crops whose category is known but whose instance is new (by default only crops of no
     /// learned category are queued).
     #[arg(long, env = "LORE_QUEUE_NEW_INSTANCES", default_value_t = false)]
@@ -391,6 +398,7 @@ impl Config {
         Ok(crate::openset::OpenSetConfig {
             coverage: self.novelty_coverage,
             fallback_temperature: self.temperature,
+            background: self.novelty_background,
             ..crate::openset::OpenSetConfig::default()
         })
     }

@@ -72,9 +72,14 @@ impl Fitted {
         };
         let distances: Vec<(Label, f32)> =
             hits.iter().map(|h| (h.label.clone(), h.distance)).collect();
+        // A pass over every node row: only for a model that uses it.
+        let background = self
+            .model
+            .background
+            .and_then(|_| network.background_distance(query));
         Ok(self
             .model
-            .answer(&distances, fallback, category_temperature))
+            .answer(&distances, background, fallback, category_temperature))
     }
 }
 
@@ -253,9 +258,15 @@ impl Fitter {
                 .push((vector.as_slice(), label));
         }
         let mut set = HeldOutSet::default();
+        let background = self
+            .settings
+            .config
+            .background
+            .then(|| network.background_row())
+            .flatten();
         for views in by_label.values() {
             // A view of another dimension (a store rebuilt for another model) cannot be scored; skip it.
-            let Ok(part) = network.held_out(views, CANDIDATE_LABELS) else {
+            let Ok(part) = network.held_out(views, CANDIDATE_LABELS, background.as_deref()) else {
                 continue;
             };
             if set.labels.is_empty() {

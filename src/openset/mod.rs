@@ -37,7 +37,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 use crate::calibration::{self, fit_temperature, DistanceSample};
-use crate::soinn::{HeldOutSet, Label};
+use crate::soinn::{HeldOut, HeldOutSet, Label};
 
 /// Settings of the held-out fit.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -48,6 +48,11 @@ pub struct OpenSetConfig {
     pub scale_quantile: f32,
     /// Temperature used while the held-out samples cannot fit one.
     pub fallback_temperature: f32,
+    /// Whether the novelty scores discount a query's distance to the background beyond what new views of
+    /// learned objects reach ([`Background`]). Off by default; a model persisted before the setting existed
+    /// reads `false`.
+    #[serde(default)]
+    pub background: bool,
 }
 
 impl Default for OpenSetConfig {
@@ -56,6 +61,82 @@ impl Default for OpenSetConfig {
             coverage: 0.9,
             scale_quantile: 0.9,
             fallback_temperature: 0.33,
+            background: false,
+        }
+    }
+}
+
+/// The background reference of the novelty scores, after the relative Mahalanobis distance (Ren et al.
+/// 2021): a change of scene (another table, light, backdrop) moves a query away from every learned node and
+/// from the inputs' mean alike, while a new object in the learned scene lies far from the nodes but no
+/// farther from the mean than learned objects' new views do. So the part of a query's squared distance to
+/// the background (`b²`) beyond `reach`, the coverage quantile of held-out new views' `b²`, is taken for a
+/// change of scene and taken off every squared distance the novelty scores see: `d → √(d² − max(0, b² −
+/// reach))`. A query within the learned scene is scored on its plain distances; the category probabilities
+/// and temperatures keep the plain distances throughout.
+///
+/// Measured through the server (docs/evaluation.md), it helps where the scene changes and the labels have
+/// several views each (COIL-100 objects on other backgrounds read `unknown` on 9.1 % of right answers instead
+/// of 19.7 %; a crop without the depth the store was learned with, 55 % instead of 73 %) and costs elsewhere
+/// (the RGB-D Object Dataset's highest camera height 15 % instead of 9 %, where every category has one
+/// instance and the held-out new categories that set the threshold are discounted too), so it is an option.
+/// Subtracting the whole background distance, as the relative Mahalanobis distance does, cost ETH-80's
+/// leave-one-category-out 4 points of AUROC (apples and tomatoes differ along directions the background takes
+/// out).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Background {
+    /// Squared background distance that held-out new views of learned objects stay within.
+    pub reach: f32,
+}
+
+impl Background {
+    fn fit(set: &HeldOutSet, coverage: f32) -> Option<Self> {
+        let mut reached: Vec<f32> = set
+            .samples
+            .iter()
+            .filter_map(|s| s.background_without_view)
+            .map(|b| b * b)
+            .collect();
+        if reached.len() < MIN_THRESHOLD_SAMPLES {
+            return None;
+        }
+        quantile(&mut reached, coverage).map(|reach| Self { reach })
+    }
+
+    fn relative(&self, d: f32, background: f32) -> f32 {
+        if !d.is_finite() {
+            return d;
+        }
+        let sq = d * d;
+        let shift = (background * background - self.reach).max(0.0);
+        // A floor keeps the distances' order and positivity where the shift exceeds them.
+        (sq - shift).max(1e-3 * sq).sqrt()
+    }
+
+    /// `distances` as the novelty scores see them, for a query at `background` from the background.
+    fn apply(&self, distances: &[f32], background: Option<f32>) -> Vec<f32> {
+        match background {
+            Some(b) => distances.iter().map(|&d| self.relative(d, b)).collect(),
+            None => distances.to_vec(),
+        }
+    }
+
+    /// The held-out set as the novelty scores see it.
+    fn apply_to(&self, set: &HeldOutSet) -> HeldOutSet {
+        HeldOutSet {
+            labels: set.labels.clone(),
+            samples: set
+                .samples
+                .iter()
+                .map(|s| HeldOut {
+                    without_view: s
+                        .without_view
+                        .as_ref()
+                        .map(|d| self.apply(d, s.background_without_view)),
+                    without_label: self.apply(&s.without_label, s.background_without_label),
+                    ..s.clone()
+                })
+                .collect(),
         }
     }
 }
@@ -220,6 +301,10 @@ pub struct OpenSetModel {
     pub category_evidence: CategoryEvidence,
     /// Held-out samples of each kind the fit saw.
     pub samples: SampleCounts,
+    /// The background the novelty scores are relative to; `None` when the config leaves it out or the
+    /// held-out samples carry no background distances.
+    #[serde(default)]
+    pub background: Option<Background>,
 }
 
 /// What the category-level threshold was set against.
@@ -457,11 +542,20 @@ impl OpenSetModel {
             unknown: None,
             category_evidence: CategoryEvidence::None,
             samples: SampleCounts::default(),
+            background: None,
         }
     }
 
     /// Fits both levels on a network's held-out samples.
-    pub fn fit(set: &HeldOutSet, config: &OpenSetConfig) -> Self {
+    pub fn fit(raw: &HeldOutSet, config: &OpenSetConfig) -> Self {
+        let background = config
+            .background
+            .then(|| Background::fit(raw, config.coverage))
+            .flatten();
+        // Scales, thresholds and the novelty curves are fitted on the distances the novelty scores see;
+        // temperatures on the plain ones, which the category and instance probabilities use.
+        let relative = background.map(|b| b.apply_to(raw));
+        let set = relative.as_ref().unwrap_or(raw);
         let labels = &set.labels;
         let mut counts = SampleCounts::default();
         // Instance level: spreads of new views around their own label.
@@ -584,7 +678,7 @@ impl OpenSetModel {
             .threshold
             .and_then(|t| Logistic::centred(&view_scores, &instance_positive, t.at));
         // Temperatures: categories on new instances, finest labels on new views.
-        let cat_samples: Vec<DistanceSample> = set
+        let cat_samples: Vec<DistanceSample> = raw
             .samples
             .iter()
             .zip(&loio_categories)
@@ -595,7 +689,7 @@ impl OpenSetModel {
             })
             .collect();
         category.fit_temperature(&cat_samples, config.fallback_temperature);
-        let view_samples: Vec<DistanceSample> = set
+        let view_samples: Vec<DistanceSample> = raw
             .samples
             .iter()
             .filter_map(|s| {
@@ -612,16 +706,19 @@ impl OpenSetModel {
             unknown,
             category_evidence,
             samples: counts,
+            background,
         }
     }
 
-    /// The answer for a query's distances to every label's nearest node. `fallback_novelty` is the learner's
+    /// The answer for a query's distances to every label's nearest node and its distance to the network's
+    /// background (`None` where the network has none). `fallback_novelty` is the learner's
     /// own novelty (distance over the nearest node's similarity threshold), used where a level has no
     /// threshold yet; `category_temperature` overrides the fitted one (an operator's fit on online evidence
     /// wins). `None` for an empty distance list.
     pub fn answer(
         &self,
         hits: &[(Label, f32)],
+        background: Option<f32>,
         fallback_novelty: impl Fn() -> f32,
         category_temperature: Option<f32>,
     ) -> Option<Answer> {
@@ -644,14 +741,18 @@ impl OpenSetModel {
         for (l, p) in labels.iter().zip(&p_labels) {
             *cats.entry(l.category.as_str()).or_insert(0.0) += p;
         }
-        // Novelty at both levels.
-        let cat_d = category_distances(&labels, &distances);
+        // Novelty at both levels, on the distances relative to the background.
+        let novelty_distances = match &self.background {
+            Some(b) => b.apply(&distances, background),
+            None => distances.clone(),
+        };
+        let cat_d = category_distances(&labels, &novelty_distances);
         let cat_raw = category_score(&self.category, &cat_d);
         let unknown_score = match (self.category.threshold, cat_raw) {
             (Some(t), Some(s)) => t.relative(s),
             _ => f64::from(fallback_novelty()),
         };
-        let inst_raw = label_score(&self.instance, &labels, &distances);
+        let inst_raw = label_score(&self.instance, &labels, &novelty_distances);
         let new_instance_score = match (self.instance.threshold, inst_raw) {
             (Some(t), Some(s)) => t.relative(s),
             _ => unknown_score,

@@ -39,6 +39,8 @@ fn synthetic() -> HeldOutSet {
                 label: own,
                 without_view: Some(view),
                 without_label: label_out,
+                background_without_view: None,
+                background_without_label: None,
             });
         }
     }
@@ -75,19 +77,24 @@ fn fit_sets_scales_thresholds_and_temperatures() {
 fn answers_separate_the_three_situations() {
     let model = OpenSetModel::fit(&synthetic(), &OpenSetConfig::default());
     let known = model
-        .answer(&hits([2.5, 6.5, 6.8, 20.0, 20.0, 20.0]), never, None)
+        .answer(&hits([2.5, 6.5, 6.8, 20.0, 20.0, 20.0]), None, never, None)
         .unwrap();
     assert_eq!(known.category, "cup");
     assert_eq!(known.label, label("cup", "a"));
     assert!(!known.unknown && !known.new_instance);
     let new_instance = model
-        .answer(&hits([6.5, 6.4, 6.6, 20.0, 20.0, 20.0]), never, None)
+        .answer(&hits([6.5, 6.4, 6.6, 20.0, 20.0, 20.0]), None, never, None)
         .unwrap();
     assert_eq!(new_instance.category, "cup");
     assert!(!new_instance.unknown && new_instance.new_instance);
     assert!(new_instance.label_confidence < known.label_confidence);
     let new_category = model
-        .answer(&hits([30.0, 31.0, 30.5, 31.5, 30.2, 30.9]), never, None)
+        .answer(
+            &hits([30.0, 31.0, 30.5, 31.5, 30.2, 30.9]),
+            None,
+            never,
+            None,
+        )
         .unwrap();
     assert!(new_category.unknown && new_category.new_instance);
     assert!(new_category.unknown_score > new_instance.unknown_score);
@@ -122,10 +129,10 @@ fn answers_separate_the_three_situations() {
 fn novelty_probabilities_are_bounded_by_their_evidence() {
     let model = OpenSetModel::fit(&synthetic(), &OpenSetConfig::default());
     let far = model
-        .answer(&hits([1e4, 1e4, 1e4, 1e4, 1e4, 1e4]), never, None)
+        .answer(&hits([1e4, 1e4, 1e4, 1e4, 1e4, 1e4]), None, never, None)
         .unwrap();
     let near = model
-        .answer(&hits([0.0, 6.5, 6.8, 20.0, 20.0, 20.0]), never, None)
+        .answer(&hits([0.0, 6.5, 6.8, 20.0, 20.0, 20.0]), None, never, None)
         .unwrap();
     // 72 new instances against no new category; 144 answers without an instance or a view.
     let unknown_bound = 0.5 / (72.0 + 2.0);
@@ -164,6 +171,8 @@ fn with_one_instance_per_category_a_near_object_is_a_new_instance() {
                 label: own,
                 without_view: Some(view),
                 without_label: label_out,
+                background_without_view: None,
+                background_without_label: None,
             });
         }
     }
@@ -173,10 +182,12 @@ fn with_one_instance_per_category_a_near_object_is_a_new_instance() {
     let hits = |d: [f32; 2]| vec![(label("cup", "a"), d[0]), (label("box", "a"), d[1])];
     let never = || panic!("the model has thresholds");
     // Farther from its cup than any learned view, much nearer than the box is.
-    let new_cup = model.answer(&hits([7.0, 21.0]), never, None).unwrap();
+    let new_cup = model.answer(&hits([7.0, 21.0]), None, never, None).unwrap();
     assert_eq!(new_cup.category, "cup");
     assert!(!new_cup.unknown && new_cup.new_instance, "{new_cup:?}");
-    let far = model.answer(&hits([40.0, 41.0]), never, None).unwrap();
+    let far = model
+        .answer(&hits([40.0, 41.0]), None, never, None)
+        .unwrap();
     assert!(far.unknown, "{far:?}");
 }
 
@@ -184,13 +195,13 @@ fn with_one_instance_per_category_a_near_object_is_a_new_instance() {
 fn without_samples_the_learners_novelty_decides() {
     let model = OpenSetModel::empty(&OpenSetConfig::default());
     let hits = vec![(label("cup", "a"), 3.0), (label("box", "a"), 9.0)];
-    let a = model.answer(&hits, || 1.5, None).unwrap();
+    let a = model.answer(&hits, None, || 1.5, None).unwrap();
     assert!(a.unknown && a.new_instance);
     assert_eq!(a.unknown_score, 1.5);
-    let b = model.answer(&hits, || 0.5, None).unwrap();
+    let b = model.answer(&hits, None, || 0.5, None).unwrap();
     assert!(!b.unknown && !b.new_instance);
     assert_eq!(b.category, "cup");
-    assert!(model.answer(&[], || 0.0, None).is_none());
+    assert!(model.answer(&[], None, || 0.0, None).is_none());
 }
 
 #[test]
@@ -237,4 +248,98 @@ fn thresholds_lie_above_the_sample_quantile_by_a_margin_that_shrinks() {
     // Too few samples for a margin: the largest one.
     let mut few = vec![0.3, 0.1, 0.2];
     assert_eq!(upper_quantile(&mut few, 0.9), Some(0.3));
+}
+
+/// The synthetic set with background distances: new views of learned objects lie 10 to 11 from the
+/// background, held-out new instances as far.
+fn with_backgrounds() -> HeldOutSet {
+    let mut set = synthetic();
+    for (k, s) in set.samples.iter_mut().enumerate() {
+        let b = 10.0 + (k % 12) as f32 / 11.0;
+        s.background_without_view = Some(b);
+        s.background_without_label = Some(b);
+    }
+    set
+}
+
+fn with_background() -> OpenSetConfig {
+    OpenSetConfig {
+        background: true,
+        ..OpenSetConfig::default()
+    }
+}
+
+/// A change of scene adds the same amount to the squared distance to every node and to the background: the
+/// novelty scores take off what lies beyond the held-out new views' reach, so a known object in another scene
+/// scores as it does in the learned one, where plain distances call it unknown.
+#[test]
+fn a_change_of_scene_is_taken_off_the_novelty_scores() {
+    let set = with_backgrounds();
+    let model = OpenSetModel::fit(&set, &with_background());
+    let reach = model.background.expect("fitted with backgrounds").reach;
+    assert!(
+        (100.0..=121.0).contains(&reach),
+        "the coverage quantile of 10..11 squared, got {reach}"
+    );
+    let near = [2.5f32, 6.5, 6.8, 20.0, 20.0, 20.0];
+    let in_scene = model.answer(&hits(near), Some(10.0), never, None).unwrap();
+    assert!(!in_scene.unknown && !in_scene.new_instance, "{in_scene:?}");
+    // Within reach nothing is taken off.
+    let background = model.background.unwrap();
+    assert_eq!(background.apply(&near, Some(10.0)), near.to_vec());
+    let plain = OpenSetModel::fit(&set, &OpenSetConfig::default());
+    let shift = 400.0f32;
+    let moved = near.map(|d| (d * d + shift).sqrt());
+    // As far beyond the reach as the shift: all of it is taken off.
+    let farther = (reach + shift).sqrt();
+    let elsewhere = model
+        .answer(&hits(moved), Some(farther), never, None)
+        .unwrap();
+    assert_eq!(elsewhere.category, "cup");
+    assert!(!elsewhere.unknown, "{elsewhere:?}");
+    assert!(
+        (elsewhere.unknown_score - in_scene.unknown_score).abs() < 1e-3,
+        "{} in the other scene against {} in the learned one",
+        elsewhere.unknown_score,
+        in_scene.unknown_score
+    );
+    let plain_elsewhere = plain
+        .answer(&hits(moved), Some(farther), never, None)
+        .unwrap();
+    assert!(plain_elsewhere.unknown, "{plain_elsewhere:?}");
+    // The probabilities of the categories keep the plain distances.
+    assert_eq!(
+        elsewhere.categories_if_known,
+        plain_elsewhere.categories_if_known
+    );
+}
+
+/// An object far from every node but no farther from the background than learned views are is still new.
+#[test]
+fn an_object_within_the_scene_far_from_every_node_stays_unknown() {
+    let model = OpenSetModel::fit(&with_backgrounds(), &with_background());
+    let far = model
+        .answer(
+            &hits([30.0, 31.0, 30.5, 31.5, 30.2, 30.9]),
+            Some(10.5),
+            never,
+            None,
+        )
+        .unwrap();
+    assert!(far.unknown && far.new_instance, "{far:?}");
+}
+
+/// Without background distances (a cosine network) or with the setting off (the default), the model has no
+/// background, and its answers are those of plain distances.
+#[test]
+fn no_background_without_its_distances_or_when_switched_off() {
+    assert!(OpenSetModel::fit(&synthetic(), &with_background())
+        .background
+        .is_none());
+    let off = OpenSetModel::fit(&with_backgrounds(), &OpenSetConfig::default());
+    assert!(off.background.is_none());
+    assert_eq!(
+        off,
+        OpenSetModel::fit(&synthetic(), &OpenSetConfig::default())
+    );
 }

@@ -39,6 +39,11 @@ pub struct HeldOut {
     pub without_view: Option<Vec<f32>>,
     /// The same with the view's whole label taken out: its own entry is infinite.
     pub without_label: Vec<f32>,
+    /// The view's distance to the network's background (see `background.rs`) with its share taken out, as
+    /// for `without_view`.
+    pub background_without_view: Option<f32>,
+    /// The same with its whole label taken out (the background then lacks the label's inputs too).
+    pub background_without_label: Option<f32>,
 }
 
 /// Held-out samples of many views, with the labels their distance vectors are indexed by.
@@ -210,8 +215,8 @@ impl Soinn {
         })
     }
 
-    /// Wins-weighted mean of a class's node rows: where its inputs were on average.
-    fn class_centre(&self, class: u32) -> Option<Vec<f32>> {
+    /// A class's node rows summed with their wins as weights, and the wins.
+    pub(super) fn class_row_sum(&self, class: u32) -> (Vec<f64>, f64) {
         let mut sum = vec![0.0f64; self.dim];
         let mut total = 0.0;
         for id in &self.members[class as usize] {
@@ -223,6 +228,12 @@ impl Soinn {
             }
             total += node.wins;
         }
+        (sum, total)
+    }
+
+    /// Wins-weighted mean of a class's node rows: where its inputs were on average.
+    fn class_centre(&self, class: u32) -> Option<Vec<f32>> {
+        let (sum, total) = self.class_row_sum(class);
         (total > 0.0).then(|| sum.iter().map(|s| (s / total) as f32).collect())
     }
 
@@ -230,10 +241,14 @@ impl Soinn {
     /// had not been learned. Only the `candidates` labels nearest to a view get the covariance correction;
     /// farther labels keep their uncorrected distance, which matters to no score or probability. Views of
     /// labels the network no longer has are skipped.
+    ///
+    /// With `background` (the network's [`Soinn::background_row`], computed once by a caller that scores
+    /// many groups), each sample also gets its distance to it, corrected like the others.
     pub fn held_out(
         &self,
         views: &[(&[f32], &Label)],
         candidates: usize,
+        background: Option<&[f32]>,
     ) -> Result<HeldOutSet, SoinnError> {
         for (x, _) in views {
             self.check_vector(x)?;
@@ -257,7 +272,8 @@ impl Soinn {
         }
         let mut samples = Vec::with_capacity(views.len());
         for (c, members) in groups {
-            samples.extend(self.held_out_group(c, &members, views, &position, candidates));
+            samples
+                .extend(self.held_out_group(c, &members, views, &position, candidates, background));
         }
         Ok(HeldOutSet { labels, samples })
     }
@@ -269,6 +285,7 @@ impl Soinn {
         views: &[(&[f32], &Label)],
         position: &[usize],
         candidates: usize,
+        background: Option<&[f32]>,
     ) -> Vec<HeldOut> {
         let metric = self.config.metric;
         let label = &self.classes[class as usize].label;
@@ -295,6 +312,12 @@ impl Soinn {
             Downdate::new(columns, g.count)
         });
         let mut projected: HashMap<NodeId, Vec<f64>> = HashMap::new();
+        // The background without the label's inputs, and its projection for the label's downdate.
+        let background_label = background.map(|b| self.background_without_class(class, b));
+        let background_label_projected = match (&label_down, &background_label) {
+            (Some(down), Some(b)) => Some(down.project(b)),
+            _ => None,
+        };
         let mut out = Vec::with_capacity(members.len());
         for (row, &view) in rows.iter().zip(members) {
             let hits = self.space.probe(row).nearest_per_class(self.classes.len());
@@ -316,8 +339,15 @@ impl Soinn {
             // Without the label.
             let mut without_label = base.clone();
             without_label[position[class as usize]] = f32::INFINITY;
+            let mut background_without_label = background_label
+                .as_ref()
+                .map(|b| self.background_distance_row(row, b));
             if let Some(down) = &label_down {
                 let pa = down.project(row);
+                if let (Some(b), Some(pb)) = (&background_label, &background_label_projected) {
+                    let d2 = down.corrected(sq_dist(row, b), &pa, pb);
+                    background_without_label = Some(d2.sqrt() as f32);
+                }
                 let mut corrected = Vec::with_capacity(near.len());
                 for &k in &near {
                     let node = hits[k].1;
@@ -333,8 +363,16 @@ impl Soinn {
                 extrapolate(&mut without_label, &corrected);
             }
             // Without the view.
-            let without_view =
-                self.without_view(class, views[view].0, row, &hits, &near, group.as_ref());
+            let without_view = self.without_view(
+                class,
+                views[view].0,
+                row,
+                &hits,
+                &near,
+                group.as_ref(),
+                background,
+            );
+            let background_without_view = without_view.as_ref().and_then(|own| own.background);
             let without_view = without_view.map(|own| {
                 let mut d = base.clone();
                 let corrected: Vec<(usize, f32)> =
@@ -348,6 +386,8 @@ impl Soinn {
                 label: position[class as usize],
                 without_view,
                 without_label,
+                background_without_view,
+                background_without_label,
             });
         }
         out
@@ -363,7 +403,9 @@ impl Soinn {
         hits: &[(f32, NodeId)],
         near: &[usize],
         group: Option<&Group>,
+        background: Option<&[f32]>,
     ) -> Option<WithoutView> {
+        let plain_background = background.map(|b| self.background_distance_row(row, b));
         let metric = self.config.metric;
         let own_node = hits[class as usize].1;
         let node = self.graph.nodes.get(&own_node)?;
@@ -399,6 +441,7 @@ impl Soinn {
             return Some(WithoutView {
                 own: true_distance(metric, own),
                 others: Vec::new(),
+                background: plain_background,
             });
         }
         let own_diff: Vec<f32> = match next_row {
@@ -412,6 +455,7 @@ impl Soinn {
         let uncorrected = || WithoutView {
             own: own_sq.sqrt() as f32,
             others: Vec::new(),
+            background: plain_background,
         };
         let Some(g) = group.filter(|g| g.size > 1.5) else {
             return Some(uncorrected());
@@ -435,7 +479,15 @@ impl Soinn {
                 Some((k, d2.sqrt() as f32))
             })
             .collect();
-        Some(WithoutView { own, others })
+        let background = background.map(|b| {
+            down.corrected(sq_dist(row, b), &pa, &down.project(b))
+                .sqrt() as f32
+        });
+        Some(WithoutView {
+            own,
+            others,
+            background,
+        })
     }
 }
 
@@ -443,6 +495,8 @@ struct WithoutView {
     own: f32,
     /// (class, distance) for the corrected nearby classes.
     others: Vec<(usize, f32)>,
+    /// Distance to the background, corrected like the others.
+    background: Option<f32>,
 }
 
 #[cfg(test)]
@@ -492,7 +546,9 @@ mod tests {
         }
         net.refresh_metric();
         let refs: Vec<(&[f32], &Label)> = views.iter().map(|(x, l)| (x.as_slice(), l)).collect();
-        let set = net.held_out(&refs, 8).unwrap();
+        let set = net
+            .held_out(&refs, 8, net.background_row().as_deref())
+            .unwrap();
         assert_eq!(set.samples.len(), views.len());
         let fresh: Vec<f32> = (0..40)
             .map(|i| {
@@ -535,6 +591,30 @@ mod tests {
             (b - f).abs() < 0.5 * (f - a).abs(),
             "held out {b} should be nearer fresh views {f} than in-sample {a} is"
         );
+        // The distance to the background is corrected the same way: a held-out view lies about as far from
+        // it as a fresh view does, farther than the view itself in sample.
+        let mut in_sample: Vec<f32> = views
+            .iter()
+            .map(|(x, _)| net.background_distance(x).unwrap())
+            .collect();
+        let mut held: Vec<f32> = set
+            .samples
+            .iter()
+            .map(|s| s.background_without_view.unwrap())
+            .collect();
+        let mut fresh: Vec<f32> = (0..40)
+            .map(|i| net.background_distance(&sample(i % 4, &mut rng)).unwrap())
+            .collect();
+        let (a, b, f) = (
+            median(&mut in_sample),
+            median(&mut held),
+            median(&mut fresh),
+        );
+        assert!(b > a, "held out {b} vs in sample {a} from the background");
+        assert!(
+            (b - f).abs() < 0.5 * (f - a).abs(),
+            "held out {b} should lie nearer fresh views {f} than in-sample {a} from the background"
+        );
     }
 }
 
@@ -570,7 +650,7 @@ mod exact {
         net.refresh_metric();
         let target = Label::instance("c0", "i0");
         let refs: Vec<(&[f32], &Label)> = views.iter().map(|(x, l)| (x.as_slice(), l)).collect();
-        let set = net.held_out(&refs, 16).unwrap();
+        let set = net.held_out(&refs, 16, None).unwrap();
         // Rebuild S' = (scatter of everything but the target, about the remaining category means)/n + sI.
         let n = views.len() as f64;
         let keep: Vec<&(Vec<f32>, Label)> = views.iter().filter(|v| v.1 != target).collect();

@@ -27,6 +27,7 @@
 //! narrow it) and `search` the approximate index, each building only on those
 //! named before it.
 
+mod background;
 mod classify;
 mod codes;
 mod config;
