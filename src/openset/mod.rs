@@ -49,9 +49,7 @@ pub struct OpenSetConfig {
     /// Temperature used while the held-out samples cannot fit one.
     pub fallback_temperature: f32,
     /// Whether the novelty scores discount a query's distance to the background beyond what new views of
-    /// learned objects reach ([`Background`]). Off by default; a model persisted before the setting existed
-    /// reads `false`.
-    #[serde(default)]
+    /// learned objects reach ([`Background`]). Off by default.
     pub background: bool,
 }
 
@@ -302,8 +300,8 @@ pub struct OpenSetModel {
     /// Held-out samples of each kind the fit saw.
     pub samples: SampleCounts,
     /// The background the novelty scores are relative to; `None` when the config leaves it out or the
-    /// held-out samples carry no background distances.
-    #[serde(default)]
+    /// held-out samples carry no background distances. (A model persisted by a build without this field
+    /// cannot be decoded and is refitted when the store opens.)
     pub background: Option<Background>,
 }
 
