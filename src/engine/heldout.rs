@@ -51,9 +51,13 @@ impl Fitted {
         if network.node_count() == 0 {
             return Ok(None);
         }
-        let hits = network
-            .label_hits(query)
-            .map_err(crate::error::Error::from)?;
+        // The background costs a pass over every node row: only for a model that uses it.
+        let (hits, background) = if self.model.background.is_some() {
+            network.label_hits_with_background(query)
+        } else {
+            network.label_hits(query).map(|hits| (hits, None))
+        }
+        .map_err(crate::error::Error::from)?;
         let nearest = hits
             .iter()
             .min_by(|a, b| a.distance.total_cmp(&b.distance))
@@ -72,11 +76,6 @@ impl Fitted {
         };
         let distances: Vec<(Label, f32)> =
             hits.iter().map(|h| (h.label.clone(), h.distance)).collect();
-        // A pass over every node row: only for a model that uses it.
-        let background = self
-            .model
-            .background
-            .and_then(|_| network.background_distance(query));
         Ok(self
             .model
             .answer(&distances, background, fallback, category_temperature))

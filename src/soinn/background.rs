@@ -3,7 +3,7 @@
 //! 2021): a change of scene moves a query away from every node and from the background alike.
 
 use super::distance::{raw_distance, true_distance};
-use super::Soinn;
+use super::{LabelHit, Soinn, SoinnError};
 
 impl Soinn {
     /// Wins-weighted mean of every node row: the inputs' mean, mapped by the current metric. `None` on an
@@ -46,10 +46,18 @@ impl Soinn {
         )
     }
 
-    /// A raw query's distance to the background, `None` on an empty network.
-    pub fn background_distance(&self, x: &[f32]) -> Option<f32> {
-        let background = self.background_row()?;
-        self.check_vector(x).ok()?;
-        Some(self.background_distance_row(&self.to_row(x), &background))
+    /// The label hits of a raw query ([`Soinn::label_hits`]) with its distance to the background, from one
+    /// mapping of the query into metric space. `None` for the background on an empty network.
+    pub fn label_hits_with_background(
+        &self,
+        x: &[f32],
+    ) -> Result<(Vec<LabelHit>, Option<f32>), SoinnError> {
+        self.check_vector(x)?;
+        let q = self.to_row(x);
+        let hits = self.hits_from(&self.space.probe(&q));
+        let background = self
+            .background_row()
+            .map(|b| self.background_distance_row(&q, &b));
+        Ok((hits, background))
     }
 }

@@ -258,7 +258,7 @@ impl Soinn {
         Ok(self.hits_from(&self.space.probe(&q)))
     }
 
-    fn hits_from(&self, probe: &Probe<'_>) -> Vec<LabelHit> {
+    pub(super) fn hits_from(&self, probe: &Probe<'_>) -> Vec<LabelHit> {
         probe
             .nearest_per_class(self.classes.len())
             .into_iter()

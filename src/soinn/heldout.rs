@@ -339,15 +339,16 @@ impl Soinn {
             // Without the label.
             let mut without_label = base.clone();
             without_label[position[class as usize]] = f32::INFINITY;
-            let mut background_without_label = background_label
-                .as_ref()
-                .map(|b| self.background_distance_row(row, b));
-            if let Some(down) = &label_down {
-                let pa = down.project(row);
-                if let (Some(b), Some(pb)) = (&background_label, &background_label_projected) {
-                    let d2 = down.corrected(sq_dist(row, b), &pa, pb);
-                    background_without_label = Some(d2.sqrt() as f32);
+            let pa = label_down.as_ref().map(|down| down.project(row));
+            let background_without_label = background_label.as_ref().map(|b| {
+                match (&label_down, &pa, &background_label_projected) {
+                    (Some(down), Some(pa), Some(pb)) => {
+                        down.corrected(sq_dist(row, b), pa, pb).sqrt() as f32
+                    }
+                    _ => self.background_distance_row(row, b),
                 }
+            });
+            if let (Some(down), Some(pa)) = (&label_down, &pa) {
                 let mut corrected = Vec::with_capacity(near.len());
                 for &k in &near {
                     let node = hits[k].1;
@@ -357,7 +358,7 @@ impl Soinn {
                     let pb = projected
                         .entry(node)
                         .or_insert_with(|| down.project(node_row));
-                    let d2 = down.corrected(sq_dist(row, node_row), &pa, pb);
+                    let d2 = down.corrected(sq_dist(row, node_row), pa, pb);
                     corrected.push((position[k], d2.sqrt() as f32));
                 }
                 extrapolate(&mut without_label, &corrected);
@@ -595,7 +596,7 @@ mod tests {
         // it as a fresh view does, farther than the view itself in sample.
         let mut in_sample: Vec<f32> = views
             .iter()
-            .map(|(x, _)| net.background_distance(x).unwrap())
+            .map(|(x, _)| net.label_hits_with_background(x).unwrap().1.unwrap())
             .collect();
         let mut held: Vec<f32> = set
             .samples
@@ -603,7 +604,12 @@ mod tests {
             .map(|s| s.background_without_view.unwrap())
             .collect();
         let mut fresh: Vec<f32> = (0..40)
-            .map(|i| net.background_distance(&sample(i % 4, &mut rng)).unwrap())
+            .map(|i| {
+                net.label_hits_with_background(&sample(i % 4, &mut rng))
+                    .unwrap()
+                    .1
+                    .unwrap()
+            })
             .collect();
         let (a, b, f) = (
             median(&mut in_sample),
