@@ -28,7 +28,7 @@ from PIL import Image
 
 
 def read_cache(folder):
-    """Every record of every segment, key -> RGB feature vector (the normals part is skipped)."""
+    """Every record of every segment: key -> (RGB feature vector, surface-normals vector or None)."""
     entries = {}
     for segment in glob.glob(os.path.join(folder, "*.features")):
         data = open(segment, "rb").read()
@@ -38,14 +38,17 @@ def read_cache(folder):
             end = at + 40 + 4 * (n_rgb + n_normals)
             if n_rgb == 0 or n_rgb > 1 << 16 or end > len(data):
                 break  # a torn tail: the writer was interrupted
-            entries[data[at : at + 32]] = np.frombuffer(data, "<f4", n_rgb, at + 40)
+            rgb = np.frombuffer(data, "<f4", n_rgb, at + 40)
+            normals = np.frombuffer(data, "<f4", n_normals, at + 40 + 4 * n_rgb) if n_normals else None
+            entries[data[at : at + 32]] = (rgb, normals)
             at = end
     return entries
 
 
-def cache_key(rgb, mask, preprocess="full"):
+def cache_key(rgb, depth, mask, preprocess="full"):
+    """The key `src/eval/cache.rs` files a view's vectors under: a hash of its RGB, depth and mask files."""
     digest = hashlib.sha256(b"lore-eval-view-v1\0" + preprocess.encode())
-    for path in (rgb, None, mask):  # the view's RGB, depth (ETH-80 has none) and mask files
+    for path in (rgb, depth, mask):
         if path is None:
             digest.update(b"\0")
         else:
@@ -74,10 +77,10 @@ def load(root, cache):
             for rgb in sorted(glob.glob(os.path.join(root, category, instance, "*.jpg"))):
                 mask = rgb[:-4] + "-mask.png"
                 mask = mask if os.path.exists(mask) else None
-                key = cache_key(rgb, mask)
+                key = cache_key(rgb, None, mask)  # ETH-80 has no depth
                 if key not in entries:
                     raise SystemExit(f"{rgb} is not in the cache: run `lore eval` with --cache-dir {cache} first")
-                cnn.append(entries[key])
+                cnn.append(entries[key][0])
                 colour.append(colour_histogram(rgb, mask))
                 categories.append(category)
                 instances.append(instance)
