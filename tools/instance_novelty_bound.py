@@ -8,9 +8,10 @@ reports the AUROC and the share of new-instance views above the threshold that f
 learned instances' unseen views: an oracle threshold, chosen on the test answers themselves, so no served
 threshold can do better with that score.
 
-Features come from lore's evaluation cache (`lore eval --cache-dir`, preprocessing `full`, the masks beside
-the views), read with the record layout and key of `src/eval/cache.rs`. The colour score uses a hue ×
-saturation × value histogram of the mask's foreground, compared by the Hellinger distance.
+Features come from lore's evaluation cache (`lore eval --cache-dir`, the preprocessing given by
+`--preprocess`, the masks beside the views), read with the record layout and key of `src/eval/cache.rs`. The
+colour score uses a hue × saturation × value histogram of the mask's foreground, compared by the Hellinger
+distance.
 
     cargo run --release -- eval ../shared/data/eth80 --protocols loo --runs 1 --modalities rgb --cache-dir ./lore-cache
     python3 -m venv /tmp/bound-venv && /tmp/bound-venv/bin/pip install numpy pillow
@@ -69,7 +70,7 @@ def colour_histogram(rgb, mask):
     return np.sqrt(counts / counts.sum())  # Hellinger: Euclidean distance between square roots
 
 
-def load(root, cache):
+def load(root, cache, preprocess):
     entries = read_cache(cache)
     cnn, colour, categories, instances = [], [], [], []
     for category in sorted(os.listdir(root)):
@@ -77,9 +78,11 @@ def load(root, cache):
             for rgb in sorted(glob.glob(os.path.join(root, category, instance, "*.jpg"))):
                 mask = rgb[:-4] + "-mask.png"
                 mask = mask if os.path.exists(mask) else None
-                key = cache_key(rgb, None, mask)  # ETH-80 has no depth
+                key = cache_key(rgb, None, mask, preprocess)  # ETH-80 has no depth
                 if key not in entries:
-                    raise SystemExit(f"{rgb} is not in the cache: run `lore eval` with --cache-dir {cache} first")
+                    raise SystemExit(
+                        f"{rgb} is not in the cache: run `lore eval --preprocess {preprocess}` with --cache-dir {cache}"
+                    )
                 cnn.append(entries[key][0])
                 colour.append(colour_histogram(rgb, mask))
                 categories.append(category)
@@ -140,9 +143,10 @@ def main():
     parser.add_argument("--views", default="6,3", help="learned views per instance, comma-separated")
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--false-positive-rate", type=float, default=0.10)
+    parser.add_argument("--preprocess", default="full", choices=["full", "plain"], help="as `lore eval --preprocess`")
     args = parser.parse_args()
 
-    cnn, colour, categories, instances = load(args.eth80, args.cache)
+    cnn, colour, categories, instances = load(args.eth80, args.cache, args.preprocess)
     rng = np.random.default_rng(0)
     print(f"{len(cnn)} views; oracle threshold at {args.false_positive_rate:.0%} of learned instances' unseen views")
     for views in [int(v) for v in args.views.split(",")]:
