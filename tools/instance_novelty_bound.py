@@ -100,7 +100,9 @@ def novelty_scores(train, train_instances, train_categories, test):
     """Per score name, one value per test row; larger = more likely a new instance."""
     labels = np.unique(train_instances)
     of = np.searchsorted(labels, train_instances)
-    # Shared within-instance covariance, shrunk towards its mean variance (as lore's metric is).
+    category = np.array([train_categories[of == i][0] for i in range(len(labels))])
+    # Shared within-instance covariance plus a ridge of its mean variance: a scale-free stand-in for lore's
+    # absolute `whiten.shrinkage`, which is tuned to its own feature scale.
     centred = train - np.stack([train[of == i].mean(0) for i in range(len(labels))])[of]
     covariance = centred.T @ centred / max(1, len(train) - len(labels))
     shrink = np.trace(covariance) / len(covariance)
@@ -114,7 +116,6 @@ def novelty_scores(train, train_instances, train_categories, test):
         own = np.sqrt(squared_distances(b, b))
         np.fill_diagonal(own, np.inf)
         spread = np.array([np.median(own[np.ix_(of == i, of == i)].min(1)) for i in range(len(labels))])
-        category = np.array([train_categories[of == i][0] for i in range(len(labels))])
         scale = np.array([np.median(spread[category == c]) for c in category])
         r = np.sort(nearest / scale[None, :], 1)
         scores[f"{name} nearest view"] = np.sort(nearest, 1)[:, 0]
