@@ -663,3 +663,23 @@ async fn observation_and_teaching_over_http() {
     assert_eq!(forgotten["views_removed"], stored);
     engine.shutdown().await;
 }
+
+/// The OpenAPI document is the wire contract robots, tutors and the console are written against: any change
+/// to it, from a renamed field to a reordered schema, shows up here first. After an intended change, record
+/// the new document with `LORE_RECORD_OPENAPI=1` and review the diff of `tests/fixtures/openapi.json`.
+#[test]
+fn openapi_document_is_the_recorded_contract() {
+    let recorded_path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/openapi.json");
+    let served = lore::api::http::document()
+        .to_pretty_json()
+        .expect("the document serialises");
+    if std::env::var_os("LORE_RECORD_OPENAPI").is_some() {
+        std::fs::write(recorded_path, format!("{served}\n")).expect("record the document");
+    }
+    let recorded = std::fs::read_to_string(recorded_path).expect("tests/fixtures/openapi.json");
+    assert!(
+        recorded.trim_end() == served,
+        "/openapi.json differs from tests/fixtures/openapi.json; if the change is intended, re-record it \
+         with LORE_RECORD_OPENAPI=1 and review the diff"
+    );
+}
