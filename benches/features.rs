@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use image::RgbImage;
-use lore::features::{FeatureBackend, OrtBackend};
+use lore_features::{FeatureBackend, OrtBackend};
 
 fn model_dir() -> PathBuf {
     std::env::var_os("LORE_MODEL_DIR")

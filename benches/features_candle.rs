@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use image::RgbImage;
-use lore::features::candle::CandleBackend;
-use lore::features::FeatureBackend;
+use lore_features::candle::CandleBackend;
+use lore_features::FeatureBackend;
 
 fn model_dir() -> PathBuf {
     std::env::var_os("LORE_MODEL_DIR")

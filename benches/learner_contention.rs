@@ -14,9 +14,9 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use lore::engine::learner::{LearnItem, Learner};
-use lore::soinn::{Label, SoinnConfig};
 use lore::store::learner::LearnerStore;
 use lore::store::Store;
+use lore_learner::{Label, SoinnConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

@@ -14,7 +14,7 @@ use std::time::Instant;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use image::{GrayImage, ImageBuffer, Pixel, RgbImage};
-use lore::vision::{
+use lore_vision::{
     decode_crop, depth, prepare, Crop, DepthImage, ImageInput, Limits, PrepareOptions,
 };
 

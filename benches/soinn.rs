@@ -6,7 +6,7 @@
 //! graph index costs when the data has no structure to navigate by.
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
-use lore::soinn::{
+use lore_learner::{
     ClassEntry, Counters, GlobalState, Label, Metric, Node, NodeRecord, Soinn, SoinnConfig,
     WhitenState, STATE_FORMAT,
 };

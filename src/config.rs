@@ -233,7 +233,7 @@ pub struct Config {
 
     /// How the RGB and surface-normals feature vectors of a crop are combined.
     #[arg(long, env = "LORE_FUSION", value_enum, default_value = "average")]
-    pub fusion: crate::features::Fusion,
+    pub fusion: lore_features::Fusion,
 
     /// Temperature of the softmax that turns the learner's distances into class probabilities.
     #[arg(long, env = "LORE_TEMPERATURE", default_value_t = DEFAULT_TEMPERATURE)]
@@ -371,9 +371,9 @@ pub const DEFAULT_TEMPERATURE: f32 = 0.33;
 
 impl Config {
     /// Learner parameters: the file named by `learner_config`, or the defaults.
-    pub fn soinn_config(&self) -> Result<crate::soinn::SoinnConfig> {
+    pub fn soinn_config(&self) -> Result<lore_learner::SoinnConfig> {
         match &self.learner_config {
-            None => Ok(crate::soinn::SoinnConfig::default()),
+            None => Ok(lore_learner::SoinnConfig::default()),
             Some(path) => {
                 let text = std::fs::read_to_string(path)
                     .map_err(|e| Error::Config(format!("cannot read {}: {e}", path.display())))?;

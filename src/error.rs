@@ -5,10 +5,10 @@
 
 use std::path::PathBuf;
 
-use crate::features::FeatureError;
-use crate::soinn::SoinnError;
-use crate::vision::frame::FrameError;
-use crate::vision::ImageError;
+use lore_features::FeatureError;
+use lore_learner::SoinnError;
+use lore_vision::frame::FrameError;
+use lore_vision::ImageError;
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 

@@ -6,7 +6,7 @@ use clap::{Args, CommandFactory, FromArgMatches, Parser, Subcommand};
 
 use lore::config::{self, Config};
 use lore::engine::CropInput;
-use lore::vision::ImageInput;
+use lore_vision::ImageInput;
 
 /// lore: lifelong object recognition engine.
 #[derive(Parser)]
@@ -62,7 +62,7 @@ enum Command {
         #[arg(long, env = "LORE_MODEL_DIR", default_value = "./models")]
         model_dir: PathBuf,
         #[arg(long, value_enum, default_value = "average")]
-        fusion: lore::features::Fusion,
+        fusion: lore_features::Fusion,
     },
     /// Classify one crop on a running server.
     Classify {
@@ -296,7 +296,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Serve(config) => serve(*config)?,
         Command::SetupModel { model_dir } => {
             lore::logging::init("info", config::LogFormat::Text);
-            let manifest = lore::features::setup_model(&model_dir)?;
+            let manifest = lore_features::setup_model(&model_dir)?;
             println!("model {} ready in {}", manifest.id, model_dir.display());
         }
         Command::Preprocess {
@@ -306,18 +306,18 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             seed,
         } => {
             let input = crop.read()?;
-            let options = lore::vision::PrepareOptions {
+            let options = lore_vision::PrepareOptions {
                 input_size,
                 seed,
                 ..Default::default()
             };
-            let decoded = lore::vision::decode_crop(
+            let decoded = lore_vision::decode_crop(
                 &input.rgb,
                 input.depth.as_ref(),
                 input.mask.as_ref(),
                 &options.limits,
             )?;
-            let (written, report) = lore::vision::write_intermediates(&decoded, &options, &out)?;
+            let (written, report) = lore_vision::write_intermediates(&decoded, &options, &out)?;
             for path in written {
                 println!("{}", path.display());
             }
@@ -424,10 +424,10 @@ fn serve(config: Config) -> anyhow::Result<()> {
     lore::logging::init(&config.log, config.log_format);
     // The quick start needs no separate set-up step: a missing default model is fetched and converted once.
     if !config.model_dir.join(&config.model_manifest).exists()
-        && config.model_manifest == lore::features::MANIFEST_FILE
+        && config.model_manifest == lore_features::MANIFEST_FILE
     {
         tracing::info!(dir = %config.model_dir.display(), "feature model missing; setting it up");
-        lore::features::setup_model(&config.model_dir)?;
+        lore_features::setup_model(&config.model_dir)?;
     }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()

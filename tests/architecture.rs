@@ -12,16 +12,9 @@ use std::path::{Path, PathBuf};
 
 /// Top-level modules by layer, lowest first. A module may import only modules of a lower layer.
 const LAYERS: &[&[&str]] = &[
-    // Libraries that know nothing of the service: the learner, images, the CNN, probability maths,
-    // the metrics registry, the HTTP client.
-    &[
-        "soinn",
-        "vision",
-        "features",
-        "calibration",
-        "telemetry",
-        "client",
-    ],
+    // The metrics registry and the HTTP client. (The libraries that know nothing of the service, the
+    // learner, images, the CNN and probability maths, are crates of their own: the compiler keeps them below.)
+    &["telemetry", "client"],
     // The one error type; the open-set model; the session algorithms' ground; reference learners.
     &["error", "openset", "observe", "baselines"],
     // Teaching sessions (they advise viewpoints) and durable state.

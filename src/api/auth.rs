@@ -365,7 +365,7 @@ mod tests {
         let mut config = crate::config::Config::with_data_dir(&dir.path().join("store"));
         config.access.api_keys = Some(keys);
         let engine =
-            Engine::open_with_features(config, crate::features::synthetic_service(16).unwrap())
+            Engine::open_with_features(config, lore_features::synthetic_service(16).unwrap())
                 .unwrap();
         let router = super::super::http::router(engine.clone());
 

@@ -1224,7 +1224,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let config = crate::config::Config::with_data_dir(dir.path());
         let engine =
-            Engine::open_with_features(config, crate::features::synthetic_service(16).unwrap())
+            Engine::open_with_features(config, lore_features::synthetic_service(16).unwrap())
                 .unwrap();
         let router = router(engine.clone());
 

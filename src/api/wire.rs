@@ -14,9 +14,9 @@ use crate::engine::unknowns::{UnknownPage, UnknownSummary};
 use crate::engine::views::ViewSummary;
 use crate::engine::{existing_label, make_label, CropInput};
 use crate::error::Error;
-use crate::soinn::Label;
-use crate::vision::frame::Region;
-use crate::vision::ImageInput;
+use lore_learner::Label;
+use lore_vision::frame::Region;
+use lore_vision::ImageInput;
 
 /// An image in JSON: a base64 string of a PNG/JPEG file, `{"encoded": base64}`, or raw pixels.
 #[derive(Debug, Deserialize, ToSchema)]
@@ -520,7 +520,7 @@ pub struct OpenTeachJson {
     pub policy: Option<crate::teach::TeachPolicy>,
     /// Augmented copies learned with each kept view; absent: the server's `--teach-augment-copies`.
     #[serde(default)]
-    pub augment: Option<crate::vision::AugmentOptions>,
+    pub augment: Option<lore_vision::AugmentOptions>,
 }
 
 #[derive(Debug, Deserialize, ToSchema)]

@@ -5,7 +5,7 @@
 //! Callers pass whole blocks of work (a matrix against a vector, a full pass over a data set), so the
 //! feature check happens once per block and the inner loops inline into the wide copy.
 
-use crate::soinn::distance::{lane_sum, LANES};
+use lore_learner::kernels::{lane_sum, LANES};
 
 #[inline(always)]
 pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {

@@ -9,7 +9,7 @@
 
 use super::kernels::{affine, axpy, dot, wide};
 use super::{check, OnlineClassifier};
-use crate::soinn::{Label, SoinnError};
+use lore_learner::{Label, SoinnError};
 use std::collections::hash_map::DefaultHasher;
 use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::hash::{Hash, Hasher};

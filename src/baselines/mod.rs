@@ -11,7 +11,7 @@ pub use logreg::LogisticRegression;
 pub use nearest::{NearestClassMean, NearestNeighbour};
 pub use slda::StreamingLda;
 
-use crate::soinn::{Label, Soinn, SoinnConfig, SoinnError};
+use lore_learner::{Label, Soinn, SoinnConfig, SoinnError};
 
 /// A classifier taught one labelled vector at a time, answering categories.
 pub trait OnlineClassifier {

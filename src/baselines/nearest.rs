@@ -2,7 +2,7 @@
 
 use super::kernels::{dot, nearest};
 use super::{check, OnlineClassifier};
-use crate::soinn::{Label, SoinnError};
+use lore_learner::{Label, SoinnError};
 use std::collections::BTreeMap;
 
 /// Running mean per category; predicts the nearest mean (Euclidean).

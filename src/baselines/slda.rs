@@ -12,8 +12,9 @@
 
 use super::kernels::wide;
 use super::{check, OnlineClassifier};
-use crate::soinn::metric::{cholesky_solve, WhitenConfig, WhitenState};
-use crate::soinn::{Label, SoinnError};
+use lore_learner::kernels::cholesky_solve;
+use lore_learner::metric::{WhitenConfig, WhitenState};
+use lore_learner::{Label, SoinnError};
 use std::cell::RefCell;
 
 struct Scores {
@@ -243,7 +244,7 @@ mod tests {
             let (a, b) = (n / (n + 1.0), n / ((n + 1.0) * (n + 1.0)));
             for i in 0..dim {
                 for j in 0..=i {
-                    let t = crate::soinn::metric::tri(i, j);
+                    let t = lore_learner::kernels::tri(i, j);
                     sigma[t] = a * sigma[t] + b * dev[i] * dev[j];
                 }
             }

@@ -10,7 +10,7 @@ use image::RgbImage;
 use serde::Serialize;
 
 use super::stats::Percentiles;
-use crate::features::{FeatureBackend, OrtBackend, RuntimeOptions};
+use lore_features::{FeatureBackend, OrtBackend, RuntimeOptions};
 
 /// Runs timed per batch size; the first few are warm-up and not counted.
 const WARM_UP: usize = 5;
@@ -78,7 +78,7 @@ impl Bare {
         inputs: Vec<RgbImage>,
     ) -> anyhow::Result<Self> {
         anyhow::ensure!(!inputs.is_empty(), "no network inputs for the bare model");
-        let manifest = crate::features::ModelManifest::load(model_dir)?;
+        let manifest = lore_features::ModelManifest::load(model_dir)?;
         let backend = OrtBackend::load(manifest, model_dir, options)?;
         Ok(Self { backend, inputs })
     }

@@ -23,9 +23,9 @@ use anyhow::{bail, Context};
 
 use crate::eval::dataset::{self, Subset};
 use crate::eval::robot::server::{Launcher, Server};
-use crate::features::RuntimeOptions;
-use crate::vision::{self, ImageInput, PrepareOptions};
 use load::{Crop, GrpcRobot, HttpRobot};
+use lore_features::RuntimeOptions;
+use lore_vision::{ImageInput, PrepareOptions};
 use report::{BenchReport, Machine, Phase, ServerStages};
 use stats::{median, Percentiles};
 
@@ -374,13 +374,13 @@ fn network_inputs(queries: &[Crop]) -> anyhow::Result<Vec<image::RgbImage>> {
     let mut inputs = Vec::new();
     for crop in queries.iter().take(16) {
         let image = |b: &Vec<u8>| ImageInput::Encoded(b.clone().into());
-        let decoded = vision::decode_crop(
+        let decoded = lore_vision::decode_crop(
             &image(&crop.rgb),
             crop.depth.as_ref().map(image).as_ref(),
             crop.mask.as_ref().map(image).as_ref(),
             &options.limits,
         )?;
-        let prepared = vision::prepare(&decoded, &options)?;
+        let prepared = lore_vision::prepare(&decoded, &options)?;
         inputs.push(prepared.rgb);
         inputs.extend(prepared.normals);
     }

@@ -7,8 +7,8 @@ use serde::{Deserialize, Serialize};
 use super::learner::Learned;
 use super::perceive::Timings;
 use crate::openset::Answer;
-use crate::soinn::LearnAction;
 use crate::store::unknowns::{StoredPrediction, StoredScore};
+use lore_learner::LearnAction;
 
 pub const DEFAULT_TOP_K: usize = 5;
 pub const MAX_TOP_K: usize = 100;

@@ -58,7 +58,7 @@ pub struct AuditSummary {
 }
 
 /// `category` or `category/instance`, for the audit trail.
-pub fn label_text(label: &crate::soinn::Label) -> String {
+pub fn label_text(label: &lore_learner::Label) -> String {
     match &label.instance {
         Some(i) => format!("{}/{i}", label.category),
         None => label.category.clone(),

@@ -18,16 +18,16 @@
 use serde::Serialize;
 
 use super::Engine;
-use crate::calibration::{
-    fit_temperature, negative_log_likelihood, reliability, softmax_distances, DistanceSample,
-    Reliability, ReliabilityBin, RELIABILITY_BINS,
-};
-pub use crate::calibration::{informative, mistakes};
 use crate::error::{Error, Result};
-use crate::soinn::Label;
 use crate::store::evidence::{AnswerRecord, EvidenceRecord, EvidenceSource};
 use crate::store::learner::TEMPERATURE_KEY;
 use crate::store::migrate::META_TREE;
+use lore_calibration::{
+    fit_temperature, negative_log_likelihood, reliability, softmax_distances, DistanceSample,
+    Reliability, ReliabilityBin, RELIABILITY_BINS,
+};
+pub use lore_calibration::{informative, mistakes};
+use lore_learner::Label;
 
 /// Held-out samples below which `POST /v1/calibration/fit` refuses: fewer say little about a temperature.
 pub const MIN_FIT_EVIDENCE: usize = 20;

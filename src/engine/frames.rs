@@ -11,9 +11,9 @@ use super::perceive::ms;
 use super::recognition::{checked_top_k, NovelCrop};
 use super::Engine;
 use crate::error::{Error, Result};
-use crate::features::Lane;
-use crate::vision::frame::{cut_objects, decode_frame, Region};
-use crate::vision::{self, ImageInput};
+use lore_features::Lane;
+use lore_vision::frame::{cut_objects, decode_frame, Region};
+use lore_vision::ImageInput;
 
 /// Longest caller-chosen id of a frame or box echoed back.
 pub const MAX_ID_CHARS: usize = 256;
@@ -127,7 +127,7 @@ impl Engine {
             let objects = cut_objects(&decoded, &regions, max_objects, &limits)?;
             let cut_ms = ms(t1);
             let t2 = Instant::now();
-            let crops: Vec<&vision::Crop> = objects.iter().map(|o| &o.crop).collect();
+            let crops: Vec<&lore_vision::Crop> = objects.iter().map(|o| &o.crop).collect();
             let prepared = perceiver.prepare_decoded(&crops)?;
             Ok::<_, Error>((objects, prepared, [decode_ms, cut_ms, ms(t2)]))
         })

@@ -16,8 +16,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
 use crate::openset::{OpenSetConfig, OpenSetModel};
-use crate::soinn::{HeldOutSet, Label, Soinn};
 use crate::store::learner::LearnerStore;
+use lore_learner::{HeldOutSet, Label, Soinn};
 
 /// Labels whose views are corrected against the covariance per held-out view: enough for every score and
 /// probability an answer uses, few enough to stay cheap.

@@ -6,7 +6,7 @@
 //! forget, so stores written before a rule existed keep working.
 
 use crate::error::{Error, Result};
-use crate::soinn::Label;
+use lore_learner::Label;
 
 /// Bytes of UTF-8 per category and per instance.
 pub const MAX_LABEL_BYTES: usize = 128;

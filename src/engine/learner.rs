@@ -16,13 +16,13 @@ use tokio::sync::oneshot;
 use super::heldout::{HeldOutModel, OpenSetSettings};
 use crate::error::{Error, Result};
 use crate::fleet::{Member, SideItem};
-use crate::soinn::Label;
-use crate::soinn::{LearnOutcome, Soinn, SoinnConfig, SoinnError};
 use crate::store::audit::AuditNote;
 use crate::store::fleet::FleetRecord;
 use crate::store::learner::{Alongside, FleetWrite, JournalEntry, LearnerStore, NewView};
 use crate::store::views::{StoredView, ViewCrops};
 use crate::telemetry::{metrics, LearnerStep};
+use lore_learner::Label;
+use lore_learner::{LearnOutcome, Soinn, SoinnConfig, SoinnError};
 
 /// Commands queued for the writer beyond this are refused with `overloaded`.
 const QUEUE_DEPTH: usize = 256;

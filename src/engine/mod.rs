@@ -29,13 +29,13 @@ use std::time::Instant;
 
 use crate::config::{Backend, Config};
 use crate::error::{Error, Result};
-use crate::features::{
-    fused_dim, FeatureService, Lane, ModelManifest, OrtBackend, RuntimeOptions, ServiceConfig,
-};
 use crate::store::counters::ServiceCounters;
 use crate::store::learner::LearnerStore;
 use crate::store::Store;
-use crate::vision::Limits;
+use lore_features::{
+    fused_dim, FeatureService, Lane, ModelManifest, OrtBackend, RuntimeOptions, ServiceConfig,
+};
+use lore_vision::Limits;
 use observe::ObservationEntry;
 use sessions::{SessionMemory, Sessions};
 
@@ -92,12 +92,12 @@ struct Inner {
 pub fn start_features(config: &Config) -> Result<FeatureService> {
     let manifest_path = config.model_dir.join(&config.model_manifest);
     let text = std::fs::read_to_string(&manifest_path).map_err(|_| {
-        Error::from(crate::features::FeatureError::ModelMissing {
+        Error::from(lore_features::FeatureError::ModelMissing {
             path: manifest_path.clone(),
         })
     })?;
     let manifest = ModelManifest::from_json(&text).map_err(|source| {
-        Error::from(crate::features::FeatureError::Manifest {
+        Error::from(lore_features::FeatureError::Manifest {
             path: manifest_path.clone(),
             source,
         })
@@ -117,7 +117,7 @@ pub fn start_features(config: &Config) -> Result<FeatureService> {
             FeatureService::start(backend, service_config)
         }
         Backend::Candle => {
-            let backend = crate::features::candle::CandleBackend::load(manifest, &config.model_dir)
+            let backend = lore_features::candle::CandleBackend::load(manifest, &config.model_dir)
                 .map_err(Error::from)?;
             FeatureService::start(backend, service_config)
         }
@@ -430,7 +430,7 @@ pub fn limits(config: &Config) -> Limits {
 /// The fused vector of one crop without a store or server (`lore embed`).
 pub fn embed_offline(
     model_dir: &std::path::Path,
-    fusion: crate::features::Fusion,
+    fusion: lore_features::Fusion,
     crop: &CropInput,
 ) -> Result<Vec<f32>> {
     let mut config = Config::with_data_dir(std::path::Path::new("."));
@@ -443,10 +443,10 @@ pub fn embed_offline(
     Ok(vector)
 }
 
-pub fn fusion_name(fusion: crate::features::Fusion) -> &'static str {
+pub fn fusion_name(fusion: lore_features::Fusion) -> &'static str {
     match fusion {
-        crate::features::Fusion::Average => "average",
-        crate::features::Fusion::Concat => "concat",
+        lore_features::Fusion::Average => "average",
+        lore_features::Fusion::Concat => "concat",
     }
 }
 

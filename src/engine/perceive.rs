@@ -6,11 +6,10 @@ use std::time::Instant;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
-use crate::features::{fuse, FeatureService, Fusion, Lane};
 use crate::store::views::StoredImage;
-use crate::vision::{
-    self, augment_copies, AugmentOptions, ImageInput, Limits, PrepareOptions, PrepareReport,
-    Prepared,
+use lore_features::{fuse, FeatureService, Fusion, Lane};
+use lore_vision::{
+    augment_copies, AugmentOptions, ImageInput, Limits, PrepareOptions, PrepareReport, Prepared,
 };
 
 /// One RGB-D crop as a client sent it.
@@ -23,7 +22,7 @@ pub struct CropInput {
 
 impl CropInput {
     /// A decoded crop (one cut from a frame) as lossless PNG files, as a client would have posted it.
-    pub fn png(crop: &vision::Crop) -> Result<Self> {
+    pub fn png(crop: &lore_vision::Crop) -> Result<Self> {
         fn encode(image: image::DynamicImage) -> Result<ImageInput> {
             let mut out = Vec::new();
             image
@@ -138,13 +137,14 @@ impl Perceiver {
 
     /// Preprocessing of crops already decoded (cut out of a frame), the CPU-bound half: call off the async
     /// workers. Returns each crop's network inputs and preprocessing time.
-    pub fn prepare_decoded(&self, crops: &[&vision::Crop]) -> Result<Vec<(Prepared, f64)>> {
-        let prepare = |crops: &[&vision::Crop]| -> Result<Vec<(Prepared, f64)>> {
+    pub fn prepare_decoded(&self, crops: &[&lore_vision::Crop]) -> Result<Vec<(Prepared, f64)>> {
+        let prepare = |crops: &[&lore_vision::Crop]| -> Result<Vec<(Prepared, f64)>> {
             crops
                 .iter()
                 .map(|crop| {
                     let t = Instant::now();
-                    let prepared = vision::prepare(crop, &self.options).map_err(Error::from)?;
+                    let prepared =
+                        lore_vision::prepare(crop, &self.options).map_err(Error::from)?;
                     Ok((prepared, ms(t)))
                 })
                 .collect()
@@ -206,7 +206,7 @@ impl Perceiver {
     /// Decoding and preprocessing, the CPU-bound half (call off the async workers).
     pub fn prepare(&self, crop: &CropInput) -> Result<(Prepared, f64, f64)> {
         let t0 = Instant::now();
-        let decoded = vision::decode_crop(
+        let decoded = lore_vision::decode_crop(
             &crop.rgb,
             crop.depth.as_ref(),
             crop.mask.as_ref(),
@@ -215,11 +215,11 @@ impl Perceiver {
         .map_err(Error::from)?;
         let decode_ms = ms(t0);
         let t1 = Instant::now();
-        let prepared = vision::prepare(&decoded, &self.options).map_err(Error::from)?;
+        let prepared = lore_vision::prepare(&decoded, &self.options).map_err(Error::from)?;
         Ok((prepared, decode_ms, ms(t1)))
     }
 
-    fn fuse(&self, embeddings: &[crate::features::Embedding]) -> Result<Vec<f32>> {
+    fn fuse(&self, embeddings: &[lore_features::Embedding]) -> Result<Vec<f32>> {
         let rgb = embeddings
             .first()
             .ok_or_else(|| Error::Model("the model returned no output".into()))?;
@@ -280,7 +280,7 @@ impl Perceiver {
         augment: &AugmentOptions,
         seed: u64,
     ) -> Result<Vec<Vec<image::RgbImage>>> {
-        let decoded = vision::decode_crop(
+        let decoded = lore_vision::decode_crop(
             &crop.rgb,
             crop.depth.as_ref(),
             crop.mask.as_ref(),
@@ -291,7 +291,7 @@ impl Perceiver {
         copies
             .iter()
             .map(|c| {
-                let prepared = vision::prepare(c, &self.options).map_err(Error::from)?;
+                let prepared = lore_vision::prepare(c, &self.options).map_err(Error::from)?;
                 Ok(network_inputs(prepared).0)
             })
             .collect()
@@ -342,7 +342,7 @@ impl Perceiver {
     /// Fuses the network outputs; `stage_ms` is decode, preprocess and feature time.
     fn finish(
         &self,
-        embeddings: &[crate::features::Embedding],
+        embeddings: &[lore_features::Embedding],
         report: PrepareReport,
         stage_ms: [f64; 3],
         started: Instant,

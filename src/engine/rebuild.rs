@@ -7,10 +7,10 @@ use super::perceive::{CropInput, Perceiver};
 use super::{fusion_name, limits, start_features};
 use crate::config::Config;
 use crate::error::{Error, Result};
-use crate::features::fused_dim;
 use crate::store::learner::LearnerStore;
 use crate::store::views::{StoredView, ViewSource};
 use crate::store::Store;
+use lore_features::fused_dim;
 
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct RebuildReport {

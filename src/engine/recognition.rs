@@ -7,8 +7,8 @@ use super::learner::{validate_label, Forgotten, LearnItem};
 use super::perceive::{ms, step_names, CropInput};
 use super::Engine;
 use crate::error::{Error, Result};
-use crate::soinn::Label;
 use crate::store::views::{StoredView, ViewSource};
+use lore_learner::Label;
 
 /// A label to learn, from the wire: trims nothing, treats an empty instance as "none given", and refuses
 /// what [`validate_label`] refuses.
@@ -57,7 +57,7 @@ pub(super) enum NovelCrop {
     /// The crop as the client posted it.
     Posted(CropInput),
     /// A crop cut from a frame, kept as the PNG files a client would have posted.
-    Cut(crate::vision::Crop),
+    Cut(lore_vision::Crop),
 }
 
 impl NovelCrop {

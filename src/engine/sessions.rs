@@ -10,7 +10,7 @@ use parking_lot::Mutex;
 
 use super::perceive::CropInput;
 use crate::error::{Error, Result};
-use crate::vision::ImageInput;
+use lore_vision::ImageInput;
 
 struct Entry<T> {
     session: Arc<Mutex<T>>,

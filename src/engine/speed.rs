@@ -5,8 +5,8 @@
 use std::time::Duration;
 
 use super::perceive::Timings;
-use crate::features::InferenceObserver;
 use crate::telemetry::{metrics, Stage};
+use lore_features::InferenceObserver;
 
 fn seconds(ms: f64) -> Duration {
     Duration::try_from_secs_f64(ms / 1000.0).unwrap_or_default()

@@ -122,7 +122,7 @@ pub(super) fn gauges(engine: &Engine) -> Gauges {
 /// Nodes, inputs and stored views of every label the learner or the view store knows.
 pub(super) fn per_label(
     engine: &Engine,
-    learner_stats: &crate::soinn::SoinnStats,
+    learner_stats: &lore_learner::SoinnStats,
 ) -> BTreeMap<LabelKey, ClassStorage> {
     let mut per_class: BTreeMap<LabelKey, ClassStorage> = learner_stats
         .classes

@@ -25,10 +25,10 @@ use super::sessions::{self, Held};
 use super::Engine;
 use crate::error::{Error, Result};
 use crate::observe::Viewpoint;
-use crate::soinn::{Label, Soinn};
 use crate::store::views::{StoredView, ViewSource};
 use crate::teach::{SessionState, TeachError, TeachPolicy, TeachReport, TeachSession};
-use crate::vision::AugmentOptions;
+use lore_learner::{Label, Soinn};
+use lore_vision::AugmentOptions;
 
 /// Stored views of other classes sampled to measure how much a session disturbs them.
 const PROBE_SIZE: usize = 200;
@@ -173,7 +173,7 @@ fn view_augment_seed(server_seed: u64, session: &str, order: usize) -> u64 {
     let h = session.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
         (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
     });
-    crate::vision::augment::copy_seed(server_seed ^ h, order)
+    lore_vision::augment::copy_seed(server_seed ^ h, order)
 }
 
 impl Engine {

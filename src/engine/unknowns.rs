@@ -14,7 +14,6 @@ use super::learner::{validate_label, LearnItem};
 use super::perceive::CropInput;
 use super::Engine;
 use crate::error::{Error, Result};
-use crate::soinn::Label;
 use crate::store::counters::{CORRECTIONS_KEY, PREFIX_CORRECTED, UNKNOWNS_LABELLED};
 use crate::store::evidence::EvidenceSource;
 use crate::store::learner::Alongside;
@@ -22,6 +21,7 @@ use crate::store::unknowns::{
     not_found, Queued, StoredPrediction, UnknownCrop, UnknownMeta, UnknownSource, UnknownStore,
 };
 use crate::store::views::{StoredView, ViewSource};
+use lore_learner::Label;
 
 pub const DEFAULT_PAGE: usize = 50;
 pub const MAX_PAGE: usize = 500;

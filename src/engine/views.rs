@@ -5,7 +5,6 @@ use serde::Serialize;
 use super::Engine;
 use crate::error::{Error, Result};
 use crate::store::views::ViewSource;
-use crate::vision;
 
 /// Side of the thumbnails served for stored views.
 const THUMBNAIL_SIDE: u32 = 96;
@@ -69,10 +68,10 @@ impl Engine {
 /// A PNG, at most [`THUMBNAIL_SIDE`] on a side, of a crop's RGB image as it was stored.
 pub fn thumbnail_png(
     rgb: &crate::store::views::StoredImage,
-    limits: &vision::Limits,
+    limits: &lore_vision::Limits,
     what: &str,
 ) -> Result<Vec<u8>> {
-    let rgb = vision::decode_rgb(&rgb.to_input(), limits)
+    let rgb = lore_vision::decode_rgb(&rgb.to_input(), limits)
         .map_err(|e| Error::Storage(format!("{what} no longer decodes: {e}")))?;
     let thumbnail = image::imageops::thumbnail(&rgb, THUMBNAIL_SIDE, THUMBNAIL_SIDE);
     let mut png = Vec::new();

@@ -19,7 +19,7 @@ use sha2::{Digest, Sha256};
 
 use super::dataset::View;
 use crate::engine::{CropInput, Perceiver};
-use crate::vision::ImageInput;
+use lore_vision::ImageInput;
 
 /// Preprocessing of a view before the CNN.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, clap::ValueEnum)]

@@ -2,7 +2,7 @@
 //! the temperature.
 //!
 //! The probability of a class is `softmax(−distance / T)` over the distances of a view to each
-//! class's nearest node, as the service computes it ([`crate::calibration`]). In
+//! class's nearest node, as the service computes it ([`lore_calibration`]). In
 //! each `loo` run the test views are the held-out instances; `T` is fitted (minimum negative
 //! log-likelihood) on a nested split of the *training* data, one further instance per category held
 //! out of a second network taught the rest, so the test views never influence their own
@@ -14,12 +14,12 @@ use serde::Serialize;
 
 use super::cache::Preprocess;
 use super::protocols::Modality;
-use crate::calibration::{
+use crate::config::DEFAULT_TEMPERATURE;
+use crate::engine::calibration::{mistakes, MIN_FIT_MISTAKES};
+use lore_calibration::{
     fit_temperature, negative_log_likelihood, reliability, softmax_distances, DistanceSample,
     Reliability, RELIABILITY_BINS,
 };
-use crate::config::DEFAULT_TEMPERATURE;
-use crate::engine::calibration::{mistakes, MIN_FIT_MISTAKES};
 
 /// Calibration of one preprocessing × protocol × modality, pooled over runs.
 #[derive(Debug, Clone, Serialize)]

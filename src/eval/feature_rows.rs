@@ -5,7 +5,7 @@
 
 use super::split::{teaching_order, InstanceGroups};
 use crate::baselines::OnlineClassifier;
-use crate::soinn::{Label, SoinnError};
+use lore_learner::{Label, SoinnError};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};

@@ -193,7 +193,7 @@ pub fn evaluate(args: &EvalArgs, progress: bool) -> anyhow::Result<Report> {
             manifest_path.display()
         )
     })?;
-    let manifest = crate::features::ModelManifest::from_json(&manifest_text)
+    let manifest = lore_features::ModelManifest::from_json(&manifest_text)
         .with_context(|| format!("reading {}", manifest_path.display()))?;
     let mut cache = FeatureCache::open(&args.cache_dir, &manifest.id)?;
     let params = LearnerParams {

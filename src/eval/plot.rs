@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use super::protocols::{LearnerKind, SplitKind};
 use super::report::{learner_label, Report};
-use crate::calibration::Reliability;
+use lore_calibration::Reliability;
 
 pub(crate) const W: f64 = 720.0;
 pub(crate) const H: f64 = 440.0;

@@ -24,9 +24,9 @@ use crate::baselines::{
     LabelLevel, LogisticRegression, NearestClassMean, NearestNeighbour, OnlineClassifier,
     SoinnLearner, StreamingLda,
 };
-use crate::calibration::DistanceSample;
-use crate::features::{fuse, l2_normalise, Fusion};
-use crate::soinn::{Label, SoinnConfig};
+use lore_calibration::DistanceSample;
+use lore_features::{fuse, l2_normalise, Fusion};
+use lore_learner::{Label, SoinnConfig};
 
 /// How views are split into training and test sets.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]

@@ -152,7 +152,7 @@ impl Report {
              than {} mistakes keeps the default T = {}); {} equal-width bins.\n",
             crate::engine::calibration::MIN_FIT_MISTAKES,
             crate::config::DEFAULT_TEMPERATURE,
-            crate::calibration::RELIABILITY_BINS
+            lore_calibration::RELIABILITY_BINS
         );
         let _ = writeln!(
             o,
@@ -194,7 +194,7 @@ impl Report {
             );
             let _ = writeln!(o, "| confidence | T = 1 | fitted T |");
             let _ = writeln!(o, "|---|---|---|");
-            let cell = |b: &crate::calibration::ReliabilityBin| {
+            let cell = |b: &lore_calibration::ReliabilityBin| {
                 if b.count == 0 {
                     "–".to_string()
                 } else {

@@ -3,7 +3,7 @@
 
 use sha2::{Digest, Sha256};
 
-use crate::soinn::Snapshot;
+use lore_learner::Snapshot;
 
 pub fn state_hash(snapshot: &Snapshot) -> String {
     let mut hasher = Sha256::new();

@@ -21,7 +21,7 @@
 //! `entropy_threshold`, or `max_views` views were taken.
 
 use super::viewpoints::{StepRule, ViewSphere, Viewpoint};
-use crate::soinn::{ClassProbabilities, Label};
+use lore_learner::{ClassProbabilities, Label};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 

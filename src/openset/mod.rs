@@ -2,7 +2,7 @@
 //! all set from what the network has learned.
 //!
 //! A robot meets three situations: a new view of an object it knows, a new object of a category it knows,
-//! and a category it has never seen. The held-out samples of [`crate::soinn::HeldOutSet`] stand for all
+//! and a category it has never seen. The held-out samples of [`lore_learner::HeldOutSet`] stand for all
 //! three: a learned view scored without itself, without its whole instance label, and (leaving out every
 //! label of its category) without its category. From them this module fits, per level:
 //!
@@ -36,8 +36,8 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use crate::calibration::{self, fit_temperature, DistanceSample};
-use crate::soinn::{HeldOut, HeldOutSet, Label};
+use lore_calibration::{fit_temperature, DistanceSample};
+use lore_learner::{HeldOut, HeldOutSet, Label};
 
 /// Settings of the held-out fit.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -235,10 +235,10 @@ impl Level {
     fn fit_temperature(&mut self, samples: &[DistanceSample], fallback: f32) {
         let samples: Vec<DistanceSample> = samples
             .iter()
-            .filter(|s| calibration::informative(s))
+            .filter(|s| lore_calibration::informative(s))
             .cloned()
             .collect();
-        let mistakes = calibration::mistakes(&samples);
+        let mistakes = lore_calibration::mistakes(&samples);
         let n = samples.len();
         let fitted = (n >= MIN_FIT_SAMPLES)
             .then(|| {
@@ -248,7 +248,7 @@ impl Level {
                     // Laplace's rule of succession: `n − mistakes` right of `n` says the next is right
                     // with probability `(n − mistakes + 1)/(n + 2)`.
                     let accuracy = (n - mistakes + 1) as f64 / (n + 2) as f64;
-                    calibration::temperature_for_accuracy(&samples, accuracy)
+                    lore_calibration::temperature_for_accuracy(&samples, accuracy)
                 }
             })
             .filter(|t| t.is_finite() && *t > 0.0);
@@ -872,7 +872,7 @@ fn scales(groups: &mut BTreeMap<String, Vec<f32>>, q: f32) -> BTreeMap<String, f
 }
 
 fn softmax(distances: &[f32], temperature: f32) -> Vec<f64> {
-    calibration::log_softmax_distances(distances, temperature)
+    lore_calibration::log_softmax_distances(distances, temperature)
         .into_iter()
         .map(f64::exp)
         .collect()

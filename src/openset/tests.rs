@@ -1,5 +1,5 @@
 use super::*;
-use crate::soinn::HeldOut;
+use lore_learner::HeldOut;
 
 fn label(c: &str, i: &str) -> Label {
     Label::instance(c, i)

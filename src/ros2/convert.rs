@@ -4,8 +4,8 @@
 use image::{Luma, Rgb, RgbImage};
 
 use crate::api::grpc::pb;
-use crate::vision::frame::Region;
-use crate::vision::DepthImage;
+use lore_vision::frame::Region;
+use lore_vision::DepthImage;
 
 use super::msgs::{
     BoundingBox2D, Detection2D, Detection2DArray, Header, ObjectHypothesis,

@@ -13,7 +13,7 @@ use ros2_client::{
 };
 
 use crate::client::TlsFiles;
-use crate::vision::frame::Region;
+use lore_vision::frame::Region;
 
 use super::msgs::{
     Detection2DArray, EndSessionRequest, EndSessionResponse, Header, Image, ObservationBelief,

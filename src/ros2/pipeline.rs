@@ -10,8 +10,8 @@ use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity
 
 use crate::api::grpc::{pb, RecognitionClient};
 use crate::client::TlsFiles;
-use crate::vision::frame::{cut_objects, Frame, Region};
-use crate::vision::{Crop, DepthImage, Limits};
+use lore_vision::frame::{cut_objects, Frame, Region};
+use lore_vision::{Crop, DepthImage, Limits};
 
 use super::convert::{self, detection_id, region};
 use super::msgs::{Detection2DArray, Image};

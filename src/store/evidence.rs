@@ -12,8 +12,8 @@ use serde::{Deserialize, Serialize};
 
 use super::views::{decode, key_id};
 use super::Store;
-use crate::calibration::DistanceSample;
 use crate::error::Result;
+use lore_calibration::DistanceSample;
 
 pub const EVIDENCE_TREE: &str = "calibration_evidence";
 

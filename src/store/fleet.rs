@@ -12,7 +12,7 @@ use super::journal::JournalEntry;
 use super::views::{decode, encode, ViewRecord};
 use super::Store;
 use crate::error::Result;
-use crate::soinn::Snapshot;
+use lore_learner::Snapshot;
 
 pub const FLEET_TREE: &str = "fleet";
 

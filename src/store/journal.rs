@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::soinn::Label;
+use lore_learner::Label;
 
 /// One learner mutation, in the order it was applied.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

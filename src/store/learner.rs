@@ -18,7 +18,7 @@ use super::views::{
 };
 use super::Store;
 use crate::error::{Error, Result};
-use crate::soinn::{GlobalState, NodeId, NodeRecord, Snapshot, WhitenState};
+use lore_learner::{GlobalState, NodeId, NodeRecord, Snapshot, WhitenState};
 
 const GLOBAL_TREE: &str = "learner_global";
 const NODES_TREE: &str = "learner_nodes";

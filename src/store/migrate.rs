@@ -246,7 +246,7 @@ mod tests {
         use crate::store::views::{encode, view_key, StoredImage, StoredView, ViewSource};
         #[derive(serde::Serialize)]
         struct MetaOfSchema3 {
-            label: crate::soinn::Label,
+            label: lore_learner::Label,
             source: ViewSource,
             bytes: u64,
             created_at: u64,
@@ -259,7 +259,7 @@ mod tests {
             let metas = db.open_tree(super::super::views::VIEW_META_TREE).unwrap();
             for (id, depth) in [(1u64, true), (2, false)] {
                 let view = StoredView {
-                    label: crate::soinn::Label::instance("cup", "a"),
+                    label: lore_learner::Label::instance("cup", "a"),
                     source: ViewSource::Example,
                     rgb: StoredImage::Encoded(vec![1, 2, 3]),
                     depth: depth.then(|| StoredImage::Encoded(vec![4, 5])),

@@ -329,9 +329,9 @@ impl UnknownStore {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::soinn::Label;
     use crate::store::learner::{Alongside, JournalEntry, LearnerStore, NewView};
     use crate::store::views::{StoredView, ViewSource};
+    use lore_learner::Label;
 
     fn meta() -> UnknownMeta {
         UnknownMeta {

@@ -4,8 +4,8 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::soinn::Label;
-use crate::vision::ImageInput;
+use lore_learner::Label;
+use lore_vision::ImageInput;
 
 pub const VIEWS_TREE: &str = "views";
 pub const VIEW_META_TREE: &str = "view_meta";
@@ -87,7 +87,7 @@ pub enum ViewSource {
     TeachAugmented {
         session: String,
         order: u32,
-        augment: crate::vision::AugmentOptions,
+        augment: lore_vision::AugmentOptions,
         seed: u64,
     },
     /// A queued unknown a tutor labelled.

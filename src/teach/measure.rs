@@ -8,7 +8,7 @@
 //! one exact scan of the other labels' rows per vector); each step then only
 //! scans the taught label's own nodes, which are few.
 
-use crate::soinn::{Label, Metric, Soinn, SoinnError};
+use lore_learner::{Label, Metric, Soinn, SoinnError};
 
 /// Nearest-node distances of one vector to everything except the taught label.
 #[derive(Debug, Clone)]
@@ -227,7 +227,7 @@ mod tests {
     /// exact per-label distances.
     #[test]
     fn fixed_distances_are_the_networks() {
-        use crate::soinn::SoinnConfig;
+        use lore_learner::SoinnConfig;
         let dim = 37;
         let vector = |seed: usize| -> Vec<f32> {
             (0..dim)

@@ -21,7 +21,7 @@ pub mod session;
 pub use policy::{Selection, StopRule, TeachPolicy};
 pub use session::{CommitPlan, CurvePoint, SessionState, TeachReport, TeachSession, TeachingStop};
 
-use crate::soinn::SoinnError;
+use lore_learner::SoinnError;
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum TeachError {

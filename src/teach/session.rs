@@ -15,7 +15,7 @@ use super::measure::Measure;
 use super::policy::{Selection, StopRule, TeachPolicy};
 use super::TeachError;
 use crate::observe::{StepRule, ViewSphere, Viewpoint};
-use crate::soinn::{Label, Soinn};
+use lore_learner::{Label, Soinn};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
@@ -152,7 +152,7 @@ impl TeachSession {
                 .as_deref()
                 .is_some_and(|i| i.trim().is_empty())
         {
-            return Err(TeachError::Network(crate::soinn::SoinnError::EmptyLabel));
+            return Err(TeachError::Network(lore_learner::SoinnError::EmptyLabel));
         }
         Ok(Self {
             label,
@@ -512,7 +512,7 @@ impl TeachSession {
 }
 
 fn check_vector(v: &[f32], dim: usize) -> Result<(), TeachError> {
-    use crate::soinn::SoinnError;
+    use lore_learner::SoinnError;
     if v.len() != dim || dim == 0 {
         return Err(TeachError::Network(SoinnError::DimensionMismatch {
             expected: dim,

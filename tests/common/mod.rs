@@ -251,7 +251,7 @@ pub fn eth80_feature_cache() -> Option<PathBuf> {
 }
 
 fn extract_eth80(root: &Path, out: &Path) {
-    use lore::features::{l2_normalise, FeatureBackend, FeatureService, OrtBackend, ServiceConfig};
+    use lore_features::{l2_normalise, FeatureBackend, FeatureService, OrtBackend, ServiceConfig};
     let model_dir = model_dir();
     let backend = OrtBackend::open(&model_dir).unwrap_or_else(|e| {
         panic!(

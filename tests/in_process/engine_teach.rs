@@ -4,7 +4,7 @@
 use lore::error::Error;
 use lore::store::views::ViewSource;
 use lore::teach::{SessionState, TeachPolicy};
-use lore::vision::AugmentOptions;
+use lore_vision::AugmentOptions;
 
 use crate::support::*;
 

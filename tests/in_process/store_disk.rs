@@ -2,7 +2,7 @@
 //! compacting leave on disk.
 
 use lore::engine::{CropInput, Engine};
-use lore::vision::ImageInput;
+use lore_vision::ImageInput;
 
 use crate::support::{self, crop, label};
 
@@ -299,7 +299,7 @@ async fn a_missing_crop_file_is_a_storage_error_naming_the_view() {
             .join(format!("{id:016x}.bin")),
     )
     .expect("removed");
-    let features = lore::features::synthetic_service(64).expect("synthetic");
+    let features = lore_features::synthetic_service(64).expect("synthetic");
     let err = match Engine::open_with_features(support::config(dir.path(), |_| {}), features) {
         Ok(engine) => engine
             .view_thumbnail(id)

@@ -16,9 +16,9 @@ use lore::config::Config;
 use lore::engine::{CropInput, Engine};
 
 use crate::support::crop as view;
-use lore::features::synthetic_service;
-use lore::soinn::Label;
 use lore::store::migrate::{latest_version, META_TREE, SCHEMA_VERSION_KEY};
+use lore_features::synthetic_service;
+use lore_learner::Label;
 use serde::{Deserialize, Serialize};
 
 const FEATURE_DIM: usize = 64;

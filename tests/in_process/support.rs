@@ -5,9 +5,9 @@ use std::ops::Deref;
 
 use lore::config::Config;
 use lore::engine::{CropInput, Engine};
-use lore::features::synthetic_service;
-use lore::soinn::Label;
-use lore::vision::ImageInput;
+use lore_features::synthetic_service;
+use lore_learner::Label;
+use lore_vision::ImageInput;
 
 pub const SIDE: u32 = 64;
 /// Side of the PNGs served for stored and queued crops (square crops are scaled to it).

@@ -11,8 +11,8 @@ use crate::common;
 use common::{argmax, cosine, data, load_square, model_dir, softmax};
 
 use image::RgbImage;
-use lore::features::candle::CandleBackend;
-use lore::features::{
+use lore_features::candle::CandleBackend;
+use lore_features::{
     find_onnxruntime_library, Embedding, FeatureBackend, FeatureError, FeatureService,
     ModelManifest, OrtBackend, ServiceConfig,
 };

@@ -14,7 +14,7 @@ use std::sync::mpsc;
 use std::time::Duration;
 
 use image::RgbImage;
-use lore::features::{
+use lore_features::{
     setup_model, Embedding, FeatureBackend, FeatureError, FeatureService, ModelManifest,
     Normalisation, OrtBackend, ServiceConfig,
 };

@@ -1,9 +1,9 @@
 //! The learner's durability: journal plus checkpoints on a real sled store reproduce the network exactly.
 
 use lore::engine::learner::{LearnItem, Learner};
-use lore::soinn::{Label, SoinnConfig};
 use lore::store::learner::LearnerStore;
 use lore::store::Store;
+use lore_learner::{Label, SoinnConfig};
 use rand::{Rng, SeedableRng};
 
 const DIM: usize = 24;

@@ -3,8 +3,8 @@
 
 use std::path::{Path, PathBuf};
 
-use lore::vision::depth::{self, ForegroundRule};
-use lore::vision::{decode_crop, prepare, ImageInput, Limits, MaskSource, PrepareOptions};
+use lore_vision::depth::{self, ForegroundRule};
+use lore_vision::{decode_crop, prepare, ImageInput, Limits, MaskSource, PrepareOptions};
 
 fn data_root() -> PathBuf {
     std::env::var_os("LORE_SHARED_DATA")
@@ -153,7 +153,7 @@ fn every_washington_frame_goes_through_the_pipeline() {
 fn regenerate_doc_images() {
     use image::imageops::{self, FilterType};
     use image::{DynamicImage, RgbImage};
-    use lore::vision::prepare_with_intermediates;
+    use lore_vision::prepare_with_intermediates;
 
     const TILE: u32 = 80;
     let root = data_root();

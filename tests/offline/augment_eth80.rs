@@ -16,10 +16,8 @@ use std::time::Instant;
 use image::{GrayImage, RgbImage};
 use lore::baselines::{LabelLevel, OnlineClassifier, SoinnLearner, StreamingLda};
 use lore::eval::feature_rows::{load_feature_cache, split, FeatureRow};
-use lore::soinn::{Label, SoinnConfig};
-use lore::vision::augment::{
-    augment_rgb, copy_seed, replace_background, shift_lab, AugmentOptions,
-};
+use lore_learner::{Label, SoinnConfig};
+use lore_vision::augment::{augment_rgb, copy_seed, replace_background, shift_lab, AugmentOptions};
 use rand::{Rng, SeedableRng};
 
 const DIM: usize = 1280;
@@ -62,7 +60,7 @@ fn augmented_features(
     domain: u64,
     make: &dyn Fn(&RgbImage, &GrayImage, u64) -> RgbImage,
 ) -> (Vec<f32>, Option<f64>) {
-    use lore::features::{l2_normalise, FeatureBackend, FeatureService, OrtBackend, ServiceConfig};
+    use lore_features::{l2_normalise, FeatureBackend, FeatureService, OrtBackend, ServiceConfig};
     let path = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
     if let Ok(bytes) = std::fs::read(&path) {
         if bytes.len() == meta.len() * copies * DIM * 4 {

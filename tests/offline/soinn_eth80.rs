@@ -11,7 +11,7 @@ use crate::common;
 
 use lore::baselines::{LabelLevel, OnlineClassifier, SoinnLearner, StreamingLda};
 use lore::eval::feature_rows::{evaluate, load_feature_cache};
-use lore::soinn::{Metric, SoinnConfig};
+use lore_learner::{Metric, SoinnConfig};
 
 const DIM: usize = 1280;
 

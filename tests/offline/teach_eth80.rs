@@ -137,8 +137,8 @@ fn sessions_keep_few_views_and_nearly_all_accuracy() {
 /// before the views run out, and keeps fewer views than it captured.
 #[test]
 fn a_hundred_view_session_stops_on_its_own() {
-    use lore::soinn::{Label, Soinn, SoinnConfig};
     use lore::teach::TeachSession;
+    use lore_learner::{Label, Soinn, SoinnConfig};
     let Some((features, labels)) = load() else {
         return;
     };

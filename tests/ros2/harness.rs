@@ -13,8 +13,8 @@ use lore::api::grpc::{pb, RecognitionClient};
 use lore::ros2::msgs::{
     BoundingBox2D, Detection2D, Detection2DArray, Header, Image, Point2D, Pose2D, Time,
 };
-use lore::vision::frame::Region;
-use lore::vision::DepthImage;
+use lore_vision::frame::Region;
+use lore_vision::DepthImage;
 use ros2_client::{
     Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, QosProfile,
 };

@@ -17,10 +17,10 @@ use crate::engine::{
 };
 use crate::error::Error;
 use crate::observe::{BeliefReport, ObservationStop, ObservePolicy, StepRule, Viewpoint};
-use crate::soinn::Label;
 use crate::teach::{Selection, StopRule, TeachPolicy, TeachReport};
-use crate::vision::frame::Region;
-use crate::vision::{AugmentOptions, ImageInput};
+use lore_learner::Label;
+use lore_vision::frame::Region;
+use lore_vision::{AugmentOptions, ImageInput};
 
 // --- requests ---------------------------------------------------------------------------------------------
 
@@ -474,7 +474,7 @@ impl From<StatsReport> for pb::Stats {
     }
 }
 
-fn bins(bins: &[crate::calibration::ReliabilityBin]) -> Vec<pb::ReliabilityBin> {
+fn bins(bins: &[lore_calibration::ReliabilityBin]) -> Vec<pb::ReliabilityBin> {
     bins.iter()
         .map(|b| pb::ReliabilityBin {
             lower: f64::from(b.lower),

@@ -10,7 +10,7 @@
 //!   sequences), and RGB only against RGB-D with masks, both ways;
 //! - ETH-80 (Leibe & Schiele 2003): learned with masks and asked without, and the reverse;
 //! - COIL-100 (Nene, Nayar & Murase 1996): learned plain, asked relit and in front of other
-//!   backgrounds (copies made by the server's own augmentation, `crate::vision::augment`).
+//!   backgrounds (copies made by the server's own augmentation, `lore_vision::augment`).
 
 use std::collections::BTreeSet;
 use std::io::Cursor;
@@ -27,7 +27,7 @@ use super::metrics::{rate, ratio};
 use super::split::{self, Layout};
 use super::Ctx;
 use crate::eval::View;
-use crate::vision::augment::{augment_rgb, copy_seed, AugmentOptions};
+use lore_vision::augment::{augment_rgb, copy_seed, AugmentOptions};
 
 /// Crops learned per object from the learned camera height (RGB-D Object Dataset).
 pub const HEIGHT_LEARNED: usize = 12;

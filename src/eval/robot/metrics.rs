@@ -3,8 +3,8 @@
 
 use serde::Serialize;
 
-use crate::calibration::{reliability, Reliability, RELIABILITY_BINS};
 use crate::eval::protocols;
+use lore_calibration::{reliability, Reliability, RELIABILITY_BINS};
 
 /// Mean and sample standard deviation over runs; `None` figures (a field the server did not send)
 /// are left out and counted.

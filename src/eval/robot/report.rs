@@ -18,8 +18,8 @@ use super::split::Layout;
 use super::stability::StabilityRun;
 use super::teach::TeachRun;
 use super::RobotProtocol;
-use crate::calibration::RELIABILITY_BINS;
 use crate::eval::dataset::Summary;
+use lore_calibration::RELIABILITY_BINS;
 
 /// Points kept of a pooled ROC curve.
 const ROC_POINTS: usize = 200;

@@ -69,7 +69,7 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<SessionsReport> {
     let mut config = crate::config::Config::with_data_dir(&args.cache_dir);
     config.model_dir = args.model_dir.clone();
     config.learner_config = args.learner_config.clone();
-    let manifest = crate::features::ModelManifest::from_json(
+    let manifest = lore_features::ModelManifest::from_json(
         &std::fs::read_to_string(config.model_dir.join(&config.model_manifest))
             .context("feature model manifest missing: run `lore setup-model`")?,
     )?;

@@ -7,15 +7,15 @@
 //! influence their own calibration. Sessions then start from every view of every held-out instance and
 //! follow each view policy; the fused category is scored after each view.
 
-use crate::calibration::{
-    fit_temperature, reliability, softmax_distances, DistanceSample, Reliability,
-};
 use crate::eval::split::{teaching_order, InstanceGroups};
 use crate::observe::{
     ObservationSession, ObservationStop, ObservePolicy, StepRule, ViewEvidence, ViewSphere,
     Viewpoint,
 };
-use crate::soinn::{Label, Soinn, SoinnConfig, SoinnError};
+use lore_calibration::{
+    fit_temperature, reliability, softmax_distances, DistanceSample, Reliability,
+};
+use lore_learner::{Label, Soinn, SoinnConfig, SoinnError};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -15,8 +15,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::eval::split::InstanceGroups;
-use crate::soinn::{Label, Soinn, SoinnConfig};
 use crate::teach::{TeachError, TeachPolicy, TeachSession, TeachingStop};
+use lore_learner::{Label, Soinn, SoinnConfig};
 
 /// Feature rows with their (category, instance).
 #[derive(Debug, Clone, Copy)]

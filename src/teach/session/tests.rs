@@ -1,5 +1,5 @@
 use super::*;
-use crate::soinn::{Metric, SoinnConfig};
+use lore_learner::{Metric, SoinnConfig};
 
 const DIM: usize = 8;
 

@@ -196,7 +196,7 @@ fn projection(feature_dim: usize) -> Vec<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::features::l2_normalise;
+    use crate::l2_normalise;
 
     fn backend(dim: usize) -> SyntheticBackend {
         SyntheticBackend::new(dim).unwrap()

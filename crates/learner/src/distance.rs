@@ -13,7 +13,7 @@
 
 use super::lanes::{dot_lanes, in_order};
 // Kept reachable here for the baselines' kernels.
-pub(crate) use super::lanes::{lane_sum, LANES};
+pub(crate) use super::lanes::lane_sum;
 use super::metric::Metric;
 
 #[inline(always)]

@@ -31,7 +31,7 @@ mod background;
 mod classify;
 mod codes;
 mod config;
-pub(crate) mod distance;
+mod distance;
 pub mod graph;
 mod heldout;
 mod lanes;
@@ -49,6 +49,14 @@ mod triangle;
 mod types;
 
 pub use refresh::PreparedRefresh;
+
+/// The arithmetic the network's distances and whitening run on, for learners compared with it (streaming LDA,
+/// nearest class mean, ...): summed in the same lanes and order, their scores differ from the network's only
+/// where the methods do, never by rounding.
+pub mod kernels {
+    pub use super::lanes::{lane_sum, LANES};
+    pub use super::packed::{cholesky_solve, tri};
+}
 
 pub use config::{InsertionRule, MismatchLevel, SoinnConfig};
 pub use graph::{Node, NodeId};

@@ -2,7 +2,7 @@
 //! under the distance kernels and the whitening product alike.
 
 /// Lanes of the accumulators: two AVX registers, or four SSE ones.
-pub(crate) const LANES: usize = 16;
+pub const LANES: usize = 16;
 
 /// `Σ term(a_i, b_i)` over [`LANES`] independent accumulators, so that the loop
 /// vectorises: the whole chunks go lane by lane, `fold` reduces the lanes, and
@@ -10,7 +10,7 @@ pub(crate) const LANES: usize = 16;
 /// `term` and `fold` gives the same bits, whatever it is compiled for, since
 /// each lane adds in the same order and nothing is fused.
 #[inline(always)]
-pub(crate) fn lane_sum(
+pub fn lane_sum(
     a: &[f32],
     b: &[f32],
     term: impl Fn(f32, f32) -> f32,

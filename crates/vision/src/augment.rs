@@ -417,7 +417,7 @@ pub fn replace_background(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::vision::image::Limits;
+    use crate::image::Limits;
 
     fn scene(w: u32, h: u32) -> (RgbImage, GrayImage) {
         let rgb = RgbImage::from_fn(w, h, |x, y| {
@@ -615,7 +615,7 @@ mod tests {
     #[test]
     fn depth_derived_foreground_is_used_without_a_mask() {
         // A near square object (500 mm) on a far wall (900 mm).
-        let depth = crate::vision::DepthImage::from_fn(40, 40, |x, y| {
+        let depth = crate::DepthImage::from_fn(40, 40, |x, y| {
             let near = (12..28).contains(&x) && (12..28).contains(&y);
             ::image::Luma([if near { 500 } else { 900 }])
         });

@@ -22,7 +22,7 @@ pub const PINNED_PACKAGES: &[(&str, &str)] = &[
 pub const PYDEPS_DIR: &str = ".pydeps";
 
 const SCRIPT_NAME: &str = "convert_efficientnet_lite0.py";
-const EMBEDDED_SCRIPT: &str = include_str!("../../tools/convert_efficientnet_lite0.py");
+const EMBEDDED_SCRIPT: &str = include_str!("../tools/convert_efficientnet_lite0.py");
 
 /// Interpreter used for pip and the conversion; `LORE_PYTHON` overrides it.
 fn python() -> String {

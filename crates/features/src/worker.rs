@@ -255,7 +255,7 @@ mod tests {
     use parking_lot::Mutex;
 
     use super::*;
-    use crate::features::{FeatureService, ModelManifest, ServiceConfig, SyntheticBackend};
+    use crate::{FeatureService, ModelManifest, ServiceConfig, SyntheticBackend};
 
     /// A backend slow enough for requests to queue, logging each call's images by their first pixel.
     struct Slow {

@@ -503,7 +503,7 @@ struct WithoutView {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::soinn::SoinnConfig;
+    use crate::SoinnConfig;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -627,8 +627,9 @@ mod tests {
 #[cfg(test)]
 mod exact {
     use super::*;
-    use crate::soinn::metric::{cholesky_packed, cholesky_solve, tri};
-    use crate::soinn::SoinnConfig;
+    use crate::metric::{cholesky_packed, tri};
+    use crate::packed::cholesky_solve;
+    use crate::SoinnConfig;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

@@ -118,7 +118,7 @@ impl Savable for ::image::GrayImage {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::vision::image::{DepthImage, Limits};
+    use crate::image::{DepthImage, Limits};
     use ::image::{Luma, Rgb, RgbImage};
 
     #[test]

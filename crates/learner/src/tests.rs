@@ -555,7 +555,7 @@ fn a_refresh_prepared_for_another_input_is_refused() {
 fn whitened_network(
     n: usize,
     dim: usize,
-    index: crate::soinn::IndexConfig,
+    index: crate::IndexConfig,
 ) -> (Soinn, impl Fn(&mut ChaCha8Rng) -> Vec<f32>) {
     let mut rng = ChaCha8Rng::seed_from_u64(n as u64);
     let per_class = 20;
@@ -668,7 +668,7 @@ fn top2_recall(net: &Soinn, sample: impl Fn(&mut ChaCha8Rng) -> Vec<f32>) -> (f6
 /// dimensions; at 3k nodes (the index switched on early) to stay fast.
 #[test]
 fn index_recall_of_two_nearest_whitened() {
-    let index = crate::soinn::IndexConfig {
+    let index = crate::IndexConfig {
         min_nodes: 2_000,
         parallel_build: true,
         ..Default::default()
@@ -683,7 +683,7 @@ fn index_recall_of_two_nearest_whitened() {
 #[test]
 #[ignore = "about a minute in release on two cores; the 3k-node test above runs in the suite"]
 fn index_recall_of_two_nearest_whitened_20k() {
-    let index = crate::soinn::IndexConfig {
+    let index = crate::IndexConfig {
         parallel_build: true,
         ..Default::default()
     };

@@ -8,7 +8,7 @@
 
 #[cfg(test)]
 use super::packed::dot_f64;
-pub(crate) use super::packed::{cholesky_packed, cholesky_solve, tri};
+pub(crate) use super::packed::{cholesky_packed, tri};
 use super::packed::{invert_lower_packed, scatter_update};
 use super::triangle::lower_mat_vec;
 use serde::{Deserialize, Serialize};
@@ -267,6 +267,7 @@ impl WhitenState {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::packed::cholesky_solve;
 
     #[test]
     fn cholesky_solves_spd_system() {

@@ -11,7 +11,7 @@
 
 /// Index into a packed lower triangle, `j ≤ i`.
 #[inline]
-pub(crate) fn tri(i: usize, j: usize) -> usize {
+pub fn tri(i: usize, j: usize) -> usize {
     i * (i + 1) / 2 + j
 }
 
@@ -358,7 +358,7 @@ fn invert_into(c: &[f64], n: usize, m: &mut [f64]) {
 }
 
 /// Solves `(C Cᵀ) y = b` given the packed lower factor.
-pub(crate) fn cholesky_solve(c: &[f64], n: usize, b: &[f64]) -> Vec<f64> {
+pub fn cholesky_solve(c: &[f64], n: usize, b: &[f64]) -> Vec<f64> {
     let mut y = vec![0.0; n];
     for i in 0..n {
         let acc = dot_f64(&c[tri(i, 0)..tri(i, i)], &y[..i]);
