@@ -1,6 +1,6 @@
-// Compiles the gRPC contract with a pure-Rust protobuf compiler so no system `protoc` is needed, and keeps the
-// encoded descriptor set (comments included) for the reflection service, so clients can discover the contract
-// without the .proto file. It also lists the browser console's files for the binary to embed.
+// Generates the server side of the gRPC contract over the messages of `lore-proto` (with a pure-Rust protobuf
+// compiler, so no system `protoc` is needed), decoding with the service's own codec. It also lists the
+// browser console's files for the binary to embed.
 use std::path::{Path, PathBuf};
 
 const CONSOLE_ASSETS: &str = "src/api/console/assets";
@@ -48,13 +48,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .open_file("lore/v1/lore.proto")?;
     let out_dir = PathBuf::from(std::env::var("OUT_DIR")?);
     embed_console_assets(&out_dir)?;
-    std::fs::write(
-        out_dir.join("lore_descriptor.bin"),
-        compiler.encode_file_descriptor_set(),
-    )?;
     tonic_prost_build::configure()
         .build_server(true)
-        .build_client(true)
+        .build_client(false)
+        .extern_path(".lore.v1", "::lore_proto::pb")
         // Undecodable requests are the client's error, not an internal one (see the codec's comment).
         .codec_path("crate::api::grpc::codec::LoreCodec")
         .compile_fds(compiler.file_descriptor_set())?;

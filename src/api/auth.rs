@@ -272,8 +272,7 @@ mod tests {
     #[test]
     fn every_rpc_of_the_proto_has_exactly_one_entry() {
         let set =
-            prost_types::FileDescriptorSet::decode(super::super::grpc::pb::FILE_DESCRIPTOR_SET)
-                .unwrap();
+            prost_types::FileDescriptorSet::decode(lore_proto::pb::FILE_DESCRIPTOR_SET).unwrap();
         let rpcs: BTreeSet<String> = set
             .file
             .iter()

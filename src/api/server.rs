@@ -11,11 +11,12 @@ use tokio::sync::watch;
 use tonic::transport::server::TcpIncoming;
 use tower_http::timeout::TimeoutLayer;
 
-use super::grpc::{pb, RecognitionServer, RecognitionService};
+use super::grpc::{RecognitionServer, RecognitionService};
 use super::http;
 use super::tls::{self, FrontEnd, GrpcIdentityLayer, TlsServer};
 use crate::engine::Engine;
 use crate::error::{Error, Result};
+use lore_proto::pb;
 
 /// Addresses actually bound (useful when the configured port was 0).
 #[derive(Debug, Clone, Copy)]

@@ -11,7 +11,7 @@ use reqwest::blocking::multipart;
 use serde_json::Value;
 
 use super::load::{Crop, GrpcRobot, HttpRobot};
-use crate::api::grpc::pb;
+use lore_proto::pb;
 
 const FRAME_WIDTH: u32 = 640;
 const FRAME_HEIGHT: u32 = 480;

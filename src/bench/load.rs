@@ -8,8 +8,8 @@ use anyhow::{bail, Context};
 use reqwest::blocking::{multipart, Client};
 use serde_json::Value;
 
-use crate::api::grpc::pb;
-use crate::api::grpc::RecognitionClient;
+use lore_proto::pb;
+use lore_proto::RecognitionClient;
 
 /// One crop as the robot sends it: PNG files as they were captured.
 #[derive(Debug, Clone)]

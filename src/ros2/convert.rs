@@ -3,7 +3,7 @@
 
 use image::{Luma, Rgb, RgbImage};
 
-use crate::api::grpc::pb;
+use lore_proto::pb;
 use lore_vision::frame::Region;
 use lore_vision::DepthImage;
 

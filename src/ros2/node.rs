@@ -357,7 +357,7 @@ fn belief_message(
     header: &Header,
     id: &str,
     detection_id: &str,
-    belief: &crate::api::grpc::pb::Belief,
+    belief: &lore_proto::pb::Belief,
 ) -> ObservationBelief {
     ObservationBelief {
         header: header.clone(),

@@ -8,8 +8,8 @@ use image::RgbImage;
 use serde::Serialize;
 use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity};
 
-use crate::api::grpc::{pb, RecognitionClient};
 use crate::client::TlsFiles;
+use lore_proto::{pb, RecognitionClient};
 use lore_vision::frame::{cut_objects, Frame, Region};
 use lore_vision::{Crop, DepthImage, Limits};
 

@@ -1,6 +1,6 @@
 //! Replicas that followed the writer's stream answer exactly as the writer does, and refuse to learn.
 
-use lore::api::grpc::{pb, RecognitionClient};
+use lore_proto::{pb, RecognitionClient};
 use serde_json::{json, Value};
 
 use crate::common;

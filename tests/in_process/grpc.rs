@@ -2,8 +2,9 @@
 //! through a server on a loopback port; every error class arrives with its `tonic::Code` and its stable
 //! code in the `lore-error-code` metadata.
 
-use lore::api::grpc::{pb, Recognition, RecognitionClient, RecognitionServer, RecognitionService};
+use lore::api::grpc::{Recognition, RecognitionServer, RecognitionService};
 use lore::error::Error;
+use lore_proto::{pb, RecognitionClient};
 use tonic::{Code, Request, Status};
 
 use crate::support::*;

@@ -9,10 +9,10 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use image::{Luma, Rgb, RgbImage};
-use lore::api::grpc::{pb, RecognitionClient};
 use lore::ros2::msgs::{
     BoundingBox2D, Detection2D, Detection2DArray, Header, Image, Point2D, Pose2D, Time,
 };
+use lore_proto::{pb, RecognitionClient};
 use lore_vision::frame::Region;
 use lore_vision::DepthImage;
 use ros2_client::{

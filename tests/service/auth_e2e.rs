@@ -10,7 +10,7 @@ use crate::common;
 use common::LoreProcess;
 use lore::access::keys::toml_entry;
 use lore::access::Role;
-use lore::api::grpc::{pb, RecognitionClient};
+use lore_proto::{pb, RecognitionClient};
 use serde_json::Value;
 
 const ROBOT: &str = "lore_robotkey0000000000000000000000000000000000000000000000000000001";

@@ -6,7 +6,7 @@
 use crate::common;
 
 use common::{eth80_present, eth80_views, rgb_form, LoreProcess};
-use lore::api::grpc::{pb, RecognitionClient};
+use lore_proto::{pb, RecognitionClient};
 use reqwest::blocking::Client;
 use serde_json::{json, Value};
 

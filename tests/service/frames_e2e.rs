@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use base64::Engine as _;
 use common::{shared_data, LoreProcess};
 use image::{GrayImage, ImageBuffer, Luma, Rgb, RgbImage};
-use lore::api::grpc::{pb, RecognitionClient};
+use lore_proto::{pb, RecognitionClient};
 use reqwest::blocking::{multipart, Client};
 use serde_json::{json, Value};
 

@@ -6,7 +6,7 @@ use crate::common;
 use std::path::PathBuf;
 
 use common::{eth80_present, eth80_views, shared_data, LoreProcess};
-use lore::api::grpc::{pb, RecognitionClient};
+use lore_proto::{pb, RecognitionClient};
 use reqwest::blocking::{multipart, Client};
 use serde_json::{json, Value};
 

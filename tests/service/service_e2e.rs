@@ -3,7 +3,7 @@
 use crate::common;
 
 use common::LoreProcess;
-use lore::api::grpc::{pb, RecognitionClient};
+use lore_proto::{pb, RecognitionClient};
 use serde_json::Value;
 
 fn get_json(client: &reqwest::blocking::Client, url: &str) -> (u16, Value) {

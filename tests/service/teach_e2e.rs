@@ -14,7 +14,7 @@ fn eth80_viewpoint(file: &std::path::Path) -> (f32, f32) {
     let polar: f32 = parts.next().unwrap().parse().unwrap();
     (azimuth, 90.0 - polar)
 }
-use lore::api::grpc::{pb, RecognitionClient};
+use lore_proto::{pb, RecognitionClient};
 use reqwest::blocking::{multipart, Client};
 use serde_json::{json, Value};
 

@@ -8,7 +8,7 @@ use crate::common;
 
 use common::pki::{Pair, Pki};
 use common::LoreProcess;
-use lore::api::grpc::{pb, RecognitionClient};
+use lore_proto::{pb, RecognitionClient};
 use tonic::transport::{Certificate, ClientTlsConfig, Endpoint, Identity};
 
 fn tls_args(pki: &Pki) -> Vec<String> {

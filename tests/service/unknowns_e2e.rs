@@ -8,7 +8,7 @@ use crate::common;
 use std::path::{Path, PathBuf};
 
 use common::{eth80_views, shared_data, LoreProcess};
-use lore::api::grpc::{pb, RecognitionClient};
+use lore_proto::{pb, RecognitionClient};
 use reqwest::blocking::{multipart, Client};
 use serde_json::{json, Value};
 

@@ -204,8 +204,9 @@ impl TryFrom<pb::TeachPolicy> for TeachPolicy {
     }
 }
 
-impl From<pb::AugmentOptions> for AugmentOptions {
-    fn from(a: pb::AugmentOptions) -> Self {
+/// Unset fields take the defaults, as an absent JSON field does.
+pub fn augment_options(a: pb::AugmentOptions) -> AugmentOptions {
+    {
         let default = AugmentOptions::default();
         AugmentOptions {
             copies: a.copies.map_or(default.copies, |v| v as usize),
@@ -271,8 +272,8 @@ impl From<&TeachPolicy> for pb::TeachPolicy {
     }
 }
 
-impl From<&AugmentOptions> for pb::AugmentOptions {
-    fn from(a: &AugmentOptions) -> Self {
+fn pb_augment_options(a: &AugmentOptions) -> pb::AugmentOptions {
+    {
         pb::AugmentOptions {
             copies: Some(a.copies as u32),
             lighting: Some(a.lighting),
@@ -284,8 +285,8 @@ impl From<&AugmentOptions> for pb::AugmentOptions {
     }
 }
 
-impl From<Label> for pb::Label {
-    fn from(l: Label) -> Self {
+fn pb_label(l: Label) -> pb::Label {
+    {
         pb::Label {
             category: l.category,
             instance: l.instance.unwrap_or_default(),
@@ -342,8 +343,8 @@ impl From<Classification> for pb::ClassifyResponse {
     }
 }
 
-impl From<Region> for pb::Region {
-    fn from(r: Region) -> Self {
+fn pb_region(r: Region) -> pb::Region {
+    {
         pb::Region {
             x: r.x,
             y: r.y,
@@ -363,7 +364,7 @@ impl From<FrameAnswer> for pb::ClassifyFrameResponse {
                 .into_iter()
                 .map(|o| pb::FrameObjectAnswer {
                     id: o.id.unwrap_or_default(),
-                    region: Some(o.region.into()),
+                    region: Some(pb_region(o.region)),
                     label: o.label.map(u32::from).unwrap_or(0),
                     answer: Some(o.answer.into()),
                 })
@@ -664,8 +665,8 @@ pub fn teach_progress(id: &str, augment: &AugmentOptions, r: TeachReport) -> pb:
         patience: r.patience as u32,
         next_view: r.next_view.map(Into::into),
         policy: Some((&r.policy).into()),
-        augment: Some(augment.into()),
-        label: Some(r.label.into()),
+        augment: Some(pb_augment_options(augment)),
+        label: Some(pb_label(r.label)),
     }
 }
 
@@ -740,7 +741,7 @@ impl From<LabelledUnknown> for pb::LabelUnknownResponse {
     fn from(done: LabelledUnknown) -> Self {
         pb::LabelUnknownResponse {
             id: done.id,
-            label: Some(done.label.into()),
+            label: Some(pb_label(done.label)),
             learned: Some(done.learned.into()),
         }
     }
@@ -761,7 +762,7 @@ mod tests {
             ObservePolicy::default()
         );
         assert_eq!(
-            AugmentOptions::from(pb::AugmentOptions::default()),
+            augment_options(pb::AugmentOptions::default()),
             AugmentOptions::default()
         );
     }
@@ -796,10 +797,7 @@ mod tests {
             feather_px: 0.0,
             ..AugmentOptions::default()
         };
-        assert_eq!(
-            AugmentOptions::from(pb::AugmentOptions::from(&augment)),
-            augment
-        );
+        assert_eq!(augment_options(pb_augment_options(&augment)), augment);
     }
 
     #[test]
@@ -813,7 +811,7 @@ mod tests {
             lightness_range: Some(0.0),
             ..Default::default()
         };
-        assert_eq!(AugmentOptions::from(wire).lightness_range, 0.0);
+        assert_eq!(augment_options(wire).lightness_range, 0.0);
     }
 
     #[test]

@@ -23,16 +23,13 @@ fn acting<T>(engine: &Engine, request: &Request<T>, rpc: &str) -> Result<Engine,
     super::auth::acting(engine, request, rpc).map_err(|e| status_of(&e))
 }
 
-pub mod pb {
+/// The server side of the contract, generated over `lore_proto`'s messages.
+mod server {
     tonic::include_proto!("lore.v1");
-
-    /// The encoded descriptor set of the contract, comments included, for the reflection service.
-    pub const FILE_DESCRIPTOR_SET: &[u8] =
-        include_bytes!(concat!(env!("OUT_DIR"), "/lore_descriptor.bin"));
 }
 
-pub use pb::recognition_client::RecognitionClient;
-pub use pb::recognition_server::{Recognition, RecognitionServer};
+use lore_proto::pb;
+pub use server::recognition_server::{Recognition, RecognitionServer};
 
 /// Frames of one `ClassifyFrames` stream being worked on at once.
 const FRAMES_IN_FLIGHT: usize = 2;
@@ -311,7 +308,7 @@ impl Recognition for RecognitionService {
             let request = request.into_inner();
             let label = convert::label(request.label, "label")?;
             let policy = request.policy.map(TryInto::try_into).transpose()?;
-            let augment = request.augment.map(Into::into);
+            let augment = request.augment.map(convert::augment_options);
             Ok(engine.open_teach(label, policy, augment)?.into())
         })
         .await
