@@ -7,18 +7,13 @@
 
 pub mod access;
 pub mod api;
-pub mod baselines;
-pub mod bench;
-pub mod client;
 pub mod config;
 pub mod engine;
 pub mod error;
-pub mod eval;
 pub mod fleet;
 pub mod logging;
 pub mod observe;
 pub mod openset;
-pub mod ros2;
 pub mod store;
 pub mod teach;
 pub mod telemetry;

@@ -3,6 +3,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::{Args, CommandFactory, FromArgMatches, Parser, Subcommand};
+use lore_client::ClientArgs;
 
 use lore::config::{self, Config};
 use lore::engine::CropInput;
@@ -15,24 +16,7 @@ struct Cli {
     #[command(subcommand)]
     command: Command,
     #[command(flatten)]
-    tls: ClientTls,
-    /// API key the client commands send (`authorization: Bearer`); see `lore keys new`.
-    #[arg(long, env = "LORE_API_KEY", global = true, hide_env_values = true)]
-    api_key: Option<String>,
-}
-
-/// How the subcommands that call a server reach one over HTTPS (`--server https://...`).
-#[derive(Args)]
-struct ClientTls {
-    /// PEM CA bundle to trust for the server's certificate (no built-in roots are trusted).
-    #[arg(long, global = true, env = "LORE_CA_CERT")]
-    ca_cert: Option<PathBuf>,
-    /// PEM client certificate, for a server that verifies clients (mutual TLS); needs `--client-key`.
-    #[arg(long, global = true, env = "LORE_CLIENT_CERT")]
-    client_cert: Option<PathBuf>,
-    /// PEM private key of `--client-cert`.
-    #[arg(long, global = true, env = "LORE_CLIENT_KEY")]
-    client_key: Option<PathBuf>,
+    client: ClientArgs,
 }
 
 #[derive(Subcommand)]
@@ -126,17 +110,6 @@ enum Command {
         #[arg(long, env = "LORE_DATA_DIR", default_value = "./lore-data")]
         data_dir: PathBuf,
     },
-    /// Evaluate lore and baseline learners on a dataset folder with the papers' protocols.
-    Eval(Box<lore::eval::EvalArgs>),
-    /// Measure the classify path against the bare feature model in one run: starts a real server on loopback,
-    /// drives it over HTTP and gRPC as robots do, and prints every latency and throughput ratio.
-    Bench(Box<lore::bench::BenchArgs>),
-    /// Run a ROS 2 node: classify the boxes of a detector topic with a running server (gRPC), publish the
-    /// answers as vision_msgs/Detection2DArray, and run teaching and observation sessions from services.
-    Ros2(Box<lore::ros2::node::NodeArgs>),
-    /// Run a rosbag2 recording (sqlite3 or MCAP) through the ROS 2 node's pipeline against a running server
-    /// and write the answers as JSON lines and/or an MCAP bag; prints a summary.
-    Replay(Box<lore::ros2::replay::ReplayArgs>),
     /// Manage API keys.
     Keys {
         #[command(subcommand)]
@@ -244,38 +217,8 @@ fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
 }
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
-    let tls = lore::client::TlsFiles {
-        ca_cert: cli.tls.ca_cert,
-        client_cert: cli.tls.client_cert,
-        client_key: cli.tls.client_key,
-    };
-    lore::client::use_tls(tls.clone())?;
-    if let Some(key) = cli.api_key.clone() {
-        lore::client::set_api_key(key);
-    }
-    let api_key = cli.api_key.as_deref();
+    cli.client.apply()?;
     match cli.command {
-        Command::Ros2(args) => {
-            lore::logging::init("info", config::LogFormat::Text);
-            lore::ros2::node::run(&args, &tls, api_key)?;
-        }
-        Command::Replay(args) => {
-            lore::logging::init("warn", config::LogFormat::Text);
-            let summary = lore::ros2::replay::run(&args, &tls, api_key)?;
-            eprintln!(
-                "replayed {} file(s): {} output message(s), {} object(s), {} detection message(s) unmatched, in {:.1} s",
-                summary.files,
-                summary.outputs,
-                summary.objects,
-                summary.sync.unmatched_detections,
-                summary.seconds
-            );
-            if args.jsonl.as_ref().is_some_and(|p| p.as_os_str() == "-") {
-                eprintln!("{}", serde_json::to_string_pretty(&summary)?);
-            } else {
-                print_json(&summary)?;
-            }
-        }
         Command::Keys {
             action: KeysAction::New { name, role },
         } => {
@@ -337,7 +280,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             server,
             crop,
             top_k,
-        } => print_json(&lore::client::classify(
+        } => print_json(&lore_client::http::classify(
             &server,
             &crop.rgb,
             crop.depth.as_deref(),
@@ -352,7 +295,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             files,
         } => {
             let results =
-                lore::client::learn(&server, &category, instance.as_deref(), &files, batch)?;
+                lore_client::http::learn(&server, &category, instance.as_deref(), &files, batch)?;
             print_json(&results)?;
         }
         Command::Rebuild(config) => {
@@ -366,14 +309,6 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             print_json(&lore::store::compact::compact(&data_dir)?)?;
         }
-        Command::Bench(args) => {
-            lore::logging::init("warn", config::LogFormat::Text);
-            lore::bench::run(&args)?;
-        }
-        Command::Eval(args) => {
-            lore::logging::init("warn", config::LogFormat::Text);
-            lore::eval::run(&args)?;
-        }
         Command::Teach {
             server,
             category,
@@ -381,36 +316,36 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             batch,
             dir,
         } => {
-            lore::client::teach(&server, &category, instance.as_deref(), &dir, batch)?;
+            lore_client::http::teach(&server, &category, instance.as_deref(), &dir, batch)?;
         }
-        Command::Stats { server } => print_json(&lore::client::stats(&server)?)?,
+        Command::Stats { server } => print_json(&lore_client::http::stats(&server)?)?,
         Command::Unknowns { server, action } => match action {
             UnknownsAction::List { limit, before } => {
-                print_json(&lore::client::list_unknowns(&server, limit, before)?)?
+                print_json(&lore_client::http::list_unknowns(&server, limit, before)?)?
             }
             UnknownsAction::Label {
                 id,
                 category,
                 instance,
-            } => print_json(&lore::client::label_unknown(
+            } => print_json(&lore_client::http::label_unknown(
                 &server,
                 id,
                 &category,
                 instance.as_deref(),
             )?)?,
             UnknownsAction::Dismiss { id } => {
-                print_json(&lore::client::dismiss_unknown(&server, id)?)?
+                print_json(&lore_client::http::dismiss_unknown(&server, id)?)?
             }
             UnknownsAction::Crop { id, out } => {
-                let png = lore::client::unknown_crop(&server, id)?;
+                let png = lore_client::http::unknown_crop(&server, id)?;
                 std::fs::write(&out, png)
                     .with_context(|| format!("cannot write {}", out.display()))?;
                 println!("{}", out.display());
             }
         },
-        Command::Calibrate { server } => print_json(&lore::client::fit_calibration(&server)?)?,
+        Command::Calibrate { server } => print_json(&lore_client::http::fit_calibration(&server)?)?,
         Command::Probe { server } => {
-            return Ok(if lore::client::probe(&server) {
+            return Ok(if lore_client::http::probe(&server) {
                 ExitCode::SUCCESS
             } else {
                 ExitCode::FAILURE
@@ -450,7 +385,7 @@ fn serve(config: Config) -> anyhow::Result<()> {
     let fleet = engine.fleet().cloned();
     runtime.block_on(async move {
         // Installed inside the runtime, before the server binds and logs its addresses.
-        let shutdown = lore::api::server::shutdown_signal();
+        let shutdown = lore_client::shutdown_signal();
         lore::api::server::serve(engine, shutdown, move |bound| {
             if let Some(member) = fleet {
                 member.bound(bound.http);

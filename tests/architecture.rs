@@ -12,11 +12,12 @@ use std::path::{Path, PathBuf};
 
 /// Top-level modules by layer, lowest first. A module may import only modules of a lower layer.
 const LAYERS: &[&[&str]] = &[
-    // The metrics registry and the HTTP client. (The libraries that know nothing of the service, the
-    // learner, images, the CNN and probability maths, are crates of their own: the compiler keeps them below.)
-    &["telemetry", "client"],
-    // The one error type; the open-set model; the session algorithms' ground; reference learners.
-    &["error", "openset", "observe", "baselines"],
+    // The metrics registry. (The libraries that know nothing of the service, the learner, images, the CNN and
+    // probability maths, are crates of their own, as are the client, the lab and the ROS 2 node: the compiler
+    // keeps those boundaries.)
+    &["telemetry"],
+    // The one error type; the open-set model; the session algorithms' ground.
+    &["error", "openset", "observe"],
     // Teaching sessions (they advise viewpoints) and durable state.
     &["teach", "store"],
     &["config"],
@@ -24,11 +25,8 @@ const LAYERS: &[&[&str]] = &[
     // across a fleet over NATS.
     &["access", "fleet"],
     &["engine", "logging"],
-    // Front-ends and the research harness, which drive the engine.
-    &["api", "eval"],
-    // The speed benchmark: drives a server through the front-ends' own client and the research harness's launcher;
-    // the ROS 2 node and rosbag2 replay, which drive a server through the gRPC client.
-    &["bench", "ros2"],
+    // The front-ends, which drive the engine.
+    &["api"],
 ];
 
 /// The crate roots: they declare every module and may use any.

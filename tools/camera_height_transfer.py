@@ -9,10 +9,10 @@ of the mean variance (`(1 - rho) S + rho * mean variance * I`), or by the share 
 approximating shrinkage estimates from the learned crops. 1-NN over the learned crops stands in for the
 network's nodes.
 
-Features come from lore's evaluation cache (`lore eval --cache-dir`, preprocessing `full`), fused as the
+Features come from lore's evaluation cache (`lore-lab eval --cache-dir`, preprocessing `full`), fused as the
 server fuses them by default (each modality's vector normalised, averaged, normalised again).
 
-    cargo run --release -- eval ../shared/data/rgbd-washington --protocols lso --runs 1 --modalities average --cache-dir ./lore-cache
+    cargo run --release -p lore-lab -- eval ../shared/data/rgbd-washington --protocols lso --runs 1 --modalities average --cache-dir ./lore-cache
     python3 -m venv /tmp/bound-venv && /tmp/bound-venv/bin/pip install numpy pillow
     /tmp/bound-venv/bin/python tools/camera_height_transfer.py ../shared/data/rgbd-washington ./lore-cache
 """
@@ -44,7 +44,7 @@ def load(root, cache):
         depth, mask = stem + "_depthcrop.png", stem + "_maskcrop.png"
         key = cache_key(path, depth if os.path.exists(depth) else None, mask if os.path.exists(mask) else None)
         if key not in entries:
-            raise SystemExit(f"{path} is not in the cache: run `lore eval` with --cache-dir {cache} first")
+            raise SystemExit(f"{path} is not in the cache: run `lore-lab eval` with --cache-dir {cache} first")
         rgb, normals = entries[key]
         fused = unit(rgb.astype(np.float64))
         if normals is not None:

@@ -8,12 +8,12 @@ reports the AUROC and the share of new-instance views above the threshold that f
 learned instances' unseen views: an oracle threshold, chosen on the test answers themselves, so no served
 threshold can do better with that score.
 
-Features come from lore's evaluation cache (`lore eval --cache-dir`, the preprocessing given by
+Features come from lore's evaluation cache (`lore-lab eval --cache-dir`, the preprocessing given by
 `--preprocess`, the masks beside the views), read with the record layout and key of `src/eval/cache.rs`. The
 colour score uses a hue × saturation × value histogram of the mask's foreground, compared by the Hellinger
 distance.
 
-    cargo run --release -- eval ../shared/data/eth80 --protocols loo --runs 1 --modalities rgb --cache-dir ./lore-cache
+    cargo run --release -p lore-lab -- eval ../shared/data/eth80 --protocols loo --runs 1 --modalities rgb --cache-dir ./lore-cache
     python3 -m venv /tmp/bound-venv && /tmp/bound-venv/bin/pip install numpy pillow
     /tmp/bound-venv/bin/python tools/instance_novelty_bound.py ../shared/data/eth80 ./lore-cache
 """
@@ -81,7 +81,7 @@ def load(root, cache, preprocess):
                 key = cache_key(rgb, None, mask, preprocess)  # ETH-80 has no depth
                 if key not in entries:
                     raise SystemExit(
-                        f"{rgb} is not in the cache: run `lore eval --preprocess {preprocess}` with --cache-dir {cache}"
+                        f"{rgb} is not in the cache: run `lore-lab eval --preprocess {preprocess}` with --cache-dir {cache}"
                     )
                 cnn.append(entries[key][0])
                 colour.append(colour_histogram(rgb, mask))
@@ -144,7 +144,7 @@ def main():
     parser.add_argument("--views", default="6,3", help="learned views per instance, comma-separated")
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--false-positive-rate", type=float, default=0.10)
-    parser.add_argument("--preprocess", default="full", choices=["full", "plain"], help="as `lore eval --preprocess`")
+    parser.add_argument("--preprocess", default="full", choices=["full", "plain"], help="as `lore-lab eval --preprocess`")
     args = parser.parse_args()
 
     cnn, colour, categories, instances = load(args.eth80, args.cache, args.preprocess)

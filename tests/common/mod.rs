@@ -7,7 +7,7 @@ use std::io::{BufRead, BufReader};
 
 use image::imageops::FilterType;
 use image::RgbImage;
-use lore::eval::robot::server::listening_addr;
+use lore_client::launcher::{listening_addr, lore_binary};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -21,12 +21,7 @@ pub struct LoreProcess {
     pub log: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
 }
 
-/// The repository's model directory (filled by `lore setup-model`), unless `LORE_MODEL_DIR` says otherwise.
-pub fn model_dir() -> PathBuf {
-    std::env::var_os("LORE_MODEL_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("models"))
-}
+pub use lore_client::locations::{model_dir, shared_data};
 
 /// A multipart body with one `rgb` part per file.
 pub fn rgb_form(files: &[PathBuf]) -> reqwest::blocking::multipart::Form {
@@ -52,20 +47,13 @@ pub fn eth80_present() -> bool {
     present
 }
 
-/// `../shared/data` beside the repository, unless `LORE_SHARED_DATA` says otherwise.
-pub fn shared_data() -> PathBuf {
-    std::env::var_os("LORE_SHARED_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"))
-}
-
 impl LoreProcess {
     pub fn start(data_dir: &Path, extra_args: &[&str]) -> Self {
         Self::start_with_env(data_dir, extra_args, &[])
     }
 
     pub fn start_with_env(data_dir: &Path, extra_args: &[&str], envs: &[(&str, &str)]) -> Self {
-        let mut command = Command::new(env!("CARGO_BIN_EXE_lore"));
+        let mut command = Command::new(lore_binary().expect("the lore binary"));
         command
             .arg("serve")
             .arg("--data-dir")

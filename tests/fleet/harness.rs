@@ -46,7 +46,7 @@ impl Nats {
     /// A running server, or `None` (with the reason printed) when `nats-server` is not installed; with
     /// `LORE_REQUIRE_NATS=1` a missing server fails the test instead.
     pub fn start() -> Option<Self> {
-        let Some(binary) = lore::eval::robot::nats::installed() else {
+        let Some(binary) = lore_client::nats::installed() else {
             let message = format!(
                 "skipping: nats-server not found ({}; install Debian's nats-server or set \
                  LORE_NATS_SERVER to its path)",
@@ -136,7 +136,7 @@ impl Drop for Nats {
 
 /// The flags that join a server to the fleet `name` on `nats` as `node`.
 pub fn fleet_args(nats: &Nats, name: &str, role: &str, node: &str) -> Vec<String> {
-    lore::eval::robot::nats::member_args(&nats.url(), name, role, node)
+    lore_client::nats::member_args(&nats.url(), name, role, node)
 }
 
 /// A fleet name of its own per test, so no two tests could share a stream even on one server.

@@ -8,14 +8,12 @@ mod common;
 
 mod augment_e2e;
 mod auth_e2e;
-mod bench_command;
 mod calibration_e2e;
 mod console_api_e2e;
 mod frames_e2e;
 mod modality_e2e;
 mod observe_e2e;
 mod recognition_e2e;
-mod robot_eval;
 mod service_e2e;
 mod session_memory_e2e;
 mod stability_e2e;

@@ -1,0 +1,24 @@
+//! Where programs run from the source tree (tests, benchmarks, the lab) find the feature model and the shared
+//! data sets: beside the repository unless the environment says otherwise, so every crate of the workspace
+//! finds the same ones.
+
+use std::path::{Path, PathBuf};
+
+/// The repository this crate was built from.
+fn repository() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// The repository's model directory (filled by `lore setup-model`), unless `LORE_MODEL_DIR` says otherwise.
+pub fn model_dir() -> PathBuf {
+    std::env::var_os("LORE_MODEL_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repository().join("models"))
+}
+
+/// `../shared/data` beside the repository, unless `LORE_SHARED_DATA` says otherwise.
+pub fn shared_data() -> PathBuf {
+    std::env::var_os("LORE_SHARED_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repository().join("../shared/data"))
+}
