@@ -50,9 +50,10 @@ fn sample(rng: &mut ChaCha8Rng, centres: &[Vec<f32>]) -> LearnItem {
     }
 }
 
-fn percentile(sorted: &[Duration], p: f64) -> Duration {
-    let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
+/// The nearest-rank percentile of latencies sorted ascending, in milliseconds (the definition every lore report uses).
+fn percentile_ms(sorted: &[Duration], p: f64) -> f64 {
+    let ms: Vec<f64> = sorted.iter().map(|d| d.as_secs_f64() * 1e3).collect();
+    lore_calibration::stats::nearest_rank(&ms, p).unwrap_or(f64::NAN)
 }
 
 fn report(name: &str, mut lat: Vec<Duration>, elapsed: Duration) {
@@ -62,9 +63,9 @@ fn report(name: &str, mut lat: Vec<Duration>, elapsed: Duration) {
         "{name:<28} n={:>6}  {:>8.0}/s  p50 {:>6.3} ms  p90 {:>6.3} ms  p99 {:>6.3} ms  max {:>7.3} ms",
         lat.len(),
         lat.len() as f64 / elapsed.as_secs_f64(),
-        ms(percentile(&lat, 0.5)),
-        ms(percentile(&lat, 0.9)),
-        ms(percentile(&lat, 0.99)),
+        percentile_ms(&lat, 0.5),
+        percentile_ms(&lat, 0.9),
+        percentile_ms(&lat, 0.99),
         ms(*lat.last().unwrap()),
     );
 }

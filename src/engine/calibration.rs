@@ -248,13 +248,6 @@ pub fn stored_temperature(store: &crate::store::Store) -> Result<Option<f32>> {
         .filter(|t| t.is_finite() && *t > 0.0))
 }
 
-pub fn unix_seconds() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0)
-}
-
 impl Engine {
     /// The held-out sample of a view whose true label is `truth`, scored by the live network before it learns
     /// the view, with the answer classify gave for it; `None` when it would say nothing (empty network, or the
@@ -293,7 +286,7 @@ impl Engine {
         Some(EvidenceRecord {
             sample,
             source,
-            created_at: unix_seconds(),
+            created_at: crate::store::unix_seconds(),
             answer,
         })
     }

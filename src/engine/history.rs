@@ -21,7 +21,7 @@ impl Engine {
             .len();
         let totals = self.learner().store().view_totals();
         Ok(HistoryPoint {
-            at: super::calibration::unix_seconds(),
+            at: crate::store::unix_seconds(),
             classes: classes as u64,
             labels: learner.classes.len() as u64,
             nodes: learner.nodes as u64,

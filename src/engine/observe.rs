@@ -59,7 +59,7 @@ impl ObservationEntry {
         Self {
             session: ObservationSession::new(policy),
             opener: opener.to_owned(),
-            opened_at: super::calibration::unix_seconds(),
+            opened_at: crate::store::unix_seconds(),
             views: 0,
             candidate: None,
             held: memory.none(),

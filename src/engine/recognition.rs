@@ -33,13 +33,6 @@ fn wire_label(category: &str, instance: Option<&str>) -> Label {
     }
 }
 
-fn unix_seconds() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0)
-}
-
 /// How many ranked classes to answer with: the default when none is asked for, refused outside
 /// `1..=MAX_TOP_K`.
 pub fn checked_top_k(top_k: Option<usize>) -> Result<usize> {
@@ -211,7 +204,7 @@ impl Engine {
                     mask,
                     features: perceived.vector,
                     model_id: model_id.clone(),
-                    created_at: unix_seconds(),
+                    created_at: crate::store::unix_seconds(),
                 }),
             });
         }
@@ -272,7 +265,7 @@ impl Engine {
                 mask,
                 features: perceived.vector,
                 model_id: self.model_id().to_string(),
-                created_at: unix_seconds(),
+                created_at: crate::store::unix_seconds(),
             }),
         };
         let alongside = crate::store::learner::Alongside {

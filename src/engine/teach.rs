@@ -215,7 +215,7 @@ impl Engine {
             pending: Arc::new(watch::channel(0).0),
             held,
             opened_by: self.actor().to_owned(),
-            opened_at: super::calibration::unix_seconds(),
+            opened_at: crate::store::unix_seconds(),
         })?;
         self.audit_after("open_teach", format!("session {id} for {target}"));
         let entry = self.teaching().get(&id)?;

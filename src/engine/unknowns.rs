@@ -145,7 +145,7 @@ pub fn enqueue(sink: &UnknownSink, capacity: usize, pending: Pending) -> Option<
         return None;
     }
     let (rgb, depth, mask) = pending.crop.stored();
-    let now = super::calibration::unix_seconds();
+    let now = crate::store::unix_seconds();
     let meta = UnknownMeta {
         created_at: now,
         last_seen: now,
@@ -271,7 +271,7 @@ impl Engine {
                 mask: crop.mask,
                 features: vector,
                 model_id: self.model_id().to_string(),
-                created_at: super::calibration::unix_seconds(),
+                created_at: crate::store::unix_seconds(),
             }),
         };
         let alongside = Alongside {

@@ -52,13 +52,6 @@ pub struct AuditStore {
     len: Arc<Mutex<usize>>,
 }
 
-fn unix_seconds() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0)
-}
-
 impl AuditStore {
     pub fn open(store: &Store) -> Result<Self> {
         Self::open_with(store, AUDIT_CAPACITY)
@@ -87,7 +80,7 @@ impl AuditStore {
     ) -> Result<([u8; 8], Vec<u8>)> {
         let record = AuditRecord {
             id: self.db.generate_id()?,
-            at: unix_seconds(),
+            at: super::unix_seconds(),
             actor: note.actor.clone(),
             operation: note.operation.to_owned(),
             target: note.target.clone(),

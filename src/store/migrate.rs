@@ -173,7 +173,7 @@ fn apply(db: &sled::Db, path: &Path, migration: &Migration) -> Result<()> {
             Step::SetMetaIfAbsent { key, value } => {
                 let meta = db.open_tree(META_TREE)?;
                 let value = if value == "$now" {
-                    unix_seconds().to_string()
+                    super::unix_seconds().to_string()
                 } else {
                     value.clone()
                 };
@@ -219,13 +219,6 @@ fn move_view_crops_to_files(db: &sled::Db, path: &Path) -> Result<()> {
         })?;
     db.flush()?;
     Ok(())
-}
-
-fn unix_seconds() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0)
 }
 
 #[cfg(test)]

@@ -35,6 +35,14 @@ const COMPACT_AT_START_MIN_AMPLIFICATION: f64 = 3.0;
 /// How long a measured live size is reused: measuring reads every record.
 const USAGE_TTL: Duration = Duration::from_secs(30);
 
+/// Seconds since the Unix epoch: the time stamp every record carries (a clock before 1970 reads 0).
+pub fn unix_seconds() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0)
+}
+
 /// How the bytes on disk divide into live records and garbage sled has not reclaimed.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, utoipa::ToSchema)]
 pub struct StorageUsage {

@@ -7,6 +7,8 @@
 //! units, cosine ones hundredths), so no fixed `T` is right: it is fitted on views the learner has not been
 //! taught. `T` changes no argmax, only how far the probabilities can be trusted.
 
+pub mod stats;
+
 use serde::{Deserialize, Serialize};
 
 /// Equal-width confidence bins of every reliability diagram lore reports, so the service's and the
@@ -155,11 +157,7 @@ fn typical_gap(samples: &[DistanceSample]) -> Option<f64> {
         })
         .filter(|g| g.is_finite() && *g > 0.0)
         .collect();
-    if gaps.is_empty() {
-        return None;
-    }
-    gaps.sort_by(f64::total_cmp);
-    Some(gaps[gaps.len() / 2])
+    stats::median(&mut gaps)
 }
 
 /// One bin of a reliability diagram: predictions whose confidence lies in `(lower, upper]` (the first bin

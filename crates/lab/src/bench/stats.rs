@@ -2,6 +2,7 @@
 
 use std::time::Duration;
 
+use lore_calibration::stats::{self, nearest_rank};
 use serde::Serialize;
 
 /// Percentiles of one set of latency samples, in milliseconds.
@@ -16,14 +17,14 @@ pub struct Percentiles {
 }
 
 impl Percentiles {
-    /// Nearest-rank percentiles; `None` without samples.
+    /// Nearest-rank percentiles ([`nearest_rank`]); `None` without samples.
     pub fn of(samples: &[Duration]) -> Option<Self> {
         if samples.is_empty() {
             return None;
         }
         let mut ms: Vec<f64> = samples.iter().map(|d| d.as_secs_f64() * 1e3).collect();
         ms.sort_by(f64::total_cmp);
-        let at = |p: f64| ms[((p * ms.len() as f64).ceil() as usize).clamp(1, ms.len()) - 1];
+        let at = |p: f64| nearest_rank(&ms, p).unwrap_or(f64::NAN);
         Some(Self {
             n: ms.len(),
             p50_ms: at(0.50),
@@ -37,11 +38,7 @@ impl Percentiles {
 
 /// The median of some values (0 when there are none).
 pub fn median(values: &mut [f64]) -> f64 {
-    if values.is_empty() {
-        return 0.0;
-    }
-    values.sort_by(f64::total_cmp);
-    values[values.len() / 2]
+    stats::median(values).unwrap_or(0.0)
 }
 
 #[cfg(test)]

@@ -600,20 +600,6 @@ pub struct Cell {
     pub runs: Vec<RunMeasure>,
 }
 
-/// Mean and sample standard deviation.
-pub fn mean_std(xs: &[f64]) -> (f64, f64) {
-    let n = xs.len();
-    if n == 0 {
-        return (f64::NAN, f64::NAN);
-    }
-    let mean = xs.iter().sum::<f64>() / n as f64;
-    let var = if n > 1 {
-        xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n as f64 - 1.0)
-    } else {
-        0.0
-    };
-    (mean, var.sqrt())
-}
 
 /// What one worker task runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

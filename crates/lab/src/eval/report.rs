@@ -7,7 +7,8 @@ use serde::Serialize;
 use super::cache::{ExtractionStats, Preprocess};
 use super::calibration::CalibrationResult;
 use super::dataset::Summary;
-use super::protocols::{mean_std, Cell, LearnerKind, Modality, Protocol, SplitKind};
+use super::protocols::{Cell, LearnerKind, Modality, Protocol, SplitKind};
+use lore_calibration::stats::mean_std;
 
 /// Results of one protocol under one preprocessing.
 #[derive(Debug, Clone, Serialize)]

@@ -24,7 +24,7 @@ use serde::Serialize;
 use super::answer::{AnswerChecks, ServedAnswer};
 use super::http::{Api, MemoryCrop};
 use super::metrics::{rate, ratio};
-use super::split::{self, Layout};
+use crate::eval::split::{self, Layout};
 use super::Ctx;
 use crate::eval::View;
 use lore_vision::augment::{augment_rgb, copy_seed, AugmentOptions};

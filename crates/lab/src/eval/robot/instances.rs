@@ -5,7 +5,7 @@ use serde::Serialize;
 
 use super::metrics::{auroc, rate, ratio};
 use super::pooled::Sample;
-use super::split::{self, Layout};
+use crate::eval::split::{self, Layout};
 use super::teach::Taught;
 use super::Ctx;
 

@@ -3,7 +3,7 @@
 
 use serde::Serialize;
 
-use crate::eval::protocols;
+use lore_calibration::stats::mean_std;
 use lore_calibration::{reliability, Reliability, RELIABILITY_BINS};
 
 /// Mean and sample standard deviation over runs; `None` figures (a field the server did not send)
@@ -26,7 +26,7 @@ impl MeanStd {
                 n: 0,
             };
         }
-        let (m, s) = protocols::mean_std(&present);
+        let (m, s) = mean_std(&present);
         Self {
             mean: Some(m),
             std: Some(s),

@@ -22,7 +22,6 @@ pub mod observe;
 pub mod plot;
 pub mod pooled;
 pub mod report;
-pub mod split;
 pub mod stability;
 pub mod teach;
 
@@ -39,7 +38,7 @@ use super::EvalArgs;
 use answer::AnswerChecks;
 use lore_client::launcher::{Launcher, Server};
 use report::{Aggregates, RobotReport, ServerInfo};
-use split::{Layout, Object};
+use crate::eval::split::{self, Layout, Object};
 
 /// The robot protocols, in the order they run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, clap::ValueEnum)]

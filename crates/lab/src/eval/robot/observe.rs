@@ -5,7 +5,7 @@ use serde::Serialize;
 
 use super::answer::{AnswerChecks, ServedAnswer};
 use super::metrics::{rate, ratio};
-use super::split::{self, Layout};
+use crate::eval::split::{self, Layout};
 use super::teach::Taught;
 use super::Ctx;
 

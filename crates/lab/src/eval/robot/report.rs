@@ -14,7 +14,7 @@ use super::loco::{LocoFold, VIEWS_PER_INSTANCE};
 use super::metrics::{auroc, calibration, roc_curve, Calibration, MeanStd, OVERCONFIDENT};
 use super::observe::{Group, ObserveRun, MAX_VIEWS};
 use super::pooled::{self, Pooled};
-use super::split::Layout;
+use crate::eval::split::Layout;
 use super::stability::StabilityRun;
 use super::teach::TeachRun;
 use super::RobotProtocol;

@@ -11,7 +11,7 @@ use serde::Serialize;
 use super::answer::{AnswerChecks, ServedAnswer};
 use super::http::Api;
 use super::metrics::ratio;
-use super::split::{self, Layout};
+use crate::eval::split::{self, Layout};
 use super::Ctx;
 use lore_client::launcher::Server;
 

@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::eval::split::InstanceGroups;
 use lore::teach::{TeachError, TeachPolicy, TeachSession, TeachingStop};
+use lore_calibration::stats::mean_std;
 use lore_learner::{Label, Soinn, SoinnConfig};
 
 /// Feature rows with their (category, instance).
@@ -122,16 +123,6 @@ pub struct ProtocolOutcome {
     pub captured_fraction: f64,
     pub interference: f64,
     pub session_ms: f64,
-}
-
-fn mean_std(v: &[f64]) -> (f64, f64) {
-    if v.is_empty() {
-        return (0.0, 0.0);
-    }
-    let n = v.len() as f64;
-    let m = v.iter().sum::<f64>() / n;
-    let var = v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n;
-    (m, var.sqrt())
 }
 
 /// Runs the protocol for every seed of `cfg`.
@@ -271,13 +262,15 @@ fn run(
             }
         }
     }
+    // A run whose sessions all stopped before learning anything has no interference to average: 0, not NaN.
+    let mean = |v: &[f64]| if v.is_empty() { 0.0 } else { mean_std(v).0 };
     Ok(RunOutcome {
         seed,
         accuracy: correct as f64 / total.max(1) as f64,
         stored_fraction: stored.len() as f64 / shown.max(1) as f64,
         captured_fraction: captured as f64 / shown.max(1) as f64,
-        interference: mean_std(&interference).0,
-        session_ms: mean_std(&session_ms).0,
+        interference: mean(&interference),
+        session_ms: mean(&session_ms),
         empty_sessions,
         stops,
         sessions: train.len(),
