@@ -119,15 +119,27 @@ fn the_console_and_the_endpoints_it_reads() {
         .unwrap()
         .starts_with("text/html"));
     let etag = page.headers()["etag"].clone();
-    assert!(page.text().unwrap().contains("/console/console.js"));
+    assert!(page
+        .text()
+        .unwrap()
+        .contains(r#"<script type="module" src="/console/main.js">"#));
     let again = http
         .get(server.url("/console/"))
         .header("if-none-match", etag)
         .send()
         .unwrap();
     assert_eq!(again.status().as_u16(), 304);
-    let script = http.get(server.url("/console/console.js")).send().unwrap();
+    let script = http.get(server.url("/console/main.js")).send().unwrap();
     assert!(script.headers()["content-type"]
+        .to_str()
+        .unwrap()
+        .starts_with("text/javascript"));
+    // The entry module's imports resolve beside it, and are served as scripts too (a module with another
+    // type is refused by the browser).
+    assert!(script.text().unwrap().contains("from './api.js'"));
+    let imported = http.get(server.url("/console/api.js")).send().unwrap();
+    assert_eq!(imported.status().as_u16(), 200);
+    assert!(imported.headers()["content-type"]
         .to_str()
         .unwrap()
         .starts_with("text/javascript"));

@@ -131,8 +131,8 @@ mod tests {
     #[test]
     fn a_folder_serves_only_its_own_files() {
         let dir = tempfile::tempdir().unwrap();
-        std::fs::write(dir.path().join("console.js"), b"1").unwrap();
-        assert_eq!(from_folder(dir.path(), "console.js").unwrap(), b"1");
+        std::fs::write(dir.path().join("main.js"), b"1").unwrap();
+        assert_eq!(from_folder(dir.path(), "main.js").unwrap(), b"1");
         for escape in ["../Cargo.toml", "..", ".hidden", "a/b", "a\\b", ""] {
             assert!(
                 matches!(from_folder(dir.path(), escape), Err(Error::NotFound(_))),
@@ -142,14 +142,28 @@ mod tests {
     }
 
     #[test]
-    fn the_page_and_its_script_are_built_in_with_their_types() {
-        for name in ["index.html", "console.js", "console.css"] {
+    fn the_page_and_its_modules_are_built_in_with_their_types() {
+        for name in ["index.html", "main.js", "api.js", "dom.js", "console.css"] {
             assert!(
                 EMBEDDED.iter().any(|(n, b)| *n == name && !b.is_empty()),
                 "{name} is not embedded"
             );
         }
+        // A module importing one that is not built in would fail only in a browser.
+        for (name, bytes) in EMBEDDED.iter().filter(|(n, _)| n.ends_with(".js")) {
+            let text = std::str::from_utf8(bytes).unwrap();
+            for import in text.lines().filter(|l| l.starts_with("import ")) {
+                let target = import
+                    .rsplit_once(" from './")
+                    .and_then(|(_, rest)| rest.strip_suffix("';"))
+                    .unwrap_or_else(|| panic!("{name}: {import:?} is not a flat relative import"));
+                assert!(
+                    EMBEDDED.iter().any(|(n, _)| *n == target),
+                    "{name} imports {target}, which is not embedded"
+                );
+            }
+        }
         assert_eq!(content_type("index.html"), "text/html; charset=utf-8");
-        assert_eq!(content_type("console.js"), "text/javascript; charset=utf-8");
+        assert_eq!(content_type("main.js"), "text/javascript; charset=utf-8");
     }
 }
