@@ -1,9 +1,13 @@
-//! The layering of `src/` (docs/architecture.md), checked from the code's own paths: every `crate::`,
-//! `super::` and `self::` path in every source file (test modules excluded) is resolved to the file it
-//! names. Two rules hold:
-//! - a top-level module imports only modules on a lower layer of [`LAYERS`];
-//! - no files import each other in a loop (a parent's `mod`/`pub use` of its own children is the module
-//!   tree, not an import, and does not count).
+//! The layering of the service (docs/architecture.md). Between crates the compiler keeps the boundaries;
+//! what it cannot see is checked here:
+//! - the libraries below the service depend on no web, RPC or API-description crate, and the server's own
+//!   dependencies (its crate and the workspace crates it builds on) include no ROS 2, DDS, MCAP, SQLite or
+//!   WebDriver crate (read from the manifests);
+//! - inside `src/`, from the code's own paths (every `crate::`, `super::` and `self::` path in every source
+//!   file, test modules excluded, resolved to the file it names), a top-level module imports only modules on
+//!   a lower layer of [`LAYERS`];
+//! - in every crate, no files import each other in a loop (a parent's `mod`/`pub use` of its own children is
+//!   the module tree, not an import, and does not count).
 //!
 //! `cargo test --test architecture` runs it; it needs nothing but the source tree.
 
@@ -229,9 +233,13 @@ struct House {
 }
 
 impl House {
+    /// The service crate.
     fn read() -> Self {
-        let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
-        let files = sources(&src);
+        Self::read_crate(&Path::new(env!("CARGO_MANIFEST_DIR")).join("src"))
+    }
+
+    fn read_crate(src: &Path) -> Self {
+        let files = sources(src);
         let by_module = files
             .iter()
             .enumerate()
@@ -332,9 +340,28 @@ fn imports_point_down() {
     );
 }
 
+/// Every crate's source folder: the service's and those of `crates/`.
+fn crate_sources() -> Vec<PathBuf> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut folders = vec![root.join("src")];
+    let mut members: Vec<PathBuf> = std::fs::read_dir(root.join("crates"))
+        .expect("crates/")
+        .map(|e| e.expect("directory entry").path().join("src"))
+        .filter(|p| p.is_dir())
+        .collect();
+    members.sort();
+    folders.extend(members);
+    folders
+}
+
 #[test]
 fn no_files_import_each_other_in_a_loop() {
-    let house = House::read();
+    for src in crate_sources() {
+        files_of_one_crate_import_no_loop(&House::read_crate(&src));
+    }
+}
+
+fn files_of_one_crate_import_no_loop(house: &House) {
     let edges = house.edges();
     // Depth-first search for a back edge; report the loop it closes.
     #[derive(Clone, Copy, PartialEq)]
@@ -386,6 +413,88 @@ fn no_files_import_each_other_in_a_loop() {
         "files that import each other:\n{}",
         described.join("\n")
     );
+}
+
+/// A workspace member's manifest: its name and the names of its normal dependencies.
+struct Manifest {
+    name: String,
+    dependencies: Vec<String>,
+}
+
+fn manifests() -> BTreeMap<String, Manifest> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut dirs = vec![root.to_path_buf()];
+    dirs.extend(crate_sources().into_iter().skip(1).map(|src| src.join("..")));
+    dirs.into_iter()
+        .map(|dir| {
+            let text = std::fs::read_to_string(dir.join("Cargo.toml")).expect("a manifest");
+            let toml: toml::Table = text.parse().expect("a valid manifest");
+            let name = toml["package"]["name"].as_str().expect("a name").to_owned();
+            let dependencies = toml
+                .get("dependencies")
+                .and_then(|d| d.as_table())
+                .map(|d| d.keys().cloned().collect())
+                .unwrap_or_default();
+            (name.clone(), Manifest { name, dependencies })
+        })
+        .collect()
+}
+
+/// `package` and the workspace crates it depends on, directly or not, with their external dependencies.
+fn closure<'a>(
+    package: &str,
+    manifests: &'a BTreeMap<String, Manifest>,
+) -> BTreeMap<&'a str, &'a Manifest> {
+    let mut seen = BTreeMap::new();
+    let mut todo = vec![package.to_owned()];
+    while let Some(name) = todo.pop() {
+        let Some(manifest) = manifests.get(&name) else {
+            continue;
+        };
+        if seen.insert(manifest.name.as_str(), manifest).is_none() {
+            todo.extend(manifest.dependencies.iter().cloned());
+        }
+    }
+    seen
+}
+
+#[test]
+fn libraries_know_nothing_of_the_wire_and_the_server_builds_no_robot_middleware() {
+    let manifests = manifests();
+    const WIRE: &[&str] = &["axum", "tonic", "utoipa", "utoipa-axum", "reqwest", "tower-http"];
+    for library in ["lore-learner", "lore-vision", "lore-features", "lore-calibration"] {
+        for (crate_name, manifest) in closure(library, &manifests) {
+            let wire: Vec<&String> = manifest
+                .dependencies
+                .iter()
+                .filter(|d| WIRE.contains(&d.as_str()))
+                .collect();
+            assert!(
+                wire.is_empty(),
+                "{library} builds on {crate_name}, which depends on {wire:?}"
+            );
+        }
+    }
+    const ROBOT_MIDDLEWARE: &[&str] = &[
+        "ros2-client",
+        "rustdds",
+        "mcap",
+        "rusqlite",
+        "fantoccini",
+        "lore-ros2",
+        "lore-lab",
+    ];
+    for (crate_name, manifest) in closure("lore", &manifests) {
+        let heavy: Vec<&String> = manifest
+            .dependencies
+            .iter()
+            .filter(|d| ROBOT_MIDDLEWARE.contains(&d.as_str()))
+            .collect();
+        assert!(
+            heavy.is_empty(),
+            "the server builds {crate_name}, which depends on {heavy:?}"
+        );
+    }
 }
 
 #[test]

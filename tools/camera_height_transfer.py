@@ -12,7 +12,7 @@ network's nodes.
 Features come from lore's evaluation cache (`lore-lab eval --cache-dir`, preprocessing `full`), fused as the
 server fuses them by default (each modality's vector normalised, averaged, normalised again).
 
-    cargo run --release -p lore-lab -- eval ../shared/data/rgbd-washington --protocols lso --runs 1 --modalities average --cache-dir ./lore-cache
+    cargo build --release --workspace && target/release/lore-lab eval ../shared/data/rgbd-washington --protocols lso --runs 1 --modalities average --cache-dir ./lore-cache
     python3 -m venv /tmp/bound-venv && /tmp/bound-venv/bin/pip install numpy pillow
     /tmp/bound-venv/bin/python tools/camera_height_transfer.py ../shared/data/rgbd-washington ./lore-cache
 """

@@ -13,7 +13,7 @@ Features come from lore's evaluation cache (`lore-lab eval --cache-dir`, the pre
 colour score uses a hue × saturation × value histogram of the mask's foreground, compared by the Hellinger
 distance.
 
-    cargo run --release -p lore-lab -- eval ../shared/data/eth80 --protocols loo --runs 1 --modalities rgb --cache-dir ./lore-cache
+    cargo build --release --workspace && target/release/lore-lab eval ../shared/data/eth80 --protocols loo --runs 1 --modalities rgb --cache-dir ./lore-cache
     python3 -m venv /tmp/bound-venv && /tmp/bound-venv/bin/pip install numpy pillow
     /tmp/bound-venv/bin/python tools/instance_novelty_bound.py ../shared/data/eth80 ./lore-cache
 """
