@@ -5,7 +5,7 @@
 //! temperature, [`lore_calibration`]); a session multiplies those probabilities across views ([`fusion`]) and,
 //! when the camera's direction is known, advises the unvisited direction farthest from every visited one
 //! ([`viewpoints`]). The ETH-80 held-out-instance protocol
-//! the defaults were chosen from is [`crate::eval::sessions::observe`].
+//! the defaults were chosen from is `lore_lab::eval::sessions::observe` (crates/lab).
 
 pub mod fusion;
 pub mod viewpoints;
