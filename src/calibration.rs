@@ -164,7 +164,7 @@ fn typical_gap(samples: &[DistanceSample]) -> Option<f64> {
 
 /// One bin of a reliability diagram: predictions whose confidence lies in `(lower, upper]` (the first bin
 /// also takes confidence 0).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ReliabilityBin {
     pub lower: f32,
     pub upper: f32,

@@ -13,6 +13,7 @@ use futures::Stream;
 use tokio::sync::watch;
 
 use super::blocking;
+use super::http::wire::stats as wire;
 use crate::access::{Caller, Operation};
 use crate::engine::changes::ChangeMarks;
 
@@ -53,7 +54,7 @@ pub fn stream(
             };
             if last != Some(marks) {
                 last = Some(marks);
-                if let Ok(event) = Event::default().event("change").json_data(marks) {
+                if let Ok(event) = Event::default().event("change").json_data(wire::ChangeMarks::from(marks)) {
                     yield Ok(event);
                 }
             }
@@ -71,7 +72,7 @@ pub fn stream(
                 let engine_now = engine.clone();
                 match blocking(move || engine_now.stats()).await {
                     Ok(report) => {
-                        if let Ok(event) = Event::default().event("stats").json_data(&report) {
+                        if let Ok(event) = Event::default().event("stats").json_data(wire::StatsReport::from(report)) {
                             yield Ok(event);
                         }
                     }

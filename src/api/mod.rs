@@ -10,8 +10,8 @@ pub mod identity;
 pub mod metrics;
 pub mod openapi;
 pub mod server;
+pub mod shared;
 pub mod tls;
-pub mod wire;
 
 /// Runs store-touching engine work off the async workers.
 pub async fn blocking<T: Send + 'static>(

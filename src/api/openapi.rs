@@ -1,7 +1,7 @@
 //! The frame of the OpenAPI 3.1 description of the HTTP API that `/openapi.json` serves: title, version,
 //! tags. Nothing else of it is written by hand: operations come from the handlers' `#[utoipa::path]`
-//! attributes as `http::api_routes` registers them, and schemas from the `ToSchema` derives on the types
-//! that cross the wire, so the document follows the code.
+//! attributes as `http::api_routes` registers them, and schemas from the `ToSchema` derives of `http::wire`,
+//! the types that cross the wire, so the document follows the code.
 
 use utoipa::OpenApi;
 

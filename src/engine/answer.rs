@@ -13,22 +13,20 @@ use crate::store::unknowns::{StoredPrediction, StoredScore};
 pub const DEFAULT_TOP_K: usize = 5;
 pub const MAX_TOP_K: usize = 100;
 
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct ScoredClass {
     pub category: String,
     #[serde(skip_serializing_if = "Option::is_none", default)]
-    #[schema(nullable = false)]
     pub instance: Option<String>,
     pub confidence: f64,
 }
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct Classification {
     /// Best category (the top of `top_k`); empty when the learner knows nothing yet.
     pub category: String,
     /// The most probable learned instance of `category`, when its labels name instances.
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(nullable = false)]
     pub instance: Option<String>,
     /// Probability of `category` for an object of a learned category (calibrated on learned views scored as
     /// new instances); when `unknown` is set, times `1 − p_unknown`, so then always below one half.
@@ -46,13 +44,11 @@ pub struct Classification {
     /// Category novelty: 0 for a typical new instance of a learned category, above 1 beyond the threshold
     /// that sets `unknown`; absent while the learner knows nothing.
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(nullable = false)]
     pub unknown_score: Option<f64>,
     /// The object is none of the learned instances (a new instance of a learned category, or unknown).
     pub new_instance: bool,
     /// Instance novelty, on the same scale as `unknown_score` against new views of learned instances.
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(nullable = false)]
     pub new_instance_score: Option<f64>,
     /// Ranked categories with their probabilities.
     pub top_k: Vec<ScoredClass>,
@@ -63,7 +59,6 @@ pub struct Classification {
     pub compared_on: &'static str,
     /// Id of the unknown-queue entry holding this crop, when it was queued.
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(nullable = false)]
     pub unknown_id: Option<u64>,
     /// The knowledge generation the answer was computed on: committed learning batches (examples,
     /// corrections, labelled unknowns, teaching commits, forgets) over the store's life. An answer given
@@ -74,7 +69,7 @@ pub struct Classification {
     pub timings: Timings,
 }
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct LearnResult {
     /// `inserted`, `updated` or `conflict`.
     pub outcome: &'static str,

@@ -16,7 +16,7 @@ pub const DEFAULT_AUDIT_LIMIT: usize = 100;
 const STATS_RECENT: usize = 20;
 
 /// One mutation.
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct AuditEntry {
     /// Increasing with time; pass as `before` for the next page.
     pub id: u64,
@@ -31,7 +31,6 @@ pub struct AuditEntry {
     pub target: String,
     /// The learner journal sequence number of the mutation's (first) entry, when it wrote one.
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(nullable = false)]
     pub journal_seq: Option<u64>,
 }
 
@@ -49,7 +48,7 @@ impl From<AuditRecord> for AuditEntry {
 }
 
 /// Who changed what lately, for `/v1/stats`.
-#[derive(Debug, Clone, Serialize, Default, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, Default)]
 pub struct AuditSummary {
     /// The newest mutations, newest first.
     pub recent: Vec<AuditEntry>,

@@ -36,14 +36,14 @@ pub const MIN_FIT_EVIDENCE: usize = 20;
 pub const MIN_FIT_MISTAKES: usize = 3;
 /// Key in the `meta` tree of the fitted temperature (f32, big-endian bits).
 
-#[derive(Debug, Clone, Serialize, PartialEq, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct EvidenceCounts {
     pub corrections: usize,
     pub unknowns: usize,
     pub teaching: usize,
 }
 
-#[derive(Debug, Clone, Serialize, PartialEq, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct CalibrationReport {
     /// Held-out samples in the ring (each has a right and a wrong class among the learner's classes).
     pub evidence: usize,
@@ -62,19 +62,14 @@ pub struct CalibrationReport {
     pub bins: Vec<ReliabilityBin>,
     /// The temperature minimising the samples' NLL; absent while the evidence holds no mistake.
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(nullable = false)]
     pub fitted_temperature: Option<f32>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(nullable = false)]
     pub fitted_ece: Option<f32>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(nullable = false)]
     pub fitted_mce: Option<f32>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(nullable = false)]
     pub fitted_nll: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(nullable = false)]
     pub fitted_bins: Option<Vec<ReliabilityBin>>,
     /// Reliability of the category `confidence` classify returned for the held-out views.
     pub category: AnswerReliability,
@@ -86,7 +81,7 @@ pub struct CalibrationReport {
 }
 
 /// Reliability of answers as they were given.
-#[derive(Debug, Clone, Serialize, PartialEq, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct AnswerReliability {
     pub answers: usize,
     pub ece: f32,
@@ -97,7 +92,7 @@ pub struct AnswerReliability {
 }
 
 /// What the held-out model was fitted on and what it set.
-#[derive(Debug, Clone, Serialize, PartialEq, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct HeldOutSummary {
     /// Whether it is the model the knowledge as it is now calls for: the learner brings it up to date with
     /// every batch before acknowledging the batch, so this is false only while a batch is being applied.
@@ -115,7 +110,7 @@ pub struct HeldOutSummary {
     pub instance: LevelSummary,
 }
 
-#[derive(Debug, Clone, Serialize, PartialEq, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct LevelSummary {
     pub temperature: f32,
     /// `held_out` (fitted on the learned views) or `fallback` (too few of them, or no mistakes).
@@ -162,7 +157,7 @@ fn answer_reliability(pairs: impl Iterator<Item = (f32, bool)>) -> AnswerReliabi
 }
 
 /// The answer to a fit: what was in use, what is now.
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct CalibrationFit {
     pub previous_temperature: f32,
     pub temperature: f32,

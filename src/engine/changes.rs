@@ -5,7 +5,7 @@ use serde::Serialize;
 
 use super::Engine;
 
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct ChangeMarks {
     /// Changes applied to the network since the service started (learning, forgetting, refreshes).
     pub generation: u64,

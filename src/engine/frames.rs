@@ -46,17 +46,15 @@ pub struct FrameQuery {
 }
 
 /// The answer about one object of a frame.
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct ObjectAnswer {
     /// The caller's id of its box, when it gave one.
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(nullable = false)]
     pub id: Option<String>,
     /// The box it was cut from (for objects of a label image, the label's bounding box).
     pub region: Region,
     /// The label of the label image whose pixels made its mask.
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(nullable = false)]
     pub label: Option<u16>,
     /// What `POST /v1/classify` answers for the same crop. Its timings are this object's own preprocessing
     /// and search, the frame's shared feature pass, and the frame's total.
@@ -64,7 +62,7 @@ pub struct ObjectAnswer {
 }
 
 /// Where the time of a frame went, in milliseconds.
-#[derive(Debug, Clone, Copy, Default, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct FrameTimings {
     pub decode_ms: f64,
     /// Cutting the crops out of the frame.
@@ -79,10 +77,9 @@ pub struct FrameTimings {
 }
 
 /// The answers about every object of a frame, in box order (or ascending label order).
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct FrameAnswer {
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(nullable = false)]
     pub frame_id: Option<String>,
     pub objects: Vec<ObjectAnswer>,
     pub timings: FrameTimings,

@@ -84,7 +84,7 @@ impl Fitted {
 
 /// Leave-one-view-out accuracy of one label: each of its sampled stored views scored with the view's own share
 /// taken out of the network, counted right when the nearest label is of the view's category.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct HeldOutAccuracy {
     pub samples: u64,
     pub correct: u64,

@@ -13,7 +13,7 @@ use super::stats::LabelKey;
 use super::Engine;
 use crate::error::Result;
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct Knowledge {
     pub categories: Vec<CategoryKnowledge>,
     /// Whether the held-out accuracies describe the network as it is now (they are refitted shortly after
@@ -21,7 +21,7 @@ pub struct Knowledge {
     pub held_out_current: bool,
 }
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct CategoryKnowledge {
     pub category: String,
     pub nodes: u64,
@@ -29,7 +29,6 @@ pub struct CategoryKnowledge {
     pub views: u64,
     pub view_bytes: u64,
     /// Unix seconds of the newest stored view of the category; absent when it keeps none.
-    #[schema(nullable = false)]
     pub last_change: Option<u64>,
     pub held_out: HeldOutAccuracy,
     /// Corrections whose right answer was this category (it was missed).
@@ -39,16 +38,14 @@ pub struct CategoryKnowledge {
     pub instances: Vec<InstanceKnowledge>,
 }
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct InstanceKnowledge {
     /// Absent for what was learned with the category alone.
-    #[schema(nullable = false)]
     pub instance: Option<String>,
     pub nodes: u64,
     pub inputs: u64,
     pub views: u64,
     pub view_bytes: u64,
-    #[schema(nullable = false)]
     pub last_change: Option<u64>,
     pub held_out: HeldOutAccuracy,
 }

@@ -28,7 +28,7 @@ pub struct ObservationEntry {
 }
 
 /// One open session as a list shows it.
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct ObservationListing {
     pub id: String,
     /// The actor who opened it.
@@ -107,23 +107,22 @@ pub fn end_session(
     Some(queued.id)
 }
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct ObservationClosed {
     #[serde(flatten)]
     pub belief: BeliefReport,
     /// The unknown-queue entry of the session's most informative view, when it ended unsure.
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(nullable = false)]
     pub unknown_id: Option<u64>,
 }
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct ObservationOpened {
     pub id: String,
     pub policy: ObservePolicy,
 }
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct ObservationStep {
     pub id: String,
     #[serde(flatten)]

@@ -53,7 +53,7 @@ impl CropInput {
     }
 }
 
-#[derive(Debug, Clone, Copy, Default, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct Timings {
     pub decode_ms: f64,
     pub preprocess_ms: f64,

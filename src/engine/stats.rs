@@ -10,7 +10,7 @@ use crate::store::counters::CounterReport;
 use crate::store::StorageUsage;
 use crate::telemetry::Gauges;
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct StatsReport {
     /// Categories known to the learner.
     pub classes: u64,
@@ -42,7 +42,7 @@ pub struct StatsReport {
 }
 
 /// Open sessions and the memory they hold.
-#[derive(Debug, Clone, Serialize, Default, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, Default)]
 pub struct SessionStats {
     pub teaching: u64,
     pub observation: u64,
@@ -52,13 +52,13 @@ pub struct SessionStats {
     pub memory_budget_bytes: u64,
 }
 
-#[derive(Debug, Clone, Serialize, Default, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, Default)]
 pub struct UnknownQueueStats {
     pub queued: u64,
     pub capacity: u64,
 }
 
-#[derive(Debug, Clone, Serialize, Default, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, Default)]
 pub struct LearnerCounters {
     pub inserted: u64,
     pub updated: u64,
@@ -69,11 +69,10 @@ pub struct LearnerCounters {
     pub index_active: bool,
 }
 
-#[derive(Debug, Clone, Serialize, Default, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, Default)]
 pub struct ClassStorage {
     pub category: String,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(nullable = false)]
     pub instance: Option<String>,
     pub nodes: u64,
     pub inputs: u64,
@@ -81,14 +80,14 @@ pub struct ClassStorage {
     pub view_bytes: u64,
 }
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct ClassInfo {
     pub category: String,
     pub nodes: u64,
     pub instances: Vec<InstanceInfo>,
 }
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct InstanceInfo {
     pub instance: String,
     pub nodes: u64,

@@ -110,7 +110,7 @@ impl TeachEntry {
     }
 }
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct TeachStatus {
     pub id: String,
     /// The actor who opened the session.
@@ -123,7 +123,7 @@ pub struct TeachStatus {
     pub report: TeachReport,
 }
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct TeachCommitted {
     pub id: String,
     pub label: Label,

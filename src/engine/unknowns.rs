@@ -26,37 +26,34 @@ use crate::store::views::{StoredView, ViewSource};
 pub const DEFAULT_PAGE: usize = 50;
 pub const MAX_PAGE: usize = 500;
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum SourceInfo {
     Classify,
     Observation { session: String, view: u32 },
 }
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct ScoreInfo {
     pub category: String,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(nullable = false)]
     pub instance: Option<String>,
     pub confidence: f64,
 }
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct PredictionInfo {
     /// Empty when the learner knew nothing yet.
     pub category: String,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(nullable = false)]
     pub instance: Option<String>,
     pub confidence: f64,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(nullable = false)]
     pub novelty: Option<f64>,
     pub top_k: Vec<ScoreInfo>,
 }
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct UnknownSummary {
     pub id: u64,
     pub created_at: u64,
@@ -79,7 +76,7 @@ pub struct UnknownPage {
     pub next_cursor: Option<u64>,
 }
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct LabelledUnknown {
     pub id: u64,
     pub label: Label,

@@ -10,12 +10,11 @@ use crate::vision;
 /// Side of the thumbnails served for stored views.
 const THUMBNAIL_SIDE: u32 = 96;
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct ViewSummary {
     pub id: u64,
     pub category: String,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(nullable = false)]
     pub instance: Option<String>,
     pub source: ViewSource,
     pub bytes: u64,

@@ -163,7 +163,7 @@ pub struct StateReport {
 
 /// Replica lag: from the writer's local commit to the batch applied here, in milliseconds, over the last
 /// 1,024 batches. Members on different machines add their clock offset to it.
-#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
 pub struct LagReport {
     pub last: f64,
     pub p50: f64,
@@ -171,7 +171,7 @@ pub struct LagReport {
     pub samples: u64,
 }
 
-#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
 pub struct HashChecks {
     pub matched: u64,
     pub mismatched: u64,
@@ -179,14 +179,14 @@ pub struct HashChecks {
     pub last_seq: Option<u64>,
 }
 
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct WriterRef {
     pub node: String,
     pub url: String,
 }
 
 /// Another member as its heartbeats describe it.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct PeerReport {
     pub node: String,
     pub role: String,
@@ -201,7 +201,7 @@ pub struct PeerReport {
 }
 
 /// This member's place in its fleet.
-#[derive(Debug, Clone, Default, Serialize, PartialEq, utoipa::ToSchema)]
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
 pub struct FleetStatus {
     /// False when the server stands alone (no `--fleet`); every other field is then absent.
     pub enabled: bool,

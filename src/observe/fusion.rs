@@ -34,23 +34,18 @@ pub const PROBABILITY_FLOOR: f64 = 1e-30;
 /// 99.05 % for always taking five; 0.999 buys 0.03 points for 0.3 more views. The entropy threshold is a
 /// second, class-count-independent trigger for sharply peaked beliefs; with eight categories it is implied
 /// by the confidence threshold.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ObservePolicy {
     /// Stop once the fused top-category probability reaches this.
-    #[schema(minimum = 0, maximum = 1)]
     pub confidence_threshold: f32,
     /// Stop once the fused category entropy (nats) falls to this.
-    #[schema(minimum = 0)]
     pub entropy_threshold: f32,
     /// Stop after this many views whatever the belief.
-    #[schema(minimum = 1, maximum = 1000)]
     pub max_views: usize,
     /// Weight of a view the learner calls unknown, in (0, 1].
-    #[schema(exclusive_minimum = 0, maximum = 1)]
     pub unknown_weight: f32,
     /// Number of categories listed in a report.
-    #[schema(minimum = 1, maximum = 100)]
     pub top_k: usize,
     /// How next-view advice is chosen.
     pub step_rule: StepRule,
@@ -160,7 +155,7 @@ impl ViewEvidence {
 }
 
 /// Why a session is done.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ObservationStop {
     Confidence,
@@ -169,7 +164,7 @@ pub enum ObservationStop {
 }
 
 /// The fused belief after a view.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BeliefReport {
     /// Views fused so far.
     pub views: usize,

@@ -8,10 +8,9 @@ use serde::{Deserialize, Serialize};
 
 /// A camera direction on the view sphere around the object, in degrees. Elevation 90 looks straight down,
 /// 0 is level with the object.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Viewpoint {
     pub azimuth_deg: f32,
-    #[schema(minimum = -90, maximum = 90)]
     pub elevation_deg: f32,
 }
 
@@ -73,7 +72,7 @@ impl Viewpoint {
 }
 
 /// How the next direction is chosen from the unvisited candidates.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum StepRule {
     /// Farthest from all visited directions (maximises the smallest angle to any of them).

@@ -151,7 +151,7 @@ const MIN_FIT_MISTAKES: usize = 3;
 const MIN_LOGISTIC_SAMPLES: usize = 5;
 
 /// Where a level's temperature came from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum TemperatureSource {
     /// Fitted on the held-out samples: by likelihood, or, with too few mistakes among them to pin that
@@ -306,7 +306,7 @@ pub struct OpenSetModel {
 }
 
 /// What the category-level threshold was set against.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum CategoryEvidence {
     /// Held-out new instances of categories that keep another instance: the `coverage` share of them
@@ -331,7 +331,7 @@ impl CategoryEvidence {
     }
 }
 
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct SampleCounts {
     /// Learned views scored without themselves.
     pub new_views: usize,

@@ -5,9 +5,7 @@ use super::graph::NodeId;
 use serde::{Deserialize, Serialize};
 
 /// Hierarchical label: a category, optionally refined by an instance.
-#[derive(
-    Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, utoipa::ToSchema,
-)]
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub struct Label {
     pub category: String,
     pub instance: Option<String>,

@@ -23,7 +23,7 @@ pub struct ServiceCounters {
     store: Store,
 }
 
-#[derive(Debug, Clone, Default, serde::Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct CounterReport {
     pub classifications: u64,
     pub corrections: u64,

@@ -15,7 +15,7 @@ pub const HISTORY_TREE: &str = "stats_history";
 pub const MAX_POINTS: usize = 20_000;
 
 /// The service's size at one moment.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct HistoryPoint {
     /// Unix seconds.
     pub at: u64,

@@ -36,7 +36,7 @@ const COMPACT_AT_START_MIN_AMPLIFICATION: f64 = 3.0;
 const USAGE_TTL: Duration = Duration::from_secs(30);
 
 /// How the bytes on disk divide into live records and garbage sled has not reclaimed.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct StorageUsage {
     /// sled's files (the log, its snapshots and blobs) plus the views' crop files.
     pub on_disk_bytes: u64,

@@ -72,7 +72,7 @@ impl From<&ImageInput> for StoredImage {
 }
 
 /// How a view came to be learned.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ViewSource {
     Example,

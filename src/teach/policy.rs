@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 use super::TeachError;
 
 /// Which captured view is learned next.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Selection {
     /// Uniformly among the candidates (the view-sampling rule of *Learning Object Classifiers with Limited
@@ -17,7 +17,7 @@ pub enum Selection {
 }
 
 /// When a session has seen enough.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StopRule {
     /// Test then train: each arriving view is scored by the session's network before it may be learned;
@@ -37,7 +37,7 @@ pub const MAX_COUNT: usize = 1000;
 pub const MAX_REPLAY_PASSES: usize = 100;
 
 /// Settings of a teaching session. `Default` is the setting measured in `docs/evaluation.md`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TeachPolicy {
     pub selection: Selection,
@@ -45,23 +45,17 @@ pub struct TeachPolicy {
     /// Margin `(d_other − d_own)/(d_other + d_own)` a view needs to count as recognised, `d_other` being
     /// the nearest node of another category; a session teaching an instance also needs the view nearer its
     /// own instance than any other of the category.
-    #[schema(minimum = 0, exclusive_maximum = 1)]
     pub margin: f32,
     /// Arrivals in a row recognised on arrival (`Arrivals`), or additions without improvement
     /// (`CapturedAccuracy`), before the session stops.
-    #[schema(minimum = 1, maximum = 1000)]
     pub patience: usize,
     /// Never stop with fewer learned views than this.
-    #[schema(minimum = 0, maximum = 1000)]
     pub min_views: usize,
     /// Upper bound on learned views, at least `min_views`; `None` allows every captured view.
-    #[schema(minimum = 1, maximum = 1000)]
     pub max_views: Option<usize>,
     /// Views learned per arrival at most (the hardest first); the rest wait for later arrivals.
-    #[schema(minimum = 1, maximum = 1000)]
     pub per_arrival: usize,
     /// Passes over the learned set after each addition (the paper retrains on its growing set).
-    #[schema(minimum = 0, maximum = 100)]
     pub replay_passes: usize,
 }
 

@@ -17,7 +17,7 @@ use super::TeachError;
 use crate::observe::{StepRule, ViewSphere, Viewpoint};
 use crate::soinn::{Label, Soinn};
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SessionState {
     /// No view yet.
@@ -30,7 +30,7 @@ pub enum SessionState {
     Aborted,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum TeachingStop {
     /// `patience` arrivals in a row recognised on arrival (or, for the comparison rule, no improvement).
@@ -40,7 +40,7 @@ pub enum TeachingStop {
 }
 
 /// What the session made of one arriving view.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CurvePoint {
     /// Views captured so far, this one included.
     pub captured: usize,
@@ -63,7 +63,7 @@ pub struct CurvePoint {
 }
 
 /// Status of a session, for the API.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TeachReport {
     pub label: Label,
     pub state: SessionState,

@@ -20,7 +20,7 @@ use super::prepare::{squared_distance_to_foreground, PrepareOptions};
 pub const MAX_COPIES: usize = 8;
 
 /// Which augmentations to apply and how strongly. The defaults draw nothing (`copies = 0`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AugmentOptions {
     /// Augmented copies per view, at most [`MAX_COPIES`].

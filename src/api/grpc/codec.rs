@@ -10,7 +10,7 @@ use tonic::Status;
 use tonic_prost::ProstEncoder;
 
 use super::status::status_of;
-use crate::api::error::public_message;
+use crate::api::shared::public_message;
 use crate::error::Error;
 
 #[derive(Debug, Clone)]

@@ -135,7 +135,7 @@ pub fn teach_views(
         .map(|c| crop(Some(c)))
         .collect::<Result<Vec<_>, Error>>()?;
     let viewpoints = viewpoints.into_iter().map(Viewpoint::from).collect();
-    crate::api::wire::with_viewpoints(crops, viewpoints)
+    crate::api::shared::with_viewpoints(crops, viewpoints)
 }
 
 /// An enum field's value, refusing numbers this build does not know (a newer client's) instead of silently

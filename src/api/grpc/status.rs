@@ -33,7 +33,7 @@ pub fn status_of(error: &Error) -> Status {
         | Error::Internal(_) => Code::Internal,
     };
     // Capped like the HTTP message: a long label echoed whole would not even fit in a header.
-    let mut status = Status::new(code, crate::api::error::public_message(&error.to_string()));
+    let mut status = Status::new(code, crate::api::shared::public_message(&error.to_string()));
     if let Ok(value) = error.code().parse() {
         // The stable code travels as metadata so gRPC clients can match on it exactly as HTTP clients do.
         status.metadata_mut().insert("lore-error-code", value);

@@ -1,9 +1,12 @@
-//! HTTP front-end (axum). Handlers only translate between JSON/multipart and engine calls; all behaviour lives
-//! in [`crate::engine`]. Every failure leaves as `{"error": {"code", "message"}}` with a fitting status.
+//! HTTP front-end (axum). Handlers only translate between JSON/multipart and engine calls, through the types
+//! of [`wire`]; all behaviour lives in [`crate::engine`]. Every failure leaves as
+//! `{"error": {"code", "message"}}` with a fitting status.
 //!
 //! Each handler carries its OpenAPI description (`#[utoipa::path]`), and [`api_routes`] registers handlers
 //! only through `routes!`, which takes method and path from that description: the router and
 //! `/openapi.json` are built from the same list and cannot disagree.
+
+pub mod wire;
 
 use std::sync::LazyLock;
 use std::time::Instant;
@@ -14,19 +17,41 @@ use axum::http::{header, StatusCode};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::{Json, Router};
-use serde::Serialize;
-use utoipa::ToSchema;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 use super::auth::Acting;
 use super::error::{error_response, ApiError, ApiJson, ApiResult, ErrorBody};
-use super::wire::{self, JsonOrForm};
+use super::shared::with_viewpoints;
 use super::{blocking, openapi};
-use crate::engine::frames::FrameAnswer;
-use crate::engine::{Classification, Engine, LearnResult};
+use crate::engine::Engine;
 use crate::error::Error;
 use crate::telemetry::metrics;
+use wire::body::{
+    form_label, form_usize, form_viewpoint, form_viewpoints, optional_json, JsonOrForm,
+    LabelRequest,
+};
+use wire::calibration::CalibrationFit;
+use wire::examples::{
+    CorrectionForm, CorrectionRequest, ExamplesForm, ExamplesRequest, LearnResult, LearnResults,
+};
+use wire::fleet::FleetStatus;
+use wire::knowledge::{ClassList, Forgotten, Knowledge};
+use wire::observation::{
+    BeliefReport, ObservationClosed, ObservationList, ObservationOpened, ObservationStep,
+    ObserveViewForm, ObserveViewRequest, OpenObservationRequest,
+};
+use wire::recognition::{
+    Classification, ClassifyForm, ClassifyRequest, FrameAnswer, FrameForm, FrameRequest,
+};
+use wire::service::{Health, Readiness, WhoAmI};
+use wire::stats::{AuditList, ChangeMarks, History, StatsReport};
+use wire::teaching::{
+    OpenTeachRequest, TeachCommitted, TeachList, TeachStatus, TeachViewsForm, TeachViewsQuery,
+    TeachViewsRequest,
+};
+use wire::unknowns::{LabelledUnknown, Unknown, UnknownPage};
+use wire::views::{Png, ViewList};
 
 /// Every route with its handler; the document and the router are both made from this.
 pub fn api_routes() -> OpenApiRouter<Engine> {
@@ -161,27 +186,11 @@ async fn method_not_allowed(request: Request) -> Response {
     )
 }
 
-#[derive(Serialize, ToSchema)]
-struct Health {
-    /// Always `ok`.
-    status: &'static str,
-}
-
 /// Process liveness.
 #[utoipa::path(get, path = "/healthz", tag = "service", operation_id = "healthz",
     responses((status = 200, description = "The process is alive", body = Health)))]
 async fn healthz() -> ApiJson<Health> {
     ApiJson(Health { status: "ok" })
-}
-
-#[derive(Serialize, ToSchema)]
-struct Readiness {
-    /// `ready` or `not_ready`.
-    status: &'static str,
-    /// Why not, while not ready.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(nullable = false)]
-    reason: Option<String>,
 }
 
 /// Readiness: the feature model and the learner running, the store taking writes.
@@ -232,19 +241,6 @@ async fn openapi_document() -> Response {
         .into_response()
 }
 
-#[derive(Serialize, ToSchema)]
-struct WhoAmI {
-    /// The key's name, the client certificate's subject, or `anonymous` while the service runs without keys.
-    actor: String,
-    #[schema(value_type = String, example = "tutor")]
-    role: &'static str,
-    /// Whether the service checks keys at all (false: every caller acts as an anonymous operator).
-    authenticated: bool,
-    /// Operations this caller may perform (`classify`, `teach`, `forget`, `stats`, ...).
-    #[schema(value_type = Vec<String>)]
-    may: Vec<&'static str>,
-}
-
 /// Who the key belongs to and what it may do; the console asks before it shows a page.
 #[utoipa::path(get, path = "/v1/whoami", tag = "service", operation_id = "whoAmI",
     responses(
@@ -274,7 +270,7 @@ async fn whoami(
 #[utoipa::path(get, path = "/v1/events", tag = "service", operation_id = "streamEvents",
     responses(
         (status = 200, description = "`text/event-stream` of `change` events (data: ChangeMarks) and `stats` events (data: StatsReport)",
-            content_type = "text/event-stream", body = crate::engine::changes::ChangeMarks),
+            content_type = "text/event-stream", body = ChangeMarks),
     ))]
 async fn events(
     Acting(engine): Acting,
@@ -282,12 +278,6 @@ async fn events(
     closing: Option<axum::Extension<super::events::Closing>>,
 ) -> Response {
     super::events::stream(engine, &caller, closing.map(|c| c.0)).into_response()
-}
-
-#[derive(Serialize, ToSchema)]
-struct History {
-    /// Oldest first; the last point is the service now.
-    points: Vec<crate::store::history::HistoryPoint>,
 }
 
 const MAX_SINCE: u64 = (1 << 53) - 1;
@@ -323,23 +313,18 @@ async fn stats_history(
         ))));
     }
     let points = blocking(move || engine.history_since(since)).await?;
-    Ok(ApiJson(History { points }))
+    Ok(ApiJson(points.into()))
 }
 
 /// Every category and instance with what it rests on (nodes, inputs, stored views), when it last changed,
 /// its held-out accuracy and its corrections.
 #[utoipa::path(get, path = "/v1/knowledge", tag = "classes", operation_id = "getKnowledge",
     responses(
-        (status = 200, description = "What the service knows", body = crate::engine::knowledge::Knowledge),
+        (status = 200, description = "What the service knows", body = Knowledge),
         (status = 500, description = "Storage failure", body = ErrorBody),
     ))]
-async fn knowledge(State(engine): State<Engine>) -> ApiResult<crate::engine::knowledge::Knowledge> {
-    Ok(ApiJson(blocking(move || engine.knowledge()).await?))
-}
-
-#[derive(Serialize, ToSchema)]
-struct ObservationList {
-    sessions: Vec<crate::engine::observe::ObservationListing>,
+async fn knowledge(State(engine): State<Engine>) -> ApiResult<Knowledge> {
+    Ok(ApiJson(blocking(move || engine.knowledge()).await?.into()))
 }
 
 /// Open observation sessions with their fused belief and advised next view (a robot sees its own).
@@ -349,12 +334,7 @@ struct ObservationList {
     ))]
 async fn list_observations(Acting(engine): Acting) -> ApiResult<ObservationList> {
     let sessions = blocking(move || Ok(engine.list_observations())).await?;
-    Ok(ApiJson(ObservationList { sessions }))
-}
-
-#[derive(Serialize, ToSchema)]
-struct TeachList {
-    sessions: Vec<TeachStatus>,
+    Ok(ApiJson(sessions.into()))
 }
 
 /// Open teaching sessions with their captured and selected views and curve, for watching them live.
@@ -364,7 +344,7 @@ struct TeachList {
     ))]
 async fn list_teaching(Acting(engine): Acting) -> ApiResult<TeachList> {
     let sessions = blocking(move || Ok(engine.list_teaching())).await?;
-    Ok(ApiJson(TeachList { sessions }))
+    Ok(ApiJson(sessions.into()))
 }
 
 #[derive(serde::Deserialize)]
@@ -380,35 +360,31 @@ struct FleetQuery {
         ("hash" = Option<bool>, Query, description = "Include the network's SHA-256 (default true; a pass over the whole network after each change)"),
     ),
     responses(
-        (status = 200, description = "Replication state", body = crate::fleet::FleetStatus),
+        (status = 200, description = "Replication state", body = FleetStatus),
         (status = 400, description = "`invalid_request`: an unknown parameter", body = ErrorBody),
     ))]
 async fn fleet_status(
     State(engine): State<Engine>,
     query: Result<axum::extract::Query<FleetQuery>, axum::extract::rejection::QueryRejection>,
-) -> ApiResult<crate::fleet::FleetStatus> {
+) -> ApiResult<FleetStatus> {
     let axum::extract::Query(query) =
         query.map_err(|e| ApiError(Error::InvalidRequest(e.body_text())))?;
     let with_hash = query.hash.unwrap_or(true);
     Ok(ApiJson(
-        blocking(move || Ok(engine.fleet_status(with_hash))).await?,
+        blocking(move || Ok(engine.fleet_status(with_hash)))
+            .await?
+            .into(),
     ))
 }
 
 /// Storage, learner, accuracy and calibration statistics.
 #[utoipa::path(get, path = "/v1/stats", tag = "service", operation_id = "getStats",
     responses(
-        (status = 200, description = "Current figures", body = crate::engine::StatsReport),
+        (status = 200, description = "Current figures", body = StatsReport),
         (status = 500, description = "Storage failure", body = ErrorBody),
     ))]
-async fn stats(State(engine): State<Engine>) -> ApiResult<crate::engine::StatsReport> {
-    Ok(ApiJson(blocking(move || engine.stats()).await?))
-}
-
-#[derive(Serialize, ToSchema)]
-struct AuditList {
-    /// Newest first.
-    mutations: Vec<crate::engine::audit::AuditEntry>,
+async fn stats(State(engine): State<Engine>) -> ApiResult<StatsReport> {
+    Ok(ApiJson(blocking(move || engine.stats()).await?.into()))
 }
 
 #[derive(serde::Deserialize)]
@@ -448,12 +424,7 @@ async fn audit(
         .map(|l| usize::try_from(l).unwrap_or(usize::MAX));
     let mutations =
         blocking(move || engine.audit(query.actor.as_deref(), query.before, limit)).await?;
-    Ok(ApiJson(AuditList { mutations }))
-}
-
-#[derive(Serialize, ToSchema)]
-struct ClassList {
-    classes: Vec<crate::engine::ClassInfo>,
+    Ok(ApiJson(mutations.into()))
 }
 
 /// Known categories with their instances and node counts.
@@ -464,14 +435,14 @@ struct ClassList {
     ))]
 async fn list_classes(State(engine): State<Engine>) -> ApiResult<ClassList> {
     let classes = blocking(move || engine.classes()).await?;
-    Ok(ApiJson(ClassList { classes }))
+    Ok(ApiJson(classes.into()))
 }
 
 /// Label one RGB-D crop, or call it unknown (then it joins the unknown queue).
 #[utoipa::path(post, path = "/v1/classify", tag = "recognition", operation_id = "classify",
     request_body(content(
-        (wire::ClassifyJson = "application/json"),
-        (wire::ClassifyForm = "multipart/form-data"),
+        (ClassifyRequest = "application/json"),
+        (ClassifyForm = "multipart/form-data"),
     )),
     responses(
         (status = 200, description = "The answer", body = Classification),
@@ -484,16 +455,16 @@ async fn list_classes(State(engine): State<Engine>) -> ApiResult<ClassList> {
     ))]
 async fn classify(
     State(engine): State<Engine>,
-    body: JsonOrForm<wire::ClassifyJson>,
+    body: JsonOrForm<ClassifyRequest>,
 ) -> ApiResult<Classification> {
     let (crop, top_k) = match body {
         JsonOrForm::Json(json) => (json.crop.to_input()?, json.top_k),
         JsonOrForm::Form(form) => {
-            let top_k = wire::form_usize(&form, "top_k")?;
+            let top_k = form_usize(&form, "top_k")?;
             (form.single_crop()?.0, top_k)
         }
     };
-    Ok(ApiJson(engine.classify(&crop, top_k).await?))
+    Ok(ApiJson(engine.classify(&crop, top_k).await?.into()))
 }
 
 /// Label every object of one aligned camera frame: the crops are cut out server-side (the depth crop from
@@ -501,8 +472,8 @@ async fn classify(
 /// `POST /v1/classify` gives for the same crop (novel ones join the unknown queue).
 #[utoipa::path(post, path = "/v1/frames", tag = "recognition", operation_id = "classifyFrame",
     request_body(content(
-        (wire::FrameJson = "application/json"),
-        (wire::FrameForm = "multipart/form-data"),
+        (FrameRequest = "application/json"),
+        (FrameForm = "multipart/form-data"),
     )),
     responses(
         (status = 200, description = "One answer per object, in box order (or ascending label order)", body = FrameAnswer),
@@ -515,26 +486,20 @@ async fn classify(
     ))]
 async fn classify_frame(
     State(engine): State<Engine>,
-    body: JsonOrForm<wire::FrameJson>,
+    body: JsonOrForm<FrameRequest>,
 ) -> ApiResult<FrameAnswer> {
     let query = match body {
         JsonOrForm::Json(json) => json.to_query()?,
-        JsonOrForm::Form(form) => form.frame_query()?,
+        JsonOrForm::Form(form) => FrameRequest::form_query(form)?,
     };
-    Ok(ApiJson(engine.classify_frame(query).await?))
-}
-
-#[derive(Serialize, ToSchema)]
-struct LearnResults {
-    /// One per example, in order.
-    results: Vec<LearnResult>,
+    Ok(ApiJson(engine.classify_frame(query).await?.into()))
 }
 
 /// Learn labelled crops immediately (bulk import); each is kept as a representative view.
 #[utoipa::path(post, path = "/v1/examples", tag = "recognition", operation_id = "learnExamples",
     request_body(content(
-        (wire::ExamplesJson = "application/json"),
-        (wire::ExamplesForm = "multipart/form-data"),
+        (ExamplesRequest = "application/json"),
+        (ExamplesForm = "multipart/form-data"),
     )),
     responses(
         (status = 200, description = "One result per example", body = LearnResults),
@@ -547,7 +512,7 @@ struct LearnResults {
     ))]
 async fn learn_examples(
     Acting(engine): Acting,
-    body: JsonOrForm<wire::ExamplesJson>,
+    body: JsonOrForm<ExamplesRequest>,
 ) -> ApiResult<LearnResults> {
     let examples = match body {
         JsonOrForm::Json(json) => json
@@ -557,7 +522,7 @@ async fn learn_examples(
             .collect::<Result<Vec<_>, Error>>()?,
         JsonOrForm::Form(form) => {
             // A form carries one label for all of its crops.
-            let label = wire::form_label(&form, "")?
+            let label = form_label(&form, "")?
                 .ok_or_else(|| Error::InvalidLabel("the form has no `category` field".into()))?;
             form.crops
                 .into_iter()
@@ -566,14 +531,14 @@ async fn learn_examples(
         }
     };
     let results = engine.learn_examples(examples).await?;
-    Ok(ApiJson(LearnResults { results }))
+    Ok(ApiJson(results.into()))
 }
 
 /// A crop the robot got wrong, with the right label: learned, kept and counted.
 #[utoipa::path(post, path = "/v1/corrections", tag = "recognition", operation_id = "correct",
     request_body(content(
-        (wire::CorrectionJson = "application/json"),
-        (wire::CorrectionForm = "multipart/form-data"),
+        (CorrectionRequest = "application/json"),
+        (CorrectionForm = "multipart/form-data"),
     )),
     responses(
         (status = 200, description = "Learned", body = LearnResult),
@@ -586,7 +551,7 @@ async fn learn_examples(
     ))]
 async fn correct(
     Acting(engine): Acting,
-    body: JsonOrForm<wire::CorrectionJson>,
+    body: JsonOrForm<CorrectionRequest>,
 ) -> ApiResult<LearnResult> {
     let (crop, label, predicted) = match body {
         JsonOrForm::Json(json) => (
@@ -598,29 +563,22 @@ async fn correct(
                 .transpose()?,
         ),
         JsonOrForm::Form(form) => {
-            let label = wire::form_label(&form, "")?
+            let label = form_label(&form, "")?
                 .ok_or_else(|| Error::InvalidLabel("the form has no `category` field".into()))?;
-            let predicted = wire::form_label(&form, "predicted_")?;
+            let predicted = form_label(&form, "predicted_")?;
             (form.single_crop()?.0, label, predicted)
         }
     };
-    Ok(ApiJson(engine.correct(crop, label, predicted).await?))
-}
-
-#[derive(Serialize, ToSchema)]
-#[schema(as = Forgotten)]
-struct ForgetResult {
-    nodes_removed: usize,
-    views_removed: usize,
-    /// The knowledge generation the forget made.
-    generation: u64,
+    Ok(ApiJson(
+        engine.correct(crop, label, predicted).await?.into(),
+    ))
 }
 
 /// Forget a category: its nodes and stored views.
 #[utoipa::path(delete, path = "/v1/classes/{category}", tag = "classes", operation_id = "forgetCategory",
     params(("category" = String, Path, pattern = "[^\\t-\\r \\u0085\\u00a0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000]", description = "The category to forget (not blank)")),
     responses(
-        (status = 200, description = "What was removed", body = ForgetResult),
+        (status = 200, description = "What was removed", body = Forgotten),
         (status = 400, description = "`invalid_label`: a blank category", body = ErrorBody),
         (status = 404, description = "`not_found`: no such category", body = ErrorBody),
         (status = 429, description = "`overloaded`: the learner queue is full", body = ErrorBody),
@@ -630,13 +588,9 @@ struct ForgetResult {
 async fn forget_category(
     Acting(engine): Acting,
     Path(category): Path<String>,
-) -> ApiResult<ForgetResult> {
+) -> ApiResult<Forgotten> {
     let done = engine.forget(&category, None).await?;
-    Ok(ApiJson(ForgetResult {
-        nodes_removed: done.nodes_removed,
-        views_removed: done.views_removed,
-        generation: done.generation,
-    }))
+    Ok(ApiJson(done.into()))
 }
 
 /// Forget one instance of a category: its nodes and stored views.
@@ -646,7 +600,7 @@ async fn forget_category(
         ("instance" = String, Path, pattern = "[^\\t-\\r \\u0085\\u00a0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000]", description = "The instance to forget (not blank)"),
     ),
     responses(
-        (status = 200, description = "What was removed", body = ForgetResult),
+        (status = 200, description = "What was removed", body = Forgotten),
         (status = 400, description = "`invalid_label`: a blank category or instance", body = ErrorBody),
         (status = 404, description = "`not_found`: no such instance", body = ErrorBody),
         (status = 429, description = "`overloaded`: the learner queue is full", body = ErrorBody),
@@ -656,20 +610,16 @@ async fn forget_category(
 async fn forget_instance(
     Acting(engine): Acting,
     Path((category, instance)): Path<(String, String)>,
-) -> ApiResult<ForgetResult> {
+) -> ApiResult<Forgotten> {
     let done = engine.forget(&category, Some(&instance)).await?;
-    Ok(ApiJson(ForgetResult {
-        nodes_removed: done.nodes_removed,
-        views_removed: done.views_removed,
-        generation: done.generation,
-    }))
+    Ok(ApiJson(done.into()))
 }
 
 /// Forget an instance named `views`, whose `DELETE` path is the same as the category's view list.
 #[utoipa::path(delete, path = "/v1/classes/{category}/views", tag = "classes", operation_id = "forgetInstanceNamedViews",
     params(("category" = String, Path, pattern = "[^\\t-\\r \\u0085\\u00a0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000]", description = "The instance's category (not blank)")),
     responses(
-        (status = 200, description = "What was removed", body = ForgetResult),
+        (status = 200, description = "What was removed", body = Forgotten),
         (status = 400, description = "`invalid_label`: a blank category", body = ErrorBody),
         (status = 404, description = "`not_found`: no such instance", body = ErrorBody),
         (status = 429, description = "`overloaded`: the learner queue is full", body = ErrorBody),
@@ -679,21 +629,17 @@ async fn forget_instance(
 async fn forget_instance_named_views(
     State(engine): State<Engine>,
     Path(category): Path<String>,
-) -> ApiResult<ForgetResult> {
+) -> ApiResult<Forgotten> {
     let done = engine.forget(&category, Some("views")).await?;
-    Ok(ApiJson(ForgetResult {
-        nodes_removed: done.nodes_removed,
-        views_removed: done.views_removed,
-        generation: done.generation,
-    }))
+    Ok(ApiJson(done.into()))
 }
 
 /// Forget a category, or one instance of it, named in the body: for labels that do not fit in a URL (such
 /// as ones learned before labels were limited to 128 bytes). Any existing label is accepted.
 #[utoipa::path(post, path = "/v1/classes:forget", tag = "classes", operation_id = "forgetLabel",
-    request_body(content = wire::LabelJson, content_type = "application/json"),
+    request_body(content = LabelRequest, content_type = "application/json"),
     responses(
-        (status = 200, description = "What was removed", body = ForgetResult),
+        (status = 200, description = "What was removed", body = Forgotten),
         (status = 400, description = "`invalid_label` (a blank category or instance) or `invalid_request` (bad JSON)", body = ErrorBody),
         (status = 404, description = "`not_found`: no such category or instance", body = ErrorBody),
         (status = 413, description = "`payload_too_large`", body = ErrorBody),
@@ -704,24 +650,20 @@ async fn forget_instance_named_views(
     ))]
 async fn forget_label(
     State(engine): State<Engine>,
-    ApiJson(label): ApiJson<wire::LabelJson>,
-) -> ApiResult<ForgetResult> {
+    ApiJson(label): ApiJson<LabelRequest>,
+) -> ApiResult<Forgotten> {
     let label = label.to_existing_label()?;
     let done = engine
         .forget(&label.category, label.instance.as_deref())
         .await?;
-    Ok(ApiJson(ForgetResult {
-        nodes_removed: done.nodes_removed,
-        views_removed: done.views_removed,
-        generation: done.generation,
-    }))
+    Ok(ApiJson(done.into()))
 }
 
 /// Open a multi-view observation session. The body is optional: empty means the default policy.
 #[utoipa::path(post, path = "/v1/observe", tag = "observation", operation_id = "openObservation",
-    request_body(content = Option<wire::OpenObservationJson>, content_type = "application/json"),
+    request_body(content = Option<OpenObservationRequest>, content_type = "application/json"),
     responses(
-        (status = 200, description = "Session id and policy", body = crate::engine::observe::ObservationOpened),
+        (status = 200, description = "Session id and policy", body = ObservationOpened),
         (status = 400, description = "`invalid_request`: bad JSON or policy", body = ErrorBody),
         (status = 413, description = "`payload_too_large`", body = ErrorBody),
         (status = 429, description = "`overloaded`: too many open sessions", body = ErrorBody),
@@ -729,7 +671,7 @@ async fn forget_label(
 async fn open_observation(
     Acting(engine): Acting,
     body: Result<axum::body::Bytes, axum::extract::rejection::BytesRejection>,
-) -> ApiResult<crate::engine::observe::ObservationOpened> {
+) -> ApiResult<ObservationOpened> {
     let body = body.map_err(|e| {
         if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
             Error::PayloadTooLarge(e.body_text())
@@ -737,19 +679,23 @@ async fn open_observation(
             Error::InvalidRequest(e.body_text())
         }
     })?;
-    let request: wire::OpenObservationJson = wire::optional_json(&body)?;
-    Ok(ApiJson(engine.open_observation(request.policy)?))
+    let request: OpenObservationRequest = optional_json(&body)?;
+    Ok(ApiJson(
+        engine
+            .open_observation(request.policy.map(Into::into))?
+            .into(),
+    ))
 }
 
 /// Add a view (optionally with its viewpoint) and get the fused belief.
 #[utoipa::path(post, path = "/v1/observe/{id}/views", tag = "observation", operation_id = "observeView",
     params(("id" = String, Path, description = "Session id from `POST /v1/observe`")),
     request_body(content(
-        (wire::ObserveViewJson = "application/json"),
-        (wire::ObserveViewForm = "multipart/form-data"),
+        (ObserveViewRequest = "application/json"),
+        (ObserveViewForm = "multipart/form-data"),
     )),
     responses(
-        (status = 200, description = "Fused belief after this view", body = crate::engine::observe::ObservationStep),
+        (status = 200, description = "Fused belief after this view", body = ObservationStep),
         (status = 400, description = "`invalid_image` or `invalid_request` (bad body or viewpoint)", body = ErrorBody),
         (status = 404, description = "`not_found`: no open session with this id", body = ErrorBody),
         (status = 413, description = "`payload_too_large`", body = ErrorBody),
@@ -761,51 +707,51 @@ async fn open_observation(
 async fn observe_view(
     Acting(engine): Acting,
     Path(id): Path<String>,
-    body: JsonOrForm<wire::ObserveViewJson>,
-) -> ApiResult<crate::engine::observe::ObservationStep> {
+    body: JsonOrForm<ObserveViewRequest>,
+) -> ApiResult<ObservationStep> {
     let (crop, viewpoint) = match body {
-        JsonOrForm::Json(json) => (json.crop.to_input()?, json.viewpoint),
+        JsonOrForm::Json(json) => (json.crop.to_input()?, json.viewpoint.map(Into::into)),
         JsonOrForm::Form(form) => {
-            let viewpoint = wire::form_viewpoint(&form)?;
+            let viewpoint = form_viewpoint(&form)?;
             (form.single_crop()?.0, viewpoint)
         }
     };
-    Ok(ApiJson(engine.observe_view(&id, &crop, viewpoint).await?))
+    Ok(ApiJson(
+        engine.observe_view(&id, &crop, viewpoint).await?.into(),
+    ))
 }
 
 /// The session's current belief.
 #[utoipa::path(get, path = "/v1/observe/{id}", tag = "observation", operation_id = "getObservation",
     params(("id" = String, Path, description = "Session id")),
     responses(
-        (status = 200, description = "The fused belief", body = crate::observe::BeliefReport),
+        (status = 200, description = "The fused belief", body = BeliefReport),
         (status = 404, description = "`not_found`: no open session with this id", body = ErrorBody),
     ))]
 async fn get_observation(
     Acting(engine): Acting,
     Path(id): Path<String>,
-) -> ApiResult<crate::observe::BeliefReport> {
-    Ok(ApiJson(engine.observation(&id)?))
+) -> ApiResult<BeliefReport> {
+    Ok(ApiJson(engine.observation(&id)?.into()))
 }
 
 /// Close the session; one that ends unsure queues its most informative view (`unknown_id`).
 #[utoipa::path(delete, path = "/v1/observe/{id}", tag = "observation", operation_id = "closeObservation",
     params(("id" = String, Path, description = "Session id")),
     responses(
-        (status = 200, description = "The final belief", body = crate::engine::observe::ObservationClosed),
+        (status = 200, description = "The final belief", body = ObservationClosed),
         (status = 404, description = "`not_found`: no open session with this id", body = ErrorBody),
     ))]
 async fn close_observation(
     Acting(engine): Acting,
     Path(id): Path<String>,
-) -> ApiResult<crate::engine::observe::ObservationClosed> {
-    Ok(ApiJson(engine.close_observation(&id)?))
+) -> ApiResult<ObservationClosed> {
+    Ok(ApiJson(engine.close_observation(&id)?.into()))
 }
-
-use crate::engine::teach::{TeachCommitted, TeachStatus};
 
 /// Open a teaching session for one label.
 #[utoipa::path(post, path = "/v1/teach", tag = "teaching", operation_id = "openTeach",
-    request_body(content = wire::OpenTeachJson, content_type = "application/json"),
+    request_body(content = OpenTeachRequest, content_type = "application/json"),
     responses(
         (status = 200, description = "The new session", body = TeachStatus),
         (status = 400, description = "`invalid_label` or `invalid_request` (bad JSON, policy or augmentation)", body = ErrorBody),
@@ -816,13 +762,17 @@ use crate::engine::teach::{TeachCommitted, TeachStatus};
     ))]
 async fn open_teach(
     Acting(engine): Acting,
-    ApiJson(request): ApiJson<wire::OpenTeachJson>,
+    ApiJson(request): ApiJson<OpenTeachRequest>,
 ) -> ApiResult<TeachStatus> {
-    Ok(ApiJson(engine.open_teach(
-        request.label.to_label()?,
-        request.policy,
-        request.augment,
-    )?))
+    Ok(ApiJson(
+        engine
+            .open_teach(
+                request.label.to_label()?,
+                request.policy.map(Into::into),
+                request.augment.map(Into::into),
+            )?
+            .into(),
+    ))
 }
 
 /// Offer captured views (one at a time, as the robot captures them). The answer is the state after the
@@ -833,8 +783,8 @@ async fn open_teach(
         ("wait" = Option<bool>, Query, description = "false: answer once the views are accepted, before they are processed (default true)"),
     ),
     request_body(content(
-        (wire::TeachViewsJson = "application/json"),
-        (wire::TeachViewsForm = "multipart/form-data"),
+        (TeachViewsRequest = "application/json"),
+        (TeachViewsForm = "multipart/form-data"),
     )),
     responses(
         (status = 200, description = "Status after the views", body = TeachStatus),
@@ -850,11 +800,8 @@ async fn open_teach(
 async fn add_teach_views(
     Acting(engine): Acting,
     Path(id): Path<String>,
-    query: Result<
-        axum::extract::Query<wire::TeachViewsQuery>,
-        axum::extract::rejection::QueryRejection,
-    >,
-    body: JsonOrForm<wire::TeachViewsJson>,
+    query: Result<axum::extract::Query<TeachViewsQuery>, axum::extract::rejection::QueryRejection>,
+    body: JsonOrForm<TeachViewsRequest>,
 ) -> ApiResult<TeachStatus> {
     let wait = query
         .map_err(|e| Error::InvalidRequest(format!("bad query: {}", e.body_text())))?
@@ -867,14 +814,16 @@ async fn add_teach_views(
                 .iter()
                 .map(|c| c.to_input())
                 .collect::<Result<Vec<_>, Error>>()?;
-            wire::with_viewpoints(crops, json.viewpoints)?
+            with_viewpoints(crops, json.viewpoints.into_iter().map(Into::into).collect())?
         }
         JsonOrForm::Form(form) => {
-            let viewpoints = wire::form_viewpoints(&form)?;
-            wire::with_viewpoints(form.crops, viewpoints)?
+            let viewpoints = form_viewpoints(&form)?;
+            with_viewpoints(form.crops, viewpoints)?
         }
     };
-    Ok(ApiJson(engine.add_teach_views(&id, views, wait).await?))
+    Ok(ApiJson(
+        engine.add_teach_views(&id, views, wait).await?.into(),
+    ))
 }
 
 /// The session's state, learning curve and whether to capture more.
@@ -885,7 +834,7 @@ async fn add_teach_views(
         (status = 404, description = "`not_found`: no open session with this id", body = ErrorBody),
     ))]
 async fn teach_status(Acting(engine): Acting, Path(id): Path<String>) -> ApiResult<TeachStatus> {
-    Ok(ApiJson(engine.teach_status(&id)?))
+    Ok(ApiJson(engine.teach_status(&id)?.into()))
 }
 
 /// Learn the selected views into the live network and keep them (and only them).
@@ -900,7 +849,7 @@ async fn teach_status(Acting(engine): Acting, Path(id): Path<String>) -> ApiResu
         (status = 500, description = "Storage failure", body = ErrorBody),
     ))]
 async fn commit_teach(Acting(engine): Acting, Path(id): Path<String>) -> ApiResult<TeachCommitted> {
-    Ok(ApiJson(engine.commit_teach(&id).await?))
+    Ok(ApiJson(engine.commit_teach(&id).await?.into()))
 }
 
 /// Abort the session: nothing is learned or kept.
@@ -912,12 +861,7 @@ async fn commit_teach(Acting(engine): Acting, Path(id): Path<String>) -> ApiResu
         (status = 409, description = "`conflict`: the session is already closed", body = ErrorBody),
     ))]
 async fn abort_teach(Acting(engine): Acting, Path(id): Path<String>) -> ApiResult<TeachStatus> {
-    Ok(ApiJson(engine.abort_teach(&id)?))
-}
-
-#[derive(Serialize, ToSchema)]
-struct ViewList {
-    views: Vec<wire::ViewJson>,
+    Ok(ApiJson(engine.abort_teach(&id)?.into()))
 }
 
 /// Stored views of a category, each with its thumbnail's address.
@@ -933,9 +877,7 @@ async fn category_views(
     Path(category): Path<String>,
 ) -> ApiResult<ViewList> {
     let views = blocking(move || engine.list_views(&category, None)).await?;
-    Ok(ApiJson(ViewList {
-        views: views.into_iter().map(wire::ViewJson::from).collect(),
-    }))
+    Ok(ApiJson(views.into()))
 }
 
 /// Stored views of one instance, each with its thumbnail's address.
@@ -954,15 +896,8 @@ async fn instance_views(
     Path((category, instance)): Path<(String, String)>,
 ) -> ApiResult<ViewList> {
     let views = blocking(move || engine.list_views(&category, Some(&instance))).await?;
-    Ok(ApiJson(ViewList {
-        views: views.into_iter().map(wire::ViewJson::from).collect(),
-    }))
+    Ok(ApiJson(views.into()))
 }
-
-/// A PNG image.
-#[derive(ToSchema)]
-#[schema(value_type = String, format = Binary)]
-struct Png(#[allow(dead_code)] Vec<u8>);
 
 /// A non-negative integer of the path or query. The document types them as int64, the widest integer
 /// every client has, so larger ones are refused like any other malformed number.
@@ -996,8 +931,6 @@ async fn view_thumbnail(
     Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
 }
 
-use crate::engine::unknowns::LabelledUnknown;
-
 fn unknown_id(text: &str) -> Result<u64, Error> {
     numeric_id("an unknown", text)
 }
@@ -1009,14 +942,14 @@ fn unknown_id(text: &str) -> Result<u64, Error> {
         ("before" = Option<u64>, Query, description = "Only entries older than this id: the previous page's `next_cursor`"),
     ),
     responses(
-        (status = 200, description = "One page", body = wire::UnknownPageJson),
+        (status = 200, description = "One page", body = UnknownPage),
         (status = 400, description = "`invalid_request`: bad `limit`, `before` or an unknown parameter", body = ErrorBody),
         (status = 500, description = "Storage failure", body = ErrorBody),
     ))]
 async fn list_unknowns(
     State(engine): State<Engine>,
     axum::extract::RawQuery(query): axum::extract::RawQuery,
-) -> ApiResult<wire::UnknownPageJson> {
+) -> ApiResult<UnknownPage> {
     let mut limit = None;
     let mut before = None;
     for pair in query
@@ -1049,15 +982,12 @@ async fn list_unknowns(
 #[utoipa::path(get, path = "/v1/unknowns/{id}", tag = "unknowns", operation_id = "getUnknown",
     params(("id" = u64, Path, description = "Unknown id")),
     responses(
-        (status = 200, description = "The entry", body = wire::UnknownJson),
+        (status = 200, description = "The entry", body = Unknown),
         (status = 400, description = "`invalid_request`: the id is not a number", body = ErrorBody),
         (status = 404, description = "`unknown_not_found`", body = ErrorBody),
         (status = 500, description = "Storage failure", body = ErrorBody),
     ))]
-async fn get_unknown(
-    State(engine): State<Engine>,
-    Path(id): Path<String>,
-) -> ApiResult<wire::UnknownJson> {
+async fn get_unknown(State(engine): State<Engine>, Path(id): Path<String>) -> ApiResult<Unknown> {
     let id = unknown_id(&id)?;
     Ok(ApiJson(blocking(move || engine.unknown(id)).await?.into()))
 }
@@ -1084,7 +1014,7 @@ async fn unknown_crop(
 /// correction.
 #[utoipa::path(post, path = "/v1/unknowns/{id}/label", tag = "unknowns", operation_id = "labelUnknown",
     params(("id" = u64, Path, description = "Unknown id")),
-    request_body(content = wire::LabelJson, content_type = "application/json"),
+    request_body(content = LabelRequest, content_type = "application/json"),
     responses(
         (status = 200, description = "Learned", body = LabelledUnknown),
         (status = 400, description = "`invalid_label` or `invalid_request` (bad id or JSON)", body = ErrorBody),
@@ -1098,25 +1028,24 @@ async fn unknown_crop(
 async fn label_unknown(
     Acting(engine): Acting,
     Path(id): Path<String>,
-    ApiJson(label): ApiJson<wire::LabelJson>,
+    ApiJson(label): ApiJson<LabelRequest>,
 ) -> ApiResult<LabelledUnknown> {
     let id = unknown_id(&id)?;
-    Ok(ApiJson(engine.label_unknown(id, label.to_label()?).await?))
+    Ok(ApiJson(
+        engine.label_unknown(id, label.to_label()?).await?.into(),
+    ))
 }
 
 /// Dismiss a queued unknown without learning it.
 #[utoipa::path(delete, path = "/v1/unknowns/{id}", tag = "unknowns", operation_id = "dismissUnknown",
     params(("id" = u64, Path, description = "Unknown id")),
     responses(
-        (status = 200, description = "The dismissed entry", body = wire::UnknownJson),
+        (status = 200, description = "The dismissed entry", body = Unknown),
         (status = 400, description = "`invalid_request`: the id is not a number", body = ErrorBody),
         (status = 404, description = "`unknown_not_found`", body = ErrorBody),
         (status = 500, description = "Storage failure", body = ErrorBody),
     ))]
-async fn dismiss_unknown(
-    Acting(engine): Acting,
-    Path(id): Path<String>,
-) -> ApiResult<wire::UnknownJson> {
+async fn dismiss_unknown(Acting(engine): Acting, Path(id): Path<String>) -> ApiResult<Unknown> {
     let id = unknown_id(&id)?;
     Ok(ApiJson(
         blocking(move || engine.dismiss_unknown(id)).await?.into(),
@@ -1127,14 +1056,12 @@ async fn dismiss_unknown(
 #[utoipa::path(post, path = "/v1/calibration/fit", tag = "calibration", operation_id = "fitCalibration",
     responses(
         (status = 200, description = "Previous and new temperature, with the calibration at the new one",
-            body = crate::engine::calibration::CalibrationFit),
+            body = CalibrationFit),
         (status = 409, description = "`conflict`: too little evidence, or too few mistakes in it", body = ErrorBody),
         (status = 500, description = "Storage failure", body = ErrorBody),
     ))]
-async fn fit_calibration(
-    Acting(engine): Acting,
-) -> ApiResult<crate::engine::calibration::CalibrationFit> {
-    Ok(ApiJson(engine.fit_calibration().await?))
+async fn fit_calibration(Acting(engine): Acting) -> ApiResult<CalibrationFit> {
+    Ok(ApiJson(engine.fit_calibration().await?.into()))
 }
 
 #[cfg(test)]
