@@ -3,7 +3,6 @@
 pub mod auth;
 pub mod console;
 pub mod error;
-pub mod events;
 pub mod grpc;
 pub mod http;
 pub mod identity;

@@ -5,6 +5,8 @@
 
 use utoipa::OpenApi;
 
+use super::error::ErrorBody;
+
 #[derive(OpenApi)]
 #[openapi(
     info(
@@ -12,6 +14,8 @@ use utoipa::OpenApi;
         description = "Lifelong object recognition engine: learns objects incrementally from RGB-D crops. \
             Every failure answers `{\"error\": {\"code\", \"message\"}}` with a stable code."
     ),
+    // The failures operations share (`http::responses`) answer this body without registering its schema.
+    components(schemas(ErrorBody)),
     tags(
         (name = "service", description = "Health, readiness, metrics and statistics"),
         (name = "recognition", description = "Classify crops, learn examples and corrections"),

@@ -95,7 +95,7 @@ pub async fn serve(
             axum::http::StatusCode::REQUEST_TIMEOUT,
             timeout,
         ))
-        .layer(axum::Extension(super::events::Closing(stop_rx.clone())));
+        .layer(axum::Extension(http::events::Closing(stop_rx.clone())));
     let mut http_stop = stop_rx.clone();
     let http_tls = tls.clone();
     let http_task = tokio::spawn(async move {

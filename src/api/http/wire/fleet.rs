@@ -1,7 +1,7 @@
 //! Replication across a fleet (`GET /v1/fleet`, and the `fleet` of `/v1/stats`).
 
-use serde::Serialize;
-use utoipa::ToSchema;
+use serde::{Deserialize, Serialize};
+use utoipa::{IntoParams, ToSchema};
 
 use crate::fleet::status;
 
@@ -218,4 +218,12 @@ impl From<status::PeerReport> for PeerReport {
             seen_ms_ago,
         }
     }
+}
+
+#[derive(Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct FleetQuery {
+    /// Include the network's SHA-256 (default true; a pass over the whole network after each change)
+    pub hash: Option<bool>,
 }

@@ -3,8 +3,8 @@
 
 use std::collections::BTreeMap;
 
-use serde::Serialize;
-use utoipa::ToSchema;
+use serde::{Deserialize, Serialize};
+use utoipa::{IntoParams, ToSchema};
 
 use super::calibration::CalibrationReport;
 use super::fleet::FleetStatus;
@@ -441,4 +441,30 @@ impl From<Vec<history::HistoryPoint>> for History {
             points: points.into_iter().map(Into::into).collect(),
         }
     }
+}
+
+/// The largest `since` taken: the largest integer a JavaScript client reads exactly.
+pub const MAX_SINCE: u64 = (1 << 53) - 1;
+
+#[derive(Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct HistoryQuery {
+    /// Only points taken at or after this time (unix seconds)
+    // [`MAX_SINCE`]: the attribute takes only a literal.
+    #[param(maximum = 9007199254740991_u64)]
+    pub since: Option<u64>,
+}
+
+#[derive(Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct AuditQuery {
+    /// Only this actor's mutations (a key name, certificate subject or `anonymous`)
+    pub actor: Option<String>,
+    /// Most entries (default 100)
+    #[param(minimum = 1, maximum = 1000)]
+    pub limit: Option<u64>,
+    /// Only entries older than this id (the last id of the previous page)
+    pub before: Option<u64>,
 }

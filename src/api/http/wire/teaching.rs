@@ -2,7 +2,7 @@
 //! views they are offered.
 
 use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
+use utoipa::{IntoParams, ToSchema};
 
 use super::body::{Crop, LabelRequest};
 use super::knowledge::Label;
@@ -443,9 +443,10 @@ pub struct TeachViewsRequest {
     pub viewpoints: Vec<Viewpoint>,
 }
 
-/// `?wait=false` answers a teaching upload once its views are accepted, before they are processed.
-#[derive(Debug, Default, Deserialize)]
+#[derive(Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
 pub struct TeachViewsQuery {
+    /// false: answer once the views are accepted, before they are processed (default true)
     #[serde(default)]
     pub wait: Option<bool>,
 }

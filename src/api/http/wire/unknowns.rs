@@ -1,7 +1,7 @@
 //! The unknown queue (`/v1/unknowns`): crops the learner called unknown, waiting for a tutor.
 
-use serde::Serialize;
-use utoipa::ToSchema;
+use serde::{Deserialize, Serialize};
+use utoipa::{IntoParams, ToSchema};
 
 use super::examples::LearnResult;
 use super::knowledge::Label;
@@ -184,4 +184,17 @@ impl From<unknowns::UnknownPage> for UnknownPage {
             next_cursor,
         }
     }
+}
+
+#[derive(Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct UnknownsQuery {
+    /// Entries per page (default 50)
+    #[param(minimum = 1, maximum = 500)]
+    pub limit: Option<u64>,
+    /// Only entries older than this id: the previous page's `next_cursor`
+    // Also read as `cursor`, since the page calls the value `next_cursor`.
+    #[serde(alias = "cursor")]
+    pub before: Option<u64>,
 }

@@ -12,9 +12,9 @@ use axum::response::sse::{Event, KeepAlive, Sse};
 use futures::Stream;
 use tokio::sync::watch;
 
-use super::blocking;
-use super::http::wire::stats as wire;
+use super::wire::stats as wire;
 use crate::access::{Caller, Operation};
+use crate::api::blocking;
 use crate::engine::changes::ChangeMarks;
 
 /// How often a connection looks at the change marks.
