@@ -424,7 +424,12 @@ struct Manifest {
 fn manifests() -> BTreeMap<String, Manifest> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut dirs = vec![root.to_path_buf()];
-    dirs.extend(crate_sources().into_iter().skip(1).map(|src| src.join("..")));
+    dirs.extend(
+        crate_sources()
+            .into_iter()
+            .skip(1)
+            .map(|src| src.join("..")),
+    );
     dirs.into_iter()
         .map(|dir| {
             let text = std::fs::read_to_string(dir.join("Cargo.toml")).expect("a manifest");
@@ -461,8 +466,20 @@ fn closure<'a>(
 #[test]
 fn libraries_know_nothing_of_the_wire_and_the_server_builds_no_robot_middleware() {
     let manifests = manifests();
-    const WIRE: &[&str] = &["axum", "tonic", "utoipa", "utoipa-axum", "reqwest", "tower-http"];
-    for library in ["lore-learner", "lore-vision", "lore-features", "lore-calibration"] {
+    const WIRE: &[&str] = &[
+        "axum",
+        "tonic",
+        "utoipa",
+        "utoipa-axum",
+        "reqwest",
+        "tower-http",
+    ];
+    for library in [
+        "lore-learner",
+        "lore-vision",
+        "lore-features",
+        "lore-calibration",
+    ] {
         for (crate_name, manifest) in closure(library, &manifests) {
             let wire: Vec<&String> = manifest
                 .dependencies

@@ -3,15 +3,14 @@
 pub mod auth;
 pub mod console;
 pub mod error;
-pub mod events;
 pub mod grpc;
 pub mod http;
 pub mod identity;
 pub mod metrics;
 pub mod openapi;
 pub mod server;
+pub mod shared;
 pub mod tls;
-pub mod wire;
 
 /// Runs store-touching engine work off the async workers.
 pub async fn blocking<T: Send + 'static>(

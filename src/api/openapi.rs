@@ -1,9 +1,11 @@
 //! The frame of the OpenAPI 3.1 description of the HTTP API that `/openapi.json` serves: title, version,
 //! tags. Nothing else of it is written by hand: operations come from the handlers' `#[utoipa::path]`
-//! attributes as `http::api_routes` registers them, and schemas from the `ToSchema` derives on the types
-//! that cross the wire, so the document follows the code.
+//! attributes as `http::api_routes` registers them, and schemas from the `ToSchema` derives of `http::wire`,
+//! the types that cross the wire, so the document follows the code.
 
 use utoipa::OpenApi;
+
+use super::error::ErrorBody;
 
 #[derive(OpenApi)]
 #[openapi(
@@ -12,6 +14,8 @@ use utoipa::OpenApi;
         description = "Lifelong object recognition engine: learns objects incrementally from RGB-D crops. \
             Every failure answers `{\"error\": {\"code\", \"message\"}}` with a stable code."
     ),
+    // The failures operations share (`http::responses`) answer this body without registering its schema.
+    components(schemas(ErrorBody)),
     tags(
         (name = "service", description = "Health, readiness, metrics and statistics"),
         (name = "recognition", description = "Classify crops, learn examples and corrections"),

@@ -44,7 +44,7 @@ pub fn unix_seconds() -> u64 {
 }
 
 /// How the bytes on disk divide into live records and garbage sled has not reclaimed.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct StorageUsage {
     /// sled's files (the log, its snapshots and blobs) plus the views' crop files.
     pub on_disk_bytes: u64,

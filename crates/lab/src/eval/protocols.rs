@@ -600,7 +600,6 @@ pub struct Cell {
     pub runs: Vec<RunMeasure>,
 }
 
-
 /// What one worker task runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Job {

@@ -24,8 +24,8 @@ use serde::Serialize;
 use super::answer::{AnswerChecks, ServedAnswer};
 use super::http::{Api, MemoryCrop};
 use super::metrics::{rate, ratio};
-use crate::eval::split::{self, Layout};
 use super::Ctx;
+use crate::eval::split::{self, Layout};
 use crate::eval::View;
 use lore_vision::augment::{augment_rgb, copy_seed, AugmentOptions};
 

@@ -5,9 +5,9 @@ use serde::Serialize;
 
 use super::metrics::{auroc, rate, ratio};
 use super::pooled::Sample;
-use crate::eval::split::{self, Layout};
 use super::teach::Taught;
 use super::Ctx;
+use crate::eval::split::{self, Layout};
 
 /// Which views are the negatives, (b).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]

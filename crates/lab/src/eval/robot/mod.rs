@@ -35,10 +35,10 @@ use serde::Serialize;
 
 use super::dataset::{self, Subset, View};
 use super::EvalArgs;
+use crate::eval::split::{self, Layout, Object};
 use answer::AnswerChecks;
 use lore_client::launcher::{Launcher, Server};
 use report::{Aggregates, RobotReport, ServerInfo};
-use crate::eval::split::{self, Layout, Object};
 
 /// The robot protocols, in the order they run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, clap::ValueEnum)]

@@ -5,9 +5,9 @@ use serde::Serialize;
 
 use super::answer::{AnswerChecks, ServedAnswer};
 use super::metrics::{rate, ratio};
-use crate::eval::split::{self, Layout};
 use super::teach::Taught;
 use super::Ctx;
+use crate::eval::split::{self, Layout};
 
 /// Views a session may use, as the server's default observation policy.
 pub const MAX_VIEWS: usize = 5;

@@ -14,11 +14,11 @@ use super::loco::{LocoFold, VIEWS_PER_INSTANCE};
 use super::metrics::{auroc, calibration, roc_curve, Calibration, MeanStd, OVERCONFIDENT};
 use super::observe::{Group, ObserveRun, MAX_VIEWS};
 use super::pooled::{self, Pooled};
-use crate::eval::split::Layout;
 use super::stability::StabilityRun;
 use super::teach::TeachRun;
 use super::RobotProtocol;
 use crate::eval::dataset::Summary;
+use crate::eval::split::Layout;
 use lore_calibration::RELIABILITY_BINS;
 
 /// Points kept of a pooled ROC curve.

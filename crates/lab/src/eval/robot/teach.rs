@@ -11,8 +11,8 @@ use serde::Serialize;
 use super::answer::{AnswerChecks, ServedAnswer};
 use super::http::Api;
 use super::metrics::ratio;
-use crate::eval::split::{self, Layout};
 use super::Ctx;
+use crate::eval::split::{self, Layout};
 use lore_client::launcher::Server;
 
 /// Instances drawn per category on an instance layout: three taught, one held out.

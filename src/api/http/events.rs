@@ -12,8 +12,9 @@ use axum::response::sse::{Event, KeepAlive, Sse};
 use futures::Stream;
 use tokio::sync::watch;
 
-use super::blocking;
+use super::wire::stats as wire;
 use crate::access::{Caller, Operation};
+use crate::api::blocking;
 use crate::engine::changes::ChangeMarks;
 
 /// How often a connection looks at the change marks.
@@ -53,7 +54,7 @@ pub fn stream(
             };
             if last != Some(marks) {
                 last = Some(marks);
-                if let Ok(event) = Event::default().event("change").json_data(marks) {
+                if let Ok(event) = Event::default().event("change").json_data(wire::ChangeMarks::from(marks)) {
                     yield Ok(event);
                 }
             }
@@ -71,7 +72,7 @@ pub fn stream(
                 let engine_now = engine.clone();
                 match blocking(move || engine_now.stats()).await {
                     Ok(report) => {
-                        if let Ok(event) = Event::default().event("stats").json_data(&report) {
+                        if let Ok(event) = Event::default().event("stats").json_data(wire::StatsReport::from(report)) {
                             yield Ok(event);
                         }
                     }
