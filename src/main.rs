@@ -217,7 +217,8 @@ fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
 }
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
-    cli.client.apply()?;
+    cli.client.check()?;
+    let client = |server: &str| cli.client.client(server);
     match cli.command {
         Command::Keys {
             action: KeysAction::New { name, role },
@@ -280,12 +281,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             server,
             crop,
             top_k,
-        } => print_json(&lore_client::http::classify(
-            &server,
-            &crop.rgb,
-            crop.depth.as_deref(),
-            crop.mask.as_deref(),
-            top_k,
+        } => print_json(&client(&server)?.classify(
+            &lore_client::Crop::read(&crop.rgb, crop.depth.as_deref(), crop.mask.as_deref())?,
+            Some(top_k),
         )?)?,
         Command::Learn {
             server,
@@ -295,7 +293,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             files,
         } => {
             let results =
-                lore_client::http::learn(&server, &category, instance.as_deref(), &files, batch)?;
+                client(&server)?.learn_files(&category, instance.as_deref(), &files, batch)?;
             print_json(&results)?;
         }
         Command::Rebuild(config) => {
@@ -316,36 +314,31 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             batch,
             dir,
         } => {
-            lore_client::http::teach(&server, &category, instance.as_deref(), &dir, batch)?;
+            client(&server)?.teach_folder(&category, instance.as_deref(), &dir, batch)?;
         }
-        Command::Stats { server } => print_json(&lore_client::http::stats(&server)?)?,
+        Command::Stats { server } => print_json(&client(&server)?.stats()?)?,
         Command::Unknowns { server, action } => match action {
             UnknownsAction::List { limit, before } => {
-                print_json(&lore_client::http::list_unknowns(&server, limit, before)?)?
+                print_json(&client(&server)?.unknowns(limit, before)?)?
             }
             UnknownsAction::Label {
                 id,
                 category,
                 instance,
-            } => print_json(&lore_client::http::label_unknown(
-                &server,
-                id,
-                &category,
-                instance.as_deref(),
-            )?)?,
-            UnknownsAction::Dismiss { id } => {
-                print_json(&lore_client::http::dismiss_unknown(&server, id)?)?
+            } => {
+                print_json(&client(&server)?.label_unknown(id, &category, instance.as_deref())?)?
             }
+            UnknownsAction::Dismiss { id } => print_json(&client(&server)?.dismiss_unknown(id)?)?,
             UnknownsAction::Crop { id, out } => {
-                let png = lore_client::http::unknown_crop(&server, id)?;
+                let png = client(&server)?.unknown_crop(id)?;
                 std::fs::write(&out, png)
                     .with_context(|| format!("cannot write {}", out.display()))?;
                 println!("{}", out.display());
             }
         },
-        Command::Calibrate { server } => print_json(&lore_client::http::fit_calibration(&server)?)?,
+        Command::Calibrate { server } => print_json(&client(&server)?.fit_calibration()?)?,
         Command::Probe { server } => {
-            return Ok(if lore_client::http::probe(&server) {
+            return Ok(if client(&server)?.ready() {
                 ExitCode::SUCCESS
             } else {
                 ExitCode::FAILURE

@@ -15,7 +15,7 @@ use lore::access::Role;
 use reqwest::blocking::multipart;
 use serde_json::{json, Value};
 
-use crate::common::{self, LoreProcess};
+use crate::common::{self, Server};
 
 pub const ROBOT: (&str, &str) = (
     "arm-7",
@@ -105,7 +105,7 @@ fn failure_dir() -> PathBuf {
 
 /// The real server with a key for each role, and a blocking client for the API.
 pub struct Console {
-    pub server: LoreProcess,
+    pub server: Server,
     pub http: reqwest::blocking::Client,
     _data: tempfile::TempDir,
 }
@@ -126,7 +126,7 @@ impl Console {
         std::fs::write(&keys, text).unwrap();
         let mut args = vec!["--api-keys", keys.to_str().unwrap()];
         args.extend_from_slice(extra);
-        let server = LoreProcess::start(&data.path().join("store"), &args);
+        let server = Server::start(&data.path().join("store"), &args).expect("lore starts");
         Self {
             server,
             http: reqwest::blocking::Client::new(),
@@ -194,24 +194,23 @@ impl Console {
         serde_json::from_str(&text).unwrap()
     }
 
+    /// The server's client sending `key`.
+    pub fn client(&self, key: &str) -> lore_client::Client {
+        lore_client::Client::new(self.server.base_url(), &Default::default(), Some(key)).unwrap()
+    }
+
     /// `POST /v1/examples` of RGB files as one labelled batch, with the tutor's key.
     pub fn learn(&self, category: &str, instance: &str, files: &[PathBuf]) -> Value {
-        let form = files.iter().fold(
-            multipart::Form::new()
-                .text("category", category.to_string())
-                .text("instance", instance.to_string()),
-            |form, file| form.part("rgb", part(file)),
-        );
-        self.post_form(TUTOR.1, "/v1/examples", form)
+        self.client(TUTOR.1)
+            .learn(category, Some(instance), &common::rgb_crops(files))
+            .expect("the server learns")
     }
 
     /// `POST /v1/classify` of one RGB file with the robot's key.
     pub fn classify(&self, file: &Path) -> Value {
-        self.post_form(
-            ROBOT.1,
-            "/v1/classify",
-            multipart::Form::new().part("rgb", part(file)),
-        )
+        self.client(ROBOT.1)
+            .classify_file(file)
+            .expect("the server classifies")
     }
 
     pub fn stats(&self) -> Value {

@@ -45,7 +45,7 @@ fn a_tutor_teaches_an_object_from_files_and_the_robot_knows_it() {
     if !harness::browser_present() {
         return;
     }
-    let Some(root) = common::data("rgbd-washington") else {
+    let Some(root) = common::data_set("rgbd-washington") else {
         return;
     };
     let _one = harness::exclusive();

@@ -52,9 +52,9 @@ fn late_replica_bootstraps_from_checkpoint() {
     let entries: usize = taught.iter().map(|(_, _, v)| v.len()).sum();
     assert!(entries >= 1000, "{entries} entries");
     for (category, instance, views) in &taught {
-        learn(&http, &writer, category, instance, views);
+        learn(&writer, category, instance, views);
     }
-    writer.settle(&http);
+    writer.client().settle().unwrap();
     let checkpointed = wait_fleet(
         &http,
         &writer,
@@ -65,7 +65,7 @@ fn late_replica_bootstraps_from_checkpoint() {
 
     let replica = start_node(&nats, &name, "replica", "late", replica_dir.path(), &[]);
     let state = converge(&http, &writer, &[&replica]);
-    replica.settle(&http);
+    replica.client().settle().unwrap();
     let state = {
         let again = converge(&http, &writer, &[&replica]);
         assert!(again["position"].as_u64() >= state["position"].as_u64());
@@ -90,13 +90,13 @@ fn late_replica_bootstraps_from_checkpoint() {
     let (status, body) = get(&http, &replica, "/readyz");
     assert_eq!(status, 200, "{body}");
     assert_eq!(
-        learned_figures(&replica.stats(&http)),
-        learned_figures(&writer.stats(&http))
+        learned_figures(&replica.client().stats().unwrap()),
+        learned_figures(&writer.client().stats().unwrap())
     );
 
     let views: Vec<_> = seen_views.into_iter().chain(unseen_views).collect();
-    let expected = classify_all(&http, &writer, &views);
-    let answers = classify_all(&http, &replica, &views);
+    let expected = classify_all(&writer, &views);
+    let answers = classify_all(&replica, &views);
     for ((file, theirs), mine) in views.iter().zip(&expected).zip(&answers) {
         assert_eq!(
             mine,

@@ -9,10 +9,10 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::{Duration, Instant};
 
-use reqwest::blocking::{multipart, Client};
+use reqwest::blocking::Client;
 use serde_json::{json, Value};
 
-use crate::common::{self, LoreProcess};
+use crate::common::{self, Server};
 
 /// How long a replica may take to apply what the writer acknowledged (two cores shared with other builds).
 pub const CONVERGE: Duration = Duration::from_secs(90);
@@ -152,11 +152,11 @@ pub fn start_node(
     node: &str,
     data_dir: &Path,
     extra: &[&str],
-) -> LoreProcess {
+) -> Server {
     let mut args = fleet_args(nats, name, role, node);
     args.extend(extra.iter().map(|s| s.to_string()));
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
-    LoreProcess::start(data_dir, &args)
+    Server::start(data_dir, &args).expect("lore starts")
 }
 
 pub fn client() -> Client {
@@ -167,7 +167,7 @@ pub fn client() -> Client {
 }
 
 /// `GET path`: status and body (JSON, or the text as a string when it is not JSON).
-pub fn get(http: &Client, node: &LoreProcess, path: &str) -> (u16, Value) {
+pub fn get(http: &Client, node: &Server, path: &str) -> (u16, Value) {
     let response = http
         .get(node.url(path))
         .send()
@@ -181,7 +181,7 @@ pub fn get(http: &Client, node: &LoreProcess, path: &str) -> (u16, Value) {
 }
 
 /// `GET /v1/fleet`, which must answer 200.
-pub fn fleet(http: &Client, node: &LoreProcess) -> Value {
+pub fn fleet(http: &Client, node: &Server) -> Value {
     let (status, body) = get(http, node, "/v1/fleet");
     assert_eq!(status, 200, "GET /v1/fleet: {body}");
     body
@@ -189,7 +189,7 @@ pub fn fleet(http: &Client, node: &LoreProcess) -> Value {
 
 /// `GET /v1/fleet?hash=false`: the same without the network hash, which costs a pass over the network; for
 /// polling.
-pub fn fleet_brief(http: &Client, node: &LoreProcess) -> Value {
+pub fn fleet_brief(http: &Client, node: &Server) -> Value {
     let (status, body) = get(http, node, "/v1/fleet?hash=false");
     assert_eq!(status, 200, "GET /v1/fleet?hash=false: {body}");
     body
@@ -219,7 +219,7 @@ pub fn wait_until<T>(
 /// Polls `GET /v1/fleet?hash=false` of `node` until `predicate` holds, and returns that answer.
 pub fn wait_fleet(
     http: &Client,
-    node: &LoreProcess,
+    node: &Server,
     what: &str,
     timeout: Duration,
     predicate: impl Fn(&Value) -> bool,
@@ -236,7 +236,7 @@ pub fn wait_fleet(
 
 /// Waits until the writer has nothing unacknowledged and every replica applied exactly what the writer
 /// acknowledged, with the same network; returns the writer's `/v1/fleet` at that point.
-pub fn converge(http: &Client, writer: &LoreProcess, replicas: &[&LoreProcess]) -> Value {
+pub fn converge(http: &Client, writer: &Server, replicas: &[&Server]) -> Value {
     wait_until(
         "the replicas to reach the writer's position and state hash",
         CONVERGE,
@@ -269,11 +269,11 @@ pub fn converge(http: &Client, writer: &LoreProcess, replicas: &[&LoreProcess]) 
 }
 
 /// Settles every node's held-out model, then waits for convergence again in case settling wrote anything.
-pub fn settle_all(http: &Client, writer: &LoreProcess, replicas: &[&LoreProcess]) -> Value {
-    writer.settle(http);
+pub fn settle_all(http: &Client, writer: &Server, replicas: &[&Server]) -> Value {
+    writer.client().settle().unwrap();
     converge(http, writer, replicas);
     for replica in replicas {
-        replica.settle(http);
+        replica.client().settle().unwrap();
     }
     converge(http, writer, replicas)
 }
@@ -281,17 +281,14 @@ pub fn settle_all(http: &Client, writer: &LoreProcess, replicas: &[&LoreProcess]
 /// `POST /v1/examples` of RGB files under one label: status and body.
 pub fn post_examples(
     http: &Client,
-    node: &LoreProcess,
+    node: &Server,
     category: &str,
     instance: &str,
     files: &[PathBuf],
 ) -> (u16, Value) {
-    let form = files.iter().fold(
-        multipart::Form::new()
-            .text("category", category.to_string())
-            .text("instance", instance.to_string()),
-        |form, file| form.part("rgb", part(file)),
-    );
+    let form = common::rgb_form(files)
+        .text("category", category.to_string())
+        .text("instance", instance.to_string());
     let response = http
         .post(node.url("/v1/examples"))
         .multipart(form)
@@ -306,24 +303,16 @@ pub fn post_examples(
 }
 
 /// `POST /v1/examples` that must be taken: one learned vector (journal entry) per file.
-pub fn learn(http: &Client, node: &LoreProcess, category: &str, instance: &str, files: &[PathBuf]) {
-    let (status, body) = post_examples(http, node, category, instance, files);
-    assert_eq!(
-        status, 200,
-        "POST /v1/examples ({category}/{instance}): {body}"
-    );
+pub fn learn(node: &Server, category: &str, instance: &str, files: &[PathBuf]) {
+    let body = node
+        .client()
+        .learn(category, Some(instance), &common::rgb_crops(files))
+        .unwrap_or_else(|e| panic!("POST /v1/examples ({category}/{instance}): {e:#}"));
     assert_eq!(
         body["results"].as_array().map(Vec::len),
         Some(files.len()),
         "{body}"
     );
-}
-
-fn part(file: &Path) -> multipart::Part {
-    multipart::Part::bytes(
-        std::fs::read(file).unwrap_or_else(|e| panic!("{}: {e}", file.display())),
-    )
-    .file_name(file.file_name().unwrap().to_string_lossy().into_owned())
 }
 
 /// What a classification says about the crop, without what differs from call to call (timings, the steps
@@ -352,10 +341,10 @@ pub fn answer(classification: &Value) -> Value {
 }
 
 /// The answers of `node` to `files`, each reduced by `answer`.
-pub fn classify_all(http: &Client, node: &LoreProcess, files: &[PathBuf]) -> Vec<Value> {
+pub fn classify_all(node: &Server, files: &[PathBuf]) -> Vec<Value> {
     files
         .iter()
-        .map(|f| answer(&node.classify_file(http, f)))
+        .map(|f| answer(&node.client().classify_file(f).unwrap()))
         .collect()
 }
 

@@ -36,7 +36,7 @@ fn killed_replica_catches_up() {
         |_| false,
     );
     for (category, instance, views) in &before {
-        learn(&http, &writer, category, instance, views);
+        learn(&writer, category, instance, views);
     }
     let state = converge(&http, &writer, &[&replica]);
     let position = state["position"].as_u64().unwrap();
@@ -49,7 +49,7 @@ fn killed_replica_catches_up() {
         |_| false,
     );
     for (category, instance, views) in &after {
-        learn(&http, &writer, category, instance, views);
+        learn(&writer, category, instance, views);
     }
     wait_fleet(
         &http,
@@ -78,8 +78,8 @@ fn killed_replica_catches_up() {
     assert_eq!(resumed["state_hash"], state["state_hash"]);
     assert_eq!(resumed["diverged"], false, "{resumed}");
     assert_eq!(
-        learned_figures(&replica.stats(&http)),
-        learned_figures(&writer.stats(&http))
+        learned_figures(&replica.client().stats().unwrap()),
+        learned_figures(&writer.client().stats().unwrap())
     );
     let (status, body) = get(&http, &replica, "/readyz");
     assert_eq!(status, 200, "{body}");
@@ -113,11 +113,13 @@ fn nats_restart_loses_no_acknowledged_entry() {
         |_| false,
     );
     for (category, instance, views) in &batch {
-        learn(&http, &writer, category, instance, views);
+        learn(&writer, category, instance, views);
     }
     let acknowledged = converge(&http, &writer, &[&replica]);
     let position = acknowledged["position"].as_u64().unwrap();
-    let inputs = writer.stats(&http)["inputs_learned"].as_u64().unwrap();
+    let inputs = writer.client().stats().unwrap()["inputs_learned"]
+        .as_u64()
+        .unwrap();
 
     nats.kill();
     let outage_views = &common::eth80_views("tomato", "tomato1")[..3];
@@ -130,7 +132,7 @@ fn nats_restart_loses_no_acknowledged_entry() {
     let during = fleet(&http, &writer);
     // The write is durable on the writer even though it was not confirmed.
     assert_eq!(
-        writer.stats(&http)["inputs_learned"].as_u64(),
+        writer.client().stats().unwrap()["inputs_learned"].as_u64(),
         Some(inputs + outage_views.len() as u64)
     );
 
@@ -143,12 +145,12 @@ fn nats_restart_loses_no_acknowledged_entry() {
     );
     assert_eq!(state["pending"], 0);
     let (writer_figures, replica_figures) = (
-        learned_figures(&writer.stats(&http)),
-        learned_figures(&replica.stats(&http)),
+        learned_figures(&writer.client().stats().unwrap()),
+        learned_figures(&replica.client().stats().unwrap()),
     );
     assert_eq!(replica_figures, writer_figures);
     assert_eq!(
-        replica.stats(&http)["inputs_learned"].as_u64(),
+        replica.client().stats().unwrap()["inputs_learned"].as_u64(),
         Some(inputs + outage_views.len() as u64),
         "the replica lacks acknowledged entries or holds some twice"
     );
@@ -158,7 +160,6 @@ fn nats_restart_loses_no_acknowledged_entry() {
 
     // The fleet goes on taking writes once the stream is back.
     learn(
-        &http,
         &writer,
         "tomato",
         "tomato1",
@@ -197,13 +198,13 @@ fn local_ack_answers_during_an_outage() {
     );
     let replica = start_node(&nats, &name, "replica", "replica", replica_dir.path(), &[]);
     let views = common::eth80_views("apple", "apple3");
-    learn(&http, &writer, "apple", "apple3", &views[..5]);
+    learn(&writer, "apple", "apple3", &views[..5]);
     let before = converge(&http, &writer, &[&replica]);
     assert_eq!(before["ack"], "local", "{before}");
 
     nats.kill();
     let started = std::time::Instant::now();
-    learn(&http, &writer, "apple", "apple3", &views[5..8]);
+    learn(&writer, "apple", "apple3", &views[5..8]);
     assert!(
         started.elapsed() < Duration::from_secs(4),
         "a locally acknowledged write waited {:?} for the stream",
@@ -216,7 +217,7 @@ fn local_ack_answers_during_an_outage() {
         "{state}"
     );
     assert_eq!(
-        replica.stats(&http)["inputs_learned"].as_u64(),
+        replica.client().stats().unwrap()["inputs_learned"].as_u64(),
         Some(8),
         "the replica holds every view once"
     );

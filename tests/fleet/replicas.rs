@@ -43,7 +43,7 @@ fn replicas_answer_as_the_writer() {
     ];
     let (taught, held_back) = eth80_split(&objects, |i| i % 4 == 0, |i| i % 10 == 5);
     for (category, instance, views) in &taught {
-        learn(&http, &writer, category, instance, views);
+        learn(&writer, category, instance, views);
     }
     let entries: usize = taught.iter().map(|(_, _, v)| v.len()).sum();
 
@@ -52,14 +52,14 @@ fn replicas_answer_as_the_writer() {
         state["position"].as_u64().unwrap() > 0,
         "the writer acknowledged nothing after {entries} entries: {state}"
     );
-    let writer_stats = writer.stats(&http);
+    let writer_stats = writer.client().stats().unwrap();
     assert_eq!(
         writer_stats["inputs_learned"].as_u64(),
         Some(entries as u64),
         "{writer_stats}"
     );
 
-    let expected = classify_all(&http, &writer, &held_back);
+    let expected = classify_all(&writer, &held_back);
     assert!(
         expected
             .iter()
@@ -67,13 +67,13 @@ fn replicas_answer_as_the_writer() {
         "the writer names no category for any held-back view: {expected:?}"
     );
     for replica in &replicas {
-        let answers = classify_all(&http, replica, &held_back);
+        let answers = classify_all(replica, &held_back);
         for ((file, mine), theirs) in held_back.iter().zip(&answers).zip(&expected) {
             assert_eq!(
                 mine,
                 theirs,
                 "replica {} answers {} unlike the writer",
-                replica.http,
+                replica.http_addr(),
                 file.display()
             );
         }
@@ -98,16 +98,16 @@ fn replicas_answer_as_the_writer() {
         assert_eq!(view["ready"], true, "{view}");
         assert_eq!(view["writer"]["node"], "writer", "{view}");
         assert_eq!(
-            learned_figures(&replica.stats(&http)),
-            learned_figures(&writer.stats(&http)),
+            learned_figures(&replica.client().stats().unwrap()),
+            learned_figures(&writer.client().stats().unwrap()),
             "replica {} learned otherwise than the writer",
-            replica.http
+            replica.http_addr()
         );
     }
 
     // A replica refuses to learn, names the writer, and changes nothing.
     let replica = &replicas[0];
-    let before = learned_figures(&replica.stats(&http));
+    let before = learned_figures(&replica.client().stats().unwrap());
     let position = fleet(&http, replica)["position"].clone();
     let (status, body) = post_examples(
         &http,
@@ -160,7 +160,7 @@ fn replicas_answer_as_the_writer() {
     let grpc = tokio::runtime::Runtime::new()
         .unwrap()
         .block_on(async {
-            let mut client = RecognitionClient::connect(replica.grpc_url())
+            let mut client = RecognitionClient::connect(replica.grpc_url().unwrap())
                 .await
                 .unwrap();
             client
@@ -172,7 +172,7 @@ fn replicas_answer_as_the_writer() {
         })
         .expect_err("gRPC Forget on a replica is refused");
     assert_eq!(grpc.code(), tonic::Code::FailedPrecondition, "{grpc:?}");
-    assert_eq!(learned_figures(&replica.stats(&http)), before);
+    assert_eq!(learned_figures(&replica.client().stats().unwrap()), before);
     assert_eq!(fleet(&http, replica)["position"], position);
     assert_eq!(fleet(&http, replica)["state_hash"], hash.as_str());
 
@@ -208,7 +208,7 @@ fn replicas_answer_as_the_writer() {
     for peer in peers(&seen) {
         assert_eq!(peer["diverged"], false, "{seen}");
     }
-    let stats = writer.stats(&http);
+    let stats = writer.client().stats().unwrap();
     assert!(
         stats["fleet"].is_object(),
         "/v1/stats has no fleet: {stats}"

@@ -26,7 +26,7 @@ fn second_writer_is_refused() {
         |_| false,
     );
     for (category, instance, views) in &batch {
-        learn(&http, &writer, category, instance, views);
+        learn(&writer, category, instance, views);
     }
     let before = converge(&http, &writer, &[&replica]);
 
@@ -50,7 +50,6 @@ fn second_writer_is_refused() {
     assert_eq!(state["fenced"], false, "{state}");
     assert_eq!(state["position"], before["position"], "{state}");
     learn(
-        &http,
         &writer,
         "cup",
         "cup3",
@@ -62,8 +61,8 @@ fn second_writer_is_refused() {
         "{after}"
     );
     assert_eq!(
-        learned_figures(&replica.stats(&http)),
-        learned_figures(&writer.stats(&http))
+        learned_figures(&replica.client().stats().unwrap()),
+        learned_figures(&writer.client().stats().unwrap())
     );
 }
 
@@ -87,7 +86,7 @@ fn writer_overtaken_at_run_time_is_fenced() {
     let second = start_node(&nats, &name, "writer", "writer-2", dirs[2].path(), &[]);
 
     let views = common::eth80_views("horse", "horse2");
-    learn(&http, &first, "horse", "horse2", &views[..4]);
+    learn(&first, "horse", "horse2", &views[..4]);
     let (status, body) = post_examples(&http, &second, "dog", "dog3", &views[4..6]);
     assert_eq!(
         (status, &body["error"]["code"]),
@@ -111,13 +110,13 @@ fn writer_overtaken_at_run_time_is_fenced() {
         "a later write on the fenced writer: {body}"
     );
 
-    learn(&http, &first, "horse", "horse2", &views[10..13]);
+    learn(&first, "horse", "horse2", &views[10..13]);
     let state = converge(&http, &first, &[&replica]);
     assert_eq!(state["fenced"], false, "{state}");
     let followed = fleet(&http, &replica);
     assert_eq!(followed["diverged"], false, "{followed}");
-    let figures = learned_figures(&replica.stats(&http));
-    assert_eq!(figures, learned_figures(&first.stats(&http)));
+    let figures = learned_figures(&replica.client().stats().unwrap());
+    assert_eq!(figures, learned_figures(&first.client().stats().unwrap()));
     assert_eq!(
         figures["inputs_learned"], 7,
         "the replica holds the first writer's seven views and nothing of the fenced one: {figures}"
@@ -142,7 +141,7 @@ fn replica_promoted_to_writer() {
     let writer = start_node(&nats, &name, "writer", "writer-1", dirs[0].path(), &[]);
     let replica = start_node(&nats, &name, "replica", "replica-1", dirs[1].path(), &[]);
     let views = common::eth80_views("apple", "apple2");
-    learn(&http, &writer, "apple", "apple2", &views[..6]);
+    learn(&writer, "apple", "apple2", &views[..6]);
     let before = converge(&http, &writer, &[&replica]);
     assert!(writer.terminate(), "the writer stops cleanly");
     assert!(replica.terminate(), "the replica stops cleanly");
@@ -152,7 +151,7 @@ fn replica_promoted_to_writer() {
     assert_eq!(state["role"], "writer", "{state}");
     assert_eq!(state["position"], before["position"], "{state}");
     assert_eq!(state["state_hash"], before["state_hash"], "{state}");
-    learn(&http, &promoted, "apple", "apple2", &views[6..9]);
+    learn(&promoted, "apple", "apple2", &views[6..9]);
     let fresh = start_node(&nats, &name, "replica", "replica-2", dirs[2].path(), &[]);
     let after = converge(&http, &promoted, &[&fresh]);
     assert!(
@@ -160,11 +159,11 @@ fn replica_promoted_to_writer() {
         "{after}"
     );
     assert_eq!(
-        learned_figures(&fresh.stats(&http)),
-        learned_figures(&promoted.stats(&http))
+        learned_figures(&fresh.client().stats().unwrap()),
+        learned_figures(&promoted.client().stats().unwrap())
     );
     // The promoted writer's own views do not reuse the ids the old writer gave.
-    assert_eq!(promoted.stats(&http)["stored_views"], 9);
+    assert_eq!(promoted.client().stats().unwrap()["stored_views"], 9);
 
     let (status, output) = run_to_exit(
         dirs[0].path(),

@@ -8,7 +8,7 @@
 
 use crate::common;
 
-use common::{argmax, cosine, data, load_square, model_dir, softmax};
+use common::{argmax, cosine, data_set, load_square, model_dir, softmax};
 
 use image::RgbImage;
 use lore_features::candle::CandleBackend;
@@ -36,7 +36,7 @@ const PHOTOS: [&str; 4] = [
 ];
 
 fn sample_images(size: u32) -> Option<Vec<RgbImage>> {
-    let photos = data("photos")?;
+    let photos = data_set("photos")?;
     Some(
         PHOTOS
             .iter()
@@ -48,7 +48,7 @@ fn sample_images(size: u32) -> Option<Vec<RgbImage>> {
 #[test]
 fn sample_photos_get_their_imagenet_classes() {
     let mut model = backend();
-    let Some(photos) = data("photos") else {
+    let Some(photos) = data_set("photos") else {
         return;
     };
     let size = model.manifest().input_size;
@@ -90,7 +90,7 @@ fn features_agree_with_onnx_runtime() {
     let mut candle = backend();
     let mut ort = OrtBackend::open(&dir)
         .unwrap_or_else(|e| panic!("cannot load the ONNX model from {}: {e}", dir.display()));
-    let (Some(photos), Some(eth80)) = (data("photos"), data("eth80")) else {
+    let (Some(photos), Some(eth80)) = (data_set("photos"), data_set("eth80")) else {
         return;
     };
     let size = candle.manifest().input_size;

@@ -7,7 +7,7 @@
 
 use crate::common;
 
-use common::{argmax, cosine, data, load_square, model_dir, softmax};
+use common::{argmax, cosine, data_set, load_square, model_dir, softmax};
 
 use std::path::PathBuf;
 use std::sync::mpsc;
@@ -33,7 +33,7 @@ fn backend() -> OrtBackend {
 #[test]
 fn sample_photos_get_their_imagenet_classes() {
     let mut model = backend();
-    let Some(photos) = data("photos") else {
+    let Some(photos) = data_set("photos") else {
         return;
     };
     let size = model.manifest().input_size;
@@ -64,7 +64,7 @@ fn sample_photos_get_their_imagenet_classes() {
 #[test]
 fn views_of_one_instance_are_closer_than_other_categories() {
     let mut model = backend();
-    let Some(eth80) = data("eth80") else {
+    let Some(eth80) = data_set("eth80") else {
         return;
     };
     let size = model.manifest().input_size;
@@ -129,7 +129,7 @@ fn views_of_one_instance_are_closer_than_other_categories() {
 }
 
 fn sample_images(size: u32) -> Option<Vec<RgbImage>> {
-    let photos = data("photos")?;
+    let photos = data_set("photos")?;
     Some(
         [
             "coffee.png",

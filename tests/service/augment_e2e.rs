@@ -7,35 +7,32 @@ use crate::common;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use common::{eth80_present, eth80_views, LoreProcess};
+use common::{eth80_present, eth80_views, Crop, Server};
+use lore_client::http::crop_form;
 use lore_proto::{pb, RecognitionClient};
-use reqwest::blocking::{multipart, Client};
+use reqwest::blocking::Client;
 use serde_json::{json, Value};
 
 /// RGB parts, each followed by its ETH-80 mask, so background replacement has a foreground.
-fn form_with_masks(files: &[PathBuf]) -> multipart::Form {
-    files.iter().fold(multipart::Form::new(), |form, f| {
-        let name = f
-            .file_name()
-            .unwrap()
-            .to_string_lossy()
-            .replace(".jpg", "-mask.png");
-        form.part("rgb", multipart::Part::bytes(std::fs::read(f).unwrap()))
-            .part(
-                "mask",
-                multipart::Part::bytes(std::fs::read(f.with_file_name(name)).unwrap()),
-            )
-    })
+fn with_masks(files: &[PathBuf]) -> Vec<Crop> {
+    files
+        .iter()
+        .map(|f| {
+            let crop = Crop::read_with_companions(f).unwrap();
+            assert!(crop.mask.is_some(), "{} has no mask beside it", f.display());
+            crop
+        })
+        .collect()
 }
 
 /// What the network answers for a few views it was not taught, down to the distances.
-fn answers(http: &Client, server: &LoreProcess, probes: &[PathBuf]) -> Vec<Value> {
+fn answers(http: &Client, server: &Server, probes: &[PathBuf]) -> Vec<Value> {
     probes
         .iter()
         .map(|f| {
             let mut v: Value = http
                 .post(server.url("/v1/classify"))
-                .multipart(form_with_masks(std::slice::from_ref(f)).text("top_k", "5"))
+                .multipart(crop_form(&with_masks(std::slice::from_ref(f))).text("top_k", "5"))
                 .send()
                 .unwrap()
                 .json()
@@ -46,7 +43,7 @@ fn answers(http: &Client, server: &LoreProcess, probes: &[PathBuf]) -> Vec<Value
         .collect()
 }
 
-fn open(http: &Client, server: &LoreProcess, body: Value) -> reqwest::blocking::Response {
+fn open(http: &Client, server: &Server, body: Value) -> reqwest::blocking::Response {
     http.post(server.url("/v1/teach"))
         .json(&body)
         .send()
@@ -60,14 +57,18 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
-    let server = LoreProcess::start(data.path(), &[]);
+    let server = Server::start(data.path(), &[]).expect("lore starts");
     for (category, instance) in [("car", "car1"), ("pear", "pear1")] {
-        let form = form_with_masks(&eth80_views(category, instance)[..10])
-            .text("category", category)
-            .text("instance", instance);
-        server.learn(&http, form);
+        server
+            .client()
+            .learn(
+                category,
+                Some(instance),
+                &with_masks(&eth80_views(category, instance)[..10]),
+            )
+            .expect("the server learns");
     }
-    let before = server.stats(&http);
+    let before = server.client().stats().unwrap();
 
     // Bad options are refused with a typed error and open nothing.
     for augment in [
@@ -98,7 +99,7 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
     let captured = eth80_views("cup", "cup1");
     let response = http
         .post(server.url(&format!("/v1/teach/{id}/views")))
-        .multipart(form_with_masks(&captured))
+        .multipart(crop_form(&with_masks(&captured)))
         .send()
         .unwrap();
     assert_eq!(response.status().as_u16(), 200);
@@ -132,7 +133,7 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
         committed["discarded"].as_u64().unwrap() + stored,
         captured.len() as u64
     );
-    let after = server.stats(&http);
+    let after = server.client().stats().unwrap();
     assert_eq!(
         after["stored_views"].as_u64().unwrap(),
         before["stored_views"].as_u64().unwrap() + stored,
@@ -155,13 +156,15 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
         .collect();
     // The idle metric refresh (journaled too) folds the commit into the metric, and the held-out model is
     // refitted after it; answers are compared once both are done.
-    server.settle(&http);
+    server.client().settle().unwrap();
     let answered = answers(&http, &server, &probes);
 
     // gRPC: an out-of-range augmentation is INVALID_ARGUMENT with the same stable code as over HTTP.
     let runtime = tokio::runtime::Runtime::new().unwrap();
     let refused = runtime.block_on(async {
-        let mut client = RecognitionClient::connect(server.grpc_url()).await.unwrap();
+        let mut client = RecognitionClient::connect(server.grpc_url().unwrap())
+            .await
+            .unwrap();
         client
             .open_teach(pb::OpenTeachRequest {
                 label: Some(pb::Label {
@@ -185,12 +188,13 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
 
     // A crash: the restarted server rebuilds the network from checkpoint and journal, copies included.
     server.kill();
-    let restarted = LoreProcess::start(data.path(), &["--teach-augment-copies", "1"]);
-    let replayed = restarted.stats(&http);
+    let restarted =
+        Server::start(data.path(), &["--teach-augment-copies", "1"]).expect("lore starts");
+    let replayed = restarted.client().stats().unwrap();
     assert_eq!(replayed["nodes"], after["nodes"]);
     assert_eq!(replayed["stored_views"], after["stored_views"]);
     assert_eq!(replayed["labels"], after["labels"]);
-    restarted.settle(&http);
+    restarted.client().settle().unwrap();
     assert_eq!(answers(&http, &restarted, &probes), answered);
 
     // The server default applies to sessions that do not ask.
@@ -228,12 +232,12 @@ fn an_augmented_session_commits_stores_only_captured_views_and_replays_exactly()
     let first = rebuild();
     assert_eq!(first["views"], after["stored_views"], "{first}");
     assert_eq!(first["augmented"], committed["augmented"], "{first}");
-    let rebuilt = LoreProcess::start(data.path(), &[]);
+    let rebuilt = Server::start(data.path(), &[]).expect("lore starts");
     let rebuilt_answers = answers(&http, &rebuilt, &probes);
     assert!(rebuilt.terminate());
     let second = rebuild();
     assert_eq!(second, first);
-    let again = LoreProcess::start(data.path(), &[]);
+    let again = Server::start(data.path(), &[]).expect("lore starts");
     // Each rebuild relearns every view, so each is a new knowledge generation; the answers are the same.
     let without_generation = |answers: Vec<Value>| -> Vec<Value> {
         answers

@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use crate::common;
 
-use common::LoreProcess;
+use common::Server;
 use lore::access::keys::toml_entry;
 use lore::access::Role;
 use lore_proto::{pb, RecognitionClient};
@@ -30,7 +30,7 @@ fn keys_file(dir: &Path, entries: &[(&str, Role, &str)]) -> std::path::PathBuf {
 
 fn call(
     http: &reqwest::blocking::Client,
-    server: &LoreProcess,
+    server: &Server,
     method: &str,
     path: &str,
     key: Option<&str>,
@@ -81,7 +81,8 @@ fn every_route_and_rpc_admits_exactly_the_roles_the_table_says() {
         ],
     );
     let store = data.path().join("store");
-    let server = LoreProcess::start(&store, &["--api-keys", keys.to_str().unwrap()]);
+    let server =
+        Server::start(&store, &["--api-keys", keys.to_str().unwrap()]).expect("lore starts");
     let http = reqwest::blocking::Client::new();
     let stats_before: Value =
         serde_json::from_str(&call(&http, &server, "GET", "/v1/stats", Some(ALICE)).1).unwrap();
@@ -130,7 +131,7 @@ fn every_route_and_rpc_admits_exactly_the_roles_the_table_says() {
     // gRPC: a read-only RPC per role boundary, with and without keys.
     let runtime = tokio::runtime::Runtime::new().unwrap();
     runtime.block_on(async {
-        let channel = tonic::transport::Endpoint::from_shared(server.grpc_url())
+        let channel = tonic::transport::Endpoint::from_shared(server.grpc_url().unwrap())
             .unwrap()
             .connect()
             .await
@@ -280,7 +281,7 @@ fn refuses_a_reachable_address_without_keys_unless_told() {
         "{message}"
     );
 
-    let allowed = LoreProcess::start(data.path(), &["--allow-unauthenticated"]);
+    let allowed = Server::start(data.path(), &["--allow-unauthenticated"]).expect("lore starts");
     assert!(allowed.terminate());
 }
 
@@ -288,7 +289,7 @@ fn refuses_a_reachable_address_without_keys_unless_told() {
 fn rotated_keys_work_without_a_restart_and_a_tiny_bucket_refuses() {
     let data = tempfile::tempdir().unwrap();
     let keys = keys_file(data.path(), &[("alice", Role::Operator, ALICE)]);
-    let server = LoreProcess::start(
+    let server = Server::start(
         &data.path().join("store"),
         &[
             "--api-keys",
@@ -296,7 +297,8 @@ fn rotated_keys_work_without_a_restart_and_a_tiny_bucket_refuses() {
             "--rate-limit-robot",
             "0.2",
         ],
-    );
+    )
+    .expect("lore starts");
     let http = reqwest::blocking::Client::new();
     let wait_for = |key: &str, expected: u16| {
         let deadline = std::time::Instant::now() + Duration::from_secs(20);
@@ -367,7 +369,7 @@ fn rotated_keys_work_without_a_restart_and_a_tiny_bucket_refuses() {
     assert!((1..=5).contains(&retry), "{retry}");
     let runtime = tokio::runtime::Runtime::new().unwrap();
     runtime.block_on(async {
-        let channel = tonic::transport::Endpoint::from_shared(server.grpc_url())
+        let channel = tonic::transport::Endpoint::from_shared(server.grpc_url().unwrap())
             .unwrap()
             .connect()
             .await
@@ -381,7 +383,7 @@ fn rotated_keys_work_without_a_restart_and_a_tiny_bucket_refuses() {
         assert_eq!(status.code(), tonic::Code::ResourceExhausted);
         assert!(status.metadata().get("retry-after").is_some());
     });
-    let log = server.log.lock().unwrap().join("\n");
+    let log = server.log();
     assert!(log.contains("NOT reloaded"), "{log}");
     for key in [ALICE, LATER, ROBOT] {
         assert!(!log.contains(key), "the log holds a key");

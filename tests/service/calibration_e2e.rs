@@ -5,7 +5,7 @@
 
 use crate::common;
 
-use common::{eth80_present, eth80_views, rgb_form, LoreProcess};
+use common::{eth80_present, eth80_views, rgb_crops, rgb_form, Server};
 use lore_proto::{pb, RecognitionClient};
 use reqwest::blocking::Client;
 use serde_json::{json, Value};
@@ -59,8 +59,8 @@ fn held_out_evidence_fills_the_calibration_report() {
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
-    let server = LoreProcess::start(data.path(), &[]);
-    let fresh = server.stats(&http);
+    let server = Server::start(data.path(), &[]).expect("lore starts");
+    let fresh = server.client().stats().unwrap();
     assert_eq!(fresh["calibration"]["evidence"], 0);
     assert_eq!(fresh["calibration"]["temperature_source"], "config");
     let response = http.post(server.url("/v1/calibration/fit")).send().unwrap();
@@ -76,15 +76,14 @@ fn held_out_evidence_fills_the_calibration_report() {
         ("dog", "dog1"),
     ];
     for (category, instance) in classes {
-        let form = rgb_form(
-            &eth80_views(category, instance)
-                .into_iter()
-                .step_by(4)
-                .collect::<Vec<_>>(),
-        )
-        .text("category", category)
-        .text("instance", instance);
-        server.learn(&http, form);
+        let views: Vec<_> = eth80_views(category, instance)
+            .into_iter()
+            .step_by(4)
+            .collect();
+        server
+            .client()
+            .learn(category, Some(instance), &rgb_crops(&views))
+            .expect("the server learns");
     }
 
     // Corrections of unseen instances of known categories: each is scored before it is learned.
@@ -109,7 +108,7 @@ fn held_out_evidence_fills_the_calibration_report() {
             corrections += 1;
         }
     }
-    let after_corrections = server.stats(&http);
+    let after_corrections = server.client().stats().unwrap();
     let calibration = &after_corrections["calibration"];
     assert_eq!(calibration["evidence"], corrections, "{calibration}");
     assert_eq!(calibration["sources"]["corrections"], corrections);
@@ -136,7 +135,7 @@ fn held_out_evidence_fills_the_calibration_report() {
         .unwrap();
     assert_eq!(status["captured"], captured.len(), "{status}");
     assert_eq!(
-        server.stats(&http)["calibration"]["evidence"],
+        server.client().stats().unwrap()["calibration"]["evidence"],
         corrections,
         "nothing counts before commit"
     );
@@ -146,7 +145,7 @@ fn held_out_evidence_fills_the_calibration_report() {
         .unwrap()
         .status()
         .is_success());
-    let after_teach = server.stats(&http);
+    let after_teach = server.client().stats().unwrap();
     let calibration = &after_teach["calibration"];
     assert_eq!(
         calibration["sources"]["teaching"],
@@ -159,7 +158,7 @@ fn held_out_evidence_fills_the_calibration_report() {
 
     // The same block over gRPC.
     let runtime = tokio::runtime::Runtime::new().unwrap();
-    let grpc_url = server.grpc_url();
+    let grpc_url = server.grpc_url().unwrap();
     let grpc = runtime.block_on(async move {
         let mut client = RecognitionClient::connect(grpc_url).await.unwrap();
         client
@@ -200,15 +199,15 @@ fn held_out_evidence_fills_the_calibration_report() {
         "{fit}"
     );
     assert_eq!(fit["calibration"]["temperature_source"], "fitted");
-    let applied = server.stats(&http)["calibration"].clone();
+    let applied = server.client().stats().unwrap()["calibration"].clone();
     assert!((applied["temperature"].as_f64().unwrap() - fitted).abs() < 1e-4 * fitted);
     assert!(
         (applied["ece"].as_f64().unwrap() - applied["fitted_ece"].as_f64().unwrap()).abs() < 1e-6
     );
     assert!(server.terminate());
 
-    let restarted = LoreProcess::start(data.path(), &[]);
-    let reopened = restarted.stats(&http)["calibration"].clone();
+    let restarted = Server::start(data.path(), &[]).expect("lore starts");
+    let reopened = restarted.client().stats().unwrap()["calibration"].clone();
     assert_eq!(reopened["temperature_source"], "fitted");
     assert!((reopened["temperature"].as_f64().unwrap() - fitted).abs() < 1e-4 * fitted);
     assert_eq!(

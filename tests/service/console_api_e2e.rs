@@ -6,9 +6,10 @@ use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use crate::common::{eth80_present, eth80_views, rgb_form, LoreProcess};
+use crate::common::{eth80_present, eth80_views, rgb_crops, Server};
 use lore::access::keys::toml_entry;
 use lore::access::Role;
+use lore_client::{Client, TlsFiles};
 use serde_json::Value;
 
 const ROBOT: &str = "lore_consolerobot000000000000000000000000000000000000000000000000001";
@@ -17,7 +18,7 @@ const TUTOR: &str = "lore_consoletutor000000000000000000000000000000000000000000
 const OPERATOR: &str = "lore_consoleoperator000000000000000000000000000000000000000000000004";
 const MONITOR: &str = "lore_consolemonitor0000000000000000000000000000000000000000000000005";
 
-fn start(dir: &Path) -> LoreProcess {
+fn start(dir: &Path) -> Server {
     let keys = dir.join("keys.toml");
     let text: String = [
         ("arm-1", Role::Robot, ROBOT),
@@ -30,7 +31,7 @@ fn start(dir: &Path) -> LoreProcess {
     .map(|(name, role, key)| toml_entry(name, *role, key))
     .collect();
     std::fs::write(&keys, text).unwrap();
-    LoreProcess::start(
+    Server::start(
         &dir.join("store"),
         &[
             "--api-keys",
@@ -39,36 +40,21 @@ fn start(dir: &Path) -> LoreProcess {
             "1",
         ],
     )
+    .expect("lore starts")
 }
 
-fn get(
-    http: &reqwest::blocking::Client,
-    server: &LoreProcess,
-    path: &str,
-    key: &str,
-) -> (u16, Value) {
+fn get(http: &reqwest::blocking::Client, server: &Server, path: &str, key: &str) -> (u16, Value) {
     let response = http.get(server.url(path)).bearer_auth(key).send().unwrap();
     let status = response.status().as_u16();
     (status, response.json().unwrap_or(Value::Null))
 }
 
-fn learn(
-    http: &reqwest::blocking::Client,
-    server: &LoreProcess,
-    file: &Path,
-    category: &str,
-    instance: &str,
-) {
-    let form = rgb_form(&[file.to_path_buf()])
-        .text("category", category.to_owned())
-        .text("instance", instance.to_owned());
-    let response = http
-        .post(server.url("/v1/examples"))
-        .bearer_auth(TUTOR)
-        .multipart(form)
-        .send()
-        .unwrap();
-    assert!(response.status().is_success(), "{:?}", response.text());
+/// `POST /v1/examples` of one file with the tutor's key.
+fn learn(server: &Server, file: &Path, category: &str, instance: &str) {
+    Client::new(server.base_url(), &TlsFiles::default(), Some(TUTOR))
+        .unwrap()
+        .learn(category, Some(instance), &rgb_crops(&[file.to_path_buf()]))
+        .expect("the server learns");
 }
 
 /// Reads server-sent events until `wanted` accepts one or the time is up.
@@ -199,9 +185,9 @@ fn the_console_and_the_endpoints_it_reads() {
 
     let cups = eth80_views("cup", "cup1");
     let apples = eth80_views("apple", "apple1");
-    learn(&http, &server, &cups[0], "cup", "cup1");
-    learn(&http, &server, &cups[10], "cup", "cup1");
-    learn(&http, &server, &apples[0], "apple", "apple1");
+    learn(&server, &cups[0], "cup", "cup1");
+    learn(&server, &cups[10], "cup", "cup1");
+    learn(&server, &apples[0], "apple", "apple1");
     assert!(
         wait_for_event(&mut lines, soon(), |e, d| e == "change"
             && d["stored_views"] == 3),
@@ -315,6 +301,6 @@ fn the_console_and_the_endpoints_it_reads() {
     assert!(session["opened_at"].as_u64().unwrap() > 1_700_000_000);
 }
 
-fn server_stats(http: &reqwest::blocking::Client, server: &LoreProcess) -> Value {
+fn server_stats(http: &reqwest::blocking::Client, server: &Server) -> Value {
     get(http, server, "/v1/stats", OPERATOR).1
 }

@@ -8,7 +8,7 @@ use crate::common;
 use std::path::PathBuf;
 
 use base64::Engine as _;
-use common::{shared_data, LoreProcess};
+use common::{shared_data, Server};
 use image::{GrayImage, ImageBuffer, Luma, Rgb, RgbImage};
 use lore_proto::{pb, RecognitionClient};
 use reqwest::blocking::{multipart, Client};
@@ -155,7 +155,7 @@ fn frame_json(rgb: &RgbImage, depth: &Depth, boxes: &[Box2]) -> Value {
     })
 }
 
-fn post_frame(http: &Client, server: &LoreProcess, body: &Value) -> (u16, Value) {
+fn post_frame(http: &Client, server: &Server, body: &Value) -> (u16, Value) {
     let response = http
         .post(server.url("/v1/frames"))
         .json(body)
@@ -166,7 +166,7 @@ fn post_frame(http: &Client, server: &LoreProcess, body: &Value) -> (u16, Value)
 }
 
 /// Classifications answered so far, from the server's metrics.
-fn classifications(http: &Client, server: &LoreProcess) -> f64 {
+fn classifications(http: &Client, server: &Server) -> f64 {
     let text = http
         .get(server.url("/metrics"))
         .send()
@@ -227,27 +227,24 @@ fn frames_answer_each_object_as_its_crop_alone() {
     };
     let http = Client::new();
     let data = tempfile::tempdir().unwrap();
-    let server = LoreProcess::start(data.path(), &["--max-frame-objects", "8"]);
+    let server = Server::start(data.path(), &["--max-frame-objects", "8"]).expect("lore starts");
     // Learn a few views of every object, RGB-D with masks, spread over its sequence.
     let mut asked = Vec::new();
     for list in &crops {
         let step = list.len() / (LEARNED + 2);
         for k in 0..LEARNED {
             let c = &list[k * step];
-            server.learn(
-                &http,
-                multipart::Form::new()
-                    .part("rgb", part(&c.rgb))
-                    .part("depth", part(&c.depth))
-                    .part("mask", part(&c.mask))
-                    .text("category", c.category.clone()),
-            );
+            let crop = lore_client::Crop::read(&c.rgb, Some(&c.depth), Some(&c.mask)).unwrap();
+            server
+                .client()
+                .learn(&c.category, None, &[crop])
+                .expect("the server learns");
         }
         asked.push(&list[LEARNED * step + step / 2]);
     }
     // A fifth object: a second unseen view of the first category.
     asked.push(&crops[0][crops[0].len() - 1]);
-    server.settle(&http);
+    server.client().settle().unwrap();
     let Composed {
         rgb,
         depth,
@@ -376,7 +373,7 @@ fn frames_answer_each_object_as_its_crop_alone() {
         frame_id: frame_id.to_string(),
     };
     let runtime = tokio::runtime::Runtime::new().unwrap();
-    let grpc_url = server.grpc_url();
+    let grpc_url = server.grpc_url().unwrap();
     let outside = [(FRAME_WIDTH - 10, 0, 20, 20)];
     let (unary, streamed, stream_error) = runtime.block_on(async {
         let mut client = RecognitionClient::connect(grpc_url).await.unwrap();
@@ -437,7 +434,7 @@ fn frames_answer_each_object_as_its_crop_alone() {
     // Bad frames: typed refusals that classify nothing and queue nothing.
     let before = (
         classifications(&http, &server),
-        server.stats(&http)["unknowns"]["queued"].clone(),
+        server.client().stats().unwrap()["unknowns"]["queued"].clone(),
     );
     let good = frame_json(&rgb, &depth, &boxes);
     let with = |patch: Value| {
@@ -496,7 +493,7 @@ fn frames_answer_each_object_as_its_crop_alone() {
     );
     let after = (
         classifications(&http, &server),
-        server.stats(&http)["unknowns"]["queued"].clone(),
+        server.client().stats().unwrap()["unknowns"]["queued"].clone(),
     );
     assert_eq!(
         before, after,

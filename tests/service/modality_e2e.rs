@@ -5,10 +5,10 @@
 
 use crate::common;
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use common::{shared_data, LoreProcess};
-use reqwest::blocking::{multipart, Client};
+use common::{shared_data, Server};
+use reqwest::blocking::Client;
 use serde_json::Value;
 
 /// Learned crops per object, as a tutor teaching from a few photos would.
@@ -69,24 +69,18 @@ fn crops() -> Option<Vec<Crop>> {
     Some(out)
 }
 
-fn part(path: &Path) -> multipart::Part {
-    multipart::Part::bytes(std::fs::read(path).unwrap())
-}
-
-/// A form for one crop, with or without its depth (the mask comes along either way: it is not depth).
-fn form(crop: &Crop, depth: bool) -> multipart::Form {
-    let mut form = multipart::Form::new().part("rgb", part(&crop.rgb));
-    if depth {
-        form = form.part("depth", part(&crop.depth));
-    }
-    if let Some(mask) = &crop.mask {
-        form = form.part("mask", part(mask));
-    }
-    form
+/// One crop's files, with or without its depth (the mask comes along either way: it is not depth).
+fn files(crop: &Crop, depth: bool) -> lore_client::Crop {
+    lore_client::Crop::read(
+        &crop.rgb,
+        depth.then_some(crop.depth.as_path()),
+        crop.mask.as_deref(),
+    )
+    .unwrap()
 }
 
 /// Learns `LEARNED` crops per object (evenly spread over its sequence) in one modality; returns the rest.
-fn learn<'a>(http: &Client, server: &LoreProcess, crops: &'a [Crop], depth: bool) -> Vec<&'a Crop> {
+fn learn<'a>(server: &Server, crops: &'a [Crop], depth: bool) -> Vec<&'a Crop> {
     let mut by_category: std::collections::BTreeMap<&str, Vec<&Crop>> = Default::default();
     for c in crops {
         by_category.entry(&c.category).or_default().push(c);
@@ -96,13 +90,16 @@ fn learn<'a>(http: &Client, server: &LoreProcess, crops: &'a [Crop], depth: bool
         let step = list.len() / LEARNED;
         for (k, c) in list.iter().enumerate() {
             if k % step == 0 && k / step < LEARNED {
-                server.learn(http, form(c, depth).text("category", category.to_string()));
+                server
+                    .client()
+                    .learn(category, None, &[files(c, depth)])
+                    .expect("the server learns");
             } else {
                 rest.push(*c);
             }
         }
     }
-    server.settle(http);
+    server.client().settle().unwrap();
     rest
 }
 
@@ -110,7 +107,7 @@ fn learn<'a>(http: &Client, server: &LoreProcess, crops: &'a [Crop], depth: bool
 /// the query is compared with depth exactly when it came with depth and everything learned did too.
 fn accuracy(
     http: &Client,
-    server: &LoreProcess,
+    server: &Server,
     crops: &[&Crop],
     depth: bool,
     learned_with_depth: bool,
@@ -119,7 +116,7 @@ fn accuracy(
     for c in crops {
         let answer: Value = http
             .post(server.url("/v1/classify"))
-            .multipart(form(c, depth))
+            .multipart(lore_client::http::crop_form(&[files(c, depth)]))
             .send()
             .unwrap()
             .json()
@@ -147,8 +144,8 @@ fn answers_hold_with_and_without_depth() {
     let http = Client::new();
     for learned_with_depth in [false, true] {
         let data = tempfile::tempdir().unwrap();
-        let server = LoreProcess::start(data.path(), &[]);
-        let rest = learn(&http, &server, &crops, learned_with_depth);
+        let server = Server::start(data.path(), &[]).expect("lore starts");
+        let rest = learn(&server, &crops, learned_with_depth);
         let same = accuracy(
             &http,
             &server,

@@ -5,7 +5,7 @@ use crate::common;
 
 use std::path::PathBuf;
 
-use common::{eth80_present, eth80_views, shared_data, LoreProcess};
+use common::{eth80_present, eth80_views, rgb_crops, shared_data, Server};
 use lore_proto::{pb, RecognitionClient};
 use reqwest::blocking::{multipart, Client};
 use serde_json::{json, Value};
@@ -16,7 +16,7 @@ fn eth80(category: &str, instance: &str) -> PathBuf {
 
 fn post_view(
     http: &Client,
-    server: &LoreProcess,
+    server: &Server,
     id: &str,
     file: &PathBuf,
     azimuth: &str,
@@ -39,7 +39,7 @@ fn fuses_views_advises_the_next_and_refuses_bad_input() {
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
-    let server = LoreProcess::start(data.path(), &[]);
+    let server = Server::start(data.path(), &[]).expect("lore starts");
     for (category, instance) in [
         ("cup", "cup1"),
         ("cup", "cup2"),
@@ -48,13 +48,14 @@ fn fuses_views_advises_the_next_and_refuses_bad_input() {
         ("pear", "pear1"),
         ("pear", "pear2"),
     ] {
-        let mut form = multipart::Form::new()
-            .text("category", category)
-            .text("instance", instance);
-        for file in eth80_views(category, instance).iter().step_by(3) {
-            form = form.part("rgb", multipart::Part::bytes(std::fs::read(file).unwrap()));
-        }
-        server.learn(&http, form);
+        let views: Vec<_> = eth80_views(category, instance)
+            .into_iter()
+            .step_by(3)
+            .collect();
+        server
+            .client()
+            .learn(category, Some(instance), &rgb_crops(&views))
+            .expect("the server learns");
     }
 
     let opened: Value = http
@@ -193,7 +194,7 @@ fn fuses_views_advises_the_next_and_refuses_bad_input() {
 
     // The bidirectional stream: views in, beliefs out.
     let runtime = tokio::runtime::Runtime::new().unwrap();
-    let grpc_url = server.grpc_url();
+    let grpc_url = server.grpc_url().unwrap();
     let crops: Vec<Vec<u8>> = steps
         .iter()
         .map(|(f, _, _)| std::fs::read(held_out.join(f)).unwrap())

@@ -6,7 +6,7 @@ use crate::common;
 use std::path::{Path, PathBuf};
 
 use base64::Engine as _;
-use common::{shared_data, LoreProcess};
+use common::{rgb_crops, shared_data, Server};
 use lore_proto::{pb, RecognitionClient};
 use reqwest::blocking::{multipart, Client};
 use serde_json::{json, Value};
@@ -21,28 +21,6 @@ fn eth80_views(category: &str, instance: &str, count: usize) -> Option<Vec<PathB
     views.sort();
     // Every other view, so the ones left out can be classified as unseen views.
     Some(views.into_iter().step_by(2).take(count).collect())
-}
-
-fn learn(
-    http: &Client,
-    server: &LoreProcess,
-    category: &str,
-    instance: &str,
-    files: &[PathBuf],
-) -> Value {
-    let mut form = multipart::Form::new()
-        .text("category", category.to_string())
-        .text("instance", instance.to_string());
-    for file in files {
-        form = form.part("rgb", multipart::Part::bytes(std::fs::read(file).unwrap()));
-    }
-    let response = http
-        .post(server.url("/v1/examples"))
-        .multipart(form)
-        .send()
-        .unwrap();
-    assert_eq!(response.status().as_u16(), 200);
-    response.json().unwrap()
 }
 
 /// Figures that must not move when a request is refused.
@@ -72,7 +50,7 @@ fn learns_classifies_forgets_and_survives_a_crash() {
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
-    let server = LoreProcess::start(data.path(), &[]);
+    let server = Server::start(data.path(), &[]).expect("lore starts");
 
     let classes = [
         ("cup", "cup1"),
@@ -82,10 +60,13 @@ fn learns_classifies_forgets_and_survives_a_crash() {
     ];
     for (category, instance) in classes {
         let views = eth80_views(category, instance, 12).unwrap();
-        let learned = learn(&http, &server, category, instance, &views);
+        let learned = server
+            .client()
+            .learn(category, Some(instance), &rgb_crops(&views))
+            .expect("the server learns");
         assert_eq!(learned["results"].as_array().unwrap().len(), views.len());
     }
-    let before = server.stats(&http);
+    let before = server.client().stats().unwrap();
     assert_eq!(before["classes"], 4);
     assert_eq!(before["stored_views"], 48);
     assert!(before["nodes"].as_u64().unwrap() >= 4);
@@ -97,7 +78,7 @@ fn learns_classifies_forgets_and_survives_a_crash() {
             .join(category)
             .join(instance)
             .join(format!("{instance}-022-180.jpg"));
-        let answer = server.classify_file(&http, &file);
+        let answer = server.client().classify_file(&file).unwrap();
         assert_eq!(answer["category"], category, "{answer}");
         assert_eq!(answer["instance"], instance);
         // With one instance per category a far view may read unknown, and then says so in its confidence.
@@ -115,7 +96,7 @@ fn learns_classifies_forgets_and_survives_a_crash() {
 
     // The same over gRPC.
     let runtime = tokio::runtime::Runtime::new().unwrap();
-    let grpc_url = server.grpc_url();
+    let grpc_url = server.grpc_url().unwrap();
     let file = shared_data().join("eth80/car/car1/car1-022-180.jpg");
     let grpc_answer = runtime.block_on(async {
         let mut client = RecognitionClient::connect(grpc_url).await.unwrap();
@@ -153,7 +134,7 @@ fn learns_classifies_forgets_and_survives_a_crash() {
         .send()
         .unwrap();
     assert_eq!(response.status().as_u16(), 200);
-    let after_correction = server.stats(&http);
+    let after_correction = server.client().stats().unwrap();
     assert_eq!(after_correction["accuracy"]["corrections"], 1);
     assert_eq!(after_correction["accuracy"]["mistaken_for"]["cup"], 1);
     assert_eq!(after_correction["stored_views"], 49);
@@ -166,7 +147,7 @@ fn learns_classifies_forgets_and_survives_a_crash() {
     assert_eq!(response.status().as_u16(), 200);
     let forgotten: Value = response.json().unwrap();
     assert_eq!(forgotten["views_removed"], 12);
-    let after_forget = server.stats(&http);
+    let after_forget = server.client().stats().unwrap();
     assert_eq!(after_forget["classes"], 3);
     assert_eq!(after_forget["stored_views"], 37);
     let classes_list: Value = http
@@ -179,10 +160,10 @@ fn learns_classifies_forgets_and_survives_a_crash() {
 
     // Crash right after the acknowledgements: nothing acknowledged may be lost.
     server.kill();
-    let restarted = LoreProcess::start(data.path(), &[]);
-    let recovered = restarted.stats(&http);
+    let restarted = Server::start(data.path(), &[]).expect("lore starts");
+    let recovered = restarted.client().stats().unwrap();
     assert_eq!(fingerprint(&recovered), fingerprint(&after_forget));
-    let answer = restarted.classify_file(&http, &file);
+    let answer = restarted.client().classify_file(&file).unwrap();
     assert_eq!(answer["category"], "car");
     assert!(restarted.terminate());
 }
@@ -196,7 +177,7 @@ fn learns_from_rgbd_crops_with_depth_and_mask() {
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
-    let server = LoreProcess::start(data.path(), &[]);
+    let server = Server::start(data.path(), &[]).expect("lore starts");
     let rgb = dir.join("banana_1_1_1_crop.png");
     let form = multipart::Form::new()
         .text("category", "banana")
@@ -253,7 +234,7 @@ fn learns_from_rgbd_crops_with_depth_and_mask() {
     assert!(restarted_ok(server));
 }
 
-fn restarted_ok(server: LoreProcess) -> bool {
+fn restarted_ok(server: Server) -> bool {
     server.terminate()
 }
 
@@ -264,10 +245,13 @@ fn bad_input_gets_typed_errors_and_changes_nothing() {
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
-    let server = LoreProcess::start(data.path(), &["--max-body-bytes", "200000"]);
+    let server = Server::start(data.path(), &["--max-body-bytes", "200000"]).expect("lore starts");
     let views = eth80_views("cup", "cup1", 3).unwrap();
-    learn(&http, &server, "cup", "cup1", &views);
-    let before = fingerprint(&server.stats(&http));
+    server
+        .client()
+        .learn("cup", Some("cup1"), &rgb_crops(&views))
+        .expect("the server learns");
+    let before = fingerprint(&server.client().stats().unwrap());
     let jpeg = std::fs::read(&views[0]).unwrap();
 
     // Undecodable and truncated images.
@@ -409,7 +393,7 @@ fn bad_input_gets_typed_errors_and_changes_nothing() {
 
     // gRPC: missing fields and bad images are INVALID_ARGUMENT with the same codes.
     let runtime = tokio::runtime::Runtime::new().unwrap();
-    let grpc_url = server.grpc_url();
+    let grpc_url = server.grpc_url().unwrap();
     runtime.block_on(async {
         let mut client = RecognitionClient::connect(grpc_url).await.unwrap();
         let status = client
@@ -476,6 +460,6 @@ fn bad_input_gets_typed_errors_and_changes_nothing() {
         assert_eq!(status.code(), tonic::Code::NotFound);
     });
 
-    assert_eq!(fingerprint(&server.stats(&http)), before);
+    assert_eq!(fingerprint(&server.client().stats().unwrap()), before);
     assert!(server.terminate());
 }

@@ -2,7 +2,7 @@
 
 use crate::common;
 
-use common::LoreProcess;
+use common::Server;
 use lore_proto::{pb, RecognitionClient};
 use serde_json::Value;
 
@@ -18,7 +18,7 @@ fn serves_health_metrics_and_stats_over_http_and_grpc_and_survives_restart() {
     let http = reqwest::blocking::Client::new();
     let runtime = tokio::runtime::Runtime::new().unwrap();
 
-    let server = LoreProcess::start(data.path(), &[]);
+    let server = Server::start(data.path(), &[]).expect("lore starts");
     let (status, health) = get_json(&http, &server.url("/healthz"));
     assert_eq!((status, health["status"].as_str()), (200, Some("ok")));
     let (status, _) = get_json(&http, &server.url("/readyz"));
@@ -50,7 +50,7 @@ fn serves_health_metrics_and_stats_over_http_and_grpc_and_survives_restart() {
     let openapi: Value = openapi.json().unwrap();
     assert!(openapi["paths"]["/v1/stats"]["get"].is_object());
 
-    let grpc_url = server.grpc_url();
+    let grpc_url = server.grpc_url().unwrap();
     let grpc_stats = runtime.block_on(async {
         let channel = tonic::transport::Endpoint::from_shared(grpc_url.clone())
             .unwrap()
@@ -94,7 +94,7 @@ fn serves_health_metrics_and_stats_over_http_and_grpc_and_survives_restart() {
 
     assert!(server.terminate(), "graceful shutdown exits cleanly");
 
-    let restarted = LoreProcess::start(data.path(), &[]);
+    let restarted = Server::start(data.path(), &[]).expect("lore starts");
     let (_, again) = get_json(&http, &restarted.url("/v1/stats"));
     assert_eq!(again["schema_version"], stats["schema_version"]);
     assert_eq!(again["classes"], stats["classes"]);
@@ -107,7 +107,7 @@ fn serves_health_metrics_and_stats_over_http_and_grpc_and_survives_restart() {
 fn malformed_requests_get_typed_errors() {
     let data = tempfile::tempdir().unwrap();
     let http = reqwest::blocking::Client::new();
-    let server = LoreProcess::start(data.path(), &["--max-body-bytes", "4096"]);
+    let server = Server::start(data.path(), &["--max-body-bytes", "4096"]).expect("lore starts");
 
     let (status, body) = get_json(&http, &server.url("/v1/nowhere"));
     assert_eq!(status, 404);
@@ -129,8 +129,8 @@ fn a_config_file_sets_flags_below_the_environment_and_rejects_unknown_keys() {
     let config = data.path().join("lore.toml");
     std::fs::write(&config, "max_body_bytes = 1000\nlog_format = \"json\"\n").unwrap();
     let path = config.to_str().unwrap();
-    let server =
-        LoreProcess::start_with_env(&data.path().join("db"), &[], &[("LORE_CONFIG", path)]);
+    let server = Server::start_with_env(&data.path().join("db"), &[], &[("LORE_CONFIG", path)])
+        .expect("lore starts");
     let response = reqwest::blocking::Client::new()
         .post(server.url("/v1/classify"))
         .header("content-type", "application/json")
@@ -143,22 +143,18 @@ fn a_config_file_sets_flags_below_the_environment_and_rejects_unknown_keys() {
         "the file's body limit applies"
     );
     assert!(
-        server
-            .log
-            .lock()
-            .unwrap()
-            .iter()
-            .any(|l| l.starts_with('{')),
+        server.log().lines().any(|l| l.starts_with('{')),
         "JSON logs from the file"
     );
     assert!(server.terminate());
 
     // The environment wins over the file.
-    let server = LoreProcess::start_with_env(
+    let server = Server::start_with_env(
         &data.path().join("db"),
         &[],
         &[("LORE_CONFIG", path), ("LORE_MAX_BODY_BYTES", "100000")],
-    );
+    )
+    .expect("lore starts");
     let response = reqwest::blocking::Client::new()
         .post(server.url("/v1/classify"))
         .header("content-type", "application/json")

@@ -4,22 +4,26 @@
 
 use crate::common;
 
-use common::{eth80_present, eth80_views, rgb_form, LoreProcess};
+use common::{eth80_present, eth80_views, rgb_crops, rgb_form, Server};
 use reqwest::blocking::Client;
 use serde_json::{json, Value};
 
 /// Learns a few objects, so sessions start from a network of several labels.
-fn learn_some(server: &LoreProcess, http: &Client) {
+fn learn_some(server: &Server) {
     for category in ["car", "pear", "apple", "dog"] {
         let instance = format!("{category}1");
-        let form = rgb_form(&eth80_views(category, &instance)[..20])
-            .text("category", category)
-            .text("instance", instance);
-        server.learn(http, form);
+        server
+            .client()
+            .learn(
+                category,
+                Some(&instance),
+                &rgb_crops(&eth80_views(category, &instance)[..20]),
+            )
+            .expect("the server learns");
     }
 }
 
-fn open_teach(server: &LoreProcess, http: &Client, instance: &str) -> String {
+fn open_teach(server: &Server, http: &Client, instance: &str) -> String {
     let response = http
         .post(server.url("/v1/teach"))
         .json(&json!({"label": {"category": "cup", "instance": instance}}))
@@ -31,7 +35,7 @@ fn open_teach(server: &LoreProcess, http: &Client, instance: &str) -> String {
 }
 
 fn post_views(
-    server: &LoreProcess,
+    server: &Server,
     http: &Client,
     id: &str,
     files: &[std::path::PathBuf],
@@ -42,7 +46,7 @@ fn post_views(
         .unwrap()
 }
 
-fn abort(server: &LoreProcess, http: &Client, id: &str) {
+fn abort(server: &Server, http: &Client, id: &str) {
     let response = http
         .delete(server.url(&format!("/v1/teach/{id}")))
         .send()
@@ -51,7 +55,7 @@ fn abort(server: &LoreProcess, http: &Client, id: &str) {
 }
 
 /// A gauge's value in the `/metrics` exposition.
-fn gauge(server: &LoreProcess, http: &Client, name: &str) -> f64 {
+fn gauge(server: &Server, http: &Client, name: &str) -> f64 {
     let text = http
         .get(server.url("/metrics"))
         .send()
@@ -72,8 +76,8 @@ fn teaching_sessions_give_their_memory_back() {
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
-    let server = LoreProcess::start(data.path(), &[]);
-    learn_some(&server, &http);
+    let server = Server::start(data.path(), &[]).expect("lore starts");
+    learn_some(&server);
     let cups = eth80_views("cup", "cup1");
     let mut after = Vec::new();
     for _round in 0..3 {
@@ -88,12 +92,15 @@ fn teaching_sessions_give_their_memory_back() {
                 id
             })
             .collect();
-        assert_eq!(server.stats(&http)["sessions"]["teaching"], 64);
+        assert_eq!(server.client().stats().unwrap()["sessions"]["teaching"], 64);
         for id in &ids {
             abort(&server, &http, id);
         }
-        assert_eq!(server.stats(&http)["sessions"]["memory_bytes"], 0);
-        after.push(server.resident_bytes());
+        assert_eq!(
+            server.client().stats().unwrap()["sessions"]["memory_bytes"],
+            0
+        );
+        after.push(server.resident_bytes().unwrap());
     }
     eprintln!("resident after each round: {after:?}");
     assert!(
@@ -103,7 +110,7 @@ fn teaching_sessions_give_their_memory_back() {
 }
 
 /// A gauge's value now.
-fn held(server: &LoreProcess, http: &Client) -> u64 {
+fn held(server: &Server, http: &Client) -> u64 {
     gauge(server, http, "lore_session_memory_bytes") as u64
 }
 
@@ -118,13 +125,17 @@ fn sessions_stay_within_their_memory_budget() {
     // What two sessions and three views hold, measured under the default budget; the budget of the test is
     // that plus half a view. Sessions live in memory only, so the restarted server has none open.
     let budget = {
-        let server = LoreProcess::start(data.path(), &[]);
+        let server = Server::start(data.path(), &[]).expect("lore starts");
         for category in ["car", "pear"] {
             let instance = format!("{category}1");
-            let form = rgb_form(&eth80_views(category, &instance)[..5])
-                .text("category", category)
-                .text("instance", instance);
-            server.learn(&http, form);
+            server
+                .client()
+                .learn(
+                    category,
+                    Some(&instance),
+                    &rgb_crops(&eth80_views(category, &instance)[..5]),
+                )
+                .expect("the server learns");
         }
         assert_eq!(held(&server, &http), 0);
         let a = open_teach(&server, &http, "cup1");
@@ -145,10 +156,11 @@ fn sessions_stay_within_their_memory_budget() {
         assert!(server.terminate());
         three + view / 2
     };
-    let server = LoreProcess::start(
+    let server = Server::start(
         data.path(),
         &["--session-memory-bytes", &budget.to_string()],
-    );
+    )
+    .expect("lore starts");
     assert_eq!(
         gauge(&server, &http, "lore_session_memory_budget_bytes"),
         budget as f64
@@ -210,5 +222,8 @@ fn sessions_stay_within_their_memory_budget() {
     assert!(held(&server, &http) > freed);
     abort(&server, &http, &b);
     assert_eq!(held(&server, &http), 0);
-    assert_eq!(server.stats(&http)["sessions"]["memory_bytes"], 0);
+    assert_eq!(
+        server.client().stats().unwrap()["sessions"]["memory_bytes"],
+        0
+    );
 }

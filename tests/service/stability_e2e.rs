@@ -8,22 +8,25 @@ use crate::common;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use common::{eth80_views, rgb_form, shared_data, LoreProcess};
-use reqwest::blocking::Client;
+use common::{eth80_views, rgb_crops, shared_data, Server};
 use serde_json::Value;
 
 /// The README's quick start: every view of one cup and one apple, one request each.
 const TAUGHT: [(&str, &str); 2] = [("cup", "cup1"), ("apple", "apple1")];
 
 /// Learns each taught instance in one request; the generation each acknowledgement names.
-fn teach(http: &Client, server: &LoreProcess) -> Vec<u64> {
+fn teach(server: &Server) -> Vec<u64> {
     TAUGHT
         .iter()
         .map(|(category, instance)| {
-            let form = rgb_form(&eth80_views(category, instance))
-                .text("category", category.to_string())
-                .text("instance", instance.to_string());
-            let body = server.learn(http, form);
+            let body = server
+                .client()
+                .learn(
+                    category,
+                    Some(instance),
+                    &rgb_crops(&eth80_views(category, instance)),
+                )
+                .expect("the server learns");
             let generations: Vec<u64> = body["results"]
                 .as_array()
                 .unwrap()
@@ -56,15 +59,15 @@ fn questions() -> Vec<PathBuf> {
 }
 
 /// The answer without what may differ between two identical questions: how long it took.
-fn answer(http: &Client, server: &LoreProcess, file: &Path) -> Value {
-    let mut v = server.classify_file(http, file);
+fn answer(server: &Server, file: &Path) -> Value {
+    let mut v = server.client().classify_file(file).unwrap();
     v.as_object_mut().unwrap().remove("timings");
     v
 }
 
 /// The calibration a server reports, without the fit's duration.
-fn calibration(http: &Client, server: &LoreProcess) -> Value {
-    let mut c = server.stats(http)["calibration"].clone();
+fn calibration(server: &Server) -> Value {
+    let mut c = server.client().stats().unwrap()["calibration"].clone();
     c["held_out"].as_object_mut().unwrap().remove("seconds");
     c
 }
@@ -74,14 +77,13 @@ fn answers_depend_on_the_knowledge_alone() {
     if !common::eth80_present() {
         return;
     }
-    let http = Client::new();
     let (dir_a, dir_b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
-    let a = LoreProcess::start(dir_a.path(), &[]);
-    let generations = teach(&http, &a);
+    let a = Server::start(dir_a.path(), &[]).expect("lore starts");
+    let generations = teach(&a);
     assert!(generations[1] > generations[0]);
     let files = questions();
     // Asked at once, right after the last acknowledgement.
-    let first: Vec<Value> = files.iter().map(|f| answer(&http, &a, f)).collect();
+    let first: Vec<Value> = files.iter().map(|f| answer(&a, f)).collect();
     for v in &first {
         assert_eq!(v["generation"].as_u64(), Some(generations[1]), "{v}");
         let p_unknown = v["p_unknown"].as_f64().unwrap();
@@ -100,40 +102,40 @@ fn answers_depend_on_the_knowledge_alone() {
     assert_eq!(cup2["category"], "cup", "{cup2}");
     assert_eq!(cup2["unknown"], false, "{cup2}");
     assert_eq!(cup2["new_instance"], true, "{cup2}");
-    assert!(calibration(&http, &a)["held_out"]["current"] == true);
+    assert!(calibration(&a)["held_out"]["current"] == true);
 
     // Asked again for a while: nothing changes by itself.
     let until = Instant::now() + Duration::from_secs(4);
     let mut rounds = 0;
     while Instant::now() < until {
         for (f, expected) in files.iter().zip(&first) {
-            assert_eq!(&answer(&http, &a, f), expected, "{} moved", f.display());
+            assert_eq!(&answer(&a, f), expected, "{} moved", f.display());
         }
         rounds += 1;
     }
     assert!(rounds >= 2);
-    let calibrated = calibration(&http, &a);
+    let calibrated = calibration(&a);
 
     // A second server fed the same batches agrees exactly.
-    let b = LoreProcess::start(dir_b.path(), &[]);
-    assert_eq!(teach(&http, &b), generations);
+    let b = Server::start(dir_b.path(), &[]).expect("lore starts");
+    assert_eq!(teach(&b), generations);
     for (f, expected) in files.iter().zip(&first) {
-        assert_eq!(&answer(&http, &b, f), expected, "{} differs", f.display());
+        assert_eq!(&answer(&b, f), expected, "{} differs", f.display());
     }
-    assert_eq!(calibration(&http, &b), calibrated);
+    assert_eq!(calibration(&b), calibrated);
     drop(b);
 
     // A crash and a restart: the journal replays into the same knowledge.
     a.kill();
-    let restarted = LoreProcess::start(dir_a.path(), &[]);
+    let restarted = Server::start(dir_a.path(), &[]).expect("lore starts");
     for (f, expected) in files.iter().zip(&first) {
         assert_eq!(
-            &answer(&http, &restarted, f),
+            &answer(&restarted, f),
             expected,
             "{} differs after the restart",
             f.display()
         );
     }
-    assert_eq!(calibration(&http, &restarted), calibrated);
+    assert_eq!(calibration(&restarted), calibrated);
     assert!(restarted.terminate());
 }

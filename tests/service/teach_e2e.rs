@@ -4,7 +4,7 @@
 
 use crate::common;
 
-use common::{eth80_present, eth80_views, rgb_form, LoreProcess};
+use common::{eth80_present, eth80_views, rgb_crops, rgb_form, Server};
 
 /// ETH-80's file names carry the camera's polar angle and azimuth: `<instance>-<polar>-<azimuth>.jpg`.
 fn eth80_viewpoint(file: &std::path::Path) -> (f32, f32) {
@@ -25,14 +25,18 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
-    let server = LoreProcess::start(data.path(), &[]);
+    let server = Server::start(data.path(), &[]).expect("lore starts");
     for (category, instance) in [("car", "car1"), ("pear", "pear1")] {
-        let form = rgb_form(&eth80_views(category, instance)[..20])
-            .text("category", category)
-            .text("instance", instance);
-        server.learn(&http, form);
+        server
+            .client()
+            .learn(
+                category,
+                Some(instance),
+                &rgb_crops(&eth80_views(category, instance)[..20]),
+            )
+            .expect("the server learns");
     }
-    let before = server.stats(&http);
+    let before = server.client().stats().unwrap();
 
     // Bad input to open: an empty label, an unknown policy field.
     let response = http
@@ -124,7 +128,7 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
     assert_eq!(again["captured"], status["captured"]);
     assert_eq!(again["selected"], status["selected"]);
     // Until commit the half-taught class is invisible.
-    assert_eq!(server.stats(&http)["labels"], before["labels"]);
+    assert_eq!(server.client().stats().unwrap()["labels"], before["labels"]);
 
     let committed: Value = http
         .post(server.url(&format!("/v1/teach/{id}/commit")))
@@ -141,7 +145,7 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
         committed["discarded"].as_u64().unwrap() + stored,
         captured as u64
     );
-    let after = server.stats(&http);
+    let after = server.client().stats().unwrap();
     assert_eq!(
         after["stored_views"].as_u64().unwrap(),
         before["stored_views"].as_u64().unwrap() + stored
@@ -201,7 +205,7 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
             .as_u16(),
         200
     );
-    let end = server.stats(&http);
+    let end = server.client().stats().unwrap();
     assert_eq!(end["stored_views"], after["stored_views"]);
     assert_eq!(end["labels"], after["labels"]);
     assert_eq!(
@@ -214,7 +218,7 @@ fn teaches_an_object_keeping_only_the_views_it_needed() {
     );
     // The gRPC twins, with progress streamed as views are learned.
     let runtime = tokio::runtime::Runtime::new().unwrap();
-    let grpc_url = server.grpc_url();
+    let grpc_url = server.grpc_url().unwrap();
     let crops: Vec<pb::Crop> = eth80_views("cow", "cow1")
         .iter()
         .map(|f| pb::Crop {
@@ -309,9 +313,11 @@ fn a_crash_mid_session_leaves_nothing_and_a_committed_session_survives() {
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
-    let server = LoreProcess::start(data.path(), &[]);
-    let form = rgb_form(&eth80_views("car", "car1")[..10]).text("category", "car");
-    server.learn(&http, form);
+    let server = Server::start(data.path(), &[]).expect("lore starts");
+    server
+        .client()
+        .learn("car", None, &rgb_crops(&eth80_views("car", "car1")[..10]))
+        .expect("the server learns");
 
     let open = |label: Value| -> String {
         let opened: Value = http
@@ -336,7 +342,7 @@ fn a_crash_mid_session_leaves_nothing_and_a_committed_session_survives() {
         .unwrap()
         .json()
         .unwrap();
-    let committed_stats = server.stats(&http);
+    let committed_stats = server.client().stats().unwrap();
 
     let half_taught = open(json!({"category": "horse"}));
     let posted = http
@@ -347,8 +353,8 @@ fn a_crash_mid_session_leaves_nothing_and_a_committed_session_survives() {
     assert!(posted.status().is_success());
     server.kill();
 
-    let restarted = LoreProcess::start(data.path(), &[]);
-    let after = restarted.stats(&http);
+    let restarted = Server::start(data.path(), &[]).expect("lore starts");
+    let after = restarted.client().stats().unwrap();
     assert_eq!(after["stored_views"], committed_stats["stored_views"]);
     assert_eq!(after["labels"], committed_stats["labels"]);
     assert_eq!(after["nodes"], committed_stats["nodes"]);
@@ -398,9 +404,9 @@ fn grpc_reflection_and_typed_settings() {
     use tonic_reflection::pb::v1::ServerReflectionRequest;
 
     let data = tempfile::tempdir().unwrap();
-    let server = LoreProcess::start(data.path(), &[]);
+    let server = Server::start(data.path(), &[]).expect("lore starts");
     let runtime = tokio::runtime::Runtime::new().unwrap();
-    let grpc_url = server.grpc_url();
+    let grpc_url = server.grpc_url().unwrap();
     runtime.block_on(async move {
         let channel = tonic::transport::Endpoint::from_shared(grpc_url)
             .unwrap()

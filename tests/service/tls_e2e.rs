@@ -7,7 +7,7 @@ use std::process::Command;
 use crate::common;
 
 use common::pki::{Pair, Pki};
-use common::LoreProcess;
+use common::Server;
 use lore_proto::{pb, RecognitionClient};
 use tonic::transport::{Certificate, ClientTlsConfig, Endpoint, Identity};
 
@@ -21,14 +21,15 @@ fn tls_args(pki: &Pki) -> Vec<String> {
     ]
 }
 
-fn start(data: &Path, args: &[String]) -> LoreProcess {
+fn start(data: &Path, args: &[String]) -> Server {
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
     // Debug logs of the TLS layer name each verified client.
-    LoreProcess::start_with_env(data, &args, &[("RUST_LOG", "info,lore::api::tls=debug")])
+    Server::start_with_env(data, &args, &[("RUST_LOG", "info,lore::api::tls=debug")])
+        .expect("lore starts")
 }
 
-fn https(server: &LoreProcess, path: &str) -> String {
-    format!("https://localhost:{}{path}", server.http.port())
+fn https(server: &Server, path: &str) -> String {
+    format!("https://localhost:{}{path}", server.http_addr().port())
 }
 
 fn https_client(pki: &Pki, identity: Option<&Pair>) -> reqwest::blocking::Client {
@@ -48,7 +49,7 @@ fn png(path: &Path) {
 }
 
 /// `GetStats` over gRPC with TLS trusting the test CA, presenting `identity` if given.
-fn grpc_stats(server: &LoreProcess, pki: &Pki, identity: Option<&Pair>) -> Result<u64, String> {
+fn grpc_stats(server: &Server, pki: &Pki, identity: Option<&Pair>) -> Result<u64, String> {
     let mut tls = ClientTlsConfig::new()
         .ca_certificate(Certificate::from_pem(pki.ca_pem()))
         .domain_name("localhost");
@@ -58,7 +59,7 @@ fn grpc_stats(server: &LoreProcess, pki: &Pki, identity: Option<&Pair>) -> Resul
             std::fs::read(&pair.key).unwrap(),
         ));
     }
-    let url = format!("https://127.0.0.1:{}", server.grpc.port());
+    let url = format!("https://127.0.0.1:{}", server.grpc_addr().port());
     tokio::runtime::Runtime::new()
         .unwrap()
         .block_on(async move {
@@ -119,7 +120,10 @@ fn serves_https_and_grpc_over_tls_and_refuses_plain_connections() {
 
     // Plain HTTP to the TLS port is not served, and the failed handshake leaves the listener serving.
     let plain = reqwest::blocking::Client::new()
-        .get(format!("http://127.0.0.1:{}/v1/stats", server.http.port()))
+        .get(format!(
+            "http://127.0.0.1:{}/v1/stats",
+            server.http_addr().port()
+        ))
         .send();
     assert!(plain.is_err(), "{plain:?}");
     assert_eq!(
@@ -138,7 +142,7 @@ fn serves_https_and_grpc_over_tls_and_refuses_plain_connections() {
 
     assert!(grpc_stats(&server, &pki, None).unwrap() > 0);
     let plain_grpc: Result<(), String> = tokio::runtime::Runtime::new().unwrap().block_on(async {
-        let channel = Endpoint::from_shared(server.grpc_url())
+        let channel = Endpoint::from_shared(server.grpc_url().unwrap())
             .unwrap()
             .connect()
             .await
@@ -208,7 +212,7 @@ fn mutual_tls_admits_only_client_certificates_of_the_client_ca() {
         String::from_utf8_lossy(&cli.stderr)
     );
 
-    let log = server.log.lock().unwrap().join("\n");
+    let log = server.log();
     assert!(
         log.contains("CN=arm-7"),
         "the verified subject is logged:\n{log}"

@@ -7,7 +7,7 @@ use crate::common;
 
 use std::path::{Path, PathBuf};
 
-use common::{eth80_views, shared_data, LoreProcess};
+use common::{eth80_views, shared_data, Server};
 use lore_proto::{pb, RecognitionClient};
 use reqwest::blocking::{multipart, Client};
 use serde_json::{json, Value};
@@ -21,7 +21,7 @@ fn eth80(category: &str, instance: &str, file: &str) -> PathBuf {
 }
 
 /// Teaches every fourth view of cup1 and car1.
-fn teach_cups_and_cars(http: &Client, server: &LoreProcess) {
+fn teach_cups_and_cars(http: &Client, server: &Server) {
     for (category, instance) in [("cup", "cup1"), ("car", "car1")] {
         let mut form = multipart::Form::new()
             .text("category", category)
@@ -39,21 +39,21 @@ fn teach_cups_and_cars(http: &Client, server: &LoreProcess) {
 }
 
 /// Classifies a crop the learner must call unknown; returns its queue id.
-fn queue_unknown(http: &Client, server: &LoreProcess, file: &Path) -> u64 {
-    let answer = server.classify_file(http, file);
+fn queue_unknown(server: &Server, file: &Path) -> u64 {
+    let answer = server.client().classify_file(file).unwrap();
     assert_eq!(answer["unknown"], true, "{}: {answer}", file.display());
     answer["unknown_id"]
         .as_u64()
         .unwrap_or_else(|| panic!("an unknown answer names its queue entry: {answer}"))
 }
 
-fn get(http: &Client, server: &LoreProcess, path: &str) -> Value {
+fn get(http: &Client, server: &Server, path: &str) -> Value {
     let response = http.get(server.url(path)).send().unwrap();
     assert_eq!(response.status().as_u16(), 200, "GET {path}");
     response.json().unwrap()
 }
 
-fn stats(http: &Client, server: &LoreProcess) -> Value {
+fn stats(http: &Client, server: &Server) -> Value {
     get(http, server, "/v1/stats")
 }
 
@@ -77,7 +77,7 @@ fn expect_error(response: reqwest::blocking::Response, status: u16, code: &str) 
     assert_eq!(body["error"]["code"], code, "{body}");
 }
 
-fn label(http: &Client, server: &LoreProcess, id: u64, body: Value) -> reqwest::blocking::Response {
+fn label(http: &Client, server: &Server, id: u64, body: Value) -> reqwest::blocking::Response {
     http.post(server.url(&format!("/v1/unknowns/{id}/label")))
         .json(&body)
         .send()
@@ -91,12 +91,12 @@ fn tutor_lists_labels_and_dismisses_unknowns() {
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
-    let server = LoreProcess::start(data.path(), &["--unknown-capacity", "3"]);
+    let server = Server::start(data.path(), &["--unknown-capacity", "3"]).expect("lore starts");
     teach_cups_and_cars(&http, &server);
 
     // A horse was never taught: it is called unknown and queued with what the learner answered.
     let horse = eth80("horse", "horse1", "horse1-022-180.jpg");
-    let id = queue_unknown(&http, &server, &horse);
+    let id = queue_unknown(&server, &horse);
     let page = get(&http, &server, "/v1/unknowns");
     assert_eq!(page["total"], 1, "{page}");
     assert_eq!(page["capacity"], 3);
@@ -110,7 +110,7 @@ fn tutor_lists_labels_and_dismisses_unknowns() {
     assert_eq!(get(&http, &server, &format!("/v1/unknowns/{id}"))["id"], id);
 
     // The same crop again is the same entry, seen twice.
-    assert_eq!(queue_unknown(&http, &server, &horse), id);
+    assert_eq!(queue_unknown(&server, &horse), id);
     let entry = get(&http, &server, &format!("/v1/unknowns/{id}"));
     assert_eq!(entry["seen"], 2);
     assert_eq!(get(&http, &server, "/v1/unknowns")["total"], 1);
@@ -196,13 +196,13 @@ fn tutor_lists_labels_and_dismisses_unknowns() {
     );
     assert_eq!(fingerprint(&stats(&http, &server)), fingerprint(&after));
     // The class is known now.
-    let answer = server.classify_file(&http, &horse);
+    let answer = server.client().classify_file(&horse).unwrap();
     assert_eq!(answer["category"], "horse", "{answer}");
     assert_eq!(answer["unknown"], false, "{answer}");
     assert!(answer.get("unknown_id").is_none());
 
     // Dismissing drops an entry without learning it.
-    let pear = queue_unknown(&http, &server, &eth80("pear", "pear1", "pear1-022-180.jpg"));
+    let pear = queue_unknown(&server, &eth80("pear", "pear1", "pear1-022-180.jpg"));
     let before = stats(&http, &server);
     let response = http
         .delete(server.url(&format!("/v1/unknowns/{pear}")))
@@ -224,7 +224,6 @@ fn tutor_lists_labels_and_dismisses_unknowns() {
         .iter()
         .map(|v| {
             queue_unknown(
-                &http,
                 &server,
                 &eth80("tomato", "tomato1", &format!("tomato1-{v}.jpg")),
             )
@@ -279,7 +278,7 @@ fn tutor_lists_labels_and_dismisses_unknowns() {
 
     // The same over gRPC.
     let runtime = tokio::runtime::Runtime::new().unwrap();
-    let grpc_url = server.grpc_url();
+    let grpc_url = server.grpc_url().unwrap();
     let (listed, crop, labelled, missing) = runtime.block_on(async move {
         let mut client = RecognitionClient::connect(grpc_url).await.unwrap();
         let listed = client
@@ -359,9 +358,9 @@ fn an_observation_that_ends_unsure_queues_one_view() {
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
-    let server = LoreProcess::start(data.path(), &[]);
+    let server = Server::start(data.path(), &[]).expect("lore starts");
     teach_cups_and_cars(&http, &server);
-    server.settle(&http);
+    server.client().settle().unwrap();
 
     let opened: Value = http
         .post(server.url("/v1/observe"))
@@ -453,11 +452,11 @@ fn an_acknowledged_label_survives_a_crash_exactly_once() {
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
-    let server = LoreProcess::start(data.path(), &[]);
+    let server = Server::start(data.path(), &[]).expect("lore starts");
     teach_cups_and_cars(&http, &server);
     let horse = eth80("horse", "horse1", "horse1-022-180.jpg");
-    let id = queue_unknown(&http, &server, &horse);
-    let other = queue_unknown(&http, &server, &eth80("pear", "pear1", "pear1-022-180.jpg"));
+    let id = queue_unknown(&server, &horse);
+    let other = queue_unknown(&server, &eth80("pear", "pear1", "pear1-022-180.jpg"));
     let before = stats(&http, &server);
     let response = label(&http, &server, id, json!({"category": "horse"}));
     assert_eq!(response.status().as_u16(), 200);
@@ -465,7 +464,7 @@ fn an_acknowledged_label_survives_a_crash_exactly_once() {
     // A crash right after the acknowledgement.
     server.kill();
 
-    let restarted = LoreProcess::start(data.path(), &[]);
+    let restarted = Server::start(data.path(), &[]).expect("lore starts");
     let recovered = stats(&http, &restarted);
     assert_eq!(fingerprint(&recovered), fingerprint(&acknowledged));
     assert_eq!(
@@ -496,7 +495,10 @@ fn an_acknowledged_label_survives_a_crash_exactly_once() {
         get(&http, &restarted, &format!("/v1/unknowns/{other}"))["id"],
         other
     );
-    assert_eq!(restarted.classify_file(&http, &horse)["category"], "horse");
+    assert_eq!(
+        restarted.client().classify_file(&horse).unwrap()["category"],
+        "horse"
+    );
     assert!(restarted.terminate());
 }
 
@@ -507,7 +509,7 @@ fn an_abandoned_unsure_observation_queues_its_view_when_it_expires() {
     }
     let data = tempfile::tempdir().unwrap();
     let http = Client::new();
-    let server = LoreProcess::start(data.path(), &["--session-idle-secs", "1"]);
+    let server = Server::start(data.path(), &["--session-idle-secs", "1"]).expect("lore starts");
     teach_cups_and_cars(&http, &server);
     let opened: Value = http
         .post(server.url("/v1/observe"))

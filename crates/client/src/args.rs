@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use crate::http::{self, TlsFiles};
+use crate::http::{Client, TlsFiles};
 
 #[derive(Args, Debug, Clone, Default)]
 pub struct ClientArgs {
@@ -31,13 +31,13 @@ impl ClientArgs {
         }
     }
 
-    /// Makes every later HTTP request of this process use these files and this key; a file that cannot be
-    /// read fails here, before any request.
-    pub fn apply(&self) -> anyhow::Result<()> {
-        http::use_tls(self.tls())?;
-        if let Some(key) = self.api_key.clone() {
-            http::set_api_key(key);
-        }
-        Ok(())
+    /// Fails when a TLS file cannot be read or the key cannot be sent, before any command runs.
+    pub fn check(&self) -> anyhow::Result<()> {
+        self.client("http://localhost").map(drop)
+    }
+
+    /// The server at `base`, reached with these files and this key.
+    pub fn client(&self, base: &str) -> anyhow::Result<Client> {
+        Client::new(base, &self.tls(), self.api_key.as_deref())
     }
 }

@@ -16,6 +16,20 @@ pub fn model_dir() -> PathBuf {
         .unwrap_or_else(|| repository().join("models"))
 }
 
+/// The data set `sub` of [`shared_data`], or `None` with a message for the test or run that skips without it.
+pub fn data_set(sub: &str) -> Option<PathBuf> {
+    let dir = shared_data().join(sub);
+    if dir.is_dir() {
+        Some(dir)
+    } else {
+        eprintln!(
+            "skipping: {} not found (set LORE_SHARED_DATA)",
+            dir.display()
+        );
+        None
+    }
+}
+
 /// `../shared/data` beside the repository, unless `LORE_SHARED_DATA` says otherwise.
 pub fn shared_data() -> PathBuf {
     std::env::var_os("LORE_SHARED_DATA")

@@ -27,11 +27,11 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let run = || -> anyhow::Result<()> {
-        cli.client.apply()?;
+        cli.client.check()?;
         lore::logging::init("warn", LogFormat::Text);
         match &cli.command {
-            Command::Eval(args) => lore_lab::eval::run(args),
-            Command::Bench(args) => lore_lab::bench::run(args),
+            Command::Eval(args) => lore_lab::eval::run(args, &cli.client),
+            Command::Bench(args) => lore_lab::bench::run(args, &cli.client),
         }
     };
     match run() {

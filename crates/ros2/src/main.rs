@@ -35,7 +35,7 @@ fn init_logging(default_filter: &str) {
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
-    cli.client.apply()?;
+    cli.client.check()?;
     let tls = cli.client.tls();
     let api_key = cli.client.api_key.as_deref();
     match cli.command {

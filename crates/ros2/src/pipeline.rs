@@ -1,15 +1,13 @@
 //! What the node and the replay share: the gRPC connection to lore, one `ClassifyFrame` call per matched
 //! (colour, depth, detections) triple, and the answers as a `Detection2DArray` and as a JSON record.
 
-use std::path::Path;
-
 use anyhow::{bail, Context};
 use image::RgbImage;
 use serde::Serialize;
-use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity};
 
+use lore_client::grpc::Recognition;
 use lore_client::TlsFiles;
-use lore_proto::{pb, RecognitionClient};
+use lore_proto::pb;
 use lore_vision::frame::{cut_objects, Frame, Region};
 use lore_vision::{Crop, DepthImage, Limits};
 
@@ -20,8 +18,7 @@ use super::sync::Matched;
 /// The lore server over gRPC, with the command's TLS files and API key.
 #[derive(Clone)]
 pub struct Lore {
-    client: RecognitionClient<Channel>,
-    authorization: Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>,
+    client: Recognition,
 }
 
 fn raw(width: u32, height: u32, channels: u32, data: Vec<u8>) -> pb::Image {
@@ -65,49 +62,9 @@ impl Lore {
         tls: &TlsFiles,
         api_key: Option<&str>,
     ) -> anyhow::Result<Self> {
-        let mut endpoint = Endpoint::from_shared(server.to_string())
-            .with_context(|| format!("`{server}` is not a gRPC URL"))?;
-        if server.starts_with("https://") {
-            let read = |path: &Path| {
-                std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))
-            };
-            let mut config = ClientTlsConfig::new();
-            if let Some(ca) = &tls.ca_cert {
-                config = config.ca_certificate(Certificate::from_pem(read(ca)?));
-            }
-            match (&tls.client_cert, &tls.client_key) {
-                (Some(cert), Some(key)) => {
-                    config = config.identity(Identity::from_pem(read(cert)?, read(key)?));
-                }
-                (None, None) => {}
-                _ => bail!("--client-cert and --client-key go together"),
-            }
-            endpoint = endpoint
-                .tls_config(config)
-                .context("the TLS files do not make a client configuration")?;
-        }
-        let channel = endpoint
-            .connect()
-            .await
-            .with_context(|| format!("connecting to {server}"))?;
-        let authorization = api_key
-            .map(|k| format!("Bearer {k}").parse())
-            .transpose()
-            .context("the API key is not a valid metadata value")?;
         Ok(Self {
-            client: RecognitionClient::new(channel).max_decoding_message_size(64 << 20),
-            authorization,
+            client: lore_client::grpc::connect(server, tls, api_key).await?,
         })
-    }
-
-    fn request<T>(&self, message: T) -> tonic::Request<T> {
-        let mut request = tonic::Request::new(message);
-        if let Some(value) = &self.authorization {
-            request
-                .metadata_mut()
-                .insert("authorization", value.clone());
-        }
-        request
     }
 
     pub async fn classify_frame(
@@ -138,10 +95,9 @@ impl Lore {
             top_k,
             frame_id,
         };
-        let request = self.request(message);
         Ok(self
             .client
-            .classify_frame(request)
+            .classify_frame(message)
             .await
             .context("ClassifyFrame")?
             .into_inner())
@@ -152,13 +108,13 @@ impl Lore {
         category: &str,
         instance: &str,
     ) -> anyhow::Result<pb::TeachStatus> {
-        let request = self.request(pb::OpenTeachRequest {
+        let request = pb::OpenTeachRequest {
             label: Some(pb::Label {
                 category: category.into(),
                 instance: instance.into(),
             }),
             ..Default::default()
-        });
+        };
         Ok(self
             .client
             .open_teach(request)
@@ -172,12 +128,12 @@ impl Lore {
         id: &str,
         crop: &Crop,
     ) -> anyhow::Result<pb::TeachStatus> {
-        let request = self.request(pb::TeachViewsRequest {
+        let request = pb::TeachViewsRequest {
             id: id.into(),
             crops: vec![crop_message(crop)],
             viewpoints: Vec::new(),
             no_wait: false,
-        });
+        };
         Ok(self
             .client
             .add_teach_views(request)
@@ -187,7 +143,7 @@ impl Lore {
     }
 
     pub async fn commit_teach(&mut self, id: &str) -> anyhow::Result<pb::TeachCommitted> {
-        let request = self.request(pb::TeachRef { id: id.into() });
+        let request = pb::TeachRef { id: id.into() };
         Ok(self
             .client
             .commit_teach(request)
@@ -197,7 +153,7 @@ impl Lore {
     }
 
     pub async fn abort_teach(&mut self, id: &str) -> anyhow::Result<pb::TeachStatus> {
-        let request = self.request(pb::TeachRef { id: id.into() });
+        let request = pb::TeachRef { id: id.into() };
         Ok(self
             .client
             .abort_teach(request)
@@ -207,7 +163,7 @@ impl Lore {
     }
 
     pub async fn open_observation(&mut self) -> anyhow::Result<String> {
-        let request = self.request(pb::OpenObservationRequest { policy: None });
+        let request = pb::OpenObservationRequest { policy: None };
         Ok(self
             .client
             .open_observation(request)
@@ -222,11 +178,11 @@ impl Lore {
         id: &str,
         crop: &Crop,
     ) -> anyhow::Result<pb::Belief> {
-        let request = self.request(pb::ObservationViewRequest {
+        let request = pb::ObservationViewRequest {
             id: id.into(),
             crop: Some(crop_message(crop)),
             viewpoint: None,
-        });
+        };
         Ok(self
             .client
             .add_observation_view(request)
@@ -236,7 +192,7 @@ impl Lore {
     }
 
     pub async fn close_observation(&mut self, id: &str) -> anyhow::Result<pb::Belief> {
-        let request = self.request(pb::ObservationRef { id: id.into() });
+        let request = pb::ObservationRef { id: id.into() };
         Ok(self
             .client
             .close_observation(request)

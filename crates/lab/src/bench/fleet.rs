@@ -18,17 +18,17 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
-use reqwest::blocking::{multipart, Client};
 use serde::Serialize;
 use serde_json::Value;
 
-use super::load::{Crop, HttpRobot};
+use super::load::{Example, HttpRobot};
 use super::report::{load_average, Machine};
 use super::stats::Percentiles;
 use super::BenchArgs;
 use crate::eval::dataset::{self, Subset};
 use lore_client::launcher::{Launcher, Server};
 use lore_client::nats::NatsServer;
+use lore_client::{Client, ClientArgs};
 
 /// The fleet's name: stream `LORE_BENCH` on a NATS server of its own.
 const FLEET_NAME: &str = "bench";
@@ -132,8 +132,8 @@ pub struct NodeState {
     pub state_hash: Option<String>,
 }
 
-pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
-    let report = measure(args)?;
+pub fn run(args: &BenchArgs, client: &ClientArgs) -> anyhow::Result<()> {
+    let report = measure(args, client)?;
     print!("{}", report.render());
     if let Some(path) = &args.json {
         std::fs::write(path, serde_json::to_string_pretty(&report)?)
@@ -150,12 +150,12 @@ struct Node {
 }
 
 impl Node {
-    fn url(&self) -> &str {
-        self.server.url()
+    fn client(&self) -> &Client {
+        self.server.client()
     }
 }
 
-fn measure(args: &BenchArgs) -> anyhow::Result<FleetReport> {
+fn measure(args: &BenchArgs, client: &ClientArgs) -> anyhow::Result<FleetReport> {
     let mut machine = Machine::read();
     let (taught, queries) = super::crops(&args.dataset)?;
     let offered = (args.fleet_learn_rate * args.fleet_learn_seconds).round() as usize;
@@ -175,7 +175,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<FleetReport> {
 
     let nats = NatsServer::start(&args.fleet_nats_server)?;
     eprintln!("{} on {}", nats.version(), nats.url());
-    let mut launcher = Launcher::of_this_build(&args.model_dir)?;
+    let mut launcher = Launcher::of_this_build(&args.model_dir, client)?;
     if let Some(exe) = &args.server_exe {
         launcher.exe = exe.clone();
     }
@@ -208,10 +208,9 @@ fn measure(args: &BenchArgs) -> anyhow::Result<FleetReport> {
     for r in 1..=args.fleet_replicas {
         replicas.push(start("replica", format!("replica-{r}-{}", &run_id[..8]))?);
     }
-    let client = lore_client::http::client()?;
-    super::load::teach_examples(writer.url(), &taught)?;
-    let target = position(&client, writer.url())?;
-    catch_up(&client, &replicas, target)?;
+    super::load::teach_examples(writer.client(), &taught)?;
+    let target = position(writer.client())?;
+    catch_up(&replicas, target)?;
 
     let mut processes: Vec<(String, u32)> = std::iter::once(&writer)
         .chain(&replicas)
@@ -225,7 +224,6 @@ fn measure(args: &BenchArgs) -> anyhow::Result<FleetReport> {
         args.fleet_learn_rate
     );
     let learning = learning_phase(
-        &client,
         &writer,
         &replicas,
         &examples,
@@ -236,7 +234,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<FleetReport> {
 
     let everyone: Vec<&Node> = std::iter::once(&writer).chain(&replicas).collect();
     for node in &everyone {
-        let robot = HttpRobot::new(node.url())?;
+        let robot = HttpRobot::new(node.client())?;
         for crop in queries.iter().take(WARM_UP_REQUESTS) {
             robot.classify(crop)?;
         }
@@ -258,14 +256,11 @@ fn measure(args: &BenchArgs) -> anyhow::Result<FleetReport> {
         )?);
     }
 
-    let target = position(&client, writer.url())?;
-    catch_up(&client, &replicas, target)?;
+    let target = position(writer.client())?;
+    catch_up(&replicas, target)?;
     let mut nodes = Vec::new();
     for node in &everyone {
-        nodes.push(node_state(
-            &fleet_state(&client, node.url(), true)?,
-            &node.name,
-        ));
+        nodes.push(node_state(&fleet_state(node.client(), true)?, &node.name));
     }
     drop(everyone);
     let hashes_agree = nodes.windows(2).all(|w| {
@@ -302,10 +297,9 @@ struct Answered {
 type Timeline = Vec<(Instant, u64)>;
 
 fn learning_phase(
-    client: &Client,
     writer: &Node,
     replicas: &[Node],
-    examples: &[Crop],
+    examples: &[Example],
     args: &BenchArgs,
     processes: &[(String, u32)],
     dataset: &Path,
@@ -318,15 +312,14 @@ fn learning_phase(
     let latencies = Mutex::new(Vec::<Duration>::with_capacity(total));
     let failed = AtomicUsize::new(0);
     let worst_delay = Mutex::new(Duration::ZERO);
-    let writer_url = writer.url();
     let cpu_before = cpu_snapshot(processes);
     let started = Instant::now();
     let (timelines, polls, elapsed) = std::thread::scope(|scope| -> anyhow::Result<_> {
         let pollers: Vec<_> = replicas
             .iter()
             .map(|r| {
-                let (url, stop) = (r.url(), &stop);
-                scope.spawn(move || poll_positions(url, stop))
+                let (client, stop) = (r.client(), &stop);
+                scope.spawn(move || poll_positions(client, stop))
             })
             .collect();
         let senders: Vec<_> = (0..LEARN_SENDERS)
@@ -334,8 +327,7 @@ fn learning_phase(
                 let (next, answered, latencies, failed, worst_delay) =
                     (&next, &answered, &latencies, &failed, &worst_delay);
                 scope.spawn(move || -> anyhow::Result<()> {
-                    let client = lore_client::http::client()?;
-                    let learn = lore_client::http::url(writer_url, "/v1/examples");
+                    let client = writer.client().separate()?;
                     loop {
                         let k = next.fetch_add(1, Ordering::Relaxed);
                         if k >= total {
@@ -348,13 +340,14 @@ fn learning_phase(
                         } else if let Ok(mut worst) = worst_delay.lock() {
                             *worst = (*worst).max(now - due);
                         }
-                        let crop = &examples[k];
+                        let example = &examples[k];
                         let sent = Instant::now();
-                        let response = client.post(&learn).multipart(labelled_form(crop)).send();
-                        let ok = matches!(&response, Ok(r) if r.status().is_success());
-                        // The body is read either way, so the connection is reused.
-                        let _ = response.and_then(|r| r.bytes());
-                        if !ok {
+                        let learned = client.learn(
+                            &example.category,
+                            Some(&example.instance),
+                            std::slice::from_ref(&example.crop),
+                        );
+                        if learned.is_err() {
                             failed.fetch_add(1, Ordering::Relaxed);
                             continue;
                         }
@@ -363,7 +356,7 @@ fn learning_phase(
                         // later one. Its publisher updates the figure after each run of records it sends,
                         // so while records queue up it may still show the one before; the lag measured for
                         // such an entry is then short by one record's replication.
-                        let position = position(&client, writer_url)?;
+                        let position = position(&client)?;
                         if let Ok(mut l) = latencies.lock() {
                             l.push(at - sent);
                         }
@@ -386,8 +379,7 @@ fn learning_phase(
         let elapsed = started.elapsed();
         // The replicas get to catch up with the last answer before the pollers stop.
         if outcome.is_ok() {
-            outcome =
-                position(client, writer_url).and_then(|target| catch_up(client, replicas, target));
+            outcome = position(writer.client()).and_then(|target| catch_up(replicas, target));
         }
         stop.store(true, Ordering::Relaxed);
         let mut timelines = Vec::new();
@@ -420,7 +412,7 @@ fn learning_phase(
                 None => unreached += 1,
             }
         }
-        let state = fleet_state(client, replica.url(), false)?;
+        let state = fleet_state(replica.client(), false)?;
         let lag = &state["lag_ms"];
         lags.push(ReplicaLag {
             node: replica.name.clone(),
@@ -450,13 +442,13 @@ fn learning_phase(
 }
 
 /// Reads a replica's position every [`POLL_EVERY`] until `stop`; keeps the first poll of each new position.
-fn poll_positions(url: &str, stop: &AtomicBool) -> anyhow::Result<(Timeline, usize)> {
-    let client = lore_client::http::client()?;
+fn poll_positions(client: &Client, stop: &AtomicBool) -> anyhow::Result<(Timeline, usize)> {
+    let client = client.separate()?;
     let mut timeline: Timeline = Vec::new();
     let mut polls = 0;
     let mut due = Instant::now();
     while !stop.load(Ordering::Relaxed) {
-        let seen = position(&client, url)?;
+        let seen = position(&client)?;
         let at = Instant::now();
         polls += 1;
         if timeline.last().is_none_or(|&(_, p)| seen > p) {
@@ -478,7 +470,7 @@ fn poll_positions(url: &str, stop: &AtomicBool) -> anyhow::Result<(Timeline, usi
 fn classify_phase(
     name: &str,
     targets: &[&Node],
-    queries: &[Crop],
+    queries: &[Example],
     clients: usize,
     seconds: f64,
     processes: &[(String, u32)],
@@ -491,7 +483,7 @@ fn classify_phase(
                 scope.spawn(move || -> anyhow::Result<Vec<(usize, Duration)>> {
                     let robots = targets
                         .iter()
-                        .map(|t| HttpRobot::new(t.url()))
+                        .map(|t| HttpRobot::new(t.client()))
                         .collect::<anyhow::Result<Vec<_>>>()?;
                     let mut took = Vec::new();
                     let (mut i, mut t) = (c * 7, c);
@@ -551,39 +543,29 @@ fn classify_phase(
 
 /// `GET /v1/fleet` of one node; `with_hash` adds the network's hash, a pass over the whole network the
 /// position polls leave out so as not to load the node they measure.
-fn fleet_state(client: &Client, server: &str, with_hash: bool) -> anyhow::Result<Value> {
-    let path = if with_hash {
-        "/v1/fleet"
-    } else {
-        "/v1/fleet?hash=false"
-    };
-    let response = client
-        .get(lore_client::http::url(server, path))
-        .send()
+fn fleet_state(client: &Client, with_hash: bool) -> anyhow::Result<Value> {
+    let server = client.base();
+    let body = client
+        .fleet(with_hash)
         .with_context(|| format!("GET {server}/v1/fleet"))?;
-    let status = response.status();
-    let body: Value = response.json().context("/v1/fleet answered without JSON")?;
-    if !status.is_success() {
-        bail!("{server}/v1/fleet answered {status}: {body}");
-    }
     if body["enabled"] != true {
         bail!("{server} runs without --fleet: {body}");
     }
     Ok(body)
 }
 
-fn position(client: &Client, server: &str) -> anyhow::Result<u64> {
-    fleet_state(client, server, false)?["position"]
+fn position(client: &Client) -> anyhow::Result<u64> {
+    fleet_state(client, false)?["position"]
         .as_u64()
-        .with_context(|| format!("{server}/v1/fleet has no position"))
+        .with_context(|| format!("{}/v1/fleet has no position", client.base()))
 }
 
 /// Waits until every replica's position reached `target`.
-fn catch_up(client: &Client, replicas: &[Node], target: u64) -> anyhow::Result<()> {
+fn catch_up(replicas: &[Node], target: u64) -> anyhow::Result<()> {
     let started = Instant::now();
     for replica in replicas {
         loop {
-            let at = position(client, replica.url())?;
+            let at = position(replica.client())?;
             if at >= target {
                 break;
             }
@@ -616,27 +598,9 @@ fn node_state(state: &Value, name: &str) -> NodeState {
     }
 }
 
-/// The multipart body of one `POST /v1/examples`: the crop's files and its label.
-fn labelled_form(crop: &Crop) -> multipart::Form {
-    let part = |bytes: &[u8], name: &str| {
-        multipart::Part::bytes(bytes.to_vec()).file_name(name.to_string())
-    };
-    let mut form = multipart::Form::new()
-        .part("rgb", part(&crop.rgb, "rgb"))
-        .text("category", crop.category.clone())
-        .text("instance", crop.instance.clone());
-    if let Some(depth) = &crop.depth {
-        form = form.part("depth", part(depth, "depth.png"));
-    }
-    if let Some(mask) = &crop.mask {
-        form = form.part("mask", part(mask, "mask.png"));
-    }
-    form
-}
-
 /// `n` labelled views spread evenly over the dataset (every category and instance in turn), repeated if it
 /// holds fewer.
-fn learn_crops(root: &Path, n: usize) -> anyhow::Result<Vec<Crop>> {
+fn learn_crops(root: &Path, n: usize) -> anyhow::Result<Vec<Example>> {
     if !root.is_dir() {
         bail!(
             "no dataset to learn from at {} (give --fleet-learn-dataset)",
@@ -644,7 +608,6 @@ fn learn_crops(root: &Path, n: usize) -> anyhow::Result<Vec<Crop>> {
         );
     }
     let views = dataset::scan(root, Subset::default())?;
-    let read = |p: &Path| std::fs::read(p).with_context(|| format!("reading {}", p.display()));
     // A stride coprime with the number of views visits them all before repeating one.
     let stride = (1..)
         .map(|k| views.len() / 3 + k)
@@ -653,12 +616,14 @@ fn learn_crops(root: &Path, n: usize) -> anyhow::Result<Vec<Crop>> {
     (0..n)
         .map(|k| {
             let view = &views[(k * stride) % views.len()];
-            Ok(Crop {
+            Ok(Example {
                 category: view.category.clone(),
                 instance: view.instance.clone(),
-                rgb: read(&view.rgb)?,
-                depth: view.depth.as_deref().map(read).transpose()?,
-                mask: view.mask.as_deref().map(read).transpose()?,
+                crop: lore_client::Crop::read(
+                    &view.rgb,
+                    view.depth.as_deref(),
+                    view.mask.as_deref(),
+                )?,
             })
         })
         .collect()

@@ -7,10 +7,9 @@ use std::time::Duration;
 
 use anyhow::bail;
 use image::{ImageBuffer, Luma, Rgb, RgbImage};
-use reqwest::blocking::multipart;
 use serde_json::Value;
 
-use super::load::{Crop, GrpcRobot, HttpRobot};
+use super::load::{Example, GrpcRobot, HttpRobot};
 use lore_proto::pb;
 
 const FRAME_WIDTH: u32 = 640;
@@ -31,7 +30,7 @@ pub struct FrameLoad {
 
 impl FrameLoad {
     /// The crops pasted row by row into one frame; `None` when they do not fit.
-    pub fn compose(crops: &[&Crop]) -> anyhow::Result<Option<Self>> {
+    pub fn compose(crops: &[&Example]) -> anyhow::Result<Option<Self>> {
         let mut rgb = RgbImage::from_fn(FRAME_WIDTH, FRAME_HEIGHT, |x, y| {
             // A mild texture, so the PNG is not trivially small.
             let v = 90 + ((x * 7 + y * 3) % 40) as u8;
@@ -40,7 +39,8 @@ impl FrameLoad {
         let mut depth = Depth::new(FRAME_WIDTH, FRAME_HEIGHT);
         let mut boxes = Vec::with_capacity(crops.len());
         let (mut x, mut y, mut row_height) = (GAP, GAP, 0);
-        for crop in crops {
+        for example in crops {
+            let crop = &example.crop;
             let c = image::load_from_memory(&crop.rgb)?.to_rgb8();
             let d = match &crop.depth {
                 Some(bytes) => image::load_from_memory(bytes)?.into_luma16(),
@@ -132,11 +132,11 @@ impl FrameLoad {
 
 /// Frames of `objects` query crops each, taken in order and cycled; frames whose crops do not fit are
 /// skipped.
-pub fn frames(queries: &[Crop], objects: usize, count: usize) -> anyhow::Result<Vec<FrameLoad>> {
+pub fn frames(queries: &[Example], objects: usize, count: usize) -> anyhow::Result<Vec<FrameLoad>> {
     let mut out = Vec::with_capacity(count);
     let mut start = 0;
     while out.len() < count && start < queries.len() * 2 {
-        let group: Vec<&Crop> = (0..objects)
+        let group: Vec<&Example> = (0..objects)
             .map(|k| &queries[(start + k * 7) % queries.len()])
             .collect();
         if let Some(frame) = FrameLoad::compose(&group)? {
@@ -152,17 +152,8 @@ pub fn frames(queries: &[Crop], objects: usize, count: usize) -> anyhow::Result<
 
 /// Posts one frame over HTTP (multipart, PNG files) and checks it was answered object for object.
 pub fn classify_http(robot: &HttpRobot, frame: &FrameLoad) -> anyhow::Result<Duration> {
-    let form = multipart::Form::new()
-        .part(
-            "rgb",
-            multipart::Part::bytes(frame.rgb_png.clone()).file_name("rgb.png"),
-        )
-        .part(
-            "depth",
-            multipart::Part::bytes(frame.depth_png.clone()).file_name("depth.png"),
-        )
-        .text("boxes", frame.boxes_json());
-    let (took, body) = robot.post("/v1/frames", form)?;
+    let (took, body) =
+        robot.classify_frame(&frame.rgb_png, &frame.depth_png, &frame.boxes_json())?;
     frame.check(body["objects"].as_array().map_or(0, Vec::len))?;
     Ok(took)
 }

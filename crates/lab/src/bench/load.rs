@@ -5,44 +5,27 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
-use reqwest::blocking::{multipart, Client};
 use serde_json::Value;
 
+use lore_client::grpc::Recognition;
+use lore_client::{Client, ClientArgs, Crop};
 use lore_proto::pb;
-use lore_proto::RecognitionClient;
 
-/// One crop as the robot sends it: PNG files as they were captured.
+/// One crop as the robot sends it, PNG files as they were captured, with what it shows.
 #[derive(Debug, Clone)]
-pub struct Crop {
+pub struct Example {
     pub category: String,
     pub instance: String,
-    pub rgb: Vec<u8>,
-    pub depth: Option<Vec<u8>>,
-    pub mask: Option<Vec<u8>>,
+    pub crop: Crop,
 }
 
-impl Crop {
-    /// The same crop without depth (and so without normals): what an RGB-only camera sends.
+impl Example {
+    /// The same example without depth (and so without normals): what an RGB-only camera sends.
     pub fn rgb_only(&self) -> Self {
         Self {
-            depth: None,
-            mask: None,
+            crop: self.crop.rgb_only(),
             ..self.clone()
         }
-    }
-
-    fn form(&self) -> multipart::Form {
-        let part = |bytes: &[u8], name: &str| {
-            multipart::Part::bytes(bytes.to_vec()).file_name(format!("{name}.png"))
-        };
-        let mut form = multipart::Form::new().part("rgb", part(&self.rgb, "rgb"));
-        if let Some(depth) = &self.depth {
-            form = form.part("depth", part(depth, "depth"));
-        }
-        if let Some(mask) = &self.mask {
-            form = form.part("mask", part(mask, "mask"));
-        }
-        form
     }
 
     fn message(&self) -> pb::Crop {
@@ -50,9 +33,9 @@ impl Crop {
             data: Some(pb::image::Data::Encoded(bytes.clone())),
         };
         pb::Crop {
-            rgb: Some(image(&self.rgb)),
-            depth: self.depth.as_ref().map(image),
-            mask: self.mask.as_ref().map(image),
+            rgb: Some(image(&self.crop.rgb)),
+            depth: self.crop.depth.as_ref().map(image),
+            mask: self.crop.mask.as_ref().map(image),
         }
     }
 }
@@ -83,79 +66,62 @@ impl Stages {
 /// An HTTP robot with its own keep-alive connection.
 pub struct HttpRobot {
     client: Client,
-    server: String,
 }
 
 impl HttpRobot {
-    /// The command-line client's own (its `--api-key` and TLS files included).
-    pub fn new(server: &str) -> anyhow::Result<Self> {
+    /// A robot of its own (its own connection), with `client`'s files and key.
+    pub fn new(client: &Client) -> anyhow::Result<Self> {
         Ok(Self {
-            client: lore_client::http::client()?,
-            server: server.trim_end_matches('/').to_string(),
+            client: client.separate()?,
         })
     }
 
     /// Classifies one crop; the latency is the client's wall time, request built to body read.
-    pub fn classify(&self, crop: &Crop) -> anyhow::Result<(Duration, Stages)> {
-        let (took, body) = self.post("/v1/classify", crop.form())?;
-        Ok((took, Stages::from_json(&body["timings"])))
+    pub fn classify(&self, example: &Example) -> anyhow::Result<(Duration, Stages)> {
+        let started = Instant::now();
+        let body = self.client.classify(&example.crop, None)?;
+        Ok((started.elapsed(), Stages::from_json(&body["timings"])))
     }
 
-    /// Posts a multipart form to `path` and reads the JSON answer, which must be a success; the latency is
-    /// the client's wall time, request built to body read.
-    pub fn post(&self, path: &str, form: multipart::Form) -> anyhow::Result<(Duration, Value)> {
+    /// Classifies one frame; the latency is the client's wall time, request built to body read.
+    pub fn classify_frame(
+        &self,
+        rgb: &[u8],
+        depth: &[u8],
+        boxes: &str,
+    ) -> anyhow::Result<(Duration, Value)> {
         let started = Instant::now();
-        let response = self
-            .client
-            .post(format!("{}{path}", self.server))
-            .multipart(form)
-            .send()?;
-        let status = response.status();
-        let body: Value = response
-            .json()
-            .with_context(|| format!("{path} answered without JSON"))?;
-        let took = started.elapsed();
-        if !status.is_success() {
-            bail!("{path} answered {status}: {body}");
-        }
-        Ok((took, body))
+        let body = self.client.classify_frame(rgb, depth, boxes)?;
+        Ok((started.elapsed(), body))
     }
 }
 
 /// A gRPC robot: one channel, requests one after another.
 pub struct GrpcRobot {
     runtime: tokio::runtime::Runtime,
-    client: RecognitionClient<tonic::transport::Channel>,
-    authorization: Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>,
+    client: Recognition,
 }
 
 impl GrpcRobot {
-    /// Sends the command's `--api-key`, as the HTTP robots do.
-    pub fn new(endpoint: &str) -> anyhow::Result<Self> {
-        let authorization = lore_client::http::api_key()
-            .map(|k| format!("Bearer {k}").parse())
-            .transpose()
-            .context("the API key is not a valid metadata value")?;
+    /// Sends the command's `--api-key` and uses its TLS files, as the HTTP robots do.
+    pub fn new(endpoint: &str, access: &ClientArgs) -> anyhow::Result<Self> {
         // A current-thread runtime keeps the client on the calling thread, as a robot's loop would be.
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()?;
-        let client = runtime
-            .block_on(RecognitionClient::connect(endpoint.to_string()))
-            .with_context(|| format!("connecting to {endpoint}"))?
-            .max_decoding_message_size(64 << 20);
-        Ok(Self {
-            runtime,
-            client,
-            authorization,
-        })
+        let client = runtime.block_on(lore_client::grpc::connect(
+            endpoint,
+            &access.tls(),
+            access.api_key.as_deref(),
+        ))?;
+        Ok(Self { runtime, client })
     }
 
-    pub fn classify(&mut self, crop: &Crop) -> anyhow::Result<Duration> {
-        let request = self.request(pb::ClassifyRequest {
-            crop: Some(crop.message()),
+    pub fn classify(&mut self, example: &Example) -> anyhow::Result<Duration> {
+        let request = pb::ClassifyRequest {
+            crop: Some(example.message()),
             top_k: 5,
-        });
+        };
         let started = Instant::now();
         let client = &mut self.client;
         self.runtime
@@ -169,90 +135,56 @@ impl GrpcRobot {
         &mut self,
         message: pb::ClassifyFrameRequest,
     ) -> anyhow::Result<(Duration, pb::ClassifyFrameResponse)> {
-        let request = self.request(message);
         let started = Instant::now();
         let client = &mut self.client;
         let answer = self
             .runtime
-            .block_on(client.classify_frame(request))
+            .block_on(client.classify_frame(message))
             .context("gRPC classify frame")?
             .into_inner();
         Ok((started.elapsed(), answer))
     }
-
-    /// The message with the command's key.
-    fn request<T>(&self, message: T) -> tonic::Request<T> {
-        let mut request = tonic::Request::new(message);
-        if let Some(value) = &self.authorization {
-            request
-                .metadata_mut()
-                .insert("authorization", value.clone());
-        }
-        request
-    }
 }
 
 /// Teaches the server `examples` one labelled crop per request (the benchmark's known classes).
-pub fn teach_examples(server: &str, examples: &[Crop]) -> anyhow::Result<()> {
-    let client = lore_client::http::client()?;
-    for crop in examples {
-        let form = crop
-            .form()
-            .text("category", crop.category.clone())
-            .text("instance", crop.instance.clone());
-        let response = client
-            .post(format!("{}/v1/examples", server.trim_end_matches('/')))
-            .multipart(form)
-            .send()?;
-        if !response.status().is_success() {
-            bail!(
-                "examples answered {}: {}",
-                response.status(),
-                response.text()?
-            );
-        }
+pub fn teach_examples(client: &Client, examples: &[Example]) -> anyhow::Result<()> {
+    for example in examples {
+        client
+            .learn(
+                &example.category,
+                Some(&example.instance),
+                std::slice::from_ref(&example.crop),
+            )
+            .context("teaching the benchmark's examples")?;
     }
     Ok(())
 }
 
 /// A tutor teaching objects through sessions back to back, one view per request, until `stop` is set.
 /// Each object gets a fresh instance name, so every session teaches something new. Returns the views offered.
-pub fn tutor(server: &str, objects: &[Vec<Crop>], stop: &AtomicBool) -> anyhow::Result<usize> {
-    let base = server.trim_end_matches('/');
-    let client = lore_client::http::client()?;
-    let send = |request: reqwest::blocking::RequestBuilder| -> anyhow::Result<Value> {
-        let response = request.send()?;
-        let status = response.status();
-        let body: Value = response.json()?;
-        if !status.is_success() {
-            bail!("teaching answered {status}: {body}");
-        }
-        Ok(body)
-    };
+pub fn tutor(
+    client: &Client,
+    objects: &[Vec<Example>],
+    stop: &AtomicBool,
+) -> anyhow::Result<usize> {
     let mut offered = 0;
     for round in 0.. {
         for (n, views) in objects.iter().enumerate() {
             let Some(first) = views.first() else { continue };
-            let opened = send(client.post(format!("{base}/v1/teach")).json(&serde_json::json!({
-                "label": {"category": first.category, "instance": format!("{}-tutor-{round}-{n}", first.instance)}
-            })))?;
-            let id = opened["id"].as_str().context("no session id")?.to_string();
+            let instance = format!("{}-tutor-{round}-{n}", first.instance);
+            let id = client.teach_open(&first.category, Some(&instance))?;
             for view in views {
                 if stop.load(Ordering::Relaxed) {
-                    send(client.delete(format!("{base}/v1/teach/{id}")))?;
+                    client.teach_abort(&id)?;
                     return Ok(offered);
                 }
-                let status = send(
-                    client
-                        .post(format!("{base}/v1/teach/{id}/views"))
-                        .multipart(view.form()),
-                )?;
+                let status = client.teach_views(&id, std::slice::from_ref(&view.crop), false)?;
                 offered += 1;
                 if status["capture_more"] == false {
                     break;
                 }
             }
-            send(client.post(format!("{base}/v1/teach/{id}/commit")))?;
+            client.teach_commit(&id)?;
         }
     }
     Ok(offered)
@@ -261,8 +193,8 @@ pub fn tutor(server: &str, objects: &[Vec<Crop>], stop: &AtomicBool) -> anyhow::
 /// `clients` HTTP robots classifying `queries` round-robin for `seconds`; returns every latency and the
 /// wall time.
 pub fn concurrent(
-    server: &str,
-    queries: &[Crop],
+    client: &Client,
+    queries: &[Example],
     clients: usize,
     seconds: f64,
 ) -> anyhow::Result<(Vec<Duration>, Duration)> {
@@ -271,7 +203,7 @@ pub fn concurrent(
         let handles: Vec<_> = (0..clients)
             .map(|c| {
                 scope.spawn(move || -> anyhow::Result<Vec<Duration>> {
-                    let robot = HttpRobot::new(server)?;
+                    let robot = HttpRobot::new(client)?;
                     let mut latencies = Vec::new();
                     let mut i = c * 7;
                     while started.elapsed().as_secs_f64() < seconds {

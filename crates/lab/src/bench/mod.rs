@@ -22,8 +22,9 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context};
 
 use crate::eval::dataset::{self, Subset};
-use load::{Crop, GrpcRobot, HttpRobot};
+use load::{Example, GrpcRobot, HttpRobot};
 use lore_client::launcher::{Launcher, Server};
+use lore_client::{Client, ClientArgs};
 use lore_features::RuntimeOptions;
 use lore_vision::{ImageInput, PrepareOptions};
 use report::{BenchReport, Machine, Phase, ServerStages};
@@ -105,11 +106,13 @@ pub struct BenchArgs {
     pub fleet_learn_seconds: f64,
 }
 
-pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
+/// `client` reaches the servers started: the command's key for a server started with keys, its TLS files
+/// for one started with TLS.
+pub fn run(args: &BenchArgs, client: &ClientArgs) -> anyhow::Result<()> {
     if args.fleet {
-        return fleet::run(args);
+        return fleet::run(args, client);
     }
-    let report = measure(args)?;
+    let report = measure(args, client)?;
     print!("{}", report.render());
     if let Some(path) = &args.json {
         std::fs::write(path, serde_json::to_string_pretty(&report)?)
@@ -118,10 +121,10 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn measure(args: &BenchArgs) -> anyhow::Result<BenchReport> {
+fn measure(args: &BenchArgs, client: &ClientArgs) -> anyhow::Result<BenchReport> {
     let mut machine = Machine::read();
     let (taught, queries) = crops(&args.dataset)?;
-    let rgb_queries: Vec<Crop> = queries.iter().map(Crop::rgb_only).collect();
+    let rgb_queries: Vec<Example> = queries.iter().map(Example::rgb_only).collect();
     eprintln!(
         "{} taught views, {} query crops from {}",
         taught.len(),
@@ -143,26 +146,25 @@ fn measure(args: &BenchArgs) -> anyhow::Result<BenchReport> {
         serve_args.push(format!("--inference-spinning={}", args.inference_spinning));
     }
     serve_args.extend(args.serve_args.iter().cloned());
-    let mut launcher = Launcher::of_this_build(&args.model_dir)?;
+    let mut launcher = Launcher::of_this_build(&args.model_dir, client)?;
     if let Some(exe) = &args.server_exe {
         launcher.exe = exe.clone();
     }
     let server = Server::spawn_with(&launcher, 1, &serve_args)?;
-    let url = server.url().to_string();
     let grpc = server
         .grpc_url()
         .context("the server did not log its gRPC address")?;
     // Every client sends the command's `--api-key`, for a server started with keys
     // (`--serve-arg=--api-keys=FILE`; the key needs the tutor role): beside a run without keys, it shows what
     // authentication costs.
-    load::teach_examples(&url, &taught)?;
+    load::teach_examples(server.client(), &taught)?;
     let consoles = match args.consoles {
         0 => None,
-        n => Some(watch::Watchers::start(&url, n)?),
+        n => Some(watch::Watchers::start(server.client(), n)?),
     };
 
-    let http = HttpRobot::new(&url)?;
-    let mut grpc_robot = GrpcRobot::new(&grpc)?;
+    let http = HttpRobot::new(server.client())?;
+    let mut grpc_robot = GrpcRobot::new(&grpc, client)?;
     for crop in queries.iter().cycle().take(WARM_UP_REQUESTS) {
         http.classify(crop)?;
         grpc_robot.classify(crop)?;
@@ -227,7 +229,8 @@ fn measure(args: &BenchArgs) -> anyhow::Result<BenchReport> {
             continue;
         }
         eprintln!("{name}");
-        let (latencies, elapsed) = load::concurrent(&url, set, args.clients, args.seconds)?;
+        let (latencies, elapsed) =
+            load::concurrent(server.client(), set, args.clients, args.seconds)?;
         phases.push(Phase {
             name,
             latency: Percentiles::of(&latencies).context("no requests")?,
@@ -236,7 +239,12 @@ fn measure(args: &BenchArgs) -> anyhow::Result<BenchReport> {
     }
     if wanted("http rgbd while teaching") {
         eprintln!("http rgbd while teaching");
-        phases.push(while_teaching(&url, &http, &queries, args.requests)?);
+        phases.push(while_teaching(
+            server.client(),
+            &http,
+            &queries,
+            args.requests,
+        )?);
     }
     drop(grpc_robot);
     if let Some(consoles) = &consoles {
@@ -295,12 +303,12 @@ fn sequential(
 
 /// One robot classifying while a tutor teaches objects through sessions as fast as the server answers.
 fn while_teaching(
-    url: &str,
+    client: &Client,
     http: &HttpRobot,
-    queries: &[Crop],
+    queries: &[Example],
     n: usize,
 ) -> anyhow::Result<Phase> {
-    let mut objects: Vec<Vec<Crop>> = Vec::new();
+    let mut objects: Vec<Vec<Example>> = Vec::new();
     for crop in queries {
         match objects.last_mut() {
             Some(views)
@@ -313,7 +321,7 @@ fn while_teaching(
     }
     let stop = AtomicBool::new(false);
     std::thread::scope(|scope| {
-        let tutor = scope.spawn(|| load::tutor(url, &objects, &stop));
+        let tutor = scope.spawn(|| load::tutor(client, &objects, &stop));
         // The tutor's first session must be under way before timing starts.
         std::thread::sleep(Duration::from_millis(200));
         let phase = sequential("http rgbd while teaching", n, |i| {
@@ -330,7 +338,7 @@ fn while_teaching(
 }
 
 /// The crops under `root`, split into the taught views (the first few of each instance) and the queries.
-fn crops(root: &Path) -> anyhow::Result<(Vec<Crop>, Vec<Crop>)> {
+fn crops(root: &Path) -> anyhow::Result<(Vec<Example>, Vec<Example>)> {
     if !root.is_dir() {
         bail!(
             "no RGB-D dataset at {} (give --dataset or LORE_BENCH_DATASET)",
@@ -341,13 +349,10 @@ fn crops(root: &Path) -> anyhow::Result<(Vec<Crop>, Vec<Crop>)> {
     let (mut taught, mut queries) = (Vec::new(), Vec::new());
     let mut per_instance = std::collections::BTreeMap::<(String, String), usize>::new();
     for view in views.iter().filter(|v| v.depth.is_some()) {
-        let read = |p: &Path| std::fs::read(p).with_context(|| format!("reading {}", p.display()));
-        let crop = Crop {
+        let crop = Example {
             category: view.category.clone(),
             instance: view.instance.clone(),
-            rgb: read(&view.rgb)?,
-            depth: view.depth.as_deref().map(read).transpose()?,
-            mask: view.mask.as_deref().map(read).transpose()?,
+            crop: lore_client::Crop::read(&view.rgb, view.depth.as_deref(), view.mask.as_deref())?,
         };
         let seen = per_instance
             .entry((view.category.clone(), view.instance.clone()))
@@ -369,10 +374,10 @@ fn crops(root: &Path) -> anyhow::Result<(Vec<Crop>, Vec<Crop>)> {
 }
 
 /// Network inputs (RGB and normals images) prepared from the first queries, for the bare model.
-fn network_inputs(queries: &[Crop]) -> anyhow::Result<Vec<image::RgbImage>> {
+fn network_inputs(queries: &[Example]) -> anyhow::Result<Vec<image::RgbImage>> {
     let options = PrepareOptions::default();
     let mut inputs = Vec::new();
-    for crop in queries.iter().take(16) {
+    for crop in queries.iter().take(16).map(|e| &e.crop) {
         let image = |b: &Vec<u8>| ImageInput::Encoded(b.clone().into());
         let decoded = lore_vision::decode_crop(
             &image(&crop.rgb),

@@ -17,16 +17,16 @@ pub struct Watchers {
 impl Watchers {
     /// Opens `n` event streams and waits until each has its first event, so the timed phases start with every
     /// console already watching.
-    pub fn start(url: &str, n: usize) -> anyhow::Result<Self> {
+    pub fn start(client: &lore_client::Client, n: usize) -> anyhow::Result<Self> {
         let stop = Arc::new(AtomicBool::new(false));
         let events = Arc::new(AtomicU64::new(0));
         let mut threads = Vec::with_capacity(n);
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         for _ in 0..n {
-            let url = format!("{url}/v1/events");
+            let client = client.separate()?;
             let (stop, events, ready) = (stop.clone(), events.clone(), ready_tx.clone());
             threads.push(std::thread::spawn(move || {
-                watch(&url, &stop, &events, ready)
+                watch(&client, &stop, &events, ready)
             }));
         }
         drop(ready_tx);
@@ -63,15 +63,14 @@ impl Watchers {
 /// One console: reads events until told to stop, reconnecting when a stream ends before that (the client's
 /// request timeout ends long ones).
 fn watch(
-    url: &str,
+    client: &lore_client::Client,
     stop: &AtomicBool,
     events: &AtomicU64,
     ready: std::sync::mpsc::Sender<()>,
 ) -> anyhow::Result<()> {
-    let client = lore_client::http::client()?;
     let mut ready = Some(ready);
     while !stop.load(Ordering::Relaxed) {
-        let response = match client.get(url).send() {
+        let response = match client.inner().get(client.url("/v1/events")).send() {
             Ok(response) => response,
             // The server has gone: the run is over.
             Err(_) if stop.load(Ordering::Relaxed) => break,

@@ -158,10 +158,10 @@ impl EvalArgs {
     }
 }
 
-/// Runs the evaluation and prints the report; see [`evaluate`].
-pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
+/// Runs the evaluation and prints the report; see [`evaluate`]. `client` reaches the servers of `--robot`.
+pub fn run(args: &EvalArgs, client: &lore_client::ClientArgs) -> anyhow::Result<()> {
     if args.robot {
-        return robot::run(args);
+        return robot::run(args, client);
     }
     if !args.sessions.is_empty() {
         return sessions::run(args);

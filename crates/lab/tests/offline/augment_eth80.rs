@@ -4,11 +4,12 @@
 //! the held-out views as captured and in a "different setting" (each held-out view on a new background
 //! under shifted lighting, drawn with seeds the training copies never use).
 //!
-//! Features follow `common::eth80_feature_cache()` (whole view resized to 224, EfficientNet-Lite0,
+//! Features follow `features::eth80_feature_cache()` (whole view resized to 224, EfficientNet-Lite0,
 //! L2-normalised); the augmented ones are extracted once per build into `CARGO_TARGET_TMPDIR`.
 //! `cargo test --release --test offline augment_eth80 -- --nocapture` prints the table of `docs/evaluation.md`.
 
-use crate::common;
+use crate::features;
+use lore_client::locations;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -44,7 +45,7 @@ fn shift_options() -> AugmentOptions {
 }
 
 fn view_path(meta: &FeatureRow) -> PathBuf {
-    common::shared_data()
+    locations::shared_data()
         .join("eth80")
         .join(&meta.category)
         .join(&meta.instance)
@@ -71,7 +72,7 @@ fn augmented_features(
             return (v, None);
         }
     }
-    let backend = OrtBackend::open(&common::model_dir()).expect("the feature model");
+    let backend = OrtBackend::open(&locations::model_dir()).expect("the feature model");
     let size = backend.manifest().input_size;
     let service = FeatureService::start(backend, ServiceConfig::default()).unwrap();
     eprintln!(
@@ -300,7 +301,7 @@ fn photo_background(photos: &[RgbImage], rgb: &RgbImage, mask: &GrayImage, seed:
 #[test]
 #[ignore = "offline comparison that extracts 13,120 augmented views first; run it with --ignored"]
 fn augmentation_helps_in_another_setting() {
-    let Some(cache) = common::eth80_feature_cache() else {
+    let Some(cache) = features::eth80_feature_cache() else {
         return;
     };
     let (original, meta) = load_feature_cache(&cache, &cache.with_extension("json")).unwrap();
@@ -319,7 +320,7 @@ fn augmentation_helps_in_another_setting() {
         SHIFT_SEED,
         &|rgb, mask, seed| augment_rgb(rgb, Some(mask), &shift_options(), seed),
     );
-    let mut photo_files: Vec<PathBuf> = common::data("photos")
+    let mut photo_files: Vec<PathBuf> = locations::data_set("photos")
         .map(|dir| {
             std::fs::read_dir(dir)
                 .unwrap()
@@ -455,7 +456,7 @@ fn augmentation_helps_in_another_setting() {
 #[test]
 #[ignore = "writes a documentation image"]
 fn regenerate_doc_image() {
-    let Some(dir) = common::data("eth80") else {
+    let Some(dir) = locations::data_set("eth80") else {
         return;
     };
     let file = dir.join("cow/cow1/cow1-045-090.jpg");
@@ -483,7 +484,7 @@ fn regenerate_doc_image() {
             copy_seed(SHIFT_SEED ^ (k + 1), 0),
         ));
     }
-    if let Some(photos) = common::data("photos") {
+    if let Some(photos) = locations::data_set("photos") {
         let rocket = image::open(photos.join("rocket.jpg")).unwrap().to_rgb8();
         tiles.push(photo_background(&[rocket], &rgb, &mask, PHOTO_SEED));
     }

@@ -2,11 +2,9 @@
 //! teaching and observation sessions and `lore-lab eval`, on features extracted once per build with the real
 //! model and cached in the build's scratch directory. Tests skip without `../shared/data`.
 
-#[path = "../../../../tests/common/mod.rs"]
-mod common;
-
 mod augment_eth80;
 mod eval_protocols;
+mod features;
 mod observe_eth80;
 mod soinn_eth80;
 mod teach_eth80;

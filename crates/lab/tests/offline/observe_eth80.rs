@@ -7,7 +7,7 @@
 //! The test runs seeds 0..4; `LORE_ETH80_RUNS` sets another number of runs (10 for the measurement the
 //! floors come from).
 
-use crate::common;
+use crate::features;
 
 use lore::observe::{ObservePolicy, Viewpoint};
 use lore_lab::eval::feature_rows::load_feature_cache;
@@ -26,7 +26,7 @@ const ECE_SLACK: f32 = 0.005;
 
 #[test]
 fn eth80_observation_sessions() {
-    let Some(path) = common::eth80_feature_cache() else {
+    let Some(path) = features::eth80_feature_cache() else {
         return;
     };
     let (features, meta) = match load_feature_cache(&path, &path.with_extension("json")) {

@@ -7,7 +7,7 @@
 //! (whitened 98.48 %, cosine 95.20 %, streaming LDA 98.78 %); `LORE_ETH80_RUNS=10` runs the ten the floors
 //! were measured on.
 
-use crate::common;
+use crate::features;
 
 use lore_lab::baselines::{LabelLevel, OnlineClassifier, SoinnLearner, StreamingLda};
 use lore_lab::eval::feature_rows::{evaluate, load_feature_cache};
@@ -25,7 +25,7 @@ const MAX_NODE_FRACTION: f64 = 0.10;
 
 #[test]
 fn eth80_held_out_instance_protocol() {
-    let Some(path) = common::eth80_feature_cache() else {
+    let Some(path) = features::eth80_feature_cache() else {
         return;
     };
     let (features, meta) = match load_feature_cache(&path, &path.with_extension("json")) {

@@ -6,7 +6,7 @@
 //! Needs the cached features (`LORE_FEATURE_CACHE`, the `.f32` matrix with its
 //! `.json` row list beside it); skipped without them.
 
-use crate::common;
+use crate::features;
 
 use lore::teach::TeachPolicy;
 use lore_lab::eval::sessions::teach::{
@@ -19,7 +19,7 @@ const DIM: usize = 1280;
 type Cache = (Vec<f32>, Vec<(String, String)>);
 
 fn load() -> Option<Cache> {
-    let path = common::eth80_feature_cache()?;
+    let path = features::eth80_feature_cache()?;
     let bytes = std::fs::read(&path).expect("read feature matrix");
     let features: Vec<f32> = bytes
         .chunks_exact(4)

@@ -6,7 +6,7 @@ use std::process::Command;
 
 use serde_json::Value;
 
-use crate::common::{model_dir, shared_data};
+use lore_client::locations::{model_dir, shared_data};
 
 #[test]
 fn the_benchmark_reports_every_phase_and_goal_against_the_bare_model() {

@@ -7,7 +7,7 @@
 //! new-category views and 1.6 % of known-category views. A second run, `--robot-protocols stability`
 //! on 5 categories, checks that re-asked crops get the same answers.
 
-use crate::common;
+use lore_client::locations;
 
 use std::process::Command;
 
@@ -23,10 +23,8 @@ fn as_usize(v: &Value) -> usize {
 /// parsed report, what the command printed, the report's markdown and the folder. `None` (with a message)
 /// without ETH-80 or the feature model.
 fn robot_eval(args: &[&str]) -> Option<(Value, Value, String, tempfile::TempDir)> {
-    if !common::eth80_present() {
-        return None;
-    }
-    let model_dir = common::model_dir();
+    let dataset = locations::data_set("eth80")?;
+    let model_dir = locations::model_dir();
     if !model_dir.join("efficientnet-lite0.json").is_file() {
         eprintln!(
             "skipping: no feature model in {} (run `cargo run --release -- setup-model`)",
@@ -37,7 +35,7 @@ fn robot_eval(args: &[&str]) -> Option<(Value, Value, String, tempfile::TempDir)
     let out = tempfile::tempdir().unwrap();
     let output = Command::new(env!("CARGO_BIN_EXE_lore-lab"))
         .arg("eval")
-        .arg(common::shared_data().join("eth80"))
+        .arg(&dataset)
         .args(["--robot", "--robot-no-masks", "--json"])
         .args(args)
         .arg("--model-dir")

@@ -19,11 +19,9 @@ use ros2_client::{
     Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, QosProfile,
 };
 
-use crate::common::{self, LoreProcess};
-
 /// The Washington RGB-D subset, or `None` with the reason printed.
 pub fn washington() -> Option<PathBuf> {
-    let dir = common::data("rgbd-washington");
+    let dir = lore_client::locations::data_set("rgbd-washington");
     if dir.is_none() {
         assert!(
             std::env::var("LORE_REQUIRE_ROS").as_deref() != Ok("1"),
@@ -78,19 +76,19 @@ pub fn runtime() -> tokio::runtime::Runtime {
 
 /// A real server on loopback ports over a temporary store.
 pub struct Server {
-    pub process: LoreProcess,
+    pub process: lore_client::launcher::Server,
     _dir: tempfile::TempDir,
 }
 
 impl Server {
     pub fn start() -> Self {
         let dir = tempfile::tempdir().unwrap();
-        let process = LoreProcess::start(dir.path(), &[]);
+        let process = lore_client::launcher::Server::start(dir.path(), &[]).expect("lore starts");
         Self { process, _dir: dir }
     }
 
     pub fn grpc_url(&self) -> String {
-        self.process.grpc_url()
+        self.process.grpc_url().unwrap()
     }
 
     /// Teaches `category` the given views (RGB and depth, as the frames will carry) with LearnExamples.
@@ -124,7 +122,7 @@ impl Server {
     /// Checks that the server's answers describe everything taught (true as soon as learning is
     /// acknowledged).
     pub fn settle(&self) {
-        self.process.settle(&reqwest::blocking::Client::new());
+        self.process.client().settle().unwrap();
     }
 }
 

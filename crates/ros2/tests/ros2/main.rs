@@ -4,9 +4,6 @@
 //! storages. Tests skip with a message when the data, python3 or rosbags are absent, unless
 //! `LORE_REQUIRE_ROS=1`.
 
-#[path = "../../../../tests/common/mod.rs"]
-mod common;
-
 mod harness;
 
 mod node;

@@ -22,7 +22,7 @@ use rand::seq::SliceRandom;
 use serde::Serialize;
 
 use super::answer::{AnswerChecks, ServedAnswer};
-use super::http::{Api, MemoryCrop};
+use super::http::{Api, MadeCrop};
 use super::metrics::{rate, ratio};
 use super::split::{self, Layout};
 use super::Ctx;
@@ -220,7 +220,7 @@ fn learned_network(
     learn: &[Lesson],
 ) -> anyhow::Result<(lore_client::launcher::Server, Api, usize)> {
     let server = ctx.networks.fresh(seed)?;
-    let api = Api::new(server.url())?;
+    let api = Api::new(server.client());
     let mut learned = 0;
     for (category, instance, views) in learn {
         let refs: Vec<&View> = views.iter().collect();
@@ -434,16 +434,16 @@ fn png(img: &image::RgbImage) -> anyhow::Result<Vec<u8>> {
 }
 
 /// A relit or re-backgrounded copy of `view`, seeded by the view's index so a run is reproducible.
-fn copy(view: &View, opts: &AugmentOptions, seed: u64) -> anyhow::Result<MemoryCrop> {
+fn copy(view: &View, opts: &AugmentOptions, seed: u64) -> anyhow::Result<MadeCrop> {
     let rgb = image::open(&view.rgb)
         .map_err(|e| anyhow::anyhow!("reading {}: {e}", view.rgb.display()))?
         .to_rgb8();
     let mask = opts.background.then(|| silhouette(&rgb));
     let out = augment_rgb(&rgb, mask.as_ref(), opts, seed);
-    Ok(MemoryCrop {
-        name: PathBuf::from(format!("{}#copy", view.rgb.display())),
-        rgb_png: png(&out)?,
-    })
+    Ok((
+        PathBuf::from(format!("{}#copy", view.rgb.display())),
+        lore_client::Crop::rgb(png(&out)?),
+    ))
 }
 
 /// COIL-100: 20 objects learned from 8 evenly spaced poses, plain; asked at other poses plain,
@@ -508,7 +508,7 @@ fn lighting(ctx: &Ctx, seed: u64, checks: &mut AnswerChecks) -> anyhow::Result<V
                 ),
             }
         }
-        let answers = api.classify_all_memory(&crops, ctx.clients, checks);
+        let answers = api.classify_all_made(&crops, ctx.clients, checks);
         out.push(condition(
             "plain, 8 poses",
             &format!("other poses, {name}"),

@@ -1,15 +1,15 @@
-//! The requests a robot or tutor makes, one function each, as multipart forms of dataset views.
+//! The robot loop's requests over the client of lore-client: dataset views in, typed answers out, many
+//! at once, and teaching views that wait until the session has processed them.
 
 use std::sync::atomic::{AtomicU8, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
-use reqwest::blocking::{multipart, Client};
-use serde_json::{json, Value};
+use serde_json::Value;
 
 use super::answer::{AnswerChecks, ServedAnswer};
 use crate::eval::dataset::View;
-use lore_client::http::{add_crop, send, url};
+use lore_client::{Client, Crop};
 
 /// Crops per `/v1/examples` request; below the server's default `--max-examples-per-request`.
 const LEARN_BATCH: usize = 48;
@@ -26,13 +26,9 @@ const WAIT_UNKNOWN: u8 = 0;
 const WAIT_HONOURED: u8 = 1;
 const WAIT_IGNORED: u8 = 2;
 
-/// A crop the evaluation made (a relit or re-backgrounded copy), PNG-encoded.
-#[derive(Debug, Clone)]
-pub struct MemoryCrop {
-    /// What it is a copy of, for messages and checks.
-    pub name: std::path::PathBuf,
-    pub rgb_png: Vec<u8>,
-}
+/// A crop the evaluation made (a relit or re-backgrounded copy), with what it is a copy of, for
+/// messages and checks.
+pub type MadeCrop = (std::path::PathBuf, Crop);
 
 /// `f` of every item from `threads` threads at once, in the order of `items`; `None` only where a
 /// thread stopped (a panic in `f`).
@@ -103,8 +99,7 @@ fn tally<'a>(
 }
 
 pub struct Api {
-    http: Client,
-    base: String,
+    client: Client,
     wait: AtomicU8,
 }
 
@@ -117,13 +112,8 @@ pub struct TeachStep {
     pub polls: usize,
 }
 
-fn form(view: &View) -> anyhow::Result<multipart::Form> {
-    add_crop(
-        multipart::Form::new(),
-        &view.rgb,
-        view.depth.as_deref(),
-        view.mask.as_deref(),
-    )
+fn crop(view: &View) -> anyhow::Result<Crop> {
+    Crop::read(&view.rgb, view.depth.as_deref(), view.mask.as_deref())
 }
 
 /// What changes while a session trains on its own.
@@ -141,54 +131,31 @@ fn in_training(status: &Value) -> bool {
 }
 
 impl Api {
-    pub fn new(base: &str) -> anyhow::Result<Self> {
-        Ok(Self {
-            http: lore_client::http::client()?,
-            base: base.to_string(),
+    pub fn new(client: &Client) -> Self {
+        Self {
+            client: client.clone(),
             wait: AtomicU8::new(WAIT_UNKNOWN),
-        })
-    }
-
-    fn at(&self, path: &str) -> String {
-        url(&self.base, path)
+        }
     }
 
     /// `POST /v1/classify` of one view.
     pub fn classify(&self, view: &View) -> anyhow::Result<ServedAnswer> {
-        let body = send(
-            self.http
-                .post(self.at("/v1/classify"))
-                .multipart(form(view)?),
-        )
-        .with_context(|| format!("classifying {}", view.rgb.display()))?;
-        Ok(ServedAnswer::classification(&body))
+        Ok(ServedAnswer::classification(&self.classify_raw(view)?))
     }
 
     /// The whole `POST /v1/classify` answer for one view, as sent (for comparing answers verbatim).
     pub fn classify_raw(&self, view: &View) -> anyhow::Result<Value> {
-        send(
-            self.http
-                .post(self.at("/v1/classify"))
-                .multipart(form(view)?),
-        )
-        .with_context(|| format!("classifying {}", view.rgb.display()))
+        self.client
+            .classify(&crop(view)?, None)
+            .with_context(|| format!("classifying {}", view.rgb.display()))
     }
 
-    /// `POST /v1/classify` of a crop made in memory, posted as a PNG `rgb` part the way a robot
-    /// posts a file.
-    pub fn classify_memory(&self, crop: &MemoryCrop) -> anyhow::Result<ServedAnswer> {
-        let name = crop
-            .name
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "crop.png".into());
-        let part = multipart::Part::bytes(crop.rgb_png.clone()).file_name(name);
-        let body = send(
-            self.http
-                .post(self.at("/v1/classify"))
-                .multipart(multipart::Form::new().part("rgb", part)),
-        )
-        .with_context(|| format!("classifying {}", crop.name.display()))?;
+    /// `POST /v1/classify` of a crop made in memory, posted the way a robot posts a file.
+    pub fn classify_made(&self, (name, crop): &MadeCrop) -> anyhow::Result<ServedAnswer> {
+        let body = self
+            .client
+            .classify(crop, None)
+            .with_context(|| format!("classifying {}", name.display()))?;
         Ok(ServedAnswer::classification(&body))
     }
 
@@ -206,14 +173,14 @@ impl Api {
     }
 
     /// [`classify_all`](Self::classify_all) for crops made in memory.
-    pub fn classify_all_memory(
+    pub fn classify_all_made(
         &self,
-        crops: &[MemoryCrop],
+        crops: &[MadeCrop],
         threads: usize,
         checks: &mut AnswerChecks,
     ) -> Vec<Option<ServedAnswer>> {
-        let got = parallel(crops, threads, |c| self.classify_memory(c));
-        tally(got, crops.iter().map(|c| c.name.as_path()), checks)
+        let got = parallel(crops, threads, |c| self.classify_made(c));
+        tally(got, crops.iter().map(|(name, _)| name.as_path()), checks)
     }
 
     /// `POST /v1/examples`: a tutor bulk-loading labelled views, in batches. Returns the views the
@@ -226,14 +193,13 @@ impl Api {
     ) -> anyhow::Result<usize> {
         let mut learned = 0;
         for chunk in views.chunks(LEARN_BATCH) {
-            let mut f = multipart::Form::new().text("category", category.to_string());
-            if let Some(instance) = instance {
-                f = f.text("instance", instance.to_string());
-            }
-            for v in chunk {
-                f = add_crop(f, &v.rgb, v.depth.as_deref(), v.mask.as_deref())?;
-            }
-            let body = send(self.http.post(self.at("/v1/examples")).multipart(f))
+            let crops = chunk
+                .iter()
+                .map(|v| crop(v))
+                .collect::<anyhow::Result<Vec<_>>>()?;
+            let body = self
+                .client
+                .learn(category, instance, &crops)
                 .with_context(|| format!("learning {} views of {category}", chunk.len()))?;
             learned += body["results"].as_array().map_or(0, Vec::len);
         }
@@ -242,16 +208,9 @@ impl Api {
 
     /// `POST /v1/teach`; returns the session id.
     pub fn teach_open(&self, category: &str, instance: &str) -> anyhow::Result<String> {
-        let body = send(
-            self.http
-                .post(self.at("/v1/teach"))
-                .json(&json!({"label": {"category": category, "instance": instance}})),
-        )
-        .with_context(|| format!("opening a teaching session for {category}/{instance}"))?;
-        body["id"]
-            .as_str()
-            .map(str::to_string)
-            .context("the teaching session answer has no id")
+        self.client
+            .teach_open(category, Some(instance))
+            .with_context(|| format!("opening a teaching session for {category}/{instance}"))
     }
 
     /// `POST /v1/teach/{id}/views?wait=true` with one view, then the status once the session has
@@ -259,12 +218,10 @@ impl Api {
     /// polled until it is no longer `training` or `capturing`, so the `capture_more` read afterwards
     /// is about this view either way.
     pub fn teach_view(&self, id: &str, view: &View) -> anyhow::Result<TeachStep> {
-        let answer = send(
-            self.http
-                .post(self.at(&format!("/v1/teach/{id}/views?wait=true")))
-                .multipart(form(view)?),
-        )
-        .with_context(|| format!("posting {} to session {id}", view.rgb.display()))?;
+        let answer = self
+            .client
+            .teach_views(id, &[crop(view)?], true)
+            .with_context(|| format!("posting {} to session {id}", view.rgb.display()))?;
         if self.wait.load(Ordering::Relaxed) == WAIT_UNKNOWN {
             if let Some(honoured) = self.answer_is_final(id, &answer)? {
                 self.wait.store(
@@ -334,52 +291,50 @@ impl Api {
     }
 
     fn teach_status(&self, id: &str) -> anyhow::Result<Value> {
-        send(self.http.get(self.at(&format!("/v1/teach/{id}"))))
+        self.client
+            .teach_status(id)
             .with_context(|| format!("status of session {id}"))
     }
 
     pub fn teach_commit(&self, id: &str) -> anyhow::Result<Value> {
-        send(self.http.post(self.at(&format!("/v1/teach/{id}/commit"))))
+        self.client
+            .teach_commit(id)
             .with_context(|| format!("committing session {id}"))
     }
 
     /// `POST /v1/observe`; returns the session id.
     pub fn observe_open(&self) -> anyhow::Result<String> {
-        let body = send(self.http.post(self.at("/v1/observe")))
-            .context("opening an observation session")?;
-        body["id"]
-            .as_str()
-            .map(str::to_string)
-            .context("the observation answer has no id")
+        self.client
+            .observe_open()
+            .context("opening an observation session")
     }
 
     pub fn observe_view(&self, id: &str, view: &View) -> anyhow::Result<ServedAnswer> {
-        let body = send(
-            self.http
-                .post(self.at(&format!("/v1/observe/{id}/views")))
-                .multipart(form(view)?),
-        )
-        .with_context(|| format!("posting {} to observation {id}", view.rgb.display()))?;
+        let body = self
+            .client
+            .observe_view(id, &crop(view)?)
+            .with_context(|| format!("posting {} to observation {id}", view.rgb.display()))?;
         Ok(ServedAnswer::observation(&body))
     }
 
     pub fn observe_close(&self, id: &str) -> anyhow::Result<Value> {
-        send(self.http.delete(self.at(&format!("/v1/observe/{id}"))))
+        self.client
+            .observe_close(id)
             .with_context(|| format!("closing observation {id}"))
     }
 
     pub fn stats(&self) -> anyhow::Result<Value> {
-        send(self.http.get(self.at("/v1/stats"))).context("reading /v1/stats")
+        self.client.stats().context("reading /v1/stats")
     }
 
     /// This server's place in its fleet (`GET /v1/fleet`).
     pub fn fleet(&self) -> anyhow::Result<Value> {
-        send(self.http.get(self.at("/v1/fleet"))).context("reading /v1/fleet")
+        self.client.fleet(true).context("reading /v1/fleet")
     }
 
     /// Classes the network already knows (a running server may not be empty).
     pub fn class_count(&self) -> anyhow::Result<usize> {
-        let body = send(self.http.get(self.at("/v1/classes"))).context("reading /v1/classes")?;
+        let body = self.client.classes().context("reading /v1/classes")?;
         Ok(body["classes"].as_array().map_or(0, Vec::len))
     }
 }

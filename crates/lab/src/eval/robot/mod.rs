@@ -38,6 +38,7 @@ use super::dataset::{self, Subset, View};
 use super::EvalArgs;
 use answer::AnswerChecks;
 use lore_client::launcher::{Launcher, Server};
+use lore_client::ClientArgs;
 use report::{Aggregates, RobotReport, ServerInfo};
 use split::{Layout, Object};
 
@@ -118,15 +119,15 @@ impl RobotProtocol {
 pub enum Networks {
     /// A fresh server per network.
     Spawn(Launcher),
-    /// One running server, for every network asked for.
-    External(String),
+    /// One running server, for every network asked for, and how to reach it.
+    External(String, ClientArgs),
 }
 
 impl Networks {
     pub fn fresh(&self, seed: u64) -> anyhow::Result<Server> {
         match self {
             Networks::Spawn(l) => Server::spawn(l, seed),
-            Networks::External(url) => Server::external(url),
+            Networks::External(url, client) => Server::external(url, client),
         }
     }
 }
@@ -152,7 +153,7 @@ impl Ctx<'_> {
         learn: &[(usize, Vec<usize>)],
     ) -> anyhow::Result<(Server, http::Api, usize)> {
         let server = self.networks.fresh(seed)?;
-        let api = http::Api::new(server.url())?;
+        let api = http::Api::new(server.client());
         let mut learned = 0;
         for (o, views) in learn {
             let object = &self.objects[*o];
@@ -204,8 +205,8 @@ fn citation(root: &Path) -> Option<String> {
 }
 
 /// Runs the robot evaluation and writes the report (stdout, `report.md`, `report.json`, plots).
-pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
-    let report = evaluate(args)?;
+pub fn run(args: &EvalArgs, client: &ClientArgs) -> anyhow::Result<()> {
+    let report = evaluate(args, client)?;
     let json = serde_json::to_string_pretty(&report)?;
     super::output::publish(&args.out, &report.markdown(), &json, args.json, |dir| {
         plot::write_all(&report, dir)
@@ -213,7 +214,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
 }
 
 /// Runs every selected protocol that applies; progress goes to stderr.
-pub fn evaluate(args: &EvalArgs) -> anyhow::Result<RobotReport> {
+pub fn evaluate(args: &EvalArgs, client: &ClientArgs) -> anyhow::Result<RobotReport> {
     let started = Instant::now();
     let scanned = dataset::scan(
         &args.dataset,
@@ -239,8 +240,8 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<RobotReport> {
         p
     };
     let networks = match &args.server {
-        Some(url) => Networks::External(url.clone()),
-        None => Networks::Spawn(Launcher::of_this_build(&args.model_dir)?),
+        Some(url) => Networks::External(url.clone(), client.clone()),
+        None => Networks::Spawn(Launcher::of_this_build(&args.model_dir, client)?),
     };
     let (protocols, skipped) = select(
         &requested,
@@ -273,8 +274,7 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<RobotReport> {
             ));
             seeds.truncate(1);
         }
-        Server::external(url)?;
-        let before = http::Api::new(url)?.class_count()?;
+        let before = http::Api::new(Server::external(url, client)?.client()).class_count()?;
         server_info.classes_before = Some(before);
         if protocols.contains(&RobotProtocol::Teach) {
             notes.push(

@@ -270,7 +270,7 @@ fn fed(
     learn: &[Lesson],
 ) -> anyhow::Result<(Server, Api, usize)> {
     let server = Server::spawn(launcher, seed)?;
-    let api = Api::new(server.url())?;
+    let api = Api::new(server.client());
     let learned = feed(ctx, &api, learn)?;
     Ok((server, api, learned))
 }
@@ -348,7 +348,7 @@ pub fn run(
     // (3) SIGKILL and restart on the same data directory.
     let before_kill = calibration_of(&api);
     first_server.kill_and_restart()?;
-    let api = Api::new(first_server.url())?;
+    let api = Api::new(first_server.client());
     let after_restart = calibration_of(&api);
     let restart_calibration = compare_calibration(before_kill.as_ref(), after_restart.as_ref());
     let mut restart = Differences::default();
@@ -421,7 +421,7 @@ fn replica_against_writer(
     // Each member is named after its role.
     let member = |role: &str| -> anyhow::Result<(Server, Api)> {
         let server = Server::spawn_with(launcher, seed, &nats.member_args(&fleet, role, role))?;
-        let api = Api::new(server.url())?;
+        let api = Api::new(server.client());
         Ok((server, api))
     };
     let (writer, writer_api) = member("writer")?;

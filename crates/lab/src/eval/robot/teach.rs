@@ -192,7 +192,7 @@ pub fn teach(ctx: &Ctx, seed: u64, run: usize) -> anyhow::Result<(Taught, TeachR
     let started = Instant::now();
     let plan = plan(ctx, seed);
     let server = ctx.networks.fresh(seed)?;
-    let api = Api::new(server.url())?;
+    let api = Api::new(server.client());
     let mut sessions = Vec::with_capacity(plan.taught.len());
     let mut captured_views = BTreeSet::new();
     for (k, (o, offered)) in plan.taught.iter().enumerate() {
@@ -283,7 +283,7 @@ pub fn all_views(
 ) -> anyhow::Result<BaselineRun> {
     let started = Instant::now();
     let server = ctx.networks.fresh(seed)?;
-    let api = Api::new(server.url())?;
+    let api = Api::new(server.client());
     let mut learned = 0;
     for (o, offered) in &plan.taught {
         let object = &ctx.objects[*o];
