@@ -20,6 +20,7 @@
 //! Done when the fused confidence reaches `confidence_threshold`, or the fused entropy falls to
 //! `entropy_threshold`, or `max_views` views were taken.
 
+use super::bounds;
 use super::viewpoints::{StepRule, ViewSphere, Viewpoint};
 use lore_learner::{ClassProbabilities, Label};
 use serde::{Deserialize, Serialize};
@@ -77,14 +78,8 @@ impl ObservePolicy {
         if !(self.entropy_threshold >= 0.0 && self.entropy_threshold.is_finite()) {
             return Err("entropy_threshold must be a non-negative number".into());
         }
-        // Upper bounds far beyond any real session: a count in the billions is a client's bug (or a negative
-        // number wrapped around on its way here).
-        if self.max_views == 0 || self.max_views > 1000 {
-            return Err("max_views must lie in 1..=1000".into());
-        }
-        if self.top_k == 0 || self.top_k > 100 {
-            return Err("top_k must lie in 1..=100".into());
-        }
+        bounds::count_in("max_views", self.max_views, 1..=bounds::MAX_COUNT)?;
+        bounds::count_in("top_k", self.top_k, 1..=bounds::MAX_TOP_K)?;
         // A zero weight would leave a session of unknown views with no evidence at all.
         if !(self.unknown_weight > 0.0 && self.unknown_weight <= 1.0) {
             return Err("unknown_weight must lie in (0, 1]".into());

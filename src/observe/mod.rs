@@ -7,6 +7,7 @@
 //! ([`viewpoints`]). The ETH-80 held-out-instance protocol
 //! the defaults were chosen from is [`crate::eval::sessions::observe`].
 
+pub mod bounds;
 pub mod fusion;
 pub mod viewpoints;
 

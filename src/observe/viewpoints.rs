@@ -6,6 +6,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::bounds::ELEVATION_DEG;
+
 /// A camera direction on the view sphere around the object, in degrees. Elevation 90 looks straight down,
 /// 0 is level with the object.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -23,18 +25,30 @@ impl Viewpoint {
         }
     }
 
-    /// Finite angles, elevation within -90..=90 degrees.
+    /// Finite angles, elevation within [`ELEVATION_DEG`].
     pub fn validate(&self) -> Result<(), String> {
         if !(self.azimuth_deg.is_finite() && self.elevation_deg.is_finite()) {
             return Err("viewpoint angles must be finite".into());
         }
-        if !(-90.0..=90.0).contains(&self.elevation_deg) {
+        if !ELEVATION_DEG.contains(&self.elevation_deg) {
             return Err(format!(
-                "elevation {} is outside -90..=90 degrees",
-                self.elevation_deg
+                "elevation {} is outside {}..={} degrees",
+                self.elevation_deg,
+                ELEVATION_DEG.start(),
+                ELEVATION_DEG.end()
             ));
         }
         Ok(())
+    }
+
+    /// The viewpoints of views arriving together, each checked.
+    pub fn validate_all<'a>(
+        viewpoints: impl IntoIterator<Item = &'a Option<Viewpoint>>,
+    ) -> Result<(), String> {
+        viewpoints
+            .into_iter()
+            .flatten()
+            .try_for_each(Viewpoint::validate)
     }
 
     /// Great-circle angle to `other`, in degrees (0..=180).

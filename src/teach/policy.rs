@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::TeachError;
+use crate::observe::bounds;
 
 /// Which captured view is learned next.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -31,10 +32,7 @@ pub enum StopRule {
     CapturedAccuracy,
 }
 
-/// Largest patience, view count or per-arrival count a policy may ask for.
-pub const MAX_COUNT: usize = 1000;
-/// Most replay passes a policy may ask for.
-pub const MAX_REPLAY_PASSES: usize = 100;
+pub use crate::observe::bounds::{MAX_COUNT, MAX_REPLAY_PASSES};
 
 /// Settings of a teaching session. `Default` is the setting measured in `docs/evaluation.md`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -97,23 +95,19 @@ impl TeachPolicy {
 
     pub fn validate(&self) -> Result<(), TeachError> {
         let bad = |m: &str| Err(TeachError::InvalidPolicy(m.to_string()));
-        // Upper bounds far beyond any real session: a count in the billions is a client's bug (or a negative
-        // number wrapped around on its way here), and would pin the session's thread replaying.
-        if self.patience == 0 || self.patience > MAX_COUNT {
-            return bad("patience must lie in 1..=1000");
+        let count = |name: &str, value: usize, range| {
+            bounds::count_in(name, value, range).map_err(TeachError::InvalidPolicy)
+        };
+        count("patience", self.patience, 1..=MAX_COUNT)?;
+        count("min_views", self.min_views, 0..=MAX_COUNT)?;
+        // A zero maximum or per-arrival count is refused below, with its own reason.
+        if let Some(max_views) = self.max_views.filter(|&m| m != 0) {
+            count("max_views", max_views, 1..=MAX_COUNT)?;
         }
-        if self.min_views > MAX_COUNT {
-            return bad("min_views must lie in 0..=1000");
+        if self.per_arrival != 0 {
+            count("per_arrival", self.per_arrival, 1..=MAX_COUNT)?;
         }
-        if self.max_views.is_some_and(|m| m > MAX_COUNT) {
-            return bad("max_views must lie in 1..=1000");
-        }
-        if self.per_arrival > MAX_COUNT {
-            return bad("per_arrival must lie in 1..=1000");
-        }
-        if self.replay_passes > MAX_REPLAY_PASSES {
-            return bad("replay_passes must lie in 0..=100");
-        }
+        count("replay_passes", self.replay_passes, 0..=MAX_REPLAY_PASSES)?;
         if !(self.margin >= 0.0 && self.margin < 1.0) {
             return bad("margin must lie in [0, 1)");
         }

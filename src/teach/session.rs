@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use super::measure::Measure;
 use super::policy::{Selection, StopRule, TeachPolicy};
 use super::TeachError;
-use crate::observe::{StepRule, ViewSphere, Viewpoint};
+use crate::observe::{bounds, StepRule, ViewSphere, Viewpoint};
 use lore_learner::{Label, Soinn};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -511,21 +511,9 @@ impl TeachSession {
     }
 }
 
+/// A captured view's vector, checked as the learner will check it when the session commits.
 fn check_vector(v: &[f32], dim: usize) -> Result<(), TeachError> {
-    use lore_learner::SoinnError;
-    if v.len() != dim || dim == 0 {
-        return Err(TeachError::Network(SoinnError::DimensionMismatch {
-            expected: dim,
-            got: v.len(),
-        }));
-    }
-    if let Some(index) = v.iter().position(|x| !x.is_finite()) {
-        return Err(TeachError::Network(SoinnError::NonFinite { index }));
-    }
-    if v.iter().all(|&x| x == 0.0) {
-        return Err(TeachError::Network(SoinnError::ZeroVector));
-    }
-    Ok(())
+    bounds::check_vector(v, dim).map_err(TeachError::Network)
 }
 
 #[cfg(test)]
