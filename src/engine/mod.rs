@@ -281,7 +281,9 @@ impl Engine {
         &self.inner.perceiver
     }
 
-    /// Every request that perceives a crop comes through here, so its stages are recorded here.
+    /// Every request that perceives a crop comes through here or [`perceive_to_learn`](Self::perceive_to_learn),
+    /// so its stages are recorded here and its inference lane is decided here, and only here: a crop a caller
+    /// waits to act on goes in the recognition lane.
     pub async fn perceive(&self, crop: &CropInput) -> Result<Perceived> {
         self.perceive_in(crop, Lane::Recognition).await
     }

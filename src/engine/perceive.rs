@@ -227,13 +227,9 @@ impl Perceiver {
         Ok(fuse(&rgb.features, normals, self.fusion))
     }
 
-    /// Turns a crop into the fused, L2-normalised feature vector the learner works on, in the recognition
-    /// lane of the inference queue.
-    pub async fn perceive(&self, crop: &CropInput) -> Result<Perceived> {
-        self.perceive_in(crop, Lane::Recognition).await
-    }
-
-    /// [`perceive`](Self::perceive) in the given lane: crops only being learned yield to crops a caller
+    /// Turns a crop into the fused, L2-normalised feature vector the learner works on, in the given lane of
+    /// the inference queue. The caller names the lane ([`super::Engine::perceive`] and
+    /// [`super::Engine::perceive_to_learn`] decide it), so crops only being learned yield to crops a caller
     /// waits to act on.
     pub async fn perceive_in(&self, crop: &CropInput, lane: Lane) -> Result<Perceived> {
         let started = Instant::now();
