@@ -14,10 +14,11 @@ use std::time::Instant;
 use parking_lot::{Mutex, RwLock};
 use serde::{Deserialize, Serialize};
 
+use super::served::ServedLearner;
 use crate::error::Result;
 use crate::openset::{OpenSetConfig, OpenSetModel};
 use crate::store::learner::LearnerStore;
-use lore_learner::{HeldOutSet, Label, Soinn};
+use lore_learner::{HeldOutSet, Label};
 
 /// Labels whose views are corrected against the covariance per held-out view: enough for every score and
 /// probability an answer uses, few enough to stay cheap.
@@ -44,7 +45,7 @@ impl Fitted {
     /// network knows nothing. `category_temperature` is an operator's fitted temperature, which wins.
     pub fn answer(
         &self,
-        network: &Soinn,
+        network: &impl ServedLearner,
         query: &[f32],
         category_temperature: Option<f32>,
     ) -> Result<Option<crate::openset::Answer>> {
@@ -197,7 +198,7 @@ struct Schedule {
 }
 
 impl Schedule {
-    fn of(network: &Soinn) -> Self {
+    fn of(network: &impl ServedLearner) -> Self {
         let stats = network.stats();
         Self {
             metric_refreshes: stats.metric_refreshes,
@@ -245,7 +246,7 @@ struct Fitter {
 }
 
 impl Fitter {
-    fn fit(&mut self, network: &Soinn, generation: u64) -> Result<Fitted> {
+    fn fit(&mut self, network: &impl ServedLearner, generation: u64) -> Result<Fitted> {
         let started = Instant::now();
         self.sample
             .refresh(&self.store, self.settings.views_per_label)?;
@@ -284,7 +285,7 @@ impl Fitter {
     }
 
     /// Fits and persists; the schedule moves on only once the fit is durable.
-    fn fit_and_keep(&mut self, network: &Soinn, generation: u64) -> Result<Fitted> {
+    fn fit_and_keep(&mut self, network: &impl ServedLearner, generation: u64) -> Result<Fitted> {
         let fitted = self.fit(network, generation)?;
         let schedule = Schedule::of(network);
         let persisted = PersistedFit {
@@ -306,7 +307,7 @@ impl HeldOutModel {
     pub fn fitted(
         store: LearnerStore,
         settings: OpenSetSettings,
-        network: &Soinn,
+        network: &impl ServedLearner,
         generation: u64,
     ) -> Result<Self> {
         let now = Schedule::of(network);
@@ -377,7 +378,7 @@ impl HeldOutModel {
     /// After a batch that made `generation`: refits on `network` if the schedule asks for it, then publishes
     /// the model with the generation. Called by the learner thread, the only writer, before it acknowledges
     /// the batch. A failed fit keeps the previous model (and retries at the next batch).
-    pub(super) fn after_batch(&self, network: &Soinn, generation: u64) {
+    pub(super) fn after_batch(&self, network: &impl ServedLearner, generation: u64) {
         let mut guard = self.fitter.lock();
         let mut fitted = self.published.read().fitted.clone();
         if let Some(fitter) = guard.as_mut() {

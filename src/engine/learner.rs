@@ -14,15 +14,17 @@ use parking_lot::{Mutex, RwLock};
 use tokio::sync::oneshot;
 
 use super::heldout::{HeldOutModel, OpenSetSettings};
+use super::served::{CheckpointDelta, Served, ServedLearner};
 use crate::error::{Error, Result};
 use crate::fleet::{Member, SideItem};
+use crate::observe::bounds;
 use crate::store::audit::AuditNote;
 use crate::store::fleet::FleetRecord;
 use crate::store::learner::{Alongside, FleetWrite, JournalEntry, LearnerStore, NewView};
 use crate::store::views::{StoredView, ViewCrops};
 use crate::telemetry::{metrics, LearnerStep};
 use lore_learner::Label;
-use lore_learner::{LearnOutcome, Soinn, SoinnConfig, SoinnError};
+use lore_learner::{LearnOutcome, SoinnConfig, SoinnError};
 
 /// Commands queued for the writer beyond this are refused with `overloaded`.
 const QUEUE_DEPTH: usize = 256;
@@ -81,7 +83,7 @@ enum Command {
 }
 
 pub struct Learner {
-    network: Arc<RwLock<Soinn>>,
+    network: Arc<RwLock<Served>>,
     /// Bumped after every change applied to the network, so derived state can tell it is stale.
     generation: Arc<std::sync::atomic::AtomicU64>,
     sender: Mutex<Option<Sender<Command>>>,
@@ -97,22 +99,17 @@ pub struct Learner {
 }
 
 /// Checks an item the way the learner would, without touching it, so nothing invalid reaches the journal.
-fn validate(network: &Soinn, vector: &[f32], label: &Label) -> Result<()> {
-    if vector.len() != network.dim() {
-        return Err(Error::InvalidVector(format!(
-            "vector has {} dimensions, expected {}",
-            vector.len(),
-            network.dim()
-        )));
-    }
-    if let Some(index) = vector.iter().position(|v| !v.is_finite()) {
-        return Err(Error::InvalidVector(format!(
-            "vector component {index} is not finite"
-        )));
-    }
-    if vector.iter().all(|v| *v == 0.0) {
-        return Err(Error::InvalidVector("vector has zero norm".into()));
-    }
+fn validate(network: &impl ServedLearner, vector: &[f32], label: &Label) -> Result<()> {
+    bounds::check_vector(vector, network.dim()).map_err(|e| {
+        Error::InvalidVector(match e {
+            SoinnError::DimensionMismatch { expected, got } => {
+                format!("vector has {got} dimensions, expected {expected}")
+            }
+            SoinnError::NonFinite { index } => format!("vector component {index} is not finite"),
+            SoinnError::ZeroVector => "vector has zero norm".into(),
+            other => other.to_string(),
+        })
+    })?;
     // New labels were held to `validate_label` where they entered; here only what the network needs, so a
     // rebuild relearns labels stored before today's rules.
     super::labels::validate_existing_label(label)
@@ -145,8 +142,8 @@ impl Learner {
     ) -> Result<Self> {
         let recovered = store.recover()?;
         let mut network = match recovered.checkpoint {
-            Some(snapshot) => Soinn::from_snapshot(snapshot).map_err(Error::from)?,
-            None => Soinn::new(dim, config).map_err(Error::from)?,
+            Some(snapshot) => Served::restore(snapshot).map_err(Error::from)?,
+            None => Served::create(dim, config).map_err(Error::from)?,
         };
         if network.dim() != dim {
             return Err(Error::ModelMismatch {
@@ -321,12 +318,12 @@ impl Learner {
     }
 
     /// Read access for classification; hold it only for one query.
-    pub fn read(&self) -> parking_lot::RwLockReadGuard<'_, Soinn> {
+    pub fn read(&self) -> parking_lot::RwLockReadGuard<'_, Served> {
         self.network.read()
     }
 
     /// The shared network and generation counter, for derived state kept by other threads.
-    pub fn handles(&self) -> (Arc<RwLock<Soinn>>, Arc<std::sync::atomic::AtomicU64>) {
+    pub fn handles(&self) -> (Arc<RwLock<Served>>, Arc<std::sync::atomic::AtomicU64>) {
         (self.network.clone(), self.generation.clone())
     }
 
@@ -415,7 +412,10 @@ fn step_took(step: LearnerStep, started: std::time::Instant) {
     metrics().observe_learner_step(step, started.elapsed());
 }
 
-fn apply(network: &mut Soinn, entry: &JournalEntry) -> std::result::Result<Applied, SoinnError> {
+fn apply(
+    network: &mut impl ServedLearner,
+    entry: &JournalEntry,
+) -> std::result::Result<Applied, SoinnError> {
     match entry {
         JournalEntry::Learn { vector, label } => network.learn(vector, label).map(Applied::Learn),
         JournalEntry::Forget { category, instance } => network
@@ -440,7 +440,7 @@ struct Writer {
     /// Journal entries since the last network hash / checkpoint handed to the fleet publisher.
     since_hash: usize,
     since_bundle: usize,
-    network: Arc<RwLock<Soinn>>,
+    network: Arc<RwLock<Served>>,
     generation: Arc<std::sync::atomic::AtomicU64>,
     store: LearnerStore,
     last_seq: u64,
@@ -468,7 +468,7 @@ impl Writer {
                 return;
             }
         };
-        self.open_set.after_batch(&self.network.read(), generation);
+        self.open_set.after_batch(&*self.network.read(), generation);
         step_took(LearnerStep::OpenSet, started);
     }
 
@@ -547,7 +547,7 @@ impl Writer {
         {
             let network = self.network.read();
             for (i, item) in items.iter().enumerate() {
-                validate(&network, &item.vector, &item.label).map_err(|e| match e {
+                validate(&*network, &item.vector, &item.label).map_err(|e| match e {
                     Error::InvalidVector(m) => Error::InvalidVector(format!("example {i}: {m}")),
                     Error::InvalidLabel(m) => Error::InvalidLabel(format!("example {i}: {m}")),
                     other => other,
@@ -715,7 +715,7 @@ impl Writer {
                     network.install_metric_refresh(prepared);
                     Ok(Applied::Refresh)
                 }
-                _ => apply(&mut network, entry),
+                _ => apply(&mut *network, entry),
             };
             self.bump();
             match applied {
@@ -779,7 +779,7 @@ impl Writer {
             // Bumped before the lock is released, as every change is, so a reader that sees the new state
             // also sees its new generation.
             let mut network = self.network.write();
-            let applied = apply(&mut network, &entry);
+            let applied = apply(&mut *network, &entry);
             self.bump();
             applied
         };
@@ -804,30 +804,12 @@ impl Writer {
         } else {
             None
         };
-        let (global, metric, upserts, removed) = {
-            let mut network = self.network.write();
-            let changes = network.take_changes();
-            let (upserted, removed) = match stored_ids {
-                // After a failed checkpoint the delta since the last good one is unknown: write everything.
-                Some(stored) => {
-                    let live: std::collections::BTreeSet<_> =
-                        network.node_ids().into_iter().collect();
-                    let gone = stored.into_iter().filter(|id| !live.contains(id)).collect();
-                    (live.into_iter().collect::<Vec<_>>(), gone)
-                }
-                None => (changes.upserted_nodes, changes.removed_nodes),
-            };
-            let upserts: Vec<_> = upserted
-                .iter()
-                .filter_map(|id| network.node_record(*id))
-                .collect();
-            (
-                network.global_state(),
-                network.metric_state().cloned(),
-                upserts,
-                removed,
-            )
-        };
+        let CheckpointDelta {
+            global,
+            metric,
+            upserts,
+            removed,
+        } = self.network.write().checkpoint_delta(stored_ids);
         let written =
             self.store
                 .checkpoint(&global, metric.as_ref(), &upserts, &removed, self.last_seq);

@@ -17,6 +17,7 @@ pub mod perceive;
 pub mod priority;
 pub mod rebuild;
 pub mod recognition;
+pub mod served;
 pub mod sessions;
 pub mod speed;
 pub mod stats;

@@ -165,7 +165,7 @@ impl Engine {
         let (fitted, generation) = self.learner().open_set();
         let network = self.learner().read();
         let override_t = self.temperature_fitted().then(|| self.temperature());
-        Ok((fitted.answer(&network, query, override_t)?, generation))
+        Ok((fitted.answer(&*network, query, override_t)?, generation))
     }
 
     /// Classification of an already extracted feature vector.

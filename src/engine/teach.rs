@@ -21,19 +21,20 @@ use tokio::sync::watch;
 
 use super::learner::LearnItem;
 use super::perceive::CropInput;
+use super::served::{Served, ServedLearner};
 use super::sessions::{self, Held};
 use super::Engine;
 use crate::error::{Error, Result};
-use crate::observe::Viewpoint;
+use crate::observe::{bounds, Viewpoint};
 use crate::store::views::{StoredView, ViewSource};
 use crate::teach::{SessionState, TeachError, TeachPolicy, TeachReport, TeachSession};
-use lore_learner::{Label, Soinn};
+use lore_learner::Label;
 use lore_vision::AugmentOptions;
+
+pub use crate::observe::bounds::MAX_CAPTURED_VIEWS;
 
 /// Stored views of other classes sampled to measure how much a session disturbs them.
 const PROBE_SIZE: usize = 200;
-/// Captured views one session may hold.
-pub const MAX_CAPTURED_VIEWS: usize = 2000;
 /// A session's bookkeeping per captured view besides its crop and vectors: rank, margin, curve point and
 /// held-out evidence.
 const VIEW_BOOKKEEPING_BYTES: u64 = 256;
@@ -45,16 +46,16 @@ fn captured_view_bytes(crop: &CropInput, dim: usize) -> u64 {
 }
 
 /// The network every teaching session starts from: the live one with its metric brought up to date and held
-/// ([`Soinn::hold_metric`]), made once per knowledge generation. Sessions fork it, so they share its refreshed
-/// whitening statistics (about 16 MB at 1280 dimensions) instead of each holding its own; it is kept until
-/// something is learned. The live network's metric is not touched: robots' answers change only when something
+/// ([`ServedLearner::hold_metric`]), made once per knowledge generation. Sessions fork it, so they share its
+/// refreshed whitening statistics (about 16 MB at 1280 dimensions) instead of each holding its own; it is kept
+/// until something is learned. The live network's metric is not touched: robots' answers change only when something
 /// is learned.
 #[derive(Default)]
-pub(super) struct SessionBase(Mutex<Option<(u64, Soinn)>>);
+pub(super) struct SessionBase(Mutex<Option<(u64, Served)>>);
 
 impl SessionBase {
     /// A private copy for a session's first view.
-    fn fork(&self, learner: &super::Learner) -> Soinn {
+    fn fork(&self, learner: &super::Learner) -> Served {
         let mut cached = self.0.lock();
         let (generation, mut base) = {
             let live = learner.read();
@@ -73,12 +74,6 @@ impl SessionBase {
         *cached = Some((generation, base));
         fork
     }
-}
-
-/// What the private network adds over the live one it shares the whitening statistics with: each node's
-/// weight, its row and the row's int8 code.
-fn fork_bytes(live: &Soinn) -> u64 {
-    (live.node_count() * (2 * std::mem::size_of::<f32>() + 1) * live.dim()) as u64
 }
 
 pub struct TeachEntry {
@@ -257,13 +252,12 @@ impl Engine {
         if views.is_empty() {
             return Err(Error::InvalidRequest("no views given".into()));
         }
-        for (_, viewpoint) in &views {
-            if let Some(v) = viewpoint {
-                v.validate().map_err(Error::InvalidRequest)?;
-            }
-        }
+        Viewpoint::validate_all(views.iter().map(|(_, viewpoint)| viewpoint))
+            .map_err(Error::InvalidRequest)?;
         let entry = self.teaching().get(id)?;
-        let pending = {
+        // One look at the session before any inference: whether it takes views, whether it may hold these,
+        // whether they are its first (and so need a private network), and what it teaches.
+        let (pending, first, label) = {
             let entry = entry.lock();
             if matches!(
                 entry.session.state(),
@@ -274,28 +268,28 @@ impl Engine {
                     entry.session.state()
                 )));
             }
-            if entry.crops.len() + views.len() > MAX_CAPTURED_VIEWS {
-                return Err(Error::PayloadTooLarge(format!(
-                    "a session holds at most {MAX_CAPTURED_VIEWS} captured views"
-                )));
-            }
-            entry.pending.clone()
+            bounds::check_captured(entry.crops.len(), views.len())
+                .map_err(Error::PayloadTooLarge)?;
+            (
+                entry.pending.clone(),
+                entry.session.network().is_none(),
+                entry.session.label().clone(),
+            )
         };
         // Reserved before the views are perceived, so a refusal costs no inference and changes nothing;
         // given back if the views are refused later.
-        let first = entry.lock().session.network().is_none();
         let reservation = {
             let live = self.learner().read();
             let views_bytes: u64 = views
                 .iter()
                 .map(|(crop, _)| captured_view_bytes(crop, live.dim()))
                 .sum();
-            let network_bytes = if first { fork_bytes(&live) } else { 0 };
+            let network_bytes = if first { live.fork_bytes() } else { 0 };
             self.session_memory().reserve(views_bytes + network_bytes)?
         };
         pending.send_modify(|n| *n += 1);
         let accepted = self
-            .accept_teach_views(id, &entry, views, reservation, wait)
+            .accept_teach_views(id, &entry, &label, views, reservation, wait)
             .await;
         if accepted.is_err() {
             pending.send_modify(|n| *n = n.saturating_sub(1));
@@ -307,6 +301,7 @@ impl Engine {
         &self,
         id: &str,
         entry: &Arc<Mutex<TeachEntry>>,
+        label: &Label,
         views: Vec<(CropInput, Option<Viewpoint>)>,
         reservation: Held,
         wait: bool,
@@ -316,11 +311,10 @@ impl Engine {
         for (crop, viewpoint) in &views {
             vectors.push((self.perceive_to_learn(crop).await?.vector, *viewpoint));
         }
-        let label = entry.lock().session.label().clone();
         let evidence: Vec<_> = vectors
             .iter()
             .filter_map(|(v, _)| {
-                self.held_out_evidence(v, &label, crate::store::evidence::EvidenceSource::Teach)
+                self.held_out_evidence(v, label, crate::store::evidence::EvidenceSource::Teach)
             })
             .collect();
         let crops: Vec<CropInput> = views.into_iter().map(|(c, _)| c).collect();
@@ -332,6 +326,8 @@ impl Engine {
             // The live network is read-locked only to copy it: training and measuring on the copy can take
             // tens of milliseconds, and a learner write queued behind a long read would stall classification.
             let dim = engine.learner().read().dim();
+            // The session forks only if it still has no network: an upload racing this one to the first
+            // view may have given it one since `first` was read.
             let offered = guard.session.offer_with(vectors, dim, || {
                 engine.session_base().fork(engine.learner())
             });
@@ -341,17 +337,23 @@ impl Engine {
                 guard.held.absorb(reservation);
             });
             let report = guard.session.report();
+            // A waiting caller is answered with the state these views left, read under this same lock.
+            let status = wait.then(|| guard.status(&session_id, report.clone()));
             guard.progress.send_replace(report);
             engine.note_session_view();
             guard.pending.send_modify(|n| *n = n.saturating_sub(1));
             if let Err(e) = &outcome {
                 tracing::warn!(session = %session_id, error = %e, "teaching views refused");
             }
-            outcome.map_err(Error::from)
+            outcome.map(|()| status).map_err(Error::from)
         });
         if wait {
-            work.await
+            let status = work
+                .await
                 .map_err(|e| Error::Internal(format!("teaching task failed: {e}")))??;
+            if let Some(status) = status {
+                return Ok(status);
+            }
         }
         let guard = entry.lock();
         Ok(guard.status(id, guard.session.report()))
