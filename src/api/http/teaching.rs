@@ -11,7 +11,7 @@ use super::wire::teaching::{
 };
 use crate::api::auth::Acting;
 use crate::api::blocking;
-use crate::api::error::{ApiJson, ApiPath as Path, ApiQuery, ApiResult, ErrorBody};
+use crate::api::error::{ApiError, ApiJson, ApiPath as Path, ApiQuery, ApiResult, ErrorBody};
 use crate::api::shared::with_viewpoints;
 use crate::error::Error;
 
@@ -105,9 +105,11 @@ pub(super) async fn abort_teach(
 pub(super) async fn add_teach_views(
     Acting(engine): Acting,
     Path(id): Path<String>,
-    ApiQuery(query): ApiQuery<TeachViewsQuery>,
+    // Judged once the body is read: refused before, the upload would be cut off mid-way.
+    query: Result<ApiQuery<TeachViewsQuery>, ApiError>,
     body: JsonOrForm<TeachViewsRequest>,
 ) -> ApiResult<TeachStatus> {
+    let ApiQuery(query) = query?;
     let wait = query.wait.unwrap_or(true);
     let views = match body {
         JsonOrForm::Json(json) => {
