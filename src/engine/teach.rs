@@ -31,8 +31,6 @@ use crate::teach::{SessionState, TeachError, TeachPolicy, TeachReport, TeachSess
 use lore_learner::Label;
 use lore_vision::AugmentOptions;
 
-pub use crate::observe::bounds::MAX_CAPTURED_VIEWS;
-
 /// Stored views of other classes sampled to measure how much a session disturbs them.
 const PROBE_SIZE: usize = 200;
 /// A session's bookkeeping per captured view besides its crop and vectors: rank, margin, curve point and

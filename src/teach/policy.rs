@@ -32,7 +32,7 @@ pub enum StopRule {
     CapturedAccuracy,
 }
 
-pub use crate::observe::bounds::{MAX_COUNT, MAX_REPLAY_PASSES};
+use crate::observe::bounds::{MAX_COUNT, MAX_REPLAY_PASSES};
 
 /// Settings of a teaching session. `Default` is the setting measured in `docs/evaluation.md`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
