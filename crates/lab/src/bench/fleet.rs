@@ -2,7 +2,7 @@
 //! a deployment sees them.
 //!
 //! A `nats-server` with JetStream is started on a fresh store directory and a free loopback port, then a writer
-//! and the replicas as `lore serve` children of the same executable (each on an empty data directory and
+//! and the replicas as `lore serve` children of the same build (each on an empty data directory and
 //! loopback ports). Two things are measured:
 //!
 //! - replica lag while learning goes on at a steady rate: one labelled view per `POST /v1/examples`, sent

@@ -1,7 +1,7 @@
 //! `lore-lab bench`: the classify path measured against its floor, the bare feature model, in one run.
 //!
 //! The bare model is timed in this process (before and after the server phases, pooled), then a real
-//! `lore serve` of the same executable is started on an empty store and loopback ports, taught a few
+//! `lore serve` of the same build is started on an empty store and loopback ports, taught a few
 //! views of each instance, and driven as robots drive it: one crop per request, over HTTP multipart and
 //! gRPC, alone, four at once, and while a tutor teaches through sessions flat out; RGB-D crops and the
 //! same crops without depth. Every goal is printed as a ratio to the bare model of the same run, so the
